@@ -1,0 +1,36 @@
+# Set-up and the two commands of the README. Everything lives in .venv.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+TORCH_WHEEL := $(firstword $(wildcard /opt/wheels/torch-2.13.0+cpu-*.whl))
+
+.PHONY: setup demo test lint bench clean
+
+$(BIN)/quietframe: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	@# The CPU build of torch first, where this machine has it on disk; otherwise the
+	@# CPU wheel index, so no multi-GB CUDA build is pulled in.
+	@if [ -n "$(TORCH_WHEEL)" ]; then \
+	  $(BIN)/pip install --quiet "$(TORCH_WHEEL)"; \
+	else \
+	  $(BIN)/pip install --quiet torch --index-url https://download.pytorch.org/whl/cpu \
+	    || $(BIN)/pip install --quiet torch; \
+	fi
+	$(BIN)/pip install --quiet -e ".[test,report]"
+	@touch $@
+
+setup: $(BIN)/quietframe
+
+demo: setup
+	$(BIN)/quietframe profile --v 2000 --a 50000 --j 2500000 --config configs/sim.toml
+
+test: setup
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+lint: setup
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV)

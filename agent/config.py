@@ -1,0 +1,162 @@
+"""Campaign configuration: the TOML file of DESIGN.md "Config", validated once at the edge.
+
+The fixed tables are ``[search]``, ``[objective]``, ``[campaign]`` and ``[adapter]``; ours are
+``[cell]`` (the path and timing the robot program runs), ``[safety]`` (the envelope no
+candidate may leave) and ``[grid]`` (the paper's baseline). A file with only the fixed keys is
+complete; every other key has a default. Unknown keys and wrong types are errors that name
+the key and the file. ``[adapter.options]`` is free-form here and validated by the adapter.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from objectives.path import DEFAULT_BLEND_RADIUS_MM, DEFAULT_DWELL_S, PAPER_PATH_MM
+
+
+class ConfigError(ValueError):
+    """A config file is malformed; the message is one line naming the file and the key."""
+
+
+class _Table(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Range = tuple[float, float]
+
+
+class SearchBox(_Table):
+    """The box of METHOD.md §8 / Table 1, paper units."""
+
+    v: Range = (1000.0, 3000.0)  # mm/s
+    a: Range = (20000.0, 80000.0)  # mm/s^2
+    j: Range = (500000.0, 2500000.0)  # mm/s^3
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SearchBox:
+        for name in ("v", "a", "j"):
+            lo, hi = getattr(self, name)
+            if not (0 < lo < hi):
+                raise ValueError(f"{name} must be [low, high] with 0 < low < high, got [{lo}, {hi}]")
+        return self
+
+    def bounds(self) -> dict[str, Range]:
+        return {"v": self.v, "a": self.a, "j": self.j}
+
+
+class Objective(_Table):
+    """METHOD.md §6: the required cycle time Td and the fitness' penalty."""
+
+    cycle_time_max_s: float = Field(0.8, gt=0)
+
+
+class Campaign(_Table):
+    """How trials are spent."""
+
+    budget: int = Field(20, ge=1)  # total trials, confirmation included
+    repeats: int = Field(4, ge=1)
+    seed: int = 0
+    initial_trials: int = Field(5, ge=1)  # space-filling (Sobol) trials before the model
+    acquisition: Literal["fused", "constrained"] = "fused"
+    batch_size: int = Field(1, ge=1)  # q: identical cells running in parallel
+    max_retries: int = Field(2, ge=0)  # per candidate, after an adapter error
+    confirm_repeats: int = Field(4, ge=1)  # repeats of the confirmation trial
+
+
+class Adapter(_Table):
+    """DESIGN.md "Contracts": ``kind`` and, for ``"python"``, ``target``."""
+
+    kind: Literal["simulated", "keba", "python"] = "simulated"
+    target: str | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _target(self) -> Adapter:
+        if self.kind == "python" and not self.target:
+            raise ValueError("kind 'python' needs target = 'package.module:Factory'")
+        return self
+
+
+class Cell(_Table):
+    """The robot program's motion: the door path P0–P3 and its timing (METHOD.md §1)."""
+
+    path_mm: tuple[tuple[float, float, float], ...] = PAPER_PATH_MM
+    blend_radius_mm: float = Field(DEFAULT_BLEND_RADIUS_MM, ge=0)
+    dwell_s: float = Field(DEFAULT_DWELL_S, ge=0)
+    n_cycles: int = Field(4, ge=1)
+    resonance_hz: float | None = Field(None, gt=0)  # frame's natural frequency, if known
+    resonance_band_hz: Range | None = None  # measured band around it, if known
+
+
+class Safety(_Table):
+    """The envelope no candidate may leave (robot limits, METHOD.md §1, and the cell's own)."""
+
+    v_max: float = Field(5000.0, gt=0)  # mm/s
+    a_max: float = Field(100000.0, gt=0)  # mm/s^2
+    j_max: float = Field(5.0e6, gt=0)  # mm/s^3, our conservative default cap
+
+
+class Grid(_Table):
+    """The experiment grid (METHOD.md §8): ``[start, stop, step]`` per parameter."""
+
+    v: tuple[float, float, float] = (1000.0, 3000.0, 500.0)
+    a: tuple[float, float, float] = (20000.0, 80000.0, 10000.0)
+    j: tuple[float, float, float] = (500000.0, 2500000.0, 250000.0)
+
+    def points(self) -> np.ndarray:
+        """All grid points, shape ``(n, 3)`` columns (v, a, j) in paper units."""
+        axes = [np.arange(lo, hi + step / 2, step) for lo, hi, step in (self.v, self.a, self.j)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+class Config(_Table):
+    """A whole campaign file."""
+
+    search: SearchBox = SearchBox()
+    objective: Objective = Objective()
+    campaign: Campaign = Campaign()
+    adapter: Adapter = Adapter()
+    cell: Cell = Cell()
+    safety: Safety = Safety()
+    grid: Grid = Grid()
+
+    def as_plain(self) -> dict[str, Any]:
+        """The config as JSON-ready plain data (what adapters and the state file get)."""
+        return self.model_dump(mode="json")
+
+
+def _first_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    key = ".".join(str(p) for p in err["loc"]) or "(top level)"
+    if err["type"] == "extra_forbidden":
+        return f"{key}: unknown key"
+    if err["type"] == "value_error":
+        return f"{key}: {err['msg'].removeprefix('Value error, ')}"
+    return f"{key}: {err['msg']} (got {err.get('input')!r})"
+
+
+def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:
+    """Validate plain data (a parsed TOML file or a state file's copy) into a :class:`Config`."""
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{source}: {_first_error(exc)}") from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a campaign TOML file; one-line :class:`ConfigError` on any problem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    return parse_config(data, str(path))

@@ -1,0 +1,208 @@
+"""The door-shaped pick-and-place path and the cyclic motion along it (METHOD.md §1).
+
+The path P0 → P1 → P2 → P3 (lift, horizontal move, lower) is a polyline whose inner corners
+are rounded with circular blends of radius ``blend_radius_mm``. It is parameterised by arc
+length ``s`` (mm); the jerk-limited time law of :mod:`objectives.profiles` runs along ``s``.
+One PPM cycle is: go (0 → L), dwell, return (L → 0), dwell.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from objectives.profiles import JerkLimitedMove, MoveSamples, jerk_limited_move
+
+# The paper's cell (METHOD.md §1), mm in the robot base frame: 100 mm lift, 300 mm along Y,
+# 100 mm lower.
+PAPER_PATH_MM: tuple[tuple[float, float, float], ...] = (
+    (0.0, -150.0, -960.0),
+    (0.0, -150.0, -860.0),
+    (0.0, 150.0, -860.0),
+    (0.0, 150.0, -960.0),
+)
+# Ours: the largest blend the 100 mm legs allow, so the corner (centripetal v²/r) acceleration
+# stays near the robot's 100 m/s² at the paper's speeds (v²/r = 80 m/s² at 2 m/s); 10 mm gives 40 g.
+DEFAULT_BLEND_RADIUS_MM = 50.0
+# Ours: settle time at each end; with the 50 mm blend it reproduces the paper's cycle times
+# (Case B 0.68 s vs 0.65 s, slowest grid point 1.19 s vs 1.2 s; METHOD.md §1 checks).
+DEFAULT_DWELL_S = 0.05
+
+
+class CartesianSamples(NamedTuple):
+    """Platform motion in Cartesian space; each field has shape ``(n, 3)`` (x, y, z)."""
+
+    pos_mm: NDArray[np.float64]
+    vel_mm_s: NDArray[np.float64]
+    acc_mm_s2: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """A line (``radius == 0``) or a circular arc of the path, from arc length ``s0_mm``."""
+
+    s0_mm: float
+    length_mm: float
+    start: NDArray[np.float64]  # (3,) mm
+    tangent: NDArray[np.float64]  # (3,) unit tangent at the start
+    radius_mm: float = 0.0
+    inward: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))  # (3,) unit normal
+
+
+def _unit(vec: NDArray[np.float64]) -> NDArray[np.float64]:
+    return vec / np.linalg.norm(vec)
+
+
+def _build_pieces(points: NDArray[np.float64], radius: float) -> list[_Piece]:
+    dirs = [_unit(q - p) for p, q in itertools.pairwise(points)]
+    lengths = [float(np.linalg.norm(q - p)) for p, q in itertools.pairwise(points)]
+    pieces: list[_Piece] = []
+    cursor, s = points[0], 0.0
+    for k in range(1, len(points) - 1):
+        u_in, u_out = dirs[k - 1], dirs[k]
+        turn = math.acos(float(np.clip(u_in @ u_out, -1.0, 1.0)))
+        cut = radius * math.tan(turn / 2.0)
+        if cut > min(lengths[k - 1], lengths[k]) / 2.0 + 1e-9:
+            raise ValueError(f"blend_radius_mm={radius!r} is too large for the corner at {points[k]}")
+        entry = points[k] - cut * u_in
+        line = float(np.linalg.norm(entry - cursor))
+        pieces.append(_Piece(s, line, cursor, u_in))
+        s += line
+        if cut > 0.0:
+            inward = _unit(u_out - u_in)
+            inward = _unit(inward - (inward @ u_in) * u_in)
+            pieces.append(_Piece(s, radius * turn, entry, u_in, radius, inward))
+            s += radius * turn
+        cursor = points[k] + cut * u_out
+    pieces.append(_Piece(s, float(np.linalg.norm(points[-1] - cursor)), cursor, dirs[-1]))
+    return pieces
+
+
+@dataclass(frozen=True)
+class DoorPath:
+    """A polyline path with circular corner blends, parameterised by arc length.
+
+    Parameters
+    ----------
+    points_mm : sequence of (x, y, z), mm
+        Corner points P0 … P3 (any polyline of ≥ 2 points works).
+    blend_radius_mm : float
+        Radius of the circular blend at each inner corner, mm (0 for sharp corners).
+    """
+
+    points_mm: Sequence[Sequence[float]] = PAPER_PATH_MM
+    blend_radius_mm: float = DEFAULT_BLEND_RADIUS_MM
+
+    def __post_init__(self) -> None:
+        points = np.asarray(self.points_mm, dtype=float)
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) < 2:
+            raise ValueError(f"points_mm must be a list of >= 2 (x, y, z) points, got {self.points_mm!r}")
+        if not np.all(np.isfinite(points)) or np.any(np.linalg.norm(np.diff(points, axis=0), axis=1) == 0):
+            raise ValueError(f"points_mm must be finite and distinct, got {self.points_mm!r}")
+        if not (math.isfinite(self.blend_radius_mm) and self.blend_radius_mm >= 0):
+            raise ValueError(f"blend_radius_mm must be >= 0, got {self.blend_radius_mm!r}")
+        object.__setattr__(self, "_pieces", _build_pieces(points, float(self.blend_radius_mm)))
+
+    @property
+    def length_mm(self) -> float:
+        """Arc length of the whole path, mm: the stroke ``L`` of the time law."""
+        last = self._pieces[-1]  # type: ignore[attr-defined]
+        return last.s0_mm + last.length_mm
+
+    def geometry(self, s_mm: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
+        """Position and its first two arc-length derivatives at arc lengths ``s_mm``.
+
+        Parameters
+        ----------
+        s_mm : array_like of shape (n,)
+            Arc length, mm; clipped to ``[0, length_mm]``.
+
+        Returns
+        -------
+        pos_mm, dpos_ds, d2pos_ds2 : ndarray of shape (n, 3)
+            Position (mm), unit tangent (1) and curvature vector (1/mm).
+        """
+        s = np.clip(np.atleast_1d(np.asarray(s_mm, dtype=float)), 0.0, self.length_mm)
+        pieces: list[_Piece] = self._pieces  # type: ignore[attr-defined]
+        starts = np.array([p.s0_mm for p in pieces])
+        index = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(pieces) - 1)
+        pos, d1, d2 = (np.empty((len(s), 3)) for _ in range(3))
+        for k, piece in enumerate(pieces):
+            sel = index == k
+            ds = (s[sel] - piece.s0_mm)[:, None]
+            if piece.radius_mm == 0.0:
+                pos[sel] = piece.start + ds * piece.tangent
+                d1[sel] = piece.tangent
+                d2[sel] = 0.0
+                continue
+            r, theta = piece.radius_mm, ds / piece.radius_mm
+            outward = -piece.inward
+            center = piece.start - r * outward
+            pos[sel] = center + r * (np.cos(theta) * outward + np.sin(theta) * piece.tangent)
+            d1[sel] = -np.sin(theta) * outward + np.cos(theta) * piece.tangent
+            d2[sel] = -(np.cos(theta) * outward + np.sin(theta) * piece.tangent) / r
+        return pos, d1, d2
+
+
+@dataclass(frozen=True)
+class PickPlaceCycle:
+    """The cyclic PPM: go, dwell, return, dwell, repeating from ``t = 0`` (METHOD.md §1).
+
+    Parameters
+    ----------
+    path : DoorPath
+        The path; its length is the stroke of ``move``.
+    move : JerkLimitedMove
+        The time law of one move along the path.
+    dwell_s : float
+        Rest at each end of the path, s.
+    """
+
+    path: DoorPath
+    move: JerkLimitedMove
+    dwell_s: float
+
+    @property
+    def period_s(self) -> float:
+        """Cycle time ``T = 2·(T_p2p + t_dwell)``, s."""
+        return 2.0 * (self.move.duration_s + self.dwell_s)
+
+    def arc_motion(self, t_s: ArrayLike) -> MoveSamples:
+        """Arc-length motion (mm, mm/s, mm/s², mm/s³) at times ``t_s``; rest at 0 before 0."""
+        t = np.asarray(t_s, dtype=float)
+        half = self.period_s / 2.0
+        phase = np.mod(t, self.period_s)
+        back = phase >= half
+        f = self.move.sample(np.where(back, phase - half, phase))
+        sign = np.where(back, -1.0, 1.0)
+        pos = np.where(back, self.move.stroke_mm - f.pos_mm, f.pos_mm)
+        before = t < 0.0
+        return MoveSamples(
+            np.where(before, 0.0, pos),
+            np.where(before, 0.0, sign * f.vel_mm_s),
+            np.where(before, 0.0, sign * f.acc_mm_s2),
+            np.where(before, 0.0, sign * f.jerk_mm_s3),
+        )
+
+    def sample(self, t_s: ArrayLike) -> CartesianSamples:
+        """Platform position, velocity and acceleration at times ``t_s`` (shape (n,)).
+
+        Velocity is ``p'(s)·ṡ`` and acceleration ``p''(s)·ṡ² + p'(s)·s̈`` (chain rule).
+        """
+        arc = self.arc_motion(np.atleast_1d(t_s))
+        pos, d1, d2 = self.path.geometry(arc.pos_mm)
+        sdot, sddot = arc.vel_mm_s[:, None], arc.acc_mm_s2[:, None]
+        return CartesianSamples(pos, d1 * sdot, d2 * sdot**2 + d1 * sddot)
+
+
+def pick_place_cycle(path: DoorPath, v: float, a: float, j: float, dwell_s: float) -> PickPlaceCycle:
+    """The PPM along ``path`` under limits ``(v, a, j)`` (mm/s, mm/s², mm/s³), dwell in s."""
+    if not (math.isfinite(dwell_s) and dwell_s >= 0):
+        raise ValueError(f"dwell_s must be >= 0, got {dwell_s!r}")
+    return PickPlaceCycle(path, jerk_limited_move(path.length_mm, v, a, j), float(dwell_s))

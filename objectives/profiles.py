@@ -1,0 +1,173 @@
+"""Jerk-limited point-to-point time law: the symmetric 7-segment "S-curve" (METHOD.md §1).
+
+Jerk is piecewise constant (+j, 0, −j, 0, −j, 0, +j), acceleration trapezoidal. For a stroke
+``L`` and limits ``(v, a, j)`` the reached peaks are
+
+* ``a_p = min(a, sqrt(v_p·j))``; ``t_acc = v_p/a_p + a_p/j``;
+* ``v_p = v`` when ``v·t_acc ≤ L``, otherwise the largest ``v_p < v`` with ``v_p·t_acc = L``
+  (with a constant-acceleration phase when ``v_p ≥ a²/j``, without one otherwise);
+* one move lasts ``T_p2p = L/v_p + t_acc`` in every case.
+
+Units are the paper's: mm, mm/s, mm/s², mm/s³, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+class MoveSamples(NamedTuple):
+    """A 1-D motion sampled at given times; every field has the shape of the times."""
+
+    pos_mm: NDArray[np.float64]
+    vel_mm_s: NDArray[np.float64]
+    acc_mm_s2: NDArray[np.float64]
+    jerk_mm_s3: NDArray[np.float64]
+
+
+def _check_positive(**values: ArrayLike) -> None:
+    for name, value in values.items():
+        arr = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+            raise ValueError(f"{name} must be positive and finite, got {value!r}")
+
+
+def reached_peaks(
+    stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Peak velocity and acceleration a move actually reaches (METHOD.md §1).
+
+    Parameters
+    ----------
+    stroke_mm, v, a, j : array_like, broadcastable
+        Stroke ``L`` (mm) and the velocity (mm/s), acceleration (mm/s²) and jerk (mm/s³)
+        limits.
+
+    Returns
+    -------
+    v_peak, a_peak : ndarray of the broadcast shape
+        Reached velocity (mm/s) and acceleration (mm/s²).
+    """
+    _check_positive(stroke_mm=stroke_mm, v=v, a=a, j=j)
+    length, v, a, j = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (stroke_mm, v, a, j)))
+    a_full = np.minimum(a, np.sqrt(v * j))
+    cruise = v * (v / a_full + a_full / j) <= length
+    # Velocity not reached, acceleration reached: v_p²/a + v_p·a/j = L.
+    v_with_acc = 0.5 * a * (np.sqrt((a / j) ** 2 + 4.0 * length / a) - a / j)
+    # Neither reached: a_p = sqrt(v_p·j), t_acc = 2·sqrt(v_p/j), v_p·t_acc = L.
+    v_no_acc = np.cbrt(length**2 * j / 4.0)
+    v_short = np.where(v_with_acc >= a**2 / j, v_with_acc, v_no_acc)
+    v_peak = np.where(cruise, v, v_short)
+    a_peak = np.minimum(a, np.sqrt(v_peak * j))
+    return v_peak, a_peak
+
+
+def move_duration_s(stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLike) -> NDArray:
+    """Duration of one move, ``T_p2p = L/v_p + v_p/a_p + a_p/j`` (s; METHOD.md §1)."""
+    v_peak, a_peak = reached_peaks(stroke_mm, v, a, j)
+    return np.asarray(stroke_mm, dtype=float) / v_peak + v_peak / a_peak + a_peak / np.asarray(j)
+
+
+def cycle_time_s(
+    stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLike, dwell_s: ArrayLike
+) -> NDArray:
+    """PPM cycle time ``T = 2·(T_p2p + t_dwell)``: go, dwell, return, dwell (s; METHOD.md §1)."""
+    dwell = np.asarray(dwell_s, dtype=float)
+    if not np.all(np.isfinite(dwell)) or np.any(dwell < 0):
+        raise ValueError(f"dwell_s must be finite and >= 0, got {dwell_s!r}")
+    return 2.0 * (move_duration_s(stroke_mm, v, a, j) + dwell)
+
+
+@dataclass(frozen=True)
+class JerkLimitedMove:
+    """One symmetric 7-segment move from 0 to ``stroke_mm`` (METHOD.md §1).
+
+    Attributes
+    ----------
+    stroke_mm : float
+        Travel ``L``, mm.
+    v_peak, a_peak : float
+        Reached velocity (mm/s) and acceleration (mm/s²).
+    jerk_mm_s3 : float
+        Jerk magnitude during the jerk phases, mm/s³.
+    segment_durations_s : tuple of 7 floats
+        Durations of the segments with jerk +j, 0, −j, 0, −j, 0, +j, s.
+    """
+
+    stroke_mm: float
+    v_peak: float
+    a_peak: float
+    jerk_mm_s3: float
+    segment_durations_s: tuple[float, ...]
+
+    @property
+    def t_acc_s(self) -> float:
+        """Accelerating time ``v_p/a_p + a_p/j``, s."""
+        return self.v_peak / self.a_peak + self.a_peak / self.jerk_mm_s3
+
+    @property
+    def duration_s(self) -> float:
+        """Duration of the move, ``L/v_p + t_acc``, s."""
+        return float(sum(self.segment_durations_s))
+
+    def sample(self, t_s: ArrayLike) -> MoveSamples:
+        """Position, velocity, acceleration and jerk at times ``t_s`` (s, any shape).
+
+        Before 0 the axis rests at 0, after :attr:`duration_s` at ``stroke_mm``.
+        """
+        t = np.asarray(t_s, dtype=float)
+        durations = np.asarray(self.segment_durations_s)
+        starts = np.concatenate([[0.0], np.cumsum(durations)])
+        jerks = self.jerk_mm_s3 * np.array([1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0])
+        # State (p, v, a) at each segment start, integrated exactly segment by segment.
+        p0, v0, a0 = np.zeros(8), np.zeros(8), np.zeros(8)
+        for k, (dt, jk) in enumerate(zip(durations, jerks, strict=True)):
+            a0[k + 1] = a0[k] + jk * dt
+            v0[k + 1] = v0[k] + a0[k] * dt + jk * dt**2 / 2
+            p0[k + 1] = p0[k] + v0[k] * dt + a0[k] * dt**2 / 2 + jk * dt**3 / 6
+        seg = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, 6)
+        tau = np.clip(t, 0.0, starts[-1]) - starts[seg]
+        jk = jerks[seg]
+        acc = a0[seg] + jk * tau
+        vel = v0[seg] + a0[seg] * tau + jk * tau**2 / 2
+        pos = p0[seg] + v0[seg] * tau + a0[seg] * tau**2 / 2 + jk * tau**3 / 6
+        moving = (t >= 0.0) & (t <= starts[-1])
+        pos = np.where(t > starts[-1], self.stroke_mm, np.where(t < 0.0, 0.0, pos))
+        return MoveSamples(pos, np.where(moving, vel, 0.0), np.where(moving, acc, 0.0),
+                           np.where(moving, jk, 0.0))
+
+
+def jerk_limited_move(stroke_mm: float, v: float, a: float, j: float) -> JerkLimitedMove:
+    """Plan the jerk-limited move of ``stroke_mm`` under limits ``(v, a, j)`` (METHOD.md §1).
+
+    Parameters
+    ----------
+    stroke_mm : float
+        Travel, mm.
+    v, a, j : float
+        Velocity (mm/s), acceleration (mm/s²) and jerk (mm/s³) limits.
+
+    Examples
+    --------
+    >>> move = jerk_limited_move(500.0, 2000.0, 50000.0, 2.5e6)   # the paper's Case B
+    >>> round(move.duration_s, 3)
+    0.31
+    """
+    v_peak, a_peak = (float(x) for x in reached_peaks(stroke_mm, v, a, j))
+    t_jerk = a_peak / j
+    t_const_acc = max(v_peak / a_peak - t_jerk, 0.0)
+    t_cruise = max(stroke_mm / v_peak - v_peak / a_peak - t_jerk, 0.0)
+    if not math.isfinite(t_cruise):
+        raise ValueError(f"cannot plan a move of stroke {stroke_mm!r} mm")
+    return JerkLimitedMove(
+        stroke_mm=float(stroke_mm),
+        v_peak=v_peak,
+        a_peak=a_peak,
+        jerk_mm_s3=float(j),
+        segment_durations_s=(t_jerk, t_const_acc, t_jerk, t_cruise, t_jerk, t_const_acc, t_jerk),
+    )

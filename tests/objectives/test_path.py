@@ -1,0 +1,71 @@
+"""Door-shaped path and the cyclic PPM along it (METHOD.md §1)."""
+
+import numpy as np
+import pytest
+
+from objectives.path import PAPER_PATH_MM, DoorPath, pick_place_cycle
+
+
+def test_path_starts_and_ends_at_p0_and_p3_with_blended_length():
+    path = DoorPath(PAPER_PATH_MM, blend_radius_mm=50.0)
+    pos, tangent, _ = path.geometry(np.array([0.0, path.length_mm]))
+    assert pos[0] == pytest.approx(PAPER_PATH_MM[0])
+    assert pos[1] == pytest.approx(PAPER_PATH_MM[3])
+    # Two quarter-circle blends replace two 2r corners: L = 500 - 2·(2r - πr/2).
+    assert path.length_mm == pytest.approx(500.0 - 2 * (100.0 - 25.0 * np.pi))
+    assert np.linalg.norm(tangent, axis=1) == pytest.approx([1.0, 1.0])
+
+
+def test_arc_length_parameterisation_is_exact():
+    path = DoorPath(blend_radius_mm=30.0)
+    s = np.linspace(0.0, path.length_mm, 20001)
+    pos, tangent, curvature = path.geometry(s)
+    chord = np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()
+    assert chord == pytest.approx(path.length_mm, rel=1e-6)
+    assert np.allclose(np.linalg.norm(tangent, axis=1), 1.0)
+    # Curvature is 1/r on the blends and 0 on the straight legs.
+    kappa = np.linalg.norm(curvature, axis=1)
+    assert set(np.round(np.unique(np.round(kappa, 9)), 6)) <= {0.0, round(1 / 30.0, 6)}
+    # Numerical derivative of position agrees with the tangent.
+    numeric = np.gradient(pos, s, axis=0)
+    assert np.allclose(numeric[1:-1], tangent[1:-1], atol=1e-3)
+
+
+def test_sharp_corners_and_too_large_blend():
+    assert DoorPath(blend_radius_mm=0.0).length_mm == pytest.approx(500.0)
+    with pytest.raises(ValueError, match="blend_radius_mm"):
+        DoorPath(blend_radius_mm=60.0)
+    with pytest.raises(ValueError, match="points_mm"):
+        DoorPath(points_mm=((0, 0, 0),))
+
+
+def test_cycle_goes_dwells_returns_and_repeats():
+    cycle = pick_place_cycle(DoorPath(), 2000.0, 50000.0, 2.5e6, dwell_s=0.05)
+    half = cycle.period_s / 2
+    t = np.array([0.0, cycle.move.duration_s + 0.01, half + cycle.move.duration_s, cycle.period_s])
+    arc = cycle.arc_motion(t)
+    assert arc.pos_mm == pytest.approx([0.0, cycle.path.length_mm, 0.0, 0.0], abs=1e-9)
+    assert cycle.period_s == pytest.approx(2 * (cycle.move.duration_s + 0.05))
+
+
+def test_cartesian_velocity_and_acceleration_are_derivatives_of_position():
+    cycle = pick_place_cycle(DoorPath(), 2000.0, 50000.0, 2.5e6, dwell_s=0.05)
+    t = np.linspace(0.0, cycle.period_s, 40001)
+    s = cycle.sample(t)
+    dt = t[1] - t[0]
+    vel = np.gradient(s.pos_mm, dt, axis=0)
+    acc = np.gradient(s.vel_mm_s, dt, axis=0)
+    assert np.allclose(vel[1:-1], s.vel_mm_s[1:-1], atol=2e-3 * 2000.0)
+    # Acceleration jumps where the curvature does (blend ends), so compare away from the jumps.
+    err = np.abs(acc - s.acc_mm_s2).max(axis=1)
+    assert np.quantile(err, 0.99) < 0.01 * 50000.0
+    # The horizontal leg moves along Y only.
+    mid = np.abs(s.pos_mm[:, 2] - (-860.0)) < 1e-9
+    assert np.allclose(s.acc_mm_s2[mid, 0], 0.0)
+
+
+def test_paper_checks_on_the_default_cell():
+    # METHOD.md §1: Case B ≈ 0.65 s; the slowest grid point ≈ 1.2 s.
+    path = DoorPath()
+    assert 0.60 <= pick_place_cycle(path, 2000.0, 50000.0, 2.5e6, 0.05).period_s <= 0.70
+    assert pick_place_cycle(path, 1000.0, 20000.0, 5e5, 0.05).period_s == pytest.approx(1.2, rel=0.02)
