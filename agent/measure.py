@@ -1,0 +1,90 @@
+"""Features of one trial from its recordings: every adapter is measured the same way.
+
+The numbers come from :mod:`objectives.features` (METHOD.md §4); this module only walks the
+repeats, summarises them (mean, standard error) and collects flags.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from adapters import Recording
+from objectives.features import (
+    estimate_cycle_time_s,
+    is_saturated,
+    summarize_repeats,
+    vibration_index,
+)
+
+FEATURES = ("cycle_time_s", "vibration")
+
+
+class BadSignal(ValueError):
+    """A recording gives no usable feature (no motion found, non-finite value, ...)."""
+
+
+@dataclass(frozen=True)
+class TrialFeatures:
+    """Per-repeat features and their summary.
+
+    Attributes
+    ----------
+    per_repeat : dict
+        ``cycle_time_s`` (s) and ``vibration`` (m/s²), one value per repeat.
+    mean, sem : dict
+        Mean and standard error of the mean over repeats, same keys and units.
+    flags : list of str
+        E.g. ``"saturated:frame"`` when a repeat's frame signal sat at the sensor's range.
+    """
+
+    per_repeat: dict[str, list[float]]
+    mean: dict[str, float]
+    sem: dict[str, float]
+    flags: list[str] = field(default_factory=list)
+
+
+def _saturation_flags(rec: Recording) -> set[str]:
+    flags = {f"saturated:{name}" for name in ("robot", "frame") if rec.meta.get(f"saturated_{name}")}
+    full_scale = rec.meta.get("range_m_s2")
+    if isinstance(full_scale, int | float) and full_scale > 0:
+        for name, signal in (("robot", rec.robot_acc), ("frame", rec.frame_acc)):
+            if is_saturated(signal, float(full_scale)):
+                flags.add(f"saturated:{name}")
+    return flags
+
+
+def trial_features(recordings: Sequence[Recording]) -> TrialFeatures:
+    """Cycle time (METHOD.md §4, from the platform) and vibration (max |frame acc|) per repeat.
+
+    Raises
+    ------
+    BadSignal
+        No recordings, or a repeat whose signals give no finite feature; the message names
+        the repeat and the reason.
+    """
+    if not recordings:
+        raise BadSignal("the adapter returned no recordings")
+    per_repeat: dict[str, list[float]] = {name: [] for name in FEATURES}
+    flags: set[str] = set()
+    for k, rec in enumerate(recordings):
+        try:
+            values = (
+                estimate_cycle_time_s(rec.robot_acc, rec.fs, rec.n_cycles),
+                vibration_index(rec.frame_acc),
+            )
+        except ValueError as exc:
+            raise BadSignal(f"repeat {k + 1}: {exc}") from exc
+        for name, value in zip(FEATURES, values, strict=True):
+            if not math.isfinite(value):
+                raise BadSignal(f"repeat {k + 1}: non-finite {name} ({value})")
+            per_repeat[name].append(float(value))
+        flags |= _saturation_flags(rec)
+    summaries = {name: summarize_repeats(values) for name, values in per_repeat.items()}
+    return TrialFeatures(
+        per_repeat=per_repeat,
+        mean={name: s.mean for name, s in summaries.items()},
+        sem={name: s.sem for name, s in summaries.items()},
+        flags=sorted(flags),
+    )

@@ -1,0 +1,244 @@
+"""The campaign state file (DESIGN.md "Campaign state"): one JSON file, written atomically.
+
+It holds the config, the Ax client snapshot and the ledger of trials. Raw recordings live in
+``.npz`` files beside it, named in the ledger with their sha256. State is data: JSON only
+(no pickle), validated on load; a truncated, hand-broken, newer-schema or hash-mismatched file
+is a one-line :class:`StateError` and is never overwritten.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from adapters import Recording
+
+SCHEMA = 1
+
+TrialStatus = Literal["running", "completed", "failed", "abandoned"]
+TrialKind = Literal["initial", "model", "grid", "confirm"]
+
+
+class StateError(ValueError):
+    """The state file cannot be used as it is; the message is one line naming the file."""
+
+
+class CampaignError(RuntimeError):
+    """The campaign cannot go on (e.g. the adapter keeps failing); the state file is valid."""
+
+
+class _Data(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class RecordingsRef(_Data):
+    """Where a trial's raw recordings are: a path relative to the state file, and its hash."""
+
+    path: str
+    sha256: str
+
+
+class Attempt(_Data):
+    """One run of a trial's parameters on the adapter (a retry or a re-run adds one)."""
+
+    started_at: str
+    finished_at: str | None = None
+    error: str | None = None
+
+
+class Trial(_Data):
+    """One ledger row: a candidate, what happened to it and what was measured.
+
+    ``per_repeat``, ``mean`` and ``sem`` are keyed by feature: ``cycle_time_s`` (s) and
+    ``vibration`` (m/s²).
+    """
+
+    index: int
+    ax_index: int | None = None
+    kind: TrialKind
+    params: dict[str, float]
+    status: TrialStatus
+    attempts: list[Attempt] = Field(default_factory=list)
+    per_repeat: dict[str, list[float]] = Field(default_factory=dict)
+    mean: dict[str, float] = Field(default_factory=dict)
+    sem: dict[str, float] = Field(default_factory=dict)
+    flags: list[str] = Field(default_factory=list)
+    duration_s: float | None = None
+    error: str | None = None
+    note: str | None = None
+    recordings: RecordingsRef | None = None
+
+
+class CampaignState(_Data):
+    """The whole file."""
+
+    schema_: int = Field(SCHEMA, alias="schema")
+    created_at: str
+    updated_at: str
+    config: dict[str, Any]
+    ax: dict[str, Any] | None = None
+    trials: list[Trial] = Field(default_factory=list)
+    recommendation: dict[str, Any] | None = None
+    events: list[str] = Field(default_factory=list)
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    def counted(self) -> list[Trial]:
+        """Trials that delivered data (they count against the budget)."""
+        return [t for t in self.trials if t.status == "completed"]
+
+
+def now_iso() -> str:
+    """UTC wall-clock time as an ISO-8601 string (seconds)."""
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def new_state(config: dict[str, Any]) -> CampaignState:
+    """An empty campaign for ``config`` (plain data)."""
+    stamp = now_iso()
+    return CampaignState(created_at=stamp, updated_at=stamp, config=config)
+
+
+def _atomic_write_bytes(path: Path, payload: bytes) -> None:
+    """Write ``payload`` to ``path`` via a temporary file, fsync and rename (POSIX atomic)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(payload)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def save_state(path: str | Path, state: CampaignState) -> None:
+    """Write the state atomically (temporary file, fsync, rename)."""
+    state.updated_at = now_iso()
+    text = json.dumps(state.model_dump(mode="json", by_alias=True), indent=1, allow_nan=False)
+    _atomic_write_bytes(Path(path), text.encode("utf-8"))
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def load_state(path: str | Path, *, verify_recordings: bool = True) -> CampaignState:
+    """Read and validate a state file.
+
+    Raises
+    ------
+    StateError
+        File missing or unreadable, not complete JSON (e.g. truncated), of a newer schema,
+        not of the expected shape, or naming recordings whose sha256 does not match.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise StateError(f"{path}: cannot read state file ({exc.strerror})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise StateError(f"{path}: not valid JSON, truncated or corrupt ({exc.msg} at line "
+                         f"{exc.lineno}); it was left untouched") from None
+    if not isinstance(data, dict) or not isinstance(data.get("schema"), int):
+        raise StateError(f"{path}: not a quietframe state file (no integer 'schema' key)")
+    if data["schema"] > SCHEMA:
+        raise StateError(f"{path}: written by a newer quietframe (schema {data['schema']}, this "
+                         f"version reads {SCHEMA}); upgrade quietframe")
+    try:
+        state = CampaignState.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"])
+        raise StateError(f"{path}: invalid state at {key}: {err['msg']}") from None
+    if verify_recordings:
+        for trial in state.trials:
+            ref = trial.recordings
+            if ref is None:
+                continue
+            npz = path.parent / ref.path
+            if not npz.is_file():
+                raise StateError(f"{path}: trial {trial.index} recordings {ref.path} are missing")
+            if _sha256(npz) != ref.sha256:
+                raise StateError(f"{path}: trial {trial.index} recordings {ref.path} do not match "
+                                 "their sha256 (changed or corrupt)")
+    return state
+
+
+def recordings_dir(state_path: str | Path) -> Path:
+    """Folder of a campaign's ``.npz`` files: ``S.recordings/`` beside ``S.json``."""
+    state_path = Path(state_path)
+    return state_path.parent / f"{state_path.stem}.recordings"
+
+
+def write_recordings(target: str | Path, recordings: list[Recording]) -> str:
+    """Write recordings atomically as one ``.npz`` file; return its sha256.
+
+    Arrays: ``robot_acc`` and ``frame_acc`` of shape ``(repeats, n_samples)`` (m/s², padded
+    with NaN when repeats differ in length), ``lengths``, ``fs`` (Hz), ``n_cycles``; ``meta``
+    as a JSON string. No pickled objects.
+    """
+    n = max(len(r.robot_acc) for r in recordings)
+    robot, frame = (np.full((len(recordings), n), np.nan) for _ in range(2))
+    for k, rec in enumerate(recordings):
+        robot[k, : len(rec.robot_acc)] = rec.robot_acc
+        frame[k, : len(rec.frame_acc)] = rec.frame_acc
+    buffer = io.BytesIO()
+    np.savez_compressed(
+        buffer,
+        robot_acc=robot,
+        frame_acc=frame,
+        lengths=np.array([len(r.robot_acc) for r in recordings]),
+        fs=np.array([r.fs for r in recordings]),
+        n_cycles=np.array([r.n_cycles for r in recordings]),
+        meta=np.array(json.dumps([r.meta for r in recordings], default=str)),
+    )
+    payload = buffer.getvalue()
+    _atomic_write_bytes(Path(target), payload)
+    return hashlib.sha256(payload).hexdigest()
+
+
+def save_recordings(state_path: str | Path, name: str, recordings: list[Recording]) -> RecordingsRef:
+    """Store a trial's raw recordings as ``<name>.npz`` beside the state file (path + sha256)."""
+    target = recordings_dir(state_path) / f"{name}.npz"
+    sha = write_recordings(target, recordings)
+    return RecordingsRef(path=os.path.relpath(target, Path(state_path).parent), sha256=sha)
+
+
+def read_recordings(source: str | Path) -> list[Recording]:
+    """Read recordings written by :func:`write_recordings` (``allow_pickle=False``)."""
+    with np.load(source, allow_pickle=False) as data:
+        metas = json.loads(str(data["meta"]))
+        return [
+            Recording(
+                fs=float(data["fs"][k]),
+                robot_acc=data["robot_acc"][k, :length],
+                frame_acc=data["frame_acc"][k, :length],
+                n_cycles=int(data["n_cycles"][k]),
+                meta=metas[k],
+            )
+            for k, length in enumerate(data["lengths"])
+        ]
+
+
+def load_recordings(state_path: str | Path, ref: RecordingsRef) -> list[Recording]:
+    """Read a trial's recordings back from beside the state file."""
+    return read_recordings(Path(state_path).parent / ref.path)

@@ -1,0 +1,108 @@
+"""The paper's GA (METHOD.md §7) on standard bounded test functions, and its operators."""
+
+import numpy as np
+import pytest
+
+from agent.ga import (
+    GASettings,
+    feasible_mutation,
+    minimize_ga,
+    multistart_lbfgsb,
+    rank_expectation,
+    scattered_crossover,
+    stochastic_uniform,
+)
+
+BRANIN_BOX = [[-5.0, 0.0], [10.0, 15.0]]
+BRANIN_MIN = 0.397887
+HARTMANN3_MIN = -3.86278
+_A = np.array([[3.0, 10, 30], [0.1, 10, 35], [3.0, 10, 30], [0.1, 10, 35]])
+_C = np.array([1.0, 1.2, 3.0, 3.2])
+_P = 1e-4 * np.array([[3689, 1170, 2673], [4699, 4387, 7470], [1091, 8732, 5547], [381, 5743, 8828]])
+
+
+def branin(X):
+    x1, x2 = X[:, 0], X[:, 1]
+    return ((x2 - 5.1 / (4 * np.pi**2) * x1**2 + 5 / np.pi * x1 - 6) ** 2
+            + 10 * (1 - 1 / (8 * np.pi)) * np.cos(x1) + 10)
+
+
+def hartmann3(X):
+    return -np.sum(_C * np.exp(-np.sum(_A * (X[:, None, :] - _P) ** 2, axis=2)), axis=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ga_finds_branin_and_hartmann3_optima(seed):
+    calls = []
+
+    def counted(X):
+        calls.append(len(X))
+        return branin(X)
+
+    res = minimize_ga(counted, BRANIN_BOX, seed=seed)
+    assert res.fitness == pytest.approx(BRANIN_MIN, abs=1e-4)
+    assert calls[0] == 50 and calls[1] == 47  # whole population (less 3 elites) in one batch
+    res3 = minimize_ga(hartmann3, [[0, 0, 0], [1, 1, 1]], seed=seed)
+    assert res3.fitness == pytest.approx(HARTMANN3_MIN, abs=1e-4)
+    assert res3.x == pytest.approx([0.114614, 0.555649, 0.852547], abs=2e-3)
+
+
+def test_ga_without_hybrid_still_gets_close_and_history_is_monotone():
+    res = minimize_ga(hartmann3, [[0, 0, 0], [1, 1, 1]], GASettings(hybrid=False), seed=3)
+    assert res.fitness < HARTMANN3_MIN + 0.2
+    assert all(b <= a for a, b in zip(res.history, res.history[1:], strict=False))  # elitism
+    assert res.stop_reason in {"stall", "max_generations"}
+
+
+def test_ga_is_seeded_and_stays_in_bounds():
+    seen = []
+
+    def spy(X):
+        seen.append(X.copy())
+        return branin(X)
+
+    a = minimize_ga(spy, BRANIN_BOX, seed=7)
+    b = minimize_ga(branin, BRANIN_BOX, seed=7)
+    assert np.array_equal(a.x, b.x) and a.fitness == b.fitness
+    allx = np.vstack(seen)
+    assert np.all(allx >= np.array(BRANIN_BOX[0]) - 1e-12)
+    assert np.all(allx <= np.array(BRANIN_BOX[1]) + 1e-12)
+
+
+def test_multistart_lbfgsb_does_not_beat_the_ga():
+    ga = minimize_ga(hartmann3, [[0, 0, 0], [1, 1, 1]], seed=0)
+    _, lbfgsb = multistart_lbfgsb(hartmann3, [[0, 0, 0], [1, 1, 1]], n_starts=10)
+    assert ga.fitness <= lbfgsb + 1e-3
+
+
+def test_operators():
+    rng = np.random.default_rng(0)
+    f = np.array([3.0, 1.0, 2.0, 10.0])
+    e = rank_expectation(f)
+    assert e.sum() == pytest.approx(4.0) and np.argmax(e) == 1 and np.argmin(e) == 3
+    picks = stochastic_uniform(e, 400, rng)
+    counts = np.bincount(picks, minlength=4) / 400
+    assert counts == pytest.approx(e / 4, abs=0.01)  # stochastic uniform: nearly exact shares
+    a, b = np.zeros((100, 3)), np.ones((100, 3))
+    child = scattered_crossover(a, b, rng)
+    assert set(np.unique(child)) == {0.0, 1.0} and 0.3 < child.mean() < 0.7
+    corner = np.full((200, 3), 0.999)
+    moved = feasible_mutation(corner, 0.5, rng)
+    assert np.all((moved >= 0) & (moved <= 1)) and not np.allclose(moved, corner)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [({"population": 2}, "population"), ({"crossover_fraction": 1.5}, "crossover_fraction"),
+     ({"elite_count": 60}, "elite_count")],
+)
+def test_bad_settings(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        GASettings(**kwargs)
+
+
+def test_bad_bounds_and_shape():
+    with pytest.raises(ValueError, match="bounds"):
+        minimize_ga(branin, [[0, 0], [0, 1]])
+    with pytest.raises(ValueError, match="shape"):
+        minimize_ga(lambda X: np.zeros(3), BRANIN_BOX)
