@@ -1,1 +1,84 @@
-"""objectives package."""
+"""Pure maths on numbers and arrays (numpy/scipy only): jerk-limited profiles, the PPM path,
+spectra and harmonics, features from IMU signals, and the priority-fused fitness (METHOD.md)."""
+
+from objectives.features import (
+    FrequencyResponse,
+    RepeatSummary,
+    Resonance,
+    estimate_cycle_time_s,
+    find_resonance,
+    frequency_response,
+    is_saturated,
+    saturation_fraction,
+    summarize_repeats,
+    vibration_index,
+)
+from objectives.fitness import (
+    cycle_time_penalty,
+    fused_fitness,
+    normalised_vibration,
+    vibration_range,
+)
+from objectives.path import (
+    DEFAULT_BLEND_RADIUS_MM,
+    DEFAULT_DWELL_S,
+    PAPER_PATH_MM,
+    CartesianSamples,
+    DoorPath,
+    PickPlaceCycle,
+    pick_place_cycle,
+)
+from objectives.profiles import (
+    JerkLimitedMove,
+    MoveSamples,
+    cycle_time_s,
+    jerk_limited_move,
+    move_duration_s,
+    reached_peaks,
+)
+from objectives.spectrum import (
+    AmplitudeSpectrum,
+    HarmonicSpectrum,
+    amplitude_spectrum,
+    harmonic_amplitudes,
+    harmonic_proximity,
+    resonant_cycle_times,
+    safe_cycle_time_windows,
+)
+
+__all__ = [
+    "DEFAULT_BLEND_RADIUS_MM",
+    "DEFAULT_DWELL_S",
+    "PAPER_PATH_MM",
+    "AmplitudeSpectrum",
+    "CartesianSamples",
+    "DoorPath",
+    "FrequencyResponse",
+    "HarmonicSpectrum",
+    "JerkLimitedMove",
+    "MoveSamples",
+    "PickPlaceCycle",
+    "RepeatSummary",
+    "Resonance",
+    "amplitude_spectrum",
+    "cycle_time_penalty",
+    "cycle_time_s",
+    "estimate_cycle_time_s",
+    "find_resonance",
+    "frequency_response",
+    "fused_fitness",
+    "harmonic_amplitudes",
+    "harmonic_proximity",
+    "is_saturated",
+    "jerk_limited_move",
+    "move_duration_s",
+    "normalised_vibration",
+    "pick_place_cycle",
+    "reached_peaks",
+    "resonant_cycle_times",
+    "safe_cycle_time_windows",
+    "saturation_fraction",
+    "summarize_repeats",
+    "vibration_index",
+    "vibration_range",
+]
