@@ -66,6 +66,9 @@ class Campaign(_Table):
     batch_size: int = Field(1, ge=1)  # q: identical cells running in parallel
     max_retries: int = Field(2, ge=0)  # per candidate, after an adapter error
     confirm_repeats: int = Field(4, ge=1)  # repeats of the confirmation trial
+    # Ours: the GA polish asks T_mean + kappa·σ_T <= Td; the cycle-time GP is precise (σ_T of
+    # milliseconds), so the margin costs little and the confirmation trial meets Td.
+    polish_kappa: float = Field(2.0, ge=0)
 
 
 class Adapter(_Table):
@@ -94,11 +97,18 @@ class Cell(_Table):
 
 
 class Safety(_Table):
-    """The envelope no candidate may leave (robot limits, METHOD.md §1, and the cell's own)."""
+    """The envelope no candidate may leave: robot limits (METHOD.md §1), tighter cell limits
+    and minimums; see :class:`adapters.envelope.SafetyEnvelope`, which checks them."""
 
     v_max: float = Field(5000.0, gt=0)  # mm/s
     a_max: float = Field(100000.0, gt=0)  # mm/s^2
     j_max: float = Field(5.0e6, gt=0)  # mm/s^3, our conservative default cap
+    cell_v_max: float | None = Field(None, gt=0)
+    cell_a_max: float | None = Field(None, gt=0)
+    cell_j_max: float | None = Field(None, gt=0)
+    v_min: float = Field(0.0, ge=0)
+    a_min: float = Field(0.0, ge=0)
+    j_min: float = Field(0.0, ge=0)
 
 
 class Grid(_Table):

@@ -19,6 +19,11 @@ from objectives.features import (
 )
 
 FEATURES = ("cycle_time_s", "vibration")
+# Ours: the least standard error a trial reports, the features' resolution: 0.5 ms for a period
+# read at 200 Hz with interpolation, 5 mm/s² for one LSB of a ±16 g 16-bit accelerometer. Four
+# repeats that agree to the last digit do not make a measurement exact, and GPs with zero noise
+# are ill-conditioned.
+SEM_FLOOR = {"cycle_time_s": 5e-4, "vibration": 5e-3}
 
 
 class BadSignal(ValueError):
@@ -34,7 +39,8 @@ class TrialFeatures:
     per_repeat : dict
         ``cycle_time_s`` (s) and ``vibration`` (m/s²), one value per repeat.
     mean, sem : dict
-        Mean and standard error of the mean over repeats, same keys and units.
+        Mean and standard error of the mean over repeats (at least :data:`SEM_FLOOR`),
+        same keys and units.
     flags : list of str
         E.g. ``"saturated:frame"`` when a repeat's frame signal sat at the sensor's range.
     """
@@ -45,13 +51,21 @@ class TrialFeatures:
     flags: list[str] = field(default_factory=list)
 
 
+def _per_sensor(value: object, sensor: str) -> object:
+    """``meta`` entries are either one value for both sensors or ``{"robot": …, "frame": …}``."""
+    return value.get(sensor) if isinstance(value, dict) else value
+
+
 def _saturation_flags(rec: Recording) -> set[str]:
-    flags = {f"saturated:{name}" for name in ("robot", "frame") if rec.meta.get(f"saturated_{name}")}
-    full_scale = rec.meta.get("range_m_s2")
-    if isinstance(full_scale, int | float) and full_scale > 0:
-        for name, signal in (("robot", rec.robot_acc), ("frame", rec.frame_acc)):
-            if is_saturated(signal, float(full_scale)):
-                flags.add(f"saturated:{name}")
+    """Sensors that clipped: as the adapter reports it (``meta["saturated"]``) or as the signal
+    shows it at the sensor's full scale (``meta["range_m_s2"]``, METHOD.md §4)."""
+    flags = set()
+    for sensor, signal in (("robot", rec.robot_acc), ("frame", rec.frame_acc)):
+        full_scale = _per_sensor(rec.meta.get("range_m_s2"), sensor)
+        reported = bool(_per_sensor(rec.meta.get("saturated", False), sensor))
+        seen = isinstance(full_scale, int | float) and full_scale > 0 and is_saturated(signal, full_scale)
+        if reported or seen:
+            flags.add(f"saturated:{sensor}")
     return flags
 
 
@@ -85,6 +99,6 @@ def trial_features(recordings: Sequence[Recording]) -> TrialFeatures:
     return TrialFeatures(
         per_repeat=per_repeat,
         mean={name: s.mean for name, s in summaries.items()},
-        sem={name: s.sem for name, s in summaries.items()},
+        sem={name: max(s.sem, SEM_FLOOR[name]) for name, s in summaries.items()},
         flags=sorted(flags),
     )

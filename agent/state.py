@@ -76,6 +76,7 @@ class Trial(_Data):
     error: str | None = None
     note: str | None = None
     recordings: RecordingsRef | None = None
+    predicted: dict[str, Any] | None = None  # the surrogate's view, for GA-polished trials
 
 
 class CampaignState(_Data):
