@@ -186,6 +186,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     campaign = Campaign(config, args.state)
     budget = args.budget or config.campaign.budget
     state = _run_with_progress(campaign, budget, quiet=args.json or not _err.is_terminal)
+    return _report_run(args, config, state)
+
+
+def _report_run(args: argparse.Namespace, config: Config, state: Any) -> int:
     rec = state.recommendation
     if args.json:
         _emit_json({"trials": len(state.counted()), "recommendation": rec, "state": str(args.state)})
@@ -258,10 +262,139 @@ def _add_status(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_status)
 
 
+# --- polish / grid ---------------------------------------------------------------------------
+
+
+def _cmd_polish(args: argparse.Namespace) -> int:
+    from agent.campaign import Campaign, load_campaign_config
+    from agent.state import load_state
+
+    state = load_state(args.state)
+    campaign = Campaign(load_campaign_config(state, str(args.state)), args.state, mode=state.mode)
+    with _err.status("GA polish on the final surrogate"):
+        report = campaign.polish_targets(args.target, confirm=args.confirm, curve_points=args.points)
+    if args.json:
+        _emit_json({"state": str(args.state), **report})
+        return 0
+    rows = []
+    for r in report["targets"]:
+        p, pred, meas = r["params"], r["predicted"], r.get("measured") or {}
+        rows.append([f"{r['td_s']:g}", f"{p['v']:.0f}", f"{p['a']:.0f}", f"{p['j']:.0f}",
+                     f"{pred['cycle_time']:.4f} ± {pred['cycle_time_std']:.4f}",
+                     f"{pred['vibration']:.3f} ± {pred['vibration_std']:.3f}", f"{r['fitness']:.4f}",
+                     f"{meas['cycle_time']:.4f}" if meas else "", f"{meas['vibration']:.3f}" if meas else ""])
+    _out.print(_table("GA optimum per required cycle time (the paper's Table 2)",
+                      ["Td s", "v mm/s", "a mm/s²", "j mm/s³", "T pred s", "A pred m/s²", "fitness",
+                       "T meas s", "A meas m/s²"], rows))
+    for r in report["targets"]:
+        if r["message"]:
+            _out.print(f"Td = {r['td_s']:g} s: {r['message']}")
+        check = r["cross_check"]
+        if check and not check["ga_not_beaten"]:
+            _out.print(f"Td = {r['td_s']:g} s: L-BFGS-B found fitness {check['lbfgsb_fitness']:.5f} < GA")
+    _out.print(_table("trade-off: least predicted vibration per required cycle time",
+                      ["Td s", "A pred m/s²", "T pred s", "feasible"],
+                      [[f"{c['td_s']:.3f}", f"{c['vibration']:.3f}", f"{c['cycle_time']:.4f}",
+                        "yes" if c["feasible"] else "no"] for c in report["tradeoff"]]))
+    return 0
+
+
+def _add_polish(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("polish", help="GA on the final surrogate for each required cycle time")
+    p.add_argument("state", help="campaign state JSON")
+    p.add_argument("--target", type=float, nargs="+", help="required cycle times Td, s (default: config's)")
+    p.add_argument("--confirm", action="store_true", help="run each feasible optimum on the adapter")
+    p.add_argument("--points", type=int, default=10, help="points of the trade-off curve (default 10)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=_cmd_polish)
+
+
+def _cmd_grid(args: argparse.Namespace) -> int:
+    from agent.campaign import Campaign
+
+    config = load_config(args.config)
+    campaign = Campaign(config, args.state, mode="grid")
+    state = _run_with_progress(campaign, campaign.budget(), quiet=args.json or not _err.is_terminal)
+    return _report_run(args, config, state)
+
+
+def _add_grid(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("grid", help="the paper's baseline: every grid point, GPR, GA, confirmation")
+    p.add_argument("config", help="campaign TOML with a [grid] table (e.g. configs/paper_grid.toml)")
+    p.add_argument("--state", required=True, help="campaign state JSON (created or resumed)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout at the end")
+    p.set_defaults(func=_cmd_grid)
+
+
+# --- imu -------------------------------------------------------------------------------------
+
+
+def _cmd_imu_setup(args: argparse.Namespace) -> int:
+    from adapters.imu_cli import imu_setup
+
+    with _err.status(f"configuring the IMU on {args.port}"):
+        result = imu_setup(args.port, args.baud, target_baud=args.target_baud, rate_hz=args.rate,
+                           dry_run=args.dry_run)
+    if args.json:
+        _emit_json(result)
+        return 0
+    for name, data in result["commands"]:
+        _out.print(f"{'would send' if args.dry_run else 'sent'} {name:<8} {data}")
+    if "verified_rate_hz" in result:
+        _out.print(f"verified: {result['frames']} frames at {result['verified_rate_hz']:.1f} Hz, "
+                   f"{result['baud_after']} baud")
+    return 0
+
+
+def _cmd_imu_check(args: argparse.Namespace) -> int:
+    from adapters.imu_cli import imu_check
+
+    with _err.status(f"reading {args.port} for {args.seconds:g} s (push the platform along +Y)"):
+        result = imu_check(args.port, args.seconds, baud=args.baud, mode=args.mode, range_g=args.range,
+                           rate_hz=args.rate)
+    if args.json:
+        _emit_json(result)
+        return 0
+    _out.print(f"{result['samples']} samples at {result['rate_hz']:.1f} Hz (expected "
+               f"{result['expected_rate_hz']:g}: {'ok' if result['rate_ok'] else 'OFF'}); "
+               f"{result['corrupt']} corrupt, {result['dropped']} dropped")
+    rows = [[axis, result["mean_g"][axis], result["noise_g"][axis], *result["excursion_g"][axis]]
+            for axis in result["mean_g"]]
+    _out.print(_table("per axis, g", ["axis", "mean", "noise (std)", "min − mean", "max − mean"], rows))
+    gravity = result["gravity"]
+    _out.print(f"gravity along {gravity['axis']} ({gravity['g']:.3f} g, tilt {gravity['tilt_deg']:.1f}°); "
+               f"largest motion along {result['moved_axis']}")
+    for warning in result["warnings"]:
+        _out.print(f"warning: {warning}")
+    return 0
+
+
+def _add_imu(sub: argparse._SubParsersAction) -> None:
+    imu = sub.add_parser("imu", help="configure a WitMotion IMU module or check its rate and mounting")
+    verbs = imu.add_subparsers(dest="imu_command", required=True, parser_class=_Parser)
+    setup = verbs.add_parser("setup", help="200 Hz output at 115200 baud, saved in the module")
+    setup.add_argument("port", help="serial device, e.g. /dev/ttyUSB0")
+    setup.add_argument("--baud", type=int, default=9600, help="the module's current baud (default 9600)")
+    setup.add_argument("--target-baud", type=int, default=115200, help="baud to switch to (default 115200)")
+    setup.add_argument("--rate", type=float, default=200.0, help="output rate, Hz (default 200)")
+    setup.add_argument("--dry-run", action="store_true", help="print the commands, send nothing")
+    setup.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    setup.set_defaults(func=_cmd_imu_setup)
+    check = verbs.add_parser("check", help="live rate, noise and axis signs of a module")
+    check.add_argument("port", help="serial device, e.g. /dev/ttyUSB0")
+    check.add_argument("--seconds", type=float, default=3.0, help="how long to read (default 3)")
+    check.add_argument("--baud", type=int, default=115200, help="baud (default 115200)")
+    check.add_argument("--mode", choices=["witmotion", "text"], default="witmotion", help="stream format")
+    check.add_argument("--range", type=float, default=16.0, help="accelerometer range, g (default 16)")
+    check.add_argument("--rate", type=float, default=200.0, help="expected rate, Hz (default 200)")
+    check.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    check.set_defaults(func=_cmd_imu_check)
+
+
 # --- main ------------------------------------------------------------------------------------
 
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_profile, _add_trial, _add_run, _add_status,
+    _add_profile, _add_trial, _add_run, _add_status, _add_polish, _add_grid, _add_imu,
 ]
 
 
