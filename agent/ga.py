@@ -35,6 +35,9 @@ BatchFitness = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 STEP_GROW = 2.0
 STEP_SHRINK = 0.75
 MIN_STEP = 1e-4
+# Ours: the hybrid polish starts from this many of the best, mutually distant, individuals: a
+# population that has not fully converged may hold the best basin in its second member.
+HYBRID_STARTS = 3
 
 
 @dataclass(frozen=True)
@@ -201,12 +204,26 @@ def minimize_ga(
         if _stalled(history, settings.stall_generations, settings.function_tolerance):
             stop = "stall"
             break
-    k = int(np.argmin(scores))
-    best_u, best_f = pop[k], float(scores[k])
+    order = np.argsort(scores, kind="stable")
+    best_u, best_f = pop[order[0]], float(scores[order[0]])
     if settings.hybrid:
-        best_u, best_f, used = _nelder_mead(lambda u: float(evaluate(u[None, :])[0]), best_u, best_f)
-        evaluations += used
+        for k in _distinct(pop, order, HYBRID_STARTS):
+            u, f, used = _nelder_mead(lambda u: float(evaluate(u[None, :])[0]), pop[k], float(scores[k]))
+            evaluations += used
+            if f < best_f:
+                best_u, best_f = u, f
     return GAResult(lo + best_u * width, best_f, len(history) - 1, evaluations, history, stop)
+
+
+def _distinct(pop: NDArray, order: NDArray, n: int, min_distance: float = 0.05) -> list[int]:
+    """Up to ``n`` of the best individuals, each at least ``min_distance`` (unit cube) apart."""
+    chosen: list[int] = []
+    for k in order:
+        if all(np.linalg.norm(pop[k] - pop[c]) >= min_distance for c in chosen):
+            chosen.append(int(k))
+            if len(chosen) == n:
+                break
+    return chosen
 
 
 def _nelder_mead(

@@ -26,6 +26,7 @@ SCHEMA = 1
 
 TrialStatus = Literal["running", "completed", "failed", "abandoned"]
 TrialKind = Literal["initial", "model", "grid", "confirm"]
+CampaignMode = Literal["active", "grid"]  # Ax chooses the trials, or the paper's full grid
 
 
 class StateError(ValueError):
@@ -86,6 +87,7 @@ class CampaignState(_Data):
     created_at: str
     updated_at: str
     config: dict[str, Any]
+    mode: CampaignMode = "active"
     ax: dict[str, Any] | None = None
     trials: list[Trial] = Field(default_factory=list)
     recommendation: dict[str, Any] | None = None
@@ -103,10 +105,10 @@ def now_iso() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
-def new_state(config: dict[str, Any]) -> CampaignState:
+def new_state(config: dict[str, Any], mode: CampaignMode = "active") -> CampaignState:
     """An empty campaign for ``config`` (plain data)."""
     stamp = now_iso()
-    return CampaignState(created_at=stamp, updated_at=stamp, config=config)
+    return CampaignState(created_at=stamp, updated_at=stamp, config=config, mode=mode)
 
 
 def _atomic_write_bytes(path: Path, payload: bytes) -> None:

@@ -1,0 +1,480 @@
+"""The active-learning campaign: propose, check, run, measure, record, save — and resume.
+
+One loop serves every adapter. After each state change the whole state (config, Ax snapshot,
+ledger) is written atomically, so a crash, a kill or a pulled cable loses at most the trial
+that was running; that trial is found "running" on resume and re-run, never counted twice.
+
+Rules spelled out (STYLE.md habit 7):
+
+* The budget counts completed trials (they carry data). A candidate whose runs fail is
+  retried ``campaign.max_retries`` times, then recorded as failed; after
+  ``MAX_CONSECUTIVE_FAILED`` failed candidates in a row the campaign stops cleanly — the
+  adapter is broken, more trials would only burn robot time.
+* A candidate outside the safety envelope is refused before the adapter sees it, recorded as
+  failed and never proposed again.
+* The incumbent is the completed trial with the least mean vibration among those whose mean
+  cycle time meets Td; with none feasible, the one of least fused fitness (METHOD.md §6).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from adapters import Adapter, AdapterError, MotionParams, load_adapter
+from adapters.envelope import EnvelopeViolation, SafetyEnvelope
+from agent.config import Config, ConfigError, parse_config
+from agent.measure import BadSignal, trial_features
+from agent.optimizer import Optimizer
+from agent.polish import Polished, polish, tradeoff_curve
+from agent.state import (
+    Attempt,
+    CampaignError,
+    CampaignMode,
+    CampaignState,
+    StateError,
+    Trial,
+    TrialKind,
+    load_state,
+    new_state,
+    now_iso,
+    save_recordings,
+    save_state,
+)
+from agent.surrogate import TwoKernelGPR
+from objectives.fitness import fused_fitness, vibration_range
+
+# Ours: failed candidates in a row after which the adapter is taken to be broken.
+MAX_CONSECUTIVE_FAILED = 3
+# Ours: a budget this small ends without GA polish (two searched trials fit no useful GP).
+MIN_BUDGET_FOR_POLISH = 4
+# Ours: the confirmed GA optimum wins unless an observed trial beat it by more than this many
+# combined standard errors of the two vibration means (i.e. beyond repeat-to-repeat noise).
+CONFIRM_NOISE_MARGIN = 2.0
+
+# Errors of one run that make a trial failed (and retried) rather than end the campaign.
+TRIAL_ERRORS = (AdapterError, BadSignal, OSError, TimeoutError, ValueError)
+
+
+@dataclass(frozen=True)
+class TrialEvent:
+    """What a progress display gets after every finished trial."""
+
+    trial: Trial
+    completed: int
+    budget: int
+    incumbent: Trial | None
+
+
+ProgressCallback = Callable[[TrialEvent], None]
+
+
+def _config_without_budget(config: dict[str, Any]) -> dict[str, Any]:
+    campaign = {k: v for k, v in config["campaign"].items() if k != "budget"}
+    return {**config, "campaign": campaign}
+
+
+def _first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            diff = _first_difference(a.get(key), b.get(key), f"{prefix}{key}.")
+            if diff:
+                return diff
+        return None
+    return prefix.rstrip(".") if a != b else None
+
+
+def open_state(config: Config, state_path: Path, mode: CampaignMode = "active") -> CampaignState:
+    """Load ``state_path`` if it exists (checking it belongs to ``config`` and ``mode``), else
+    start one."""
+    if not state_path.exists():
+        return new_state(config.as_plain(), mode)
+    state = load_state(state_path)
+    if state.mode != mode:
+        verb = "quietframe grid" if state.mode == "grid" else "quietframe run"
+        raise StateError(f"{state_path}: this is a {state.mode} campaign; resume it with {verb}")
+    stored = _config_without_budget(parse_config(state.config, str(state_path)).as_plain())
+    given = _config_without_budget(config.as_plain())
+    diff = _first_difference(stored, given)
+    if diff:
+        raise StateError(f"{state_path}: this campaign was started with a different config "
+                         f"({diff} differs); use a new --state file or the original config")
+    return state
+
+
+def envelope_for(config: Config) -> SafetyEnvelope:
+    """The config's safety envelope, after checking the whole search box lies inside it.
+
+    Raises
+    ------
+    ConfigError
+        A corner of ``[search]`` is outside ``[safety]``: the optimiser would propose
+        candidates the robot must refuse.
+    """
+    envelope = SafetyEnvelope.from_config(config.as_plain())
+    box = config.search
+    for corner in (MotionParams(box.v[0], box.a[0], box.j[0]), MotionParams(box.v[1], box.a[1], box.j[1])):
+        found = envelope.violations(corner)
+        if found:
+            raise ConfigError(f"[search] reaches outside the safety envelope: {found[0]}; narrow "
+                              "[search] or widen [safety]")
+    return envelope
+
+
+def is_feasible(trial: Trial, td_s: float) -> bool:
+    """A completed trial whose mean cycle time meets the required cycle time Td."""
+    return trial.status == "completed" and trial.mean["cycle_time_s"] <= td_s
+
+
+def incumbent(state: CampaignState, td_s: float) -> Trial | None:
+    """The best completed trial by the rule in this module's docstring (None before any)."""
+    done = state.counted()
+    if not done:
+        return None
+    feasible = [t for t in done if is_feasible(t, td_s)]
+    if feasible:
+        return min(feasible, key=lambda t: t.mean["vibration"])
+    lo, hi = vibration_range([t.mean["vibration"] for t in done])
+    return min(done, key=lambda t: fused_fitness(t.mean["cycle_time_s"], t.mean["vibration"], td_s, lo, hi))
+
+
+class Campaign:
+    """Run or resume the campaign of ``config`` whose state lives in ``state_path``.
+
+    Parameters
+    ----------
+    config : Config
+        The validated campaign file.
+    state_path : path
+        The JSON state file; recordings go to ``<stem>.recordings/`` beside it.
+    adapter_factory : callable, optional
+        Builds the adapter from the plain config (default :func:`adapters.load_adapter`).
+    mode : {"active", "grid"}
+        Ax chooses the trials, or every ``[grid]`` point runs (the paper's baseline).
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        state_path: str | Path,
+        adapter_factory: Callable[[dict[str, Any]], Adapter] = load_adapter,
+        mode: CampaignMode = "active",
+    ) -> None:
+        self.config = config
+        self.state_path = Path(state_path)
+        self.adapter_factory = adapter_factory
+        self.state = open_state(config, self.state_path, mode)
+        self.envelope = envelope_for(config)
+        self.optimizer = (
+            Optimizer.restore(config, self.state.ax) if self.state.ax else Optimizer.new(config)
+        )
+        self._adapter: Adapter | None = None
+        self._surrogate: tuple[int, TwoKernelGPR] | None = None
+
+    # -- state --------------------------------------------------------------------------------
+
+    def save(self) -> None:
+        """Snapshot the optimiser into the state and write it atomically."""
+        self.state.ax = self.optimizer.snapshot()
+        save_state(self.state_path, self.state)
+
+    @property
+    def td_s(self) -> float:
+        return self.config.objective.cycle_time_max_s
+
+    def incumbent(self) -> Trial | None:
+        return incumbent(self.state, self.td_s)
+
+    # -- running ------------------------------------------------------------------------------
+
+    def _adapter_or_open(self) -> Adapter:
+        if self._adapter is None:
+            self._adapter = self.adapter_factory(self.config.as_plain())
+        return self._adapter
+
+    def close(self) -> None:
+        if self._adapter is not None:
+            self._adapter.close()
+            self._adapter = None
+
+    def _new_trial(self, ax_index: int | None, params: dict[str, float], kind: TrialKind) -> Trial:
+        trial = Trial(index=len(self.state.trials), ax_index=ax_index, kind=kind,
+                      params={k: float(v) for k, v in params.items()}, status="running")
+        self.state.trials.append(trial)
+        return trial
+
+    def _finish(self, trial: Trial, status: str, error: str | None = None, *, retire: bool = False) -> None:
+        """End a trial in the ledger and in Ax; ``retire`` keeps Ax from proposing it again."""
+        trial.status = status  # type: ignore[assignment]
+        trial.error = error
+        if trial.ax_index is not None:
+            if status == "completed":
+                self.optimizer.complete(trial.ax_index, trial.mean, trial.sem)
+            elif status == "abandoned" or retire:
+                self.optimizer.abandon(trial.ax_index)
+            else:
+                self.optimizer.fail(trial.ax_index, error or "failed")
+        self.save()
+
+    def execute(self, trial: Trial, repeats: int) -> None:
+        """Run one ledger trial to an end state (completed, failed or abandoned) and save."""
+        try:
+            params = MotionParams(**trial.params)
+            self.envelope.check(params)
+        except (EnvelopeViolation, ValueError) as exc:
+            trial.note = "refused before reaching the adapter"
+            self._finish(trial, "failed", f"outside the safety envelope: {exc}", retire=True)
+            return
+        for _ in range(self.config.campaign.max_retries + 1):
+            attempt = Attempt(started_at=now_iso())
+            trial.attempts.append(attempt)
+            self.save()
+            started = time.monotonic()
+            try:
+                recordings = self._adapter_or_open().run_trial(params, repeats=repeats)
+                features = trial_features(recordings)
+            except KeyboardInterrupt:
+                attempt.finished_at, attempt.error = now_iso(), "interrupted (Ctrl-C)"
+                trial.note = "interrupted by the operator; not counted"
+                self._finish(trial, "abandoned", "interrupted (Ctrl-C)")
+                raise
+            except TRIAL_ERRORS as exc:
+                attempt.finished_at = now_iso()
+                attempt.error = f"{type(exc).__name__}: {exc}"
+                self.save()
+                continue
+            attempt.finished_at = now_iso()
+            trial.duration_s = time.monotonic() - started
+            trial.recordings = save_recordings(self.state_path, f"trial-{trial.index:04d}", recordings)
+            trial.per_repeat, trial.mean, trial.sem = features.per_repeat, features.mean, features.sem
+            trial.flags = features.flags
+            self._finish(trial, "completed")
+            return
+        tries = len(trial.attempts)
+        self._finish(trial, "failed", f"{tries} attempt(s) failed; last: {trial.attempts[-1].error}")
+
+    def _resume_interrupted(self, notify: ProgressCallback | None, budget: int) -> None:
+        for trial in self.state.trials:
+            if trial.status == "running":
+                trial.note = "interrupted (process ended mid-trial); re-run on resume"
+                self.state.events.append(f"{now_iso()} trial {trial.index} re-run after interruption")
+                self.execute(trial, self._repeats(trial))
+                self._notify(notify, trial, budget)
+
+    def _repeats(self, trial: Trial) -> int:
+        campaign = self.config.campaign
+        return campaign.confirm_repeats if trial.kind == "confirm" else campaign.repeats
+
+    def _notify(self, notify: ProgressCallback | None, trial: Trial, budget: int) -> None:
+        if notify is not None:
+            notify(TrialEvent(trial, len(self.state.counted()), budget, self.incumbent()))
+
+    def run(self, budget: int | None = None, notify: ProgressCallback | None = None) -> CampaignState:
+        """Spend the budget (total completed trials, the confirmation included).
+
+        Active mode: ``budget - 1`` trials are chosen by Ax; grid mode: every point of
+        ``[grid]``. Then the GA polishes the optimum on the final surrogate and one more trial
+        confirms it on the adapter (budgets below :data:`MIN_BUDGET_FOR_POLISH` skip this).
+        Returns the final state.
+
+        Raises
+        ------
+        CampaignError
+            The adapter failed ``MAX_CONSECUTIVE_FAILED`` candidates in a row.
+        KeyboardInterrupt
+            After recording the running trial as abandoned and saving.
+        """
+        budget = self.budget(budget)
+        polish_at_end = budget >= MIN_BUDGET_FOR_POLISH
+        self.save()
+        try:
+            self._resume_interrupted(notify, budget)
+            self._search(budget - 1 if polish_at_end else budget, budget, notify)
+            if polish_at_end and not self._confirmed():
+                self._polish_and_confirm(budget, notify)
+            self.state.recommendation = self.recommend()
+            self.save()
+        finally:
+            self.close()
+        return self.state
+
+    def budget(self, requested: int | None = None) -> int:
+        """Total trials of this run: ``requested``, else the config's; a grid's is its size + 1."""
+        if self.state.mode == "grid":
+            return len(self.grid_points) + 1
+        return requested or self.config.campaign.budget
+
+    @property
+    def grid_points(self) -> list[dict[str, float]]:
+        """The ``[grid]`` points in order (METHOD.md §8), as ``{"v", "a", "j"}`` dicts."""
+        return [dict(zip(("v", "a", "j"), map(float, p), strict=True))
+                for p in self.config.grid.points()]
+
+    def _candidates(self, search_budget: int) -> list[tuple[int, dict[str, float], TrialKind]]:
+        """The next batch: Ax's proposals, or the next grid points (attached to Ax as data)."""
+        if self.state.mode == "grid":
+            done = sum(t.kind == "grid" for t in self.state.trials)
+            points = self.grid_points[done : done + self.config.campaign.batch_size]
+            return [(self.optimizer.attach(p), p, "grid") for p in points]
+        q = min(self.config.campaign.batch_size, search_budget - len(self.state.counted()))
+        return [(i, p, self.optimizer.kind_of(i)) for i, p in self.optimizer.propose(q)]  # type: ignore[misc]
+
+    def _search_done(self, search_budget: int) -> bool:
+        if self.state.mode == "grid":
+            return sum(t.kind == "grid" for t in self.state.trials) >= len(self.grid_points)
+        return len(self.state.counted()) >= search_budget
+
+    def _search(self, search_budget: int, budget: int, notify: ProgressCallback | None) -> None:
+        failed_in_a_row = 0
+        while not self._search_done(search_budget):
+            batch = [self._new_trial(i, params, kind) for i, params, kind in self._candidates(search_budget)]
+            self.save()
+            for trial in batch:
+                self.execute(trial, self._repeats(trial))
+                self._notify(notify, trial, budget)
+                failed_in_a_row = failed_in_a_row + 1 if trial.status == "failed" else 0
+            if failed_in_a_row >= MAX_CONSECUTIVE_FAILED:
+                raise CampaignError(f"{failed_in_a_row} candidates failed in a row; stopping "
+                                    f"(state saved). Last error: {self.state.trials[-1].error}")
+
+    def _confirmed(self) -> bool:
+        """Whether the newest finished trial is a confirmation (nothing searched since)."""
+        ended = [t for t in self.state.trials if t.status != "running"]
+        return bool(ended) and ended[-1].kind == "confirm"
+
+    def polish(self, td_s: float | None = None, *, cross_check: bool = False) -> Polished:
+        """The GA's optimum of the fused fitness on the surrogate of all completed trials.
+
+        ``td_s`` defaults to the config's required cycle time.
+        """
+        campaign = self.config.campaign
+        return polish(self.surrogate(), self.td_s if td_s is None else td_s, self._vibrations(),
+                      kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=cross_check)
+
+    def _vibrations(self) -> list[float]:
+        return [t.mean["vibration"] for t in self.state.counted()]
+
+    def surrogate(self) -> TwoKernelGPR:
+        """The surrogates fitted to the completed trials (refitted only when data changed)."""
+        n = len(self.state.counted())
+        if n < 2:
+            raise CampaignError(f"{self.state_path}: {n} completed trial(s); the surrogate needs 2")
+        if self._surrogate is None or self._surrogate[0] != n:
+            self._surrogate = (n, fit_surrogate(self.state))
+        return self._surrogate[1]
+
+    def polish_targets(
+        self, targets: list[float] | None, *, confirm: bool = False, curve_points: int = 10
+    ) -> dict[str, Any]:
+        """The paper's Table 2: the GA optimum per required cycle time, optionally confirmed.
+
+        Returns
+        -------
+        dict
+            ``targets``: one :class:`~agent.polish.Polished` dict per Td (plus ``measured``
+            and ``confirm_trial`` when confirmed), ``tradeoff``: the least predicted
+            vibration per Td over the data's cycle-time range.
+        """
+        rows = []
+        for td in targets or [self.td_s]:
+            polished = self.polish(td, cross_check=True)
+            row: dict[str, Any] = polished.as_dict()
+            if confirm and polished.feasible:
+                trial = self.confirm(polished)
+                row["measured"] = ({"cycle_time": trial.mean["cycle_time_s"],
+                                    "vibration": trial.mean["vibration"]} if trial.mean else None)
+                row["confirm_trial"] = {"index": trial.index, "status": trial.status, "error": trial.error}
+            rows.append(row)
+        curve = tradeoff_curve(self.surrogate(), self._vibrations(), n_points=curve_points,
+                               kappa=self.config.campaign.polish_kappa, seed=self.config.campaign.seed)
+        return {"targets": rows, "tradeoff": curve}
+
+    def confirm(self, polished: Polished) -> Trial:
+        """Run a polished optimum on the adapter as a confirmation trial (recorded and saved)."""
+        try:
+            trial = self._new_trial(self.optimizer.attach(polished.params), polished.params, "confirm")
+            trial.predicted = {**polished.predicted, "td_s": polished.td_s, "fitness": polished.fitness,
+                               "feasible": polished.feasible, "ga": polished.ga,
+                               "cross_check": polished.cross_check, "message": polished.message}
+            self.save()
+            self.execute(trial, self._repeats(trial))
+        finally:
+            self.close()
+        return trial
+
+    def _polish_and_confirm(self, budget: int, notify: ProgressCallback | None) -> None:
+        polished = self.polish()
+        if not polished.feasible:
+            self.state.events.append(f"{now_iso()} polish: {polished.message}")
+        self._notify(notify, self.confirm(polished), budget)
+
+    # -- decision -----------------------------------------------------------------------------
+
+    def recommend(self) -> dict[str, Any] | None:
+        """The recommendation, by the rule below; ``None`` before any completed trial.
+
+        The newest confirmed GA optimum is recommended when it met Td on the adapter and its
+        measured vibration is no worse than the best observed feasible trial's by more than
+        ``CONFIRM_NOISE_MARGIN`` combined standard errors; otherwise the best observed trial
+        (the incumbent) is, and ``note`` says why.
+        """
+        best = self.incumbent()
+        if best is None:
+            return None
+        confirms = [t for t in self.state.counted() if t.kind == "confirm"]
+        chosen, note = best, "best observed trial"
+        if confirms:
+            confirm = confirms[-1]
+            noise = float(np.hypot(confirm.sem["vibration"], best.sem["vibration"]))
+            if not is_feasible(confirm, self.td_s):
+                note = (f"the GA optimum measured T = {confirm.mean['cycle_time_s']:.4f} s > Td; "
+                        "recommending the best observed trial")
+            elif confirm.mean["vibration"] <= best.mean["vibration"] + CONFIRM_NOISE_MARGIN * noise:
+                chosen, note = confirm, "GA optimum on the final surrogate, confirmed on the adapter"
+            else:
+                note = "an observed trial measured less vibration than the GA optimum"
+        predicted = chosen.predicted or self._predict(chosen.params)
+        return {
+            **chosen.params,
+            "trial": chosen.index,
+            "feasible": is_feasible(chosen, self.td_s),
+            "note": note,
+            "predicted": {"cycle_time": predicted["cycle_time"], "vibration": predicted["vibration"]},
+            "measured": {"cycle_time": chosen.mean["cycle_time_s"], "vibration": chosen.mean["vibration"]},
+        }
+
+    def _predict(self, params: dict[str, float]) -> dict[str, float | None]:
+        if len(self.state.counted()) < 2:
+            return {"cycle_time": None, "vibration": None}
+        mean, _ = self.surrogate().predict([[params["v"], params["a"], params["j"]]])
+        return {"cycle_time": float(mean[0, 0]), "vibration": float(mean[0, 1])}
+
+
+def load_campaign_config(state: CampaignState, source: str) -> Config:
+    """The config a state file was started with."""
+    return parse_config(state.config, source)
+
+
+def training_data(state: CampaignState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Completed trials as ``X`` (n, 3) in mm/s, mm/s², mm/s³ and ``Y``, ``Yvar`` (n, 2).
+
+    ``Y`` columns are mean cycle time (s) and mean vibration (m/s²); ``Yvar`` the squared
+    standard errors of those means.
+    """
+    done = state.counted()
+    X = np.array([[t.params["v"], t.params["a"], t.params["j"]] for t in done]).reshape(-1, 3)
+    Y = np.array([[t.mean["cycle_time_s"], t.mean["vibration"]] for t in done]).reshape(-1, 2)
+    sem = np.array([[t.sem["cycle_time_s"], t.sem["vibration"]] for t in done]).reshape(-1, 2)
+    return X, Y, sem**2
+
+
+def fit_surrogate(state: CampaignState, source: str = "<state>") -> TwoKernelGPR:
+    """The two-kernel GPR surrogates fitted to a campaign's completed trials (METHOD.md §5)."""
+    config = load_campaign_config(state, source)
+    X, Y, Yvar = training_data(state)
+    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed).fit(X, Y, Yvar)

@@ -1,0 +1,61 @@
+"""The campaign's handle on Ax: ledger names in, Ax trial indices out (see agent.acquisition)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from agent import acquisition
+from agent.config import Config
+
+# Ledger feature name -> Ax metric name.
+METRIC_OF_FEATURE = {"cycle_time_s": "cycle_time", "vibration": "vibration"}
+
+
+class Optimizer:
+    """An Ax ``Client`` made by :func:`agent.acquisition.make_client`, held for one campaign."""
+
+    def __init__(self, client: Any) -> None:
+        self.client = client
+        self.n_initial = acquisition.campaign_settings(client)["n_sobol"]
+
+    @classmethod
+    def new(cls, config: Config) -> Optimizer:
+        campaign = config.campaign
+        return cls(acquisition.make_client(
+            config.search.bounds(), config.objective.cycle_time_max_s, mode=campaign.acquisition,
+            n_sobol=campaign.initial_trials, seed=campaign.seed))
+
+    @classmethod
+    def restore(cls, config: Config, snapshot: Mapping[str, Any]) -> Optimizer:
+        del config  # the snapshot carries its own settings (seed, mode, Td)
+        return cls(acquisition.restore(snapshot))
+
+    def snapshot(self) -> dict[str, Any]:
+        return acquisition.snapshot(self.client)
+
+    def propose(self, q: int) -> list[tuple[int, dict[str, float]]]:
+        return sorted(acquisition.propose(self.client, q).items())
+
+    def kind_of(self, ax_index: int) -> str:
+        return "initial" if ax_index < self.n_initial else "model"
+
+    def complete(self, ax_index: int, mean: Mapping[str, float], sem: Mapping[str, float]) -> None:
+        acquisition.complete(
+            self.client, ax_index,
+            mean={METRIC_OF_FEATURE[k]: v for k, v in mean.items()},
+            sem={METRIC_OF_FEATURE[k]: v for k, v in sem.items()},
+        )
+
+    def attach(self, params: Mapping[str, float]) -> int:
+        """Add a trial chosen outside Ax (the GA's confirmation point); returns its index."""
+        return int(self.client.attach_trial(parameters=dict(params)))
+
+    def fail(self, ax_index: int, reason: str) -> None:
+        acquisition.mark_failed(self.client, ax_index, reason)
+
+    def abandon(self, ax_index: int) -> None:
+        acquisition.mark_abandoned(self.client, ax_index)
+
+    def statuses(self) -> dict[int, str]:
+        return acquisition.trial_statuses(self.client)

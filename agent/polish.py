@@ -1,0 +1,165 @@
+"""GA polish on the final surrogate, one required cycle time at a time (METHOD.md §6–7).
+
+The GA minimises the priority-fused fitness ``F = h(T) + Â`` (the very function of
+:mod:`objectives.fitness`) of the surrogate's posterior mean. With ``kappa > 0`` the cycle
+time that enters ``h`` is ``T_mean + κ·σ_T``, so the recommendation meets Td with margin.
+A multi-start L-BFGS-B on the same function cross-checks the GA.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.ga import BatchFitness, GASettings, minimize_ga, multistart_lbfgsb
+from agent.surrogate import INPUTS, TwoKernelGPR
+from objectives.fitness import fused_fitness, vibration_range
+
+# Ours: the GA passes the cross-check when L-BFGS-B beats it by no more than this in F,
+# i.e. 0.1 % of the feasible fitness range [0, 1) (METHOD.md §6).
+CROSS_CHECK_TOLERANCE = 1e-3
+# Ours: default number of L-BFGS-B starts of the cross-check.
+CROSS_CHECK_STARTS = 8
+
+
+@dataclass(frozen=True)
+class Polished:
+    """The GA's optimum for one required cycle time, in plain data.
+
+    Attributes
+    ----------
+    td_s : float
+        Required cycle time, s.
+    params : dict
+        ``{"v": mm/s, "a": mm/s², "j": mm/s³}``.
+    predicted : dict
+        ``cycle_time`` (s), ``cycle_time_std``, ``vibration`` (m/s²), ``vibration_std``.
+    fitness : float
+        Fused fitness of the optimum; < 1 when it is predicted to meet Td.
+    feasible : bool
+        Predicted to meet Td (with the ``kappa`` margin).
+    message : str
+        Why not, when infeasible everywhere; empty otherwise.
+    ga : dict
+        ``generations``, ``evaluations``, ``stop_reason``.
+    cross_check : dict or None
+        ``lbfgsb_fitness`` and ``ga_not_beaten`` (L-BFGS-B no better by more than
+        :data:`CROSS_CHECK_TOLERANCE`).
+    """
+
+    td_s: float
+    params: dict[str, float]
+    predicted: dict[str, float]
+    fitness: float
+    feasible: bool
+    message: str
+    ga: dict[str, Any]
+    cross_check: dict[str, Any] | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def surrogate_fitness(
+    gp: TwoKernelGPR, td_s: float, vib_lo: float, vib_hi: float, kappa: float = 0.0
+) -> BatchFitness:
+    """``F(x)`` of the posterior mean, batched: ``X`` (n, 3) in paper units → (n,)."""
+
+    def fitness(X: NDArray[np.float64]) -> NDArray[np.float64]:
+        mean, std = gp.predict(X)
+        cycle_time = mean[:, 0] + kappa * std[:, 0]
+        return np.asarray(fused_fitness(cycle_time, mean[:, 1], td_s, vib_lo, vib_hi))
+
+    return fitness
+
+
+def _infeasible_message(gp: TwoKernelGPR, td_s: float, kappa: float, seed: int) -> str:
+    def cycle_time(X: NDArray[np.float64]) -> NDArray[np.float64]:
+        mean, std = gp.predict(X)
+        return mean[:, 0] + kappa * std[:, 0]
+
+    fastest = minimize_ga(cycle_time, gp.bounds_, seed=seed)
+    where = ", ".join(f"{n}={x:.4g}" for n, x in zip(INPUTS, fastest.x, strict=True))
+    margin = f" + {kappa:g}σ" if kappa else ""
+    return (f"no parameters in the search box are predicted to meet Td = {td_s:g} s: the least "
+            f"predicted cycle time{margin} is {fastest.fitness:.4f} s (at {where})")
+
+
+def polish(
+    gp: TwoKernelGPR,
+    td_s: float,
+    vibration_data: Sequence[float],
+    *,
+    kappa: float = 0.0,
+    settings: GASettings | None = None,
+    seed: int = 0,
+    cross_check: bool = True,
+) -> Polished:
+    """Minimise the fused fitness of the fitted surrogate over its search box (METHOD.md §7).
+
+    Parameters
+    ----------
+    gp : TwoKernelGPR
+        Fitted surrogates of cycle time and vibration.
+    td_s : float
+        Required cycle time Td, s.
+    vibration_data : sequence of float
+        Measured vibrations (m/s²) whose range normalises Â (METHOD.md §6).
+    kappa : float
+        Safety margin in standard deviations of the predicted cycle time.
+    settings, seed
+        GA settings (paper defaults) and seed.
+    cross_check : bool
+        Also run :func:`agent.ga.multistart_lbfgsb` on the same function.
+    """
+    lo, hi = vibration_range(vibration_data)
+    fitness = surrogate_fitness(gp, td_s, lo, hi, kappa)
+    seeds = gp.X_train_[np.argsort(fitness(gp.X_train_))[:5]]  # the best trials join the start
+    result = minimize_ga(fitness, gp.bounds_, settings, seed=seed, initial=seeds)
+    mean, std = gp.predict(result.x[None, :])
+    check = None
+    if cross_check:
+        _, lbfgsb = multistart_lbfgsb(fitness, gp.bounds_, n_starts=CROSS_CHECK_STARTS, seed=seed)
+        check = {"lbfgsb_fitness": lbfgsb,
+                 "ga_not_beaten": bool(result.fitness <= lbfgsb + CROSS_CHECK_TOLERANCE)}
+    feasible = result.fitness < 1.0
+    return Polished(
+        td_s=td_s,
+        params={n: float(x) for n, x in zip(INPUTS, result.x, strict=True)},
+        predicted={"cycle_time": float(mean[0, 0]), "cycle_time_std": float(std[0, 0]),
+                   "vibration": float(mean[0, 1]), "vibration_std": float(std[0, 1])},
+        fitness=result.fitness,
+        feasible=feasible,
+        message="" if feasible else _infeasible_message(gp, td_s, kappa, seed),
+        ga={"generations": result.generations, "evaluations": result.evaluations,
+            "stop_reason": result.stop_reason},
+        cross_check=check,
+    )
+
+
+def tradeoff_curve(
+    gp: TwoKernelGPR, vibration_data: Sequence[float], n_points: int = 12, *, kappa: float = 0.0,
+    seed: int = 0,
+) -> list[dict[str, Any]]:
+    """Least predicted vibration for each required cycle time across the data's range.
+
+    Td runs over ``n_points`` values between the least and the largest measured cycle time.
+
+    Returns
+    -------
+    list of dict
+        ``{"td_s", "vibration", "cycle_time", "params", "feasible"}`` per Td.
+    """
+    cycle_times = gp.Y_train_[:, 0]
+    curve = []
+    for td in np.linspace(cycle_times.min(), cycle_times.max(), n_points):
+        best = polish(gp, float(td), vibration_data, kappa=kappa, seed=seed, cross_check=False,
+                      settings=GASettings(stall_generations=10))
+        curve.append({"td_s": float(td), "vibration": best.predicted["vibration"],
+                      "cycle_time": best.predicted["cycle_time"], "params": best.params,
+                      "feasible": best.feasible})
+    return curve

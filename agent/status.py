@@ -1,0 +1,52 @@
+"""``quietframe status``: the ledger, the incumbent and what the model believes."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from agent.campaign import fit_surrogate, incumbent, is_feasible, load_campaign_config
+from agent.state import load_state
+
+# Ours: fewer completed trials than this and a leave-one-out score says nothing.
+MIN_TRIALS_FOR_MODEL = 4
+
+
+def campaign_status(state_path: str | Path) -> dict[str, Any]:
+    """Everything ``quietframe status`` shows, as plain data.
+
+    Returns
+    -------
+    dict
+        ``trials`` (the ledger rows), ``counts`` by status plus ``rerun`` (trials that needed
+        more than one run), ``incumbent`` (ledger row + ``feasible``) and ``model``:
+        leave-one-out ``rmse`` and ``relative`` (RMSE over the data's standard deviation)
+        per output, when there are at least :data:`MIN_TRIALS_FOR_MODEL` completed trials.
+    """
+    state = load_state(state_path)
+    config = load_campaign_config(state, str(state_path))
+    td = config.objective.cycle_time_max_s
+    counts = {s: sum(t.status == s for t in state.trials)
+              for s in ("completed", "failed", "abandoned", "running")}
+    counts["rerun"] = sum(len(t.attempts) > 1 for t in state.trials)
+    best = incumbent(state, td)
+    report: dict[str, Any] = {
+        "state": str(state_path),
+        "td_s": td,
+        "budget": config.campaign.budget,
+        "trials": [t.model_dump(mode="json") for t in state.trials],
+        "counts": counts,
+        "incumbent": None if best is None else {**best.model_dump(mode="json"),
+                                                "feasible": is_feasible(best, td)},
+        "recommendation": state.recommendation,
+    }
+    if counts["completed"] < MIN_TRIALS_FOR_MODEL:
+        report["model_note"] = (f"{counts['completed']} completed trial(s); the model is scored "
+                                f"from {MIN_TRIALS_FOR_MODEL}")
+        return report
+    summary = fit_surrogate(state, str(state_path)).loo_summary()
+    report["model"] = {"loo": {name: {"rmse": s["rmse"], "relative": s["rmse_over_std"]}
+                               for name, s in summary.items()
+                               if math.isfinite(s["rmse"])}}
+    return report

@@ -1,0 +1,359 @@
+"""Two-kernel GPR surrogates of cycle time and vibration over ``(v, a, j)`` (METHOD.md §5).
+
+Reference: METHOD.md §5 (the paper's §4.2-4.3, eqs. 20-29): one Gaussian-process regression
+per output, inputs and outputs normalised, the two-scale squared-exponential ARD covariance of
+:mod:`agent.kernels`, hyperparameters by maximising the log marginal likelihood.
+
+This module is the surrogate for quietframe's own use (the grid baseline, the GA polish, the
+``status`` leave-one-out report). The Ax campaign (:mod:`agent.acquisition`) builds the very
+same BoTorch models inside Ax (:func:`build_gp` is the recipe): one ``SingleTaskGP`` per
+output with :class:`~agent.kernels.TwoScaleRBFKernel`, inputs mapped to the unit cube over the
+search box (a ``Normalize`` input transform here, Ax's ``UnitX`` there) and a ``Standardize``
+outcome transform, collected in a ``ModelListGP``.
+
+Plain data in and out::
+
+    gp = TwoKernelGPR(bounds={"v": (1000, 3000), "a": (2e4, 8e4), "j": (5e5, 2.5e6)})
+    gp.fit(X, Y, Yvar)            # X (n, 3) mm/s, mm/s², mm/s³;  Y, Yvar (n, 2): s, m/s²
+    mean, std = gp.predict(Xnew)  # (m, 2) each, raw units
+    err = gp.loo_errors()         # (n, 2) y_i − μ_{−i}(x_i), raw units
+
+Column order is :data:`OUTPUTS` = ``("cycle_time", "vibration")`` everywhere; inputs are
+:data:`INPUTS` = ``("v", "a", "j")``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+from botorch.fit import fit_gpytorch_mll
+from botorch.models import ModelListGP, SingleTaskGP
+from botorch.models.transforms.input import Normalize
+from botorch.models.transforms.outcome import Standardize
+from botorch.posteriors import GPyTorchPosterior
+from gpytorch.mlls import ExactMarginalLogLikelihood
+from numpy.typing import ArrayLike, NDArray
+
+from agent.kernels import TwoScaleRBFKernel
+
+INPUTS: tuple[str, ...] = ("v", "a", "j")  # mm/s, mm/s², mm/s³
+OUTPUTS: tuple[str, ...] = ("cycle_time", "vibration")  # s, m/s²
+DTYPE = torch.float64  # inputs reach 2.5e6: single precision loses the small length-scales
+# Measured by us (2 cores, torch 2.13 CPU, MKL + OpenMP): the GPs and acquisition functions here
+# are tiny (n <= a few hundred, d = 3), and with 2 intra-op threads MKL's and OpenMP's worker
+# threads contend, making millisecond kernels take 10-400 ms. One thread is 5-20x faster.
+TORCH_THREADS = 1
+
+
+@contextmanager
+def torch_threads(n: int = TORCH_THREADS) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads, restoring the previous count after."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def search_bounds(bounds: Mapping[str, Sequence[float]]) -> NDArray[np.float64]:
+    """Search box as a ``(2, 3)`` array ``[[lo_v, lo_a, lo_j], [hi_v, hi_a, hi_j]]``.
+
+    Parameters
+    ----------
+    bounds : mapping
+        ``{"v": (lo, hi), "a": (lo, hi), "j": (lo, hi)}`` in mm/s, mm/s², mm/s³ (the
+        ``[search]`` table of the config). Extra keys are an error.
+
+    Returns
+    -------
+    ndarray of shape (2, 3)
+        Lower and upper bounds in :data:`INPUTS` order.
+    """
+    if set(bounds) != set(INPUTS):
+        raise ValueError(f"bounds must have exactly the keys {INPUTS}, got {sorted(bounds)}")
+    box = np.empty((2, len(INPUTS)))
+    for d, name in enumerate(INPUTS):
+        pair = np.asarray(bounds[name], dtype=float)
+        if pair.shape != (2,) or not np.all(np.isfinite(pair)) or not pair[0] < pair[1]:
+            raise ValueError(f"bounds[{name!r}] must be a finite (lo, hi) with lo < hi, "
+                             f"got {bounds[name]!r}")
+        box[:, d] = pair
+    return box
+
+
+def build_gp(
+    train_X: torch.Tensor,
+    train_y: torch.Tensor,
+    train_yvar: torch.Tensor | None,
+    bounds: torch.Tensor,
+) -> SingleTaskGP:
+    """The surrogate of one output (METHOD.md §5), unfitted.
+
+    Parameters
+    ----------
+    train_X : Tensor of shape (n, d)
+        Raw inputs (mm/s, mm/s², mm/s³); mapped to the unit cube by a ``Normalize``
+        transform with the fixed search box ``bounds``.
+    train_y : Tensor of shape (n, 1)
+        Raw output (s or m/s²); z-scored by a ``Standardize`` transform.
+    train_yvar : Tensor of shape (n, 1) or None
+        Observation-noise variances (SEM² of the repeats) in raw units², or ``None`` to
+        learn a homoscedastic noise (BoTorch's default LogNormal noise prior).
+    bounds : Tensor of shape (2, d)
+        Search box, raw units.
+
+    Returns
+    -------
+    SingleTaskGP
+        Kernel :class:`~agent.kernels.TwoScaleRBFKernel` with ``ard_num_dims = d``.
+    """
+    return SingleTaskGP(
+        train_X,
+        train_y,
+        train_yvar,
+        covar_module=TwoScaleRBFKernel(ard_num_dims=train_X.shape[-1]),
+        input_transform=Normalize(d=train_X.shape[-1], bounds=bounds),
+        outcome_transform=Standardize(m=1),
+    )
+
+
+def fit_gp(model: SingleTaskGP, seed: int = 0) -> SingleTaskGP:
+    """Maximise the log marginal likelihood (L-BFGS-B, BoTorch ``fit_gpytorch_mll``).
+
+    The restarts ``fit_gpytorch_mll`` draws from the priors after a failed attempt are seeded
+    by ``seed``; a fit that converges at once is deterministic anyway. Returns ``model`` in
+    eval mode.
+    """
+    with torch_threads(), torch.random.fork_rng():
+        torch.manual_seed(seed)
+        fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+    return model.eval()
+
+
+def _as_inputs(X: ArrayLike) -> NDArray[np.float64]:
+    array = np.asarray(X, dtype=float)
+    if array.ndim != 2 or array.shape[1] != len(INPUTS) or not np.all(np.isfinite(array)):
+        raise ValueError(f"X must be a finite (n, {len(INPUTS)}) array, got shape {array.shape}")
+    return array
+
+
+def _loo_one(gp: SingleTaskGP) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """LOO residuals and predictive std of one fitted single-output GP, raw units, (n,) each."""
+    with torch.no_grad():
+        gp.train()  # training mode: inputs are transformed and the noise is the data's
+        try:
+            train_x = gp.train_inputs[0]
+            prior = gp.likelihood(gp(train_x), train_x)
+        finally:
+            gp.eval()
+        K = prior.covariance_matrix  # (n, n), z-scored units²
+        resid = (gp.train_targets - prior.mean).unsqueeze(-1)  # (n, 1)
+        K_inv = torch.cholesky_inverse(torch.linalg.cholesky(K))
+        K_inv_diag = K_inv.diagonal()
+        errors = (K_inv @ resid).squeeze(-1) / K_inv_diag
+        scale = gp.outcome_transform.stdvs.squeeze()
+        return (errors * scale).numpy(), (K_inv_diag.rsqrt() * scale).numpy()
+
+
+class TwoKernelGPR:
+    """One two-kernel GPR per output, fitted by maximum marginal likelihood (METHOD.md §5).
+
+    ``__init__`` only stores; :meth:`fit` computes; fitted state ends in ``_``.
+
+    Parameters
+    ----------
+    bounds : mapping
+        Search box ``{"v": (lo, hi), "a": (lo, hi), "j": (lo, hi)}``, mm/s, mm/s², mm/s³.
+        Inputs are normalised to the unit cube over it (points outside are allowed).
+    seed : int, default 0
+        Seed of the random restarts that ``fit_gpytorch_mll`` draws if a fit fails.
+
+    Attributes
+    ----------
+    X_train_ : ndarray of shape (n, 3)
+    Y_train_ : ndarray of shape (n, 2)
+    Yvar_train_ : ndarray of shape (n, 2) or None
+    bounds_ : ndarray of shape (2, 3)
+        The search box as ``[[lo_v, lo_a, lo_j], [hi_v, hi_a, hi_j]]``.
+    model_ : botorch.models.ModelListGP
+        The two fitted ``SingleTaskGP`` (cycle time, vibration), for torch code inside
+        ``agent/`` only.
+    """
+
+    def __init__(self, bounds: Mapping[str, Sequence[float]], seed: int = 0) -> None:
+        self.bounds = bounds
+        self.seed = seed
+
+    # ---------------------------------------------------------------- fit
+    def fit(self, X: ArrayLike, Y: ArrayLike, Yvar: ArrayLike | None = None) -> TwoKernelGPR:
+        """Fit both GPs.
+
+        Parameters
+        ----------
+        X : array_like of shape (n, 3)
+            Trial parameters ``(v, a, j)``, mm/s, mm/s², mm/s³; ``n >= 2``.
+        Y : array_like of shape (n, 2)
+            Mean cycle time (s) and vibration (m/s²) of each trial.
+        Yvar : array_like of shape (n, 2), optional
+            Squared standard errors of those means (s², (m/s²)²), used as fixed observation
+            noise; ``None`` learns one noise level per output.
+
+        Returns
+        -------
+        self
+        """
+        X = _as_inputs(X)
+        Y = np.asarray(Y, dtype=float)
+        if Y.shape != (X.shape[0], len(OUTPUTS)) or not np.all(np.isfinite(Y)):
+            raise ValueError(f"Y must be a finite ({X.shape[0]}, {len(OUTPUTS)}) array, "
+                             f"got shape {Y.shape}")
+        if X.shape[0] < 2:
+            raise ValueError(f"need at least 2 trials to fit, got {X.shape[0]}")
+        if Yvar is not None:
+            Yvar = np.asarray(Yvar, dtype=float)
+            if Yvar.shape != Y.shape or not np.all(np.isfinite(Yvar)) or np.any(Yvar < 0):
+                raise ValueError(f"Yvar must be a finite, non-negative {Y.shape} array, "
+                                 f"got shape {Yvar.shape}")
+        box = search_bounds(self.bounds)
+        X_t = torch.as_tensor(X, dtype=DTYPE)
+        bounds_t = torch.as_tensor(box, dtype=DTYPE)
+        models = []
+        for k in range(len(OUTPUTS)):
+            yvar = None if Yvar is None else torch.as_tensor(Yvar[:, k : k + 1], dtype=DTYPE)
+            gp = build_gp(X_t, torch.as_tensor(Y[:, k : k + 1], dtype=DTYPE), yvar, bounds_t)
+            models.append(fit_gp(gp, seed=self.seed + k))
+        self.X_train_, self.Y_train_, self.Yvar_train_ = X, Y, Yvar
+        self.bounds_ = box
+        self.model_ = ModelListGP(*models).eval()
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "model_"):
+            raise ValueError("TwoKernelGPR is not fitted yet: call fit(X, Y, Yvar) first")
+
+    # ---------------------------------------------------------------- predict
+    def posterior(self, X: torch.Tensor) -> GPyTorchPosterior:
+        """Joint posterior of both outputs, raw units (torch, for code inside ``agent/``).
+
+        Parameters
+        ----------
+        X : Tensor of shape (batch..., q, 3)
+            Raw inputs, float64.
+
+        Returns
+        -------
+        GPyTorchPosterior
+            ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise).
+        """
+        self._check_fitted()
+        return self.model_.posterior(X)
+
+    def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Posterior mean and standard deviation of both outputs, one batched call.
+
+        Parameters
+        ----------
+        X : array_like of shape (m, 3)
+            Points ``(v, a, j)``, mm/s, mm/s², mm/s³ (e.g. a whole GA population).
+
+        Returns
+        -------
+        mean, std : ndarray of shape (m, 2)
+            Cycle time (s) and vibration (m/s²); ``std`` is of the latent function (the
+            model's uncertainty about the mean response, without observation noise).
+        """
+        X = _as_inputs(X)
+        with torch.no_grad(), torch_threads():
+            post = self.posterior(torch.as_tensor(X, dtype=DTYPE))
+            mean = post.mean.numpy()
+            std = post.variance.clamp_min(0.0).sqrt().numpy()
+        return mean, std
+
+    def sample(self, X: ArrayLike, n_samples: int, seed: int = 0) -> NDArray[np.float64]:
+        """Joint posterior samples of both outputs at ``X`` (for fitness under uncertainty).
+
+        Returns
+        -------
+        ndarray of shape (n_samples, m, 2)
+            Cycle time (s) and vibration (m/s²) sample paths.
+        """
+        X = _as_inputs(X)
+        with torch.no_grad(), torch_threads(), torch.random.fork_rng():
+            torch.manual_seed(seed)
+            post = self.posterior(torch.as_tensor(X, dtype=DTYPE))
+            return post.rsample(torch.Size([n_samples])).numpy()
+
+    # ---------------------------------------------------------------- diagnostics
+    def loo_errors(
+        self, return_std: bool = False
+    ) -> NDArray[np.float64] | tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Closed-form leave-one-out errors ``y_i − μ_{−i}(x_i)`` at fixed hyperparameters.
+
+        Rasmussen & Williams (2006), eqs. 5.10-5.12: with ``K`` the training covariance
+        including noise, ``α = K⁻¹ (y − m)``, the LOO residual is ``α_i / [K⁻¹]_ii`` and the LOO
+        predictive variance ``1 / [K⁻¹]_ii``.
+
+        Parameters
+        ----------
+        return_std : bool, default False
+            Also return the LOO predictive standard deviations (noise included).
+
+        Returns
+        -------
+        errors : ndarray of shape (n, 2)
+            Raw units (s, m/s²).
+        std : ndarray of shape (n, 2), only if ``return_std``
+        """
+        self._check_fitted()
+        errors, std = zip(*(_loo_one(gp) for gp in self.model_.models), strict=True)
+        errors, std = np.stack(errors, axis=1), np.stack(std, axis=1)
+        return (errors, std) if return_std else errors
+
+    def loo_summary(self) -> dict[str, dict[str, float]]:
+        """LOO fit quality per output, plain floats (for ``quietframe status``).
+
+        Returns
+        -------
+        dict
+            ``{output: {"rmse": ..., "rmse_over_std": ..., "mean_abs_z": ...}}``: the LOO root
+            mean square error (raw units), the same divided by the output's standard deviation
+            over the data (≈ 1 means no better than the mean, ≪ 1 good), and the mean |z| of
+            the LOO residuals (≈ 0.8 for a calibrated model).
+        """
+        errors, std = self.loo_errors(return_std=True)
+        summary = {}
+        for k, name in enumerate(OUTPUTS):
+            rmse = float(np.sqrt(np.mean(errors[:, k] ** 2)))
+            spread = float(np.std(self.Y_train_[:, k]))
+            summary[name] = {
+                "rmse": rmse,
+                "rmse_over_std": rmse / spread if spread > 0 else float("nan"),
+                "mean_abs_z": float(np.mean(np.abs(errors[:, k] / std[:, k]))),
+            }
+        return summary
+
+    @torch.no_grad()
+    def hyperparameters(self) -> dict[str, dict[str, list[float] | float]]:
+        """Fitted kernel hyperparameters per output, plain floats (unit-cube / z-scored units).
+
+        Returns
+        -------
+        dict
+            ``{output: {"trend_lengthscale": [ℓ_v, ℓ_a, ℓ_j], "trend_outputscale": σ1²,
+            "valley_lengthscale": [...], "valley_outputscale": σ2²}}``.
+        """
+        self._check_fitted()
+        out = {}
+        for name, gp in zip(OUTPUTS, self.model_.models, strict=True):
+            kernel = gp.covar_module
+            out[name] = {
+                "trend_lengthscale": kernel.trend.base_kernel.lengthscale[0].tolist(),
+                "trend_outputscale": float(kernel.trend.outputscale),
+                "valley_lengthscale": kernel.valley.base_kernel.lengthscale[0].tolist(),
+                "valley_outputscale": float(kernel.valley.outputscale),
+            }
+        return out

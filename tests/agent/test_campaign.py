@@ -1,0 +1,209 @@
+"""The campaign loop end to end on the simulated cell, with faults, kills and Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adapters.simulated import SimulatedCell
+from agent import acquisition
+from agent.campaign import Campaign
+from agent.config import ConfigError, load_config
+from agent.state import StateError, load_state
+
+RUN = [sys.executable, "-m", "agent.cli", "run"]
+
+
+def _flaky(log: Path, **options) -> str:
+    opts = ", ".join(f"{k} = {json.dumps(v)}" for k, v in {"log": str(log), **options}.items())
+    return f'kind = "python"\ntarget = "flaky_cell:FlakyCell"\noptions = {{ {opts} }}'
+
+
+def _calls(log: Path) -> list[dict]:
+    return [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+
+
+def _assert_ledger_matches_ax(state) -> None:
+    client = acquisition.restore(state.ax)
+    ax_status = acquisition.trial_statuses(client)
+    completed = [t.ax_index for t in state.trials if t.status == "completed"]
+    assert len(completed) == len(set(completed)), "a completed trial appears twice"
+    for trial in state.trials:
+        assert ax_status[trial.ax_index] == trial.status, f"trial {trial.index}"
+    observed = acquisition.observations(client)
+    for trial in state.trials:
+        if trial.status == "completed":
+            assert observed[trial.ax_index]["vibration"][0] == pytest.approx(trial.mean["vibration"])
+
+
+def test_short_campaign_beats_the_median_random_point(write_config, tmp_path):
+    config = load_config(write_config(budget=12, initial=5, repeats=2))
+    state = Campaign(config, tmp_path / "S.json").run()
+    rec = state.recommendation
+    assert len(state.counted()) == 12 and rec["feasible"]
+    truth = SimulatedCell()
+    t_rec, a_rec = truth.true_features([rec["v"], rec["a"], rec["j"]])
+    rng = np.random.default_rng(1)
+    box = np.array([[1000, 20000, 5e5], [3000, 80000, 2.5e6]])
+    T, A = truth.true_features_many(box[0] + rng.random((300, 3)) * (box[1] - box[0]))
+    assert t_rec <= 0.8 + 0.005
+    assert a_rec < np.median(A[T <= 0.8])
+    assert state.trials[-1].kind == "confirm" and state.trials[-1].predicted is not None
+    _assert_ledger_matches_ax(load_state(tmp_path / "S.json"))
+
+
+def test_kill_minus_9_at_random_moments_then_resume(write_config, tmp_path, cli_env):
+    budget = 7
+    cfg = write_config(budget=budget, initial=5, repeats=1)
+    state_path = tmp_path / "S.json"
+    rng = random.Random(4)
+    kills = 0
+    for _ in range(12):
+        proc = subprocess.Popen([*RUN, str(cfg), "--state", str(state_path), "--json"], env=cli_env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        if kills < 3:
+            try:
+                proc.wait(timeout=rng.uniform(3.0, 8.0))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                kills += 1
+                if state_path.exists():
+                    load_state(state_path)  # every kill leaves a valid state file
+                continue
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+        break
+    assert kills >= 2
+    state = load_state(state_path)
+    assert len(state.counted()) == budget
+    assert json.loads(out)["trials"] == budget
+    _assert_ledger_matches_ax(state)
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_adapter_errors_are_retried_recorded_and_the_campaign_goes_on(write_config, tmp_path):
+    log = tmp_path / "calls.jsonl"
+    cfg = write_config(budget=3, initial=3, repeats=1,
+                       adapter=_flaky(log, fail_calls=[2, 3, 4, 6]))
+    config = load_config(cfg)
+    state = Campaign(config, tmp_path / "S.json").run()
+    assert len(state.counted()) == 3
+    failed = [t for t in state.trials if t.status == "failed"]
+    retried = [t for t in state.trials if t.status == "completed" and len(t.attempts) == 2]
+    assert len(failed) == 1 and "controller stopped answering" in failed[0].error
+    assert len(failed[0].attempts) == 3  # max_retries = 2 by default: three runs in all
+    assert len(retried) == 1 and retried[0].attempts[0].error
+    assert len(_calls(log)) == 7
+
+
+def test_an_adapter_that_always_fails_stops_the_campaign_cleanly(write_config, tmp_path, cli_env):
+    log = tmp_path / "calls.jsonl"
+    cfg = write_config(budget=3, initial=3, repeats=1, adapter=_flaky(log, always_fail=True))
+    proc = subprocess.run([*RUN, str(cfg), "--state", str(tmp_path / "S.json")], env=cli_env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "failed in a row" in proc.stderr and proc.stderr.strip().count("\n") == 0
+    state = load_state(tmp_path / "S.json")
+    assert [t.status for t in state.trials] == ["failed"] * 3
+
+
+def test_a_search_box_outside_the_safety_envelope_is_refused_at_start(write_config, tmp_path):
+    cfg = write_config(budget=3, initial=3, repeats=1, extra="[safety]\nv_max = 2000.0")
+    with pytest.raises(ConfigError, match=r"safety.v_max = 2000"):
+        Campaign(load_config(cfg), tmp_path / "S.json")
+    assert not (tmp_path / "S.json").exists()
+
+
+def test_a_candidate_outside_the_envelope_never_reaches_the_adapter(write_config, tmp_path):
+    log = tmp_path / "calls.jsonl"
+    campaign = Campaign(load_config(write_config(budget=3, initial=3, repeats=1, adapter=_flaky(log))),
+                        tmp_path / "S.json")
+    (ax_index, params), = campaign.optimizer.propose(1)
+    trial = campaign._new_trial(ax_index, {**params, "v": 6000.0}, "model")  # e.g. a hand-edit
+    campaign.execute(trial, repeats=1)
+    assert trial.status == "failed" and "safety.v_max = 5000" in trial.error and not trial.attempts
+    assert _calls(log) == []
+    assert acquisition.trial_statuses(campaign.optimizer.client)[ax_index] == "abandoned"
+    assert load_state(tmp_path / "S.json").trials[0].status == "failed"
+
+
+def test_ctrl_c_abandons_the_running_trial_saves_and_exits_130(write_config, tmp_path, cli_env):
+    log = tmp_path / "calls.jsonl"
+    cfg = write_config(budget=3, initial=3, repeats=1, adapter=_flaky(log, sleep_s=30.0))
+    state_path = tmp_path / "S.json"
+    proc = subprocess.Popen([*RUN, str(cfg), "--state", str(state_path)], env=cli_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not _calls(log) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    state = load_state(state_path)
+    assert state.trials[0].status == "abandoned" and "Ctrl-C" in state.trials[0].error
+
+
+def test_broken_state_files_are_refused_and_left_untouched(write_config, tmp_path, cli_env):
+    cfg = write_config(budget=2, initial=2, repeats=1)
+    state_path = tmp_path / "S.json"
+    state_path.write_text('{"schema": 1, "created_at": "x", "upd')
+    before = state_path.read_bytes()
+    proc = subprocess.run([*RUN, str(cfg), "--state", str(state_path)], env=cli_env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "not valid JSON" in proc.stderr
+    assert state_path.read_bytes() == before
+
+
+def test_resume_with_another_config_is_refused(write_config, tmp_path):
+    state_path = tmp_path / "S.json"
+    Campaign(load_config(write_config(budget=2, initial=2, repeats=1)), state_path).run()
+    with pytest.raises(StateError, match="repeats differs"):
+        Campaign(load_config(write_config(budget=2, initial=2, repeats=3)), state_path)
+
+
+def test_raising_the_budget_continues_a_finished_campaign(write_config, tmp_path):
+    state_path = tmp_path / "S.json"
+    config = load_config(write_config(budget=2, initial=4, repeats=1))
+    first = Campaign(config, state_path).run()
+    assert len(first.counted()) == 2
+    again = Campaign(config, state_path).run(budget=3)
+    assert len(again.counted()) == 3
+    assert [t.index for t in again.trials] == [0, 1, 2]
+
+
+COARSE_GRID = "[grid]\nv = [1000.0, 3000.0, 2000.0]\na = [20000.0, 80000.0, 60000.0]\nj = [5e5, 2.5e6, 2e6]"
+
+
+def test_grid_baseline_completes_resumes_after_a_kill_and_recommends(write_config, tmp_path, cli_env):
+    cfg = write_config(budget=3, initial=3, repeats=1, extra=COARSE_GRID)
+    state_path = tmp_path / "G.json"
+    grid = [sys.executable, "-m", "agent.cli", "grid", str(cfg), "--state", str(state_path), "--json"]
+    proc = subprocess.Popen(grid, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # kill it once some grid points are in
+        if state_path.exists() and len(load_state(state_path).counted()) >= 3:
+            break
+        time.sleep(0.2)
+    proc.kill()
+    proc.wait()
+    with pytest.raises(StateError, match="resume it with quietframe grid"):
+        Campaign(load_config(cfg), state_path)
+    done = subprocess.run(grid, env=cli_env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    state = load_state(state_path)
+    kinds = [t.kind for t in state.trials]
+    assert kinds.count("grid") == 8 and kinds[-1] == "confirm"
+    points = {(t.params["v"], t.params["a"], t.params["j"]) for t in state.trials if t.kind == "grid"}
+    assert len(points) == 8
+    out = json.loads(done.stdout)
+    assert out["trials"] == 9 and out["recommendation"]["feasible"]
+    _assert_ledger_matches_ax(state)

@@ -1,0 +1,56 @@
+"""GA polish on a fitted surrogate (METHOD.md §7): cross-check, infeasible targets, margins."""
+
+import numpy as np
+import pytest
+
+from adapters.simulated import SimulatedCell
+from agent.polish import CROSS_CHECK_TOLERANCE, polish, surrogate_fitness
+from agent.surrogate import TwoKernelGPR
+
+BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (5e5, 2.5e6)}
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rng = np.random.default_rng(3)
+    lo, hi = np.array([b[0] for b in BOX.values()]), np.array([b[1] for b in BOX.values()])
+    X = lo + rng.random((18, 3)) * (hi - lo)
+    T, A = SimulatedCell().true_features_many(X)
+    Y = np.stack([T, A], axis=1)
+    gp = TwoKernelGPR(BOX).fit(X, Y, np.column_stack([np.full(18, 5e-4**2), np.full(18, 0.01**2)]))
+    return gp, A
+
+
+def test_ga_matches_multistart_lbfgsb_on_the_surrogate(fitted):
+    gp, A = fitted
+    result = polish(gp, 0.8, A, kappa=0.0, seed=0)
+    assert result.feasible and result.fitness < 1.0
+    assert result.cross_check["ga_not_beaten"], result.cross_check
+    assert result.fitness <= result.cross_check["lbfgsb_fitness"] + CROSS_CHECK_TOLERANCE
+    assert result.predicted["cycle_time"] <= 0.8
+    inside = [BOX[k][0] <= result.params[k] <= BOX[k][1] for k in ("v", "a", "j")]
+    assert all(inside)
+
+
+def test_kappa_margin_keeps_the_recommendation_inside_td(fitted):
+    gp, A = fitted
+    result = polish(gp, 0.8, A, kappa=3.0, seed=0, cross_check=False)
+    pred = result.predicted
+    assert pred["cycle_time"] + 3.0 * pred["cycle_time_std"] <= 0.8 + 1e-9
+
+
+def test_infeasible_everywhere_gives_a_clear_message(fitted):
+    gp, A = fitted
+    result = polish(gp, 0.3, A, seed=0, cross_check=False)
+    assert not result.feasible and result.fitness >= 1.0
+    assert "no parameters in the search box are predicted to meet Td = 0.3 s" in result.message
+    assert "least predicted cycle time" in result.message
+
+
+def test_fitness_of_the_surrogate_is_the_fused_fitness(fitted):
+    gp, A = fitted
+    X = gp.X_train_[:5]
+    F = surrogate_fitness(gp, 0.8, float(A.min()), float(A.max()))(X)
+    mean, _ = gp.predict(X)
+    feasible = mean[:, 0] <= 0.8
+    assert np.all((F < 1.0) == feasible)
