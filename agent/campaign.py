@@ -209,16 +209,20 @@ class Campaign:
         return trial
 
     def _finish(self, trial: Trial, status: str, error: str | None = None, *, retire: bool = False) -> None:
-        """End a trial in the ledger and in Ax; ``retire`` keeps Ax from proposing it again."""
+        """End a trial in the ledger and in Ax; ``retire`` keeps Ax from proposing it again.
+
+        A trial abandoned by Ctrl-C is marked FAILED in Ax, not ABANDONED: Ax would keep an
+        abandoned point pending for the rest of the campaign and bias every later proposal.
+        """
         trial.status = status  # type: ignore[assignment]
         trial.error = error
         if trial.ax_index is not None:
             if status == "completed":
                 self.optimizer.complete(trial.ax_index, trial.mean, trial.sem)
-            elif status == "abandoned" or retire:
+            elif retire:  # Ax keeps it pending and never proposes it again
                 self.optimizer.abandon(trial.ax_index)
-            else:
-                self.optimizer.fail(trial.ax_index, error or "failed")
+            else:  # failed or interrupted: not pending; Ax may propose the point again
+                self.optimizer.fail(trial.ax_index, error or status)
         self.save()
 
     def execute(self, trial: Trial, repeats: int) -> None:

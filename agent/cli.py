@@ -411,9 +411,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _quiet_libraries() -> None:
+def _quiet_libraries(load_ax: bool) -> None:
     """Ax logs every trial at INFO and BoTorch warns about routine numerics; the campaign's
     own progress and ledger say what matters, so keep the terminal for those."""
+    if load_ax:  # Ax logs at INFO while it imports, before its levels can be set
+        logging.disable(logging.INFO)
+        try:
+            import ax  # noqa: F401
+        finally:
+            logging.disable(logging.NOTSET)
     logging.getLogger("ax").setLevel(logging.WARNING)
     # quietframe's own warnings (e.g. a refused candidate) reach people as the one-line error
     # or the ledger row; no second copy on stderr.
@@ -430,9 +436,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quietframe`` console script."""
     try:
         args = build_parser().parse_args(argv)
-        if args.command in {"run", "status", "polish", "grid", "report"}:
-            import ax  # noqa: F401  (loaded here so its loggers exist before they are quietened)
-        _quiet_libraries()
+        _quiet_libraries(load_ax=args.command in {"run", "status", "polish", "grid", "report"})
         return int(args.func(args))
     except (CliError, ConfigError, StateError, CampaignError, AdapterError, ValueError, OSError) as exc:
         _err.print(f"quietframe: error: {exc}", markup=False, soft_wrap=True)

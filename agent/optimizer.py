@@ -17,7 +17,6 @@ class Optimizer:
 
     def __init__(self, client: Any) -> None:
         self.client = client
-        self.n_initial = acquisition.campaign_settings(client)["n_sobol"]
 
     @classmethod
     def new(cls, config: Config) -> Optimizer:
@@ -38,7 +37,10 @@ class Optimizer:
         return sorted(acquisition.propose(self.client, q).items())
 
     def kind_of(self, ax_index: int) -> str:
-        return "initial" if ax_index < self.n_initial else "model"
+        """``"initial"`` for a space-filling (Sobol) trial, ``"model"`` for a BoTorch one."""
+        runs = self.client._experiment.trials[ax_index].generator_runs
+        node = (runs[0]._generation_node_name or "") if runs else ""
+        return "initial" if node.lower().startswith("sobol") else "model"
 
     def complete(self, ax_index: int, mean: Mapping[str, float], sem: Mapping[str, float]) -> None:
         acquisition.complete(

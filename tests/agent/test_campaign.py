@@ -36,8 +36,9 @@ def _assert_ledger_matches_ax(state) -> None:
     ax_status = acquisition.trial_statuses(client)
     completed = [t.ax_index for t in state.trials if t.status == "completed"]
     assert len(completed) == len(set(completed)), "a completed trial appears twice"
-    for trial in state.trials:
-        assert ax_status[trial.ax_index] == trial.status, f"trial {trial.index}"
+    for trial in state.trials:  # a trial abandoned by Ctrl-C is FAILED (not pending) in Ax
+        expected = "failed" if trial.status == "abandoned" else trial.status
+        assert ax_status[trial.ax_index] == expected, f"trial {trial.index}"
     observed = acquisition.observations(client)
     for trial in state.trials:
         if trial.status == "completed":
@@ -150,6 +151,7 @@ def test_ctrl_c_abandons_the_running_trial_saves_and_exits_130(write_config, tmp
     assert proc.returncode == 130, err
     state = load_state(state_path)
     assert state.trials[0].status == "abandoned" and "Ctrl-C" in state.trials[0].error
+    _assert_ledger_matches_ax(state)
 
 
 def test_broken_state_files_are_refused_and_left_untouched(write_config, tmp_path, cli_env):
