@@ -205,6 +205,8 @@ class Campaign:
     def _new_trial(self, ax_index: int | None, params: dict[str, float], kind: TrialKind) -> Trial:
         trial = Trial(index=len(self.state.trials), ax_index=ax_index, kind=kind,
                       params={k: float(v) for k, v in params.items()}, status="running")
+        if kind == "model" and ax_index is not None:
+            trial.expected_improvement = self.optimizer.expected_improvement(ax_index)
         self.state.trials.append(trial)
         return trial
 
@@ -299,6 +301,9 @@ class Campaign:
         try:
             self._resume_interrupted(notify, budget)
             self._search(budget - 1 if polish_at_end else budget, budget, notify)
+            if self.stopped_early():
+                self.state.events.append(f"{now_iso()} early stop after {len(self.state.counted())} "
+                                         "trials: the acquisition expects no more improvement")
             if polish_at_end and not self._confirmed():
                 self._polish_and_confirm(budget, notify)
             self.state.recommendation = self.recommend()
@@ -331,7 +336,19 @@ class Campaign:
     def _search_done(self, search_budget: int) -> bool:
         if self.state.mode == "grid":
             return sum(t.kind == "grid" for t in self.state.trials) >= len(self.grid_points)
-        return len(self.state.counted()) >= search_budget
+        return len(self.state.counted()) >= search_budget or self.stopped_early()
+
+    def stopped_early(self) -> bool:
+        """The optional early stop (``campaign.early_stop_ei``): the last
+        ``early_stop_trials`` model-based proposals all expected less improvement than that."""
+        campaign = self.config.campaign
+        if campaign.early_stop_ei is None:
+            return False
+        recent = [t for t in self.state.trials if t.kind == "model"][-campaign.early_stop_trials :]
+        return len(recent) == campaign.early_stop_trials and all(
+            t.expected_improvement is not None and t.expected_improvement < campaign.early_stop_ei
+            for t in recent
+        )
 
     def _search(self, search_budget: int, budget: int, notify: ProgressCallback | None) -> None:
         failed_in_a_row = 0

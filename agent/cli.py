@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
-import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -19,6 +17,7 @@ from rich.table import Table
 
 from adapters import AdapterError
 from agent.config import Config, ConfigError, load_config
+from agent.logs import quiet_libraries
 from agent.state import CampaignError, StateError
 
 EXIT_USAGE = 2
@@ -411,32 +410,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _quiet_libraries(load_ax: bool) -> None:
-    """Ax logs every trial at INFO and BoTorch warns about routine numerics; the campaign's
-    own progress and ledger say what matters, so keep the terminal for those."""
-    if load_ax:  # Ax logs at INFO while it imports, before its levels can be set
-        logging.disable(logging.INFO)
-        try:
-            import ax  # noqa: F401
-        finally:
-            logging.disable(logging.NOTSET)
-    logging.getLogger("ax").setLevel(logging.WARNING)
-    # quietframe's own warnings (e.g. a refused candidate) reach people as the one-line error
-    # or the ledger row; no second copy on stderr.
-    logging.getLogger("quietframe").addHandler(logging.NullHandler())
-    for module in ("ax", "botorch", "gpytorch", "linear_operator"):
-        warnings.filterwarnings("ignore", module=module)
-    if "ax" in sys.modules:
-        from ax.utils.common.logger import set_ax_logger_levels
-
-        set_ax_logger_levels(logging.WARNING)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quietframe`` console script."""
     try:
         args = build_parser().parse_args(argv)
-        _quiet_libraries(load_ax=args.command in {"run", "status", "polish", "grid", "report"})
+        quiet_libraries(load_ax=args.command in {"run", "status", "polish", "grid", "report"})
         return int(args.func(args))
     except (CliError, ConfigError, StateError, CampaignError, AdapterError, ValueError, OSError) as exc:
         _err.print(f"quietframe: error: {exc}", markup=False, soft_wrap=True)

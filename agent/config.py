@@ -69,6 +69,12 @@ class Campaign(_Table):
     # Ours: the GA polish asks T_mean + kappa·σ_T <= Td; the cycle-time GP is precise (σ_T of
     # milliseconds), so the margin costs little and the confirmation trial meets Td.
     polish_kappa: float = Field(2.0, ge=0)
+    # Optional early stop: end the search (then polish and confirm) once the expected
+    # improvement of every one of the last `early_stop_trials` model-based proposals was below
+    # `early_stop_ei` (in the acquisition's objective: fitness for "fused", m/s² for
+    # "constrained"). Off by default: the budget is the engineer's to spend.
+    early_stop_ei: float | None = Field(None, gt=0)
+    early_stop_trials: int = Field(3, ge=1)
 
 
 class Adapter(_Table):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -41,6 +42,16 @@ class Optimizer:
         runs = self.client._experiment.trials[ax_index].generator_runs
         node = (runs[0]._generation_node_name or "") if runs else ""
         return "initial" if node.lower().startswith("sobol") else "model"
+
+    def expected_improvement(self, ax_index: int) -> float | None:
+        """The acquisition value Ax reported for a model-based trial (log-EI made EI), else None.
+
+        For a batch (``q > 1``) it is the joint value of the batch's points."""
+        runs = self.client._experiment.trials[ax_index].generator_runs
+        value = (runs[0].gen_metadata or {}).get("expected_acquisition_value") if runs else None
+        if isinstance(value, list):  # one value per batch in some Ax paths
+            value = value[0] if value else None
+        return None if value is None else float(math.exp(float(value)))
 
     def complete(self, ax_index: int, mean: Mapping[str, float], sem: Mapping[str, float]) -> None:
         acquisition.complete(

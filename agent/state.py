@@ -78,6 +78,7 @@ class Trial(_Data):
     note: str | None = None
     recordings: RecordingsRef | None = None
     predicted: dict[str, Any] | None = None  # the surrogate's view, for GA-polished trials
+    expected_improvement: float | None = None  # the acquisition's value when Ax proposed it
 
 
 class CampaignState(_Data):

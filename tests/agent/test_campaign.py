@@ -209,3 +209,31 @@ def test_grid_baseline_completes_resumes_after_a_kill_and_recommends(write_confi
     out = json.loads(done.stdout)
     assert out["trials"] == 9 and out["recommendation"]["feasible"]
     _assert_ledger_matches_ax(state)
+
+
+def test_batch_mode_runs_q_candidates_per_proposal(write_config, tmp_path):
+    cfg = write_config(budget=7, initial=3, repeats=1, extra="")
+    config = load_config(cfg)
+    config = config.model_copy(update={"campaign": config.campaign.model_copy(update={"batch_size": 2})})
+    state = Campaign(config, tmp_path / "S.json").run()
+    model = [t for t in state.trials if t.kind == "model"]
+    assert len(state.counted()) == 7 and len(model) >= 2
+    first_model = model[0].ax_index
+    # the first two BoTorch trials were proposed together, before either had data
+    assert model[1].ax_index == first_model + 1
+    assert model[0].params != model[1].params
+    _assert_ledger_matches_ax(load_state(tmp_path / "S.json"))
+
+
+def test_early_stop_ends_the_search_and_still_polishes(write_config, tmp_path):
+    # A tolerance no proposal can go below never stops; one every proposal is below always does.
+    cfg = write_config(budget=12, initial=3, repeats=1,
+                       extra="").read_text().replace("confirm_repeats", "early_stop_ei = 1e6\n"
+                                                     "early_stop_trials = 2\nconfirm_repeats")
+    path = tmp_path / "early.toml"
+    path.write_text(cfg)
+    state = Campaign(load_config(path), tmp_path / "S.json").run()
+    kinds = [t.kind for t in state.trials]
+    assert kinds == ["initial"] * 3 + ["model"] * 2 + ["confirm"]
+    assert all(t.expected_improvement is not None for t in state.trials if t.kind == "model")
+    assert any("early stop" in e for e in state.events)

@@ -38,3 +38,10 @@ class FlakyCell:
 
     def close(self) -> None:
         self.cell.close()
+
+
+class NoRunTrial:
+    """A factory result that is not an adapter (for ``load_adapter``'s error)."""
+
+    def __init__(self, **options: object) -> None:
+        self.options = options

@@ -1,0 +1,58 @@
+"""``quietframe run`` / ``status`` / ``polish`` on a short simulated campaign: JSON shapes."""
+
+import json
+
+import pytest
+
+from agent.cli import main
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    from conftest import campaign_toml
+
+    folder = tmp_path_factory.mktemp("cli")
+    cfg = folder / "c.toml"
+    cfg.write_text(campaign_toml(budget=6, initial=4, repeats=2))
+    state = folder / "S.json"
+    assert main(["run", str(cfg), "--state", str(state), "--json"]) == 0
+    return cfg, state
+
+
+def test_run_json_is_the_documented_object(finished, capsys):
+    cfg, state = finished
+    assert main(["run", str(cfg), "--state", str(state), "--json"]) == 0  # resume: nothing to do
+    out = json.loads(capsys.readouterr().out)
+    assert out["trials"] == 6 and out["state"] == str(state)
+    rec = out["recommendation"]
+    assert {"v", "a", "j", "predicted", "measured"} <= rec.keys()
+    assert set(rec["predicted"]) >= {"cycle_time", "vibration"}
+    assert set(rec["measured"]) >= {"cycle_time", "vibration"}
+
+
+def test_status_json_and_table(finished, capsys):
+    _, state = finished
+    assert main(["status", str(state), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["counts"]["completed"] == 6 and len(out["trials"]) == 6
+    assert set(out["model"]["loo"]) == {"cycle_time", "vibration"}
+    assert out["incumbent"]["feasible"]
+    assert main(["status", str(state)]) == 0
+    text = capsys.readouterr().out
+    assert "incumbent: trial" in text and "leave-one-out" in text
+
+
+def test_polish_json_per_target_with_cross_check_and_tradeoff(finished, capsys):
+    _, state = finished
+    assert main(["polish", str(state), "--target", "0.3", "0.8", "--points", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    infeasible, feasible = out["targets"]
+    assert not infeasible["feasible"] and "no parameters" in infeasible["message"]
+    assert feasible["feasible"] and feasible["predicted"]["cycle_time"] <= 0.8
+    assert feasible["cross_check"]["ga_not_beaten"] in (True, False)
+    assert len(out["tradeoff"]) == 3
+
+
+def test_status_of_a_missing_state_is_one_line(tmp_path, capsys):
+    assert main(["status", str(tmp_path / "none.json")]) == 2
+    assert "cannot read state file" in capsys.readouterr().err
