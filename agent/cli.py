@@ -325,6 +325,32 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_grid)
 
 
+# --- report ----------------------------------------------------------------------------------
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from agent.report import write_report
+
+    with _err.status(f"drawing the report of {args.state}"):
+        result = write_report(args.state, args.out)
+    if args.json:
+        _emit_json(result)
+        return 0
+    for fig in result["figures"]:
+        where = fig["path"] if fig["status"] == "ok" else f"skipped: {fig['reason']}"
+        _out.print(f"{fig['name']:<20} {where}")
+    _out.print(f"open {result['index']}")
+    return 0
+
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="figures and one HTML page of a campaign")
+    p.add_argument("state", help="campaign state JSON")
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=_cmd_report)
+
+
 # --- imu -------------------------------------------------------------------------------------
 
 
@@ -393,7 +419,7 @@ def _add_imu(sub: argparse._SubParsersAction) -> None:
 # --- main ------------------------------------------------------------------------------------
 
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_profile, _add_trial, _add_run, _add_status, _add_polish, _add_grid, _add_imu,
+    _add_profile, _add_trial, _add_run, _add_status, _add_polish, _add_grid, _add_report, _add_imu,
 ]
 
 

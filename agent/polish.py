@@ -24,6 +24,9 @@ from objectives.fitness import fused_fitness, vibration_range
 CROSS_CHECK_TOLERANCE = 1e-3
 # Ours: default number of L-BFGS-B starts of the cross-check.
 CROSS_CHECK_STARTS = 8
+# Ours: the GA of the trade-off curve, without the Nelder-Mead hybrid (~600 one-point surrogate
+# calls per Td); the GA alone lands within a few per cent, which a curve for the eye does not show.
+TRADEOFF_GA = GASettings(stall_generations=10, hybrid=False)
 
 
 @dataclass(frozen=True)
@@ -143,23 +146,30 @@ def polish(
 
 def tradeoff_curve(
     gp: TwoKernelGPR, vibration_data: Sequence[float], n_points: int = 12, *, kappa: float = 0.0,
-    seed: int = 0,
+    seed: int = 0, settings: GASettings = TRADEOFF_GA,
 ) -> list[dict[str, Any]]:
     """Least predicted vibration for each required cycle time across the data's range.
 
-    Td runs over ``n_points`` values between the least and the largest measured cycle time.
+    Td runs over ``n_points`` values between the least and the largest measured cycle time;
+    one :func:`polish` each (GA alone by default, :data:`TRADEOFF_GA`). A larger Td admits
+    every point a smaller one did, so the least vibration cannot rise with Td: where a GA run
+    came out worse than the previous Td's optimum, that optimum is kept.
 
     Returns
     -------
     list of dict
-        ``{"td_s", "vibration", "cycle_time", "params", "feasible"}`` per Td.
+        ``{"td_s", "vibration", "cycle_time", "params", "feasible"}`` per Td (s, m/s², s).
     """
     cycle_times = gp.Y_train_[:, 0]
-    curve = []
+    curve: list[dict[str, Any]] = []
     for td in np.linspace(cycle_times.min(), cycle_times.max(), n_points):
         best = polish(gp, float(td), vibration_data, kappa=kappa, seed=seed, cross_check=False,
-                      settings=GASettings(stall_generations=10))
-        curve.append({"td_s": float(td), "vibration": best.predicted["vibration"],
-                      "cycle_time": best.predicted["cycle_time"], "params": best.params,
-                      "feasible": best.feasible})
+                      settings=settings)
+        point = {"td_s": float(td), "vibration": best.predicted["vibration"],
+                 "cycle_time": best.predicted["cycle_time"], "params": best.params,
+                 "feasible": best.feasible}
+        previous = curve[-1] if curve else None
+        if previous and previous["feasible"] and previous["vibration"] < point["vibration"]:
+            point = {**previous, "td_s": float(td)}
+        curve.append(point)
     return curve

@@ -56,3 +56,11 @@ def test_polish_json_per_target_with_cross_check_and_tradeoff(finished, capsys):
 def test_status_of_a_missing_state_is_one_line(tmp_path, capsys):
     assert main(["status", str(tmp_path / "none.json")]) == 2
     assert "cannot read state file" in capsys.readouterr().err
+
+
+def test_report_verb_writes_the_page(finished, tmp_path, capsys):
+    _, state = finished
+    assert main(["report", str(state), "--out", str(tmp_path / "rep"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "rep" / "index.html").is_file() and out["index"].endswith("index.html")
+    assert {f["name"] for f in out["figures"] if f["status"] == "ok"} >= {"cycle_vibration", "convergence"}
