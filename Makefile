@@ -22,8 +22,11 @@ $(BIN)/quietframe: pyproject.toml
 
 setup: $(BIN)/quietframe
 
+# The main job on the embedded default: a 20-trial campaign on the simulated cell (resumes if
+# runs/sim.json exists), then its report.
 demo: setup
-	$(BIN)/quietframe profile --v 2000 --a 50000 --j 2500000 --config configs/sim.toml
+	$(BIN)/quietframe run configs/sim.toml --state runs/sim.json
+	$(BIN)/quietframe report runs/sim.json --out runs/sim-report
 
 test: setup
 	$(BIN)/ruff check .

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -23,7 +24,8 @@ from agent.state import CampaignError, StateError
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
-_out = Console(highlight=False)
+# Ours: tables of a campaign need ~110 columns; rich assumes 80 when output is not a terminal.
+_out = Console(highlight=False, width=None if sys.stdout.isatty() or "COLUMNS" in os.environ else 120)
 _err = Console(stderr=True, highlight=False)
 
 
