@@ -67,7 +67,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -97,6 +96,7 @@ from botorch.utils.datasets import SupervisedDataset
 
 from agent.fused_acquisition import CYCLE_TIME, VIBRATION, FusedFitnessAcquisition
 from agent.kernels import TwoScaleRBFKernel
+from agent.state import atomic_write_bytes
 from agent.surrogate import INPUTS, search_bounds, torch_threads
 
 MODES = ("fused", "constrained")
@@ -443,18 +443,7 @@ def restore(data: Mapping[str, Any]) -> Client:
 
 def save_client(client: Client, path: str | os.PathLike[str]) -> None:
     """Write the snapshot to ``path`` atomically (temporary file, fsync, rename)."""
-    target = Path(path)
-    text = json.dumps(snapshot(client))
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=target.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(Path(path), json.dumps(snapshot(client)).encode("utf-8"))
 
 
 def load_client(path: str | os.PathLike[str]) -> Client:

@@ -112,7 +112,7 @@ def new_state(config: dict[str, Any], mode: CampaignMode = "active") -> Campaign
     return CampaignState(created_at=stamp, updated_at=stamp, config=config, mode=mode)
 
 
-def _atomic_write_bytes(path: Path, payload: bytes) -> None:
+def atomic_write_bytes(path: Path, payload: bytes) -> None:
     """Write ``payload`` to ``path`` via a temporary file, fsync and rename (POSIX atomic)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -136,7 +136,7 @@ def save_state(path: str | Path, state: CampaignState) -> None:
     """Write the state atomically (temporary file, fsync, rename)."""
     state.updated_at = now_iso()
     text = json.dumps(state.model_dump(mode="json", by_alias=True), indent=1, allow_nan=False)
-    _atomic_write_bytes(Path(path), text.encode("utf-8"))
+    atomic_write_bytes(Path(path), text.encode("utf-8"))
 
 
 def _sha256(path: Path) -> str:
@@ -216,7 +216,7 @@ def write_recordings(target: str | Path, recordings: list[Recording]) -> str:
         meta=np.array(json.dumps([r.meta for r in recordings], default=str)),
     )
     payload = buffer.getvalue()
-    _atomic_write_bytes(Path(target), payload)
+    atomic_write_bytes(Path(target), payload)
     return hashlib.sha256(payload).hexdigest()
 
 
