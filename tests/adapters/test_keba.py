@@ -26,7 +26,7 @@ from objectives.features import estimate_cycle_time_s, vibration_index
 from objectives.path import DoorPath
 
 CASE_B = MotionParams(2000.0, 50000.0, 2.5e6)
-SPEEDUP = 20.0
+SPEEDUP = 10.0  # 2 kHz streams: GIL-starved emulator threads on a busy machine stay on time
 
 
 def _config(faults: dict[str, Any] | None = None, **options: Any) -> dict[str, Any]:
