@@ -64,3 +64,18 @@ def test_report_verb_writes_the_page(finished, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert (tmp_path / "rep" / "index.html").is_file() and out["index"].endswith("index.html")
     assert {f["name"] for f in out["figures"] if f["status"] == "ok"} >= {"cycle_vibration", "convergence"}
+
+
+def test_polish_confirm_runs_the_optimum_on_the_adapter(finished, tmp_path, capsys):
+    import shutil
+
+    _, state = finished
+    shutil.copytree(state.parent, tmp_path / "copy")
+    copy = tmp_path / "copy" / state.name
+    assert main(["polish", str(copy), "--target", "0.8", "--points", "2", "--confirm", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)["targets"][0]
+    assert row["confirm_trial"]["status"] == "completed"
+    assert row["measured"]["cycle_time"] <= 0.8 + 0.01 and row["measured"]["vibration"] > 0
+    assert main(["status", str(copy), "--json"]) == 0
+    ledger = json.loads(capsys.readouterr().out)["trials"]
+    assert len(ledger) == 7 and ledger[-1]["kind"] == "confirm" and ledger[-1]["predicted"]["td_s"] == 0.8
