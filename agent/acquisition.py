@@ -30,6 +30,14 @@ Two acquisition modes, both ``qLogNoisyExpectedImprovement``:
 The experiment always carries the optimization config "minimise ``vibration`` subject to
 ``cycle_time <= Td``"; the modes differ only in the acquisition.
 
+Physics prior (``cycle_time_prior``, ``[campaign] surrogate = "physics"``; fused mode only;
+:mod:`agent.physics_prior`, METHOD.md §1): the ``cycle_time`` metric stored in Ax is the
+residual ``T − T_model(x)``. :func:`complete` subtracts ``T_model`` of the trial's
+parameters, :func:`observations` adds it back, the fused objective adds it to every
+posterior sample. The prior (two floats) and the search box live in the experiment's
+properties and the node's ``acquisition_options``, so the snapshot round-trips. Ax's own
+best-point logic (unused by quietframe) would see residuals.
+
 Ax pitfalls (1.3.1, read in its source and checked in ``tests/agent``):
 
 * :func:`register_with_ax` must run in every process before a snapshot is written or read
@@ -96,6 +104,7 @@ from botorch.utils.datasets import SupervisedDataset
 
 from agent.fused_acquisition import CYCLE_TIME, VIBRATION, FusedFitnessAcquisition
 from agent.kernels import TwoScaleRBFKernel
+from agent.physics_prior import CycleTimePrior
 from agent.state import atomic_write_bytes
 from agent.surrogate import INPUTS, search_bounds, torch_threads
 
@@ -161,7 +170,11 @@ def _check_options(mode: str, td_s: float, n_sobol: int) -> None:
 
 
 def _botorch_node(
-    mode: str, td_s: float, vib_range: Sequence[float] | None
+    mode: str,
+    td_s: float,
+    vib_range: Sequence[float] | None,
+    cycle_time_prior: CycleTimePrior | None = None,
+    box: Sequence[Sequence[float]] | None = None,
 ) -> GenerationNode:
     """The model-based node: two-kernel GPs + qLogNEI, raw-unit outcomes (no Ax Y transforms)."""
     model_config = ModelConfig(
@@ -189,6 +202,13 @@ def _botorch_node(
             "td_s": float(td_s),
             "vib_range": None if vib_range is None else [float(x) for x in vib_range],
         }
+        if cycle_time_prior is not None:
+            generator_kwargs["acquisition_options"]["cycle_time_prior"] = (
+                cycle_time_prior.as_options()
+            )
+            generator_kwargs["acquisition_options"]["bounds"] = [
+                [float(x) for x in row] for row in (box if box is not None else [])
+            ]
     else:
         generator_kwargs["acquisition_class"] = Acquisition
     return GenerationNode(
@@ -256,6 +276,7 @@ def make_client(
     n_sobol: int = N_SOBOL,
     seed: int = 0,
     vib_range: Sequence[float] | None = None,
+    cycle_time_prior: CycleTimePrior | None = None,
 ) -> Client:
     """A configured Ax ``Client`` for one campaign.
 
@@ -277,6 +298,9 @@ def make_client(
         Fixed vibration normalisation range of ``F``, m/s² (fused mode). Default: the
         observed range at each proposal, widened (see
         :data:`agent.fused_acquisition.VIB_RANGE_PAD`).
+    cycle_time_prior : CycleTimePrior, optional
+        Analytic cycle time used as the cycle-time GP's prior mean (fused mode only; Ax then
+        stores the residual ``T − T_model``). Default: none, the published surrogate.
 
     Returns
     -------
@@ -284,6 +308,8 @@ def make_client(
     """
     register_with_ax()
     _check_options(mode, td_s, n_sobol)
+    if cycle_time_prior is not None and mode != "fused":
+        raise ValueError(f"a cycle-time prior needs mode 'fused', got mode {mode!r}")
     box = search_bounds(search)
     client = Client(random_seed=seed)
     client.configure_experiment(
@@ -301,7 +327,10 @@ def make_client(
     client.set_generation_strategy(
         GenerationStrategy(
             name=f"Sobol+BoTorch:{mode}",
-            nodes=[_sobol_node(n_sobol, seed), _botorch_node(mode, td_s, vib_range)],
+            nodes=[
+                _sobol_node(n_sobol, seed),
+                _botorch_node(mode, td_s, vib_range, cycle_time_prior, box.tolist()),
+            ],
         )
     )
     client._experiment._properties[_PROPERTIES_KEY] = {
@@ -309,16 +338,30 @@ def make_client(
         "mode": mode,
         "td_s": float(td_s),
         "n_sobol": int(n_sobol),
+        "cycle_time_prior": None if cycle_time_prior is None else cycle_time_prior.as_options(),
     }
     return client
 
 
 def campaign_settings(client: Client) -> dict[str, Any]:
-    """The plain settings :func:`make_client` stored: ``{"seed", "mode", "td_s", "n_sobol"}``."""
+    """The plain settings :func:`make_client` stored: ``{"seed", "mode", "td_s", "n_sobol",
+    "cycle_time_prior"}`` (the last ``None`` or ``{"stroke_mm", "dwell_s"}``; ``None`` for
+    snapshots written before it existed)."""
     settings = client._experiment._properties.get(_PROPERTIES_KEY)
     if settings is None:
         raise ValueError("this Ax client was not made by agent.acquisition.make_client")
-    return dict(settings)
+    return {"cycle_time_prior": None, **settings}
+
+
+def _prior_of(client: Client) -> CycleTimePrior | None:
+    options = campaign_settings(client)["cycle_time_prior"]
+    return None if options is None else CycleTimePrior.from_options(options)
+
+
+def _prior_at(client: Client, prior: CycleTimePrior, trial_index: int) -> float:
+    """``T_model`` (s) at the parameters of one trial."""
+    params = client._experiment.trials[trial_index].arm.parameters  # type: ignore[attr-defined]
+    return float(prior([[float(params[name]) for name in INPUTS]])[0])
 
 
 # ---------------------------------------------------------------- conduct
@@ -371,10 +414,15 @@ def complete(
     sem : mapping, optional
         Standard errors of those means, same keys, finite and >= 0; ``None`` when there is a
         single repeat (the GPs then learn their noise). Be consistent over a campaign.
+
+    With a cycle-time prior the client stores ``cycle_time − T_model(params)`` (same SEM).
     """
+    prior = _prior_of(client)
     raw: dict[str, float | tuple[float, float]] = {}
     for name in METRICS:
         value = _finite(mean, name, "mean")
+        if name == CYCLE_TIME and prior is not None:
+            value -= _prior_at(client, prior, trial_index)
         if sem is None:
             raw[name] = value
         else:
@@ -411,14 +459,16 @@ def trial_statuses(client: Client) -> dict[int, str]:
 
 
 def observations(client: Client) -> dict[int, dict[str, tuple[float, float]]]:
-    """Completed data ``{trial_index: {metric: (mean, sem)}}`` (sem NaN when not given)."""
+    """Completed data ``{trial_index: {metric: (mean, sem)}}`` (sem NaN when not given),
+    raw units (a cycle-time prior's ``T_model`` added back)."""
+    prior = _prior_of(client)
     df = client._experiment.lookup_data().df
     out: dict[int, dict[str, tuple[float, float]]] = {}
     for row in df.itertuples():
-        out.setdefault(int(row.trial_index), {})[str(row.metric_name)] = (
-            float(row.mean),
-            float(row.sem),
-        )
+        index, name, mean = int(row.trial_index), str(row.metric_name), float(row.mean)
+        if name == CYCLE_TIME and prior is not None:
+            mean += _prior_at(client, prior, index)
+        out.setdefault(index, {})[name] = (mean, float(row.sem))
     return out
 
 

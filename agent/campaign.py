@@ -31,6 +31,7 @@ from adapters.envelope import EnvelopeViolation, SafetyEnvelope
 from agent.config import Config, ConfigError, parse_config
 from agent.measure import BadSignal, trial_features
 from agent.optimizer import Optimizer
+from agent.physics_prior import cycle_time_prior_for
 from agent.polish import Polished, polish, tradeoff_curve
 from agent.state import (
     Attempt,
@@ -495,7 +496,11 @@ def training_data(state: CampaignState) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 
 def fit_surrogate(state: CampaignState, source: str = "<state>") -> TwoKernelGPR:
-    """The two-kernel GPR surrogates fitted to a campaign's completed trials (METHOD.md §5)."""
+    """The two-kernel GPR surrogates fitted to a campaign's completed trials (METHOD.md §5).
+
+    Honours ``[campaign] surrogate`` (``"physics"``: the analytic cycle time as the
+    cycle-time GP's prior mean, :mod:`agent.physics_prior`), as the Ax campaign does."""
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
-    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed).fit(X, Y, Yvar)
+    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed,
+                        cycle_time_prior=cycle_time_prior_for(config)).fit(X, Y, Yvar)

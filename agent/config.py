@@ -75,6 +75,17 @@ class Campaign(_Table):
     # "constrained"). Off by default: the budget is the engineer's to spend.
     early_stop_ei: float | None = Field(None, gt=0)
     early_stop_trials: int = Field(3, ge=1)
+    # Surrogate of the cycle time: "plain" (METHOD.md §5 as published) or "physics" (the
+    # analytic cycle time of METHOD.md §1 as the GP's prior mean; agent/physics_prior.py).
+    # "physics" needs the fused acquisition. Off by default (issue 9).
+    surrogate: Literal["plain", "physics"] = "plain"
+
+    @model_validator(mode="after")
+    def _physics_needs_fused(self) -> Campaign:
+        if self.surrogate == "physics" and self.acquisition != "fused":
+            raise ValueError("surrogate = 'physics' needs acquisition = 'fused' (the "
+                             "constrained mode's Ax constraint cannot see the prior mean)")
+        return self
 
 
 class Adapter(_Table):

@@ -25,6 +25,13 @@ Units: the campaign's BoTorch node runs with *no* Ax outcome transforms (no ``Wi
 GP, so the model's posterior, its training data and hence the samples ``−F`` sees are in raw
 units (s, m/s²). ``tests/agent/test_fused_acquisition.py`` checks ``F`` inside Ax against
 ``fused_fitness`` on the raw data.
+
+Physics prior (``[campaign] surrogate = "physics"``, :mod:`agent.physics_prior`): the
+``cycle_time`` metric Ax models is then the residual ``T − T_model(x)``, and the objective
+adds ``T_model`` of each point back to the cycle-time samples before ``F``. The points
+``X`` the objective receives are in Ax's unit cube (``UnitX``); they are mapped back to raw
+units over the search box passed as the ``bounds`` option. ``T_model`` is operator-only
+torch code, so the acquisition optimiser's gradients w.r.t. ``X`` include it.
 """
 
 from __future__ import annotations
@@ -32,12 +39,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch
 from ax.generators.torch.botorch_modular.acquisition import Acquisition
 from botorch.acquisition.acquisition import AcquisitionFunction
 from botorch.acquisition.objective import MCAcquisitionObjective, PosteriorTransform
 from botorch.models.model import Model
 from torch import Tensor
 
+from agent.physics_prior import CycleTimePrior
 from objectives.fitness import fused_fitness, vibration_range
 
 CYCLE_TIME = "cycle_time"  # metric names, shared with agent.acquisition
@@ -61,6 +70,12 @@ class FusedFitnessObjective(MCAcquisitionObjective):
         Normalisation range of the vibration ``A``, m/s².
     cycle_time_index, vibration_index : int
         Columns of the model's outputs holding ``T`` (s) and ``A`` (m/s²).
+    cycle_time_prior : CycleTimePrior, optional
+        When given, the ``T`` column holds the residual ``T − T_model`` and ``T_model(x)``
+        is added back (needs ``X`` in :meth:`forward`).
+    bounds : array_like of shape (2, 3), optional
+        Search box (raw units) over which ``X`` was mapped to the unit cube; required with
+        ``cycle_time_prior``.
 
     Examples
     --------
@@ -76,6 +91,8 @@ class FusedFitnessObjective(MCAcquisitionObjective):
         vib_hi: float,
         cycle_time_index: int = 0,
         vibration_index: int = 1,
+        cycle_time_prior: CycleTimePrior | None = None,
+        bounds: Any = None,
     ) -> None:
         super().__init__()
         self.td_s = float(td_s)
@@ -84,11 +101,26 @@ class FusedFitnessObjective(MCAcquisitionObjective):
         self.cycle_time_index = int(cycle_time_index)
         self.vibration_index = int(vibration_index)
         fused_fitness(self.td_s, self.vib_lo, self.td_s, self.vib_lo, self.vib_hi)  # validates
+        self.cycle_time_prior = cycle_time_prior
+        if cycle_time_prior is not None:
+            box = np.asarray(bounds, dtype=float)
+            if box.shape != (2, 3) or not np.all(box[1] > box[0]):
+                raise ValueError(f"bounds must be a (2, 3) box with hi > lo, got {bounds!r}")
+            self.register_buffer("_lo", torch.as_tensor(box[0], dtype=torch.float64))
+            self.register_buffer("_span", torch.as_tensor(box[1] - box[0], dtype=torch.float64))
 
     def forward(self, samples: Tensor, X: Tensor | None = None) -> Tensor:
-        """``−F`` of ``sample_shape x batch_shape x q x m`` samples -> ``... x q``."""
+        """``−F`` of ``sample_shape x batch_shape x q x m`` samples -> ``... x q``.
+
+        ``X`` (``batch_shape x q x 3``, unit cube) is needed only with a cycle-time prior.
+        """
         cycle_time = samples[..., self.cycle_time_index]
         vibration = samples[..., self.vibration_index]
+        if self.cycle_time_prior is not None:
+            if X is None:
+                raise ValueError("FusedFitnessObjective with a cycle-time prior needs X")
+            raw = self._lo.to(X) + X * self._span.to(X)  # unit cube -> mm/s, mm/s², mm/s³
+            cycle_time = cycle_time + self.cycle_time_prior(raw)
         return -fused_fitness(cycle_time, vibration, self.td_s, self.vib_lo, self.vib_hi)
 
 
@@ -128,6 +160,11 @@ class FusedFitnessAcquisition(Acquisition):
         Fixed normalisation range of the vibration, m/s². ``None``: the range of the observed
         vibrations at generation time, widened by ``vib_range_pad``.
     ``vib_range_pad`` : float, default :data:`VIB_RANGE_PAD`
+    ``cycle_time_prior`` : {"stroke_mm": mm, "dwell_s": s} or None, default None
+        The analytic cycle time the ``cycle_time`` metric is a residual against
+        (:meth:`agent.physics_prior.CycleTimePrior.as_options`).
+    ``bounds`` : [[lo_v, lo_a, lo_j], [hi_v, hi_a, hi_j]], required with ``cycle_time_prior``
+        The search box, raw units (to map Ax's unit-cube points back).
     """
 
     def _subset_model(
@@ -165,12 +202,15 @@ class FusedFitnessAcquisition(Acquisition):
             vib_lo, vib_hi = padded_vibration_range(
                 self._observed(VIBRATION), self.options.get("vib_range_pad", VIB_RANGE_PAD)
             )
+        prior = self.options.get("cycle_time_prior")
         return FusedFitnessObjective(
             td_s=self.options["td_s"],
             vib_lo=vib_lo,
             vib_hi=vib_hi,
             cycle_time_index=outcomes.index(CYCLE_TIME),
             vibration_index=outcomes.index(VIBRATION),
+            cycle_time_prior=None if prior is None else CycleTimePrior.from_options(prior),
+            bounds=self.options.get("bounds"),
         )
 
     def _observed(self, name: str) -> Tensor:

@@ -8,6 +8,7 @@ from typing import Any
 
 from agent import acquisition
 from agent.config import Config
+from agent.physics_prior import cycle_time_prior_for
 
 # Ledger feature name -> Ax metric name.
 METRIC_OF_FEATURE = {"cycle_time_s": "cycle_time", "vibration": "vibration"}
@@ -24,11 +25,12 @@ class Optimizer:
         campaign = config.campaign
         return cls(acquisition.make_client(
             config.search.bounds(), config.objective.cycle_time_max_s, mode=campaign.acquisition,
-            n_sobol=campaign.initial_trials, seed=campaign.seed))
+            n_sobol=campaign.initial_trials, seed=campaign.seed,
+            cycle_time_prior=cycle_time_prior_for(config)))
 
     @classmethod
     def restore(cls, config: Config, snapshot: Mapping[str, Any]) -> Optimizer:
-        del config  # the snapshot carries its own settings (seed, mode, Td)
+        del config  # the snapshot carries its own settings (seed, mode, Td, cycle-time prior)
         return cls(acquisition.restore(snapshot))
 
     def snapshot(self) -> dict[str, Any]:

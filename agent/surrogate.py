@@ -20,6 +20,11 @@ Plain data in and out::
 
 Column order is :data:`OUTPUTS` = ``("cycle_time", "vibration")`` everywhere; inputs are
 :data:`INPUTS` = ``("v", "a", "j")``.
+
+With ``cycle_time_prior`` (a :class:`~agent.physics_prior.CycleTimePrior`, ``[campaign]
+surrogate = "physics"``) the cycle-time GP is fitted to ``T − T_model(x)`` and every
+prediction adds ``T_model(x)`` back: the analytic cycle time of METHOD.md §1 is its prior
+mean. Everything public stays in raw units (s, m/s²).
 """
 
 from __future__ import annotations
@@ -33,11 +38,12 @@ from botorch.fit import fit_gpytorch_mll
 from botorch.models import ModelListGP, SingleTaskGP
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
-from botorch.posteriors import GPyTorchPosterior
+from botorch.posteriors import GPyTorchPosterior, Posterior, TransformedPosterior
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from numpy.typing import ArrayLike, NDArray
 
 from agent.kernels import TwoScaleRBFKernel
+from agent.physics_prior import CycleTimePrior
 
 INPUTS: tuple[str, ...] = ("v", "a", "j")  # mm/s, mm/s², mm/s³
 OUTPUTS: tuple[str, ...] = ("cycle_time", "vibration")  # s, m/s²
@@ -171,6 +177,9 @@ class TwoKernelGPR:
         Inputs are normalised to the unit cube over it (points outside are allowed).
     seed : int, default 0
         Seed of the random restarts that ``fit_gpytorch_mll`` draws if a fit fails.
+    cycle_time_prior : CycleTimePrior, optional
+        Prior mean of the cycle time, s (``agent.physics_prior``); ``None``: zero-mean GP on
+        the standardised cycle time, as published (METHOD.md §5).
 
     Attributes
     ----------
@@ -184,9 +193,15 @@ class TwoKernelGPR:
         ``agent/`` only.
     """
 
-    def __init__(self, bounds: Mapping[str, Sequence[float]], seed: int = 0) -> None:
+    def __init__(
+        self,
+        bounds: Mapping[str, Sequence[float]],
+        seed: int = 0,
+        cycle_time_prior: CycleTimePrior | None = None,
+    ) -> None:
         self.bounds = bounds
         self.seed = seed
+        self.cycle_time_prior = cycle_time_prior
 
     # ---------------------------------------------------------------- fit
     def fit(self, X: ArrayLike, Y: ArrayLike, Yvar: ArrayLike | None = None) -> TwoKernelGPR:
@@ -221,10 +236,14 @@ class TwoKernelGPR:
         box = search_bounds(self.bounds)
         X_t = torch.as_tensor(X, dtype=DTYPE)
         bounds_t = torch.as_tensor(box, dtype=DTYPE)
+        targets = Y.copy()
+        if self.cycle_time_prior is not None:
+            targets[:, 0] -= self.cycle_time_prior(X)  # the GP learns T − T_model
         models = []
         for k in range(len(OUTPUTS)):
             yvar = None if Yvar is None else torch.as_tensor(Yvar[:, k : k + 1], dtype=DTYPE)
-            gp = build_gp(X_t, torch.as_tensor(Y[:, k : k + 1], dtype=DTYPE), yvar, bounds_t)
+            y = torch.as_tensor(targets[:, k : k + 1], dtype=DTYPE)
+            gp = build_gp(X_t, y, yvar, bounds_t)
             models.append(fit_gp(gp, seed=self.seed + k))
         self.X_train_, self.Y_train_, self.Yvar_train_ = X, Y, Yvar
         self.bounds_ = box
@@ -236,7 +255,7 @@ class TwoKernelGPR:
             raise ValueError("TwoKernelGPR is not fitted yet: call fit(X, Y, Yvar) first")
 
     # ---------------------------------------------------------------- predict
-    def posterior(self, X: torch.Tensor) -> GPyTorchPosterior:
+    def posterior(self, X: torch.Tensor) -> Posterior:
         """Joint posterior of both outputs, raw units (torch, for code inside ``agent/``).
 
         Parameters
@@ -246,11 +265,23 @@ class TwoKernelGPR:
 
         Returns
         -------
-        GPyTorchPosterior
-            ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise).
+        GPyTorchPosterior or TransformedPosterior
+            ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise);
+            with a cycle-time prior, the GP's posterior shifted by ``T_model(X)`` in column 0
+            (a deterministic shift: variances and sample spreads are unchanged).
         """
         self._check_fitted()
-        return self.model_.posterior(X)
+        post: GPyTorchPosterior = self.model_.posterior(X)
+        if self.cycle_time_prior is None:
+            return post
+        shift = torch.zeros(*X.shape[:-1], len(OUTPUTS), dtype=X.dtype)
+        shift[..., 0] = self.cycle_time_prior(X)
+        return TransformedPosterior(
+            post,
+            sample_transform=lambda s: s + shift,
+            mean_transform=lambda m, v: m + shift,
+            variance_transform=lambda m, v: v,
+        )
 
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean and standard deviation of both outputs, one batched call.

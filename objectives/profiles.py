@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -171,3 +171,56 @@ def jerk_limited_move(stroke_mm: float, v: float, a: float, j: float) -> JerkLim
         jerk_mm_s3=float(j),
         segment_durations_s=(t_jerk, t_const_acc, t_jerk, t_cruise, t_jerk, t_const_acc, t_jerk),
     )
+
+
+# ---------------------------------------------------------------- operator-only twins
+# The agent's acquisition needs the analytic cycle time on torch tensors with gradients with
+# respect to (v, a, j). The functions below restate reached_peaks / cycle_time_s with
+# operators only (+ - * / ** abs <=), no np./torch. calls, as objectives.fitness does, so the
+# same code runs on Python floats, numpy arrays and torch tensors. They do not validate
+# (they run inside an optimiser's inner loop); tests/objectives check them equal to the
+# validated numpy versions above.
+
+
+def _min_ops(x: Any, y: Any) -> Any:
+    """``min(x, y)`` with operators only."""
+    return (x + y - abs(x - y)) / 2
+
+
+def _where_ops(condition: Any, x: Any, y: Any) -> Any:
+    """``x`` where ``condition`` else ``y``; both branches must be finite."""
+    mask = condition * 1.0  # bool -> float for floats, numpy arrays and torch tensors alike
+    return mask * x + (1.0 - mask) * y
+
+
+def reached_peaks_ops(stroke_mm: Any, v: Any, a: Any, j: Any) -> tuple[Any, Any]:
+    """:func:`reached_peaks` with operators only (floats, numpy arrays, torch tensors).
+
+    Parameters
+    ----------
+    stroke_mm, v, a, j : float, ndarray or torch.Tensor, broadcastable, positive
+        Stroke ``L`` (mm), velocity (mm/s), acceleration (mm/s²) and jerk (mm/s³) limits.
+        Not validated.
+
+    Returns
+    -------
+    v_peak, a_peak : same type, broadcast shape
+        Reached velocity (mm/s) and acceleration (mm/s²) (METHOD.md §1).
+    """
+    a_full = _min_ops(a, (v * j) ** 0.5)
+    cruise = v * (v / a_full + a_full / j) <= stroke_mm
+    v_with_acc = 0.5 * a * (((a / j) ** 2 + 4.0 * stroke_mm / a) ** 0.5 - a / j)
+    v_no_acc = (stroke_mm**2 * j / 4.0) ** (1.0 / 3.0)
+    v_short = _where_ops(v_with_acc >= a**2 / j, v_with_acc, v_no_acc)
+    v_peak = _where_ops(cruise, v, v_short)
+    return v_peak, _min_ops(a, (v_peak * j) ** 0.5)
+
+
+def cycle_time_ops(stroke_mm: Any, v: Any, a: Any, j: Any, dwell_s: Any) -> Any:
+    """:func:`cycle_time_s` with operators only: ``2·(L/v_p + v_p/a_p + a_p/j + dwell)``, s.
+
+    Differentiable almost everywhere in ``(v, a, j)`` on torch tensors (kinks where the
+    reached regime changes). Inputs as :func:`reached_peaks_ops`, ``dwell_s`` >= 0 (s).
+    """
+    v_peak, a_peak = reached_peaks_ops(stroke_mm, v, a, j)
+    return 2.0 * (stroke_mm / v_peak + v_peak / a_peak + a_peak / j + dwell_s)

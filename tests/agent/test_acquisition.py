@@ -88,7 +88,8 @@ def test_make_client_configures_box_metrics_and_strategy() -> None:
     assert constraint.metric_names == ["cycle_time"] and constraint.bound == TD_S
     assert [n.name for n in client._generation_strategy._nodes] == ["Sobol", "BoTorch"]
     assert acquisition.campaign_settings(client) == {
-        "seed": 7, "mode": "fused", "td_s": TD_S, "n_sobol": acquisition.N_SOBOL
+        "seed": 7, "mode": "fused", "td_s": TD_S, "n_sobol": acquisition.N_SOBOL,
+        "cycle_time_prior": None,
     }
 
 

@@ -1,0 +1,180 @@
+"""Physics-informed cycle-time surrogate (issue 9): T_model as the GP's prior mean (METHOD.md §1, §5)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from scipy.stats import qmc
+
+from adapters.simulated import SimulatedCell
+from agent import acquisition
+from agent.campaign import Campaign, fit_surrogate
+from agent.config import Cell, Config, ConfigError, load_config, parse_config
+from agent.fused_acquisition import FusedFitnessAcquisition, FusedFitnessObjective
+from agent.physics_prior import CycleTimePrior, cycle_time_prior_for
+from agent.state import load_state
+from agent.surrogate import TwoKernelGPR
+from objectives.fitness import fused_fitness
+from objectives.path import DoorPath
+from objectives.profiles import cycle_time_ops, cycle_time_s, reached_peaks, reached_peaks_ops
+
+BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
+LO = np.array([1000.0, 20000.0, 500000.0])
+HI = np.array([3000.0, 80000.0, 2500000.0])
+TD_S = 0.8
+SEM = {"cycle_time": 5e-4, "vibration": 0.01}
+PRIOR = CycleTimePrior.from_cell(Cell())
+
+
+def _sobol(n: int, seed: int = 0) -> np.ndarray:
+    return LO + qmc.Sobol(3, seed=seed).random_base2(4)[:n] * (HI - LO)
+
+
+# ---------------------------------------------------------------- operator-only cycle time
+@pytest.mark.parametrize("stroke_mm", [30.0, 457.08, 3000.0])
+def test_operator_only_cycle_time_equals_numpy_in_every_regime(stroke_mm: float) -> None:
+    rng = np.random.default_rng(0)
+    v, a, j = (rng.uniform(lo, hi, 5000) for lo, hi in ((300, 6000), (5e3, 1.5e5), (1e5, 8e6)))
+    np.testing.assert_allclose(cycle_time_ops(stroke_mm, v, a, j, 0.05),
+                               cycle_time_s(stroke_mm, v, a, j, 0.05), rtol=1e-12)
+    for ops, ref in zip(reached_peaks_ops(stroke_mm, v, a, j), reached_peaks(stroke_mm, v, a, j),
+                        strict=True):
+        np.testing.assert_allclose(ops, ref, rtol=1e-12)
+    assert cycle_time_ops(stroke_mm, 2000.0, 5e4, 2.5e6, 0.05) == pytest.approx(
+        float(cycle_time_s(stroke_mm, 2000.0, 5e4, 2.5e6, 0.05)), rel=1e-12)
+
+
+def test_operator_only_cycle_time_runs_on_torch_with_gradients() -> None:
+    X = torch.as_tensor(_sobol(16), dtype=torch.float64).requires_grad_(True)
+    T = PRIOR(X)
+    np.testing.assert_allclose(T.detach().numpy(),
+                               cycle_time_s(PRIOR.stroke_mm, *_sobol(16).T, PRIOR.dwell_s), rtol=1e-12)
+    T.sum().backward()
+    # Central differences of the numpy version, per input (away from regime kinks: smooth here).
+    x0 = _sobol(16)
+    for d in range(3):
+        h = 1e-6 * x0[:, d]
+        up, down = x0.copy(), x0.copy()
+        up[:, d] += h
+        down[:, d] -= h
+        fd = (cycle_time_s(PRIOR.stroke_mm, *up.T, PRIOR.dwell_s)
+              - cycle_time_s(PRIOR.stroke_mm, *down.T, PRIOR.dwell_s)) / (2 * h)
+        np.testing.assert_allclose(X.grad[:, d].numpy(), fd, rtol=1e-4, atol=1e-14)
+    assert torch.all(X.grad[:, 0] < 0)  # faster is shorter
+
+
+def test_prior_is_the_simulated_cells_cycle_time() -> None:
+    assert PRIOR.stroke_mm == pytest.approx(DoorPath().length_mm)
+    T, _ = SimulatedCell().true_features_many(_sobol(5))
+    np.testing.assert_allclose(PRIOR(_sobol(5)), T, rtol=1e-12)
+    assert CycleTimePrior.from_options(json.loads(json.dumps(PRIOR.as_options()))) == PRIOR
+    with pytest.raises(ValueError, match="stroke_mm"):
+        CycleTimePrior(0.0, 0.05)
+
+
+# ---------------------------------------------------------------- config
+def test_option_is_off_by_default_and_needs_the_fused_mode() -> None:
+    assert Config().campaign.surrogate == "plain" and cycle_time_prior_for(Config()) is None
+    config = parse_config({"campaign": {"surrogate": "physics"}})
+    assert cycle_time_prior_for(config) == PRIOR
+    with pytest.raises(ConfigError, match=r"surrogate.*fused"):
+        parse_config({"campaign": {"surrogate": "physics", "acquisition": "constrained"}})
+    with pytest.raises(ValueError, match="fused"):
+        acquisition.make_client(BOX, TD_S, mode="constrained", cycle_time_prior=PRIOR)
+
+
+# ---------------------------------------------------------------- the GP on top
+def test_prior_cuts_the_cycle_time_loo_error_on_ten_sobol_points() -> None:
+    X = _sobol(10)
+    T, A = SimulatedCell().true_features_many(X)
+    rng = np.random.default_rng(0)
+    Y = np.c_[T + rng.normal(0, SEM["cycle_time"], 10), A + rng.normal(0, SEM["vibration"], 10)]
+    Yvar = np.broadcast_to([SEM["cycle_time"] ** 2, SEM["vibration"] ** 2], Y.shape)
+    plain = TwoKernelGPR(BOX).fit(X, Y, Yvar).loo_summary()["cycle_time"]
+    physics_gp = TwoKernelGPR(BOX, cycle_time_prior=PRIOR).fit(X, Y, Yvar)
+    physics = physics_gp.loo_summary()["cycle_time"]
+    assert plain["rmse_over_std"] > 0.1  # today: tens of % of the spread
+    assert physics["rmse"] < 0.1 * plain["rmse"]
+    assert physics["rmse"] < 3 * SEM["cycle_time"]  # the noise, no more
+    # Predictions away from the data carry T_model; samples too; vibration untouched.
+    X_new = LO + np.random.default_rng(1).random((50, 3)) * (HI - LO)
+    T_new, _ = SimulatedCell().true_features_many(X_new)
+    mean, std = physics_gp.predict(X_new)
+    assert np.max(np.abs(mean[:, 0] - T_new)) < 3e-3
+    assert np.all(std[:, 0] < 3e-3)
+    draws = physics_gp.sample(X_new[:4], 64, seed=0)
+    np.testing.assert_allclose(draws[..., 0].mean(axis=0), mean[:4, 0], atol=1e-3)
+    plain_gp = TwoKernelGPR(BOX).fit(X, Y, Yvar)
+    np.testing.assert_allclose(physics_gp.predict(X_new)[0][:, 1], plain_gp.predict(X_new)[0][:, 1])
+
+
+# ---------------------------------------------------------------- inside Ax
+def _client_after_bo_step(seed: int = 3) -> tuple[object, np.ndarray, np.ndarray]:
+    client = acquisition.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=seed,
+                                     cycle_time_prior=PRIOR)
+    cell = SimulatedCell()
+    X, Y = [], []
+    for _ in range(6):  # 5 Sobol + 1 BoTorch
+        for index, params in acquisition.propose(client).items():
+            x = [params["v"], params["a"], params["j"]]
+            T, A = cell.true_features(x)
+            acquisition.complete(client, index, {"cycle_time": T, "vibration": A}, SEM)
+            X.append(x)
+            Y.append([T, A])
+    return client, np.array(X), np.array(Y)
+
+
+def test_ax_stores_residuals_and_the_fused_objective_adds_the_prior_back() -> None:
+    client, X, Y = _client_after_bo_step()
+    observed = acquisition.observations(client)
+    np.testing.assert_allclose([observed[i]["cycle_time"][0] for i in range(6)], Y[:, 0], rtol=1e-12)
+    stored = client._experiment.lookup_data().df
+    residual = stored[stored.metric_name == "cycle_time"]["mean"].to_numpy()
+    assert np.max(np.abs(residual)) < 1e-9  # the simulated controller follows the time law
+    acquisition.propose(client)  # fits the GPs on the 6 and builds the acquisition
+    acq = client._generation_strategy._curr.generator_specs[0]._fitted_adapter.generator._acquisition
+    assert isinstance(acq, FusedFitnessAcquisition)
+    obj = acq.acqf.objective
+    assert isinstance(obj, FusedFitnessObjective) and obj.cycle_time_prior == PRIOR
+    X_train = acq.surrogate.Xs[0]  # Ax's unit cube
+    np.testing.assert_allclose(LO + X_train.numpy() * (HI - LO), X, rtol=1e-9)
+    with torch.no_grad():
+        mean = acq.surrogate.model.posterior(X_train).mean.unsqueeze(0)
+        f_inside = -obj(mean, X=X_train.unsqueeze(0))[0].numpy()
+    f_raw = fused_fitness(Y[:, 0], Y[:, 1], TD_S, obj.vib_lo, obj.vib_hi)
+    f_tol = 3 * SEM["vibration"] / (obj.vib_hi - obj.vib_lo) + 3 * SEM["cycle_time"] / TD_S
+    assert np.all(np.abs(f_inside - f_raw) < f_tol)
+    with pytest.raises(ValueError, match="needs X"):
+        obj(mean)
+
+
+def test_snapshot_round_trip_proposes_the_same_candidate_with_the_prior() -> None:
+    client, _, _ = _client_after_bo_step(seed=4)
+    data = acquisition.snapshot(client)
+    restored = acquisition.restore(data)
+    assert acquisition.campaign_settings(restored)["cycle_time_prior"] == PRIOR.as_options()
+    expected = acquisition.propose(restored)
+    again = acquisition.propose(acquisition.restore(data))
+    (i, p), (k, q) = next(iter(expected.items())), next(iter(again.items()))
+    assert i == k and all(p[n] == pytest.approx(q[n], rel=1e-6) for n in p)
+
+
+# ---------------------------------------------------------------- end to end
+def test_short_physics_campaign_completes_and_recommends_a_feasible_point(write_config, tmp_path):
+    cfg = write_config(budget=8, initial=4, repeats=1, extra="")
+    text = cfg.read_text().replace("initial_trials = 4", 'initial_trials = 4\nsurrogate = "physics"')
+    cfg.write_text(text)
+    config = load_config(cfg)
+    assert config.campaign.surrogate == "physics"
+    state = Campaign(config, tmp_path / "S.json").run()
+    assert len(state.counted()) == 8 and state.recommendation["feasible"]
+    rec = state.recommendation
+    t_rec, _ = SimulatedCell().true_features([rec["v"], rec["a"], rec["j"]])
+    assert t_rec <= TD_S + 0.005
+    assert rec["predicted"]["cycle_time"] == pytest.approx(t_rec, abs=3e-3)
+    gp = fit_surrogate(load_state(tmp_path / "S.json"))
+    assert gp.cycle_time_prior == PRIOR  # polish / status use the same model
+    assert gp.loo_summary()["cycle_time"]["rmse"] < 3e-3
