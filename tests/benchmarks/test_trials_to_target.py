@@ -1,0 +1,81 @@
+"""Smoke run of the trials-to-target benchmark (issue 7): one seed, tiny budget, cheap methods.
+
+The full run is not part of the suite; this checks the command end to end (ground truth from
+the recorded cache, worker process, cache files, resume, Markdown and JSON) and the metric.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+
+from benchmarks import trials_to_target
+from benchmarks.ttt import metrics
+from benchmarks.ttt.methods import METHODS, Task, best_feasible_prefix
+from benchmarks.ttt.problems import all_problems, targets
+
+RECORDED_TRUTH = Path(trials_to_target.__file__).parent / "results" / "ground_truth.json"
+
+
+def _args(tmp_path: Path) -> list[str]:
+    return ["--problems", "paper", "--tds", "hard", "--methods", "random", "sobol", "--seeds", "1",
+            "--budget", "6", "--workers", "1", "--cache", str(tmp_path / "cache"),
+            "--out", str(tmp_path / "out")]
+
+
+def test_smoke_run_writes_cache_tables_and_resumes(tmp_path: Path) -> None:
+    (tmp_path / "out").mkdir()
+    if RECORDED_TRUTH.exists():  # skips the ~20 s differential evolution when it is current
+        shutil.copy(RECORDED_TRUTH, tmp_path / "out" / "ground_truth.json")
+    assert trials_to_target.main(_args(tmp_path)) == 0
+    out = tmp_path / "out"
+    truth = json.loads((out / "ground_truth.json").read_text())["paper"]["hard"]
+    assert truth["cycle_time_s"] <= truth["td_s"] and truth["vibration"] > 0
+    data = json.loads((out / "trials_to_target.json").read_text())
+    assert data["meta"]["seeds"] == 1 and data["meta"]["budget"] == 6
+    assert {r["method"] for r in data["summary"]} == {"random", "sobol"}
+    for run in data["runs"]:
+        assert run["trials"] == 6 and len(run["curve"]) == 6
+        assert 1 <= run["first_within"] <= 7 and set(run["excess_at"]) == {"10", "20", "30"}
+    caches = sorted((tmp_path / "cache").rglob("*.json"))
+    assert [c.name for c in caches] == ["b6-s0.json", "b6-s0.json"]
+    trace = json.loads(caches[0].read_text())["trace"]
+    assert len(trace["trials"]) == len(trace["recs"]) == len(trace["rec_truth"]) == 6
+    md = (out / "trials_to_target.md").read_text()
+    assert "| method | seeds | trials to 5 % (first)" in md and "| random | 1 |" in md
+    stamps = [c.stat().st_mtime_ns for c in caches]
+    assert trials_to_target.main(_args(tmp_path)) == 0  # resumes: nothing re-run
+    assert [c.stat().st_mtime_ns for c in caches] == stamps
+
+
+def test_score_counts_first_and_stays_and_infeasible() -> None:
+    td, best = 0.6, 1.0
+    truth = [[0.61, 0.9], [0.59, 1.2], [0.59, 1.04], [0.59, 1.2], [0.59, 1.03]]
+    trace = {"recs": [None, [1, 2, 3], [1, 2, 3], [1, 2, 3], [1, 2, 3]],
+             "rec_truth": [None, *truth[1:]], "propose_s": [0.1] * 5}
+    s = metrics.score(trace, best, td)
+    assert math.isinf(s["curve"][0]) and s["curve"][1] == pytest.approx(0.2)
+    assert s["first_within"] == 3 and s["stays_within"] == 5
+    trace["rec_truth"][4] = [0.61, 1.0]  # the last recommendation misses Td
+    s = metrics.score(trace, best, td)
+    assert s["stays_within"] == 6 and math.isinf(s["final_excess"])
+    summary = metrics.summarize([s, s])
+    assert summary["first_within"]["median"] == 3 and summary["excess_at"]["10"] is None  # budget 5
+
+
+def test_best_feasible_prefix_uses_measured_means() -> None:
+    rows = [[1.0, 2.0, 3.0, 0.7, 1.0], [2.0, 2.0, 3.0, 0.5, 2.0], [3.0, 2.0, 3.0, 0.55, 1.5]]
+    recs = best_feasible_prefix(rows, 0.6)
+    assert recs[0] is None and recs[1]["v"] == 2.0 and recs[2]["v"] == 3.0
+
+
+def test_optuna_tpe_runs_with_the_constraint() -> None:
+    pytest.importorskip("optuna")
+    problem = all_problems()["paper"]
+    td = targets(problem)["hard"]
+    trace = METHODS["optuna-tpe"].run(Task(problem, "hard", td, "optuna-tpe", 0, 4))
+    assert len(trace["trials"]) == 4 and len(trace["propose_s"]) == 4
