@@ -434,7 +434,9 @@ class KebaAdapter:
         t_motion = grid_virtual - t_start
         commanded = np.where((t_motion >= 0) & (t_motion <= t_stop - t_start),
                              cycle.sample(np.clip(t_motion, 0, None)).acc_mm_s2[:, 1] * 1e-3, 0.0)
-        max_lag = max(1, round(max(0.5, 3 * o.align_tolerance_s) * fs))
+        # The cyclic motion is antisymmetric over half a period (METHOD.md §2): an inverted
+        # signal matches the commanded one shifted by T/2, so search lags below T/4 only.
+        max_lag = max(1, round(min(0.25 * cycle.period_s, max(0.5, 3 * o.align_tolerance_s)) * fs))
         lag, corr = xcorr_lag(signals["robot"], commanded, max_lag)
         if corr < -0.5:
             raise AdapterError(
