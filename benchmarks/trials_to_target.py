@@ -249,17 +249,26 @@ def record_invocation(args: argparse.Namespace, ran: int, errors: int, wall_s: f
     except (OSError, ValueError):
         history = []
     if ran or errors:
-        argv = " ".join(shlex.quote(a) for a in args.argv)
-        history.append({"date": now(), "command": f"python -m benchmarks.trials_to_target {argv}".strip(),
+        history.append({"date": now(), "command": _command(args),
                         "tasks_run": ran, "errors": errors, "wall_s": round(wall_s, 1)})
         write_json(path, history, indent=1)
     return history
 
 
+def _command(args: argparse.Namespace) -> str:
+    """This invocation's command line, without ``--note TEXT`` (the header shows the note)."""
+    shown, skip = [], False
+    for a in args.argv:
+        if skip or a == "--note" or a.startswith("--note="):
+            skip = a == "--note"
+            continue
+        shown.append(shlex.quote(a))
+    return " ".join(["python -m benchmarks.trials_to_target", *shown])
+
+
 def _meta(args: argparse.Namespace, tasks: list[Task], missing: dict[str, int],
           errors: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
-    argv = " ".join(shlex.quote(a) for a in args.argv)
-    return {"command": f"python -m benchmarks.trials_to_target {argv}".strip(), "date": now(),
+    return {"command": _command(args), "date": now(),
             "commit": _git_commit(), "cpus": os.cpu_count(), "workers": args.workers,
             "dask_scheduler": args.dask_scheduler, "seeds": args.seeds, "grid_seeds": args.grid_seeds,
             "budget": args.budget, "problems": args.problems, "tds": args.tds, "methods": args.methods,
@@ -279,7 +288,7 @@ def _markdown(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any]
     lines = [
         "# Robot trials to good parameters" + (" (quick)" if args.quick else ""),
         "",
-        f"* Tables written by: `{meta['command']}` (add `--report-only` to rewrite them from the cache)",
+        f"* Tables written by: `{meta['command']}` (`--report-only` rewrites them from the cache)",
         f"* Date: {meta['date']}, commit {meta['commit']}, {meta['cpus']} CPUs, "
         f"{where}",
         f"* Seeds 0..{args.seeds - 1} per (problem, Td) for every method"
