@@ -326,8 +326,9 @@ def _markdown(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any]
         *metrics.overview_table(summary, [m for m in args.methods if any(m in b for b in summary.values())]),
         "",
     ]
-    if HEADLINE in args.methods:
-        lines += [*metrics.goal_check(summary, HEADLINE, [r for r in RIVALS if r in args.methods]), ""]
+    rivals = [r for r in RIVALS if r in args.methods]
+    if HEADLINE in args.methods and rivals:
+        lines += [*metrics.goal_check(summary, HEADLINE, rivals), ""]
     for (p, td), by in summary.items():
         gt = truth[p][td]
         x = gt["params"]
