@@ -112,15 +112,18 @@ MODES = ("fused", "constrained")
 METRICS = (CYCLE_TIME, VIBRATION)  # s, m/s²
 N_SOBOL = 5  # default initial trials: ours, "few" (issue 4); 5 ≈ 1.7 points per input
 MIN_OBSERVED = 2  # completed trials before the first BO proposal (a GP needs two)
-# Acquisition-optimiser effort, tuned by us for speed on 2 cores (Ax's defaults: 20 restarts from
-# 1024 raw Sobol points, L-BFGS-B up to 2000 iterations with 20 line-search steps). Three inputs
-# need few starts; F jumps at T = Td, so long line searches mostly end "ABNORMAL" and only cost
-# time. Measured proposal times (fused mode, 10 / 30 / 100 completed trials): 0.44 / 0.62 /
-# 0.69 s, against 2-4 s with 8 starts, 256 raw points and 20 line-search steps.
-NUM_RESTARTS = 4
-RAW_SAMPLES = 128
-MAXITER = 25
-MAXLS = 5
+# Acquisition-optimiser effort, chosen by the trials-to-target benchmark (issue 7; Ax's defaults:
+# 20 restarts from 1024 raw Sobol points, L-BFGS-B up to 2000 iterations with 20 line-search
+# steps). Session 1 used 4 starts from 128 raw points, 25 iterations and 5 line-search steps
+# (0.4 s per proposal); on 3 seeds of the six benchmark problems raising them to the values
+# below cut the median trials to within 5 % of the optimum from 30 to 13 (paper, hard Td), 23 to
+# 13 (soft_long, hard) and 30 to 19 (stiff_short, hard), for 0.7 s per proposal: robot time,
+# not proposal time, is what a campaign spends. F jumps at T = Td, so line searches still end
+# "ABNORMAL" now and then; the best point found is kept (see "retry_on_optimization_warning").
+NUM_RESTARTS = 10
+RAW_SAMPLES = 512
+MAXITER = 100
+MAXLS = 10
 _PROPERTIES_KEY = "quietframe"  # experiment property holding the seed, mode and Td
 _REGISTERED = False
 

@@ -14,7 +14,7 @@ next ``(v, a, j)`` and what the method recommends after ``n`` trials:
   recommendation only at the end (trial 316).
 
 Adding a method is one entry: a quietframe variant is :func:`quietframe` with config
-overrides (issue 9's physics-informed surrogate will be one line), any other optimiser is a
+overrides (issue 9's physics-informed surrogate is one line, ``qf-physics``), any other optimiser is a
 :class:`Sampler` (``ask``/``tell``) wrapped by :func:`ask_tell`.
 
 All heavy libraries (torch, Ax, Optuna) are imported inside the functions, so the command
@@ -381,6 +381,8 @@ def _entries() -> list[Method]:
                quietframe(), quick=True),
         Method("qf-constrained", "quietframe, constrained qLogNEI (campaign.acquisition)",
                quietframe({"campaign": {"acquisition": "constrained"}})),
+        Method("qf-physics", "quietframe, fused, physics-informed surrogate (campaign.surrogate, issue 9)",
+               quietframe({"campaign": {"surrogate": "physics"}})),
         Method("ax-default", "Ax Client, default generation strategy, outcome constraint",
                ask_tell(_AxDefault), quick=True),
         Method("optuna-gp", "Optuna GPSampler, cycle-time constraint",
