@@ -30,8 +30,8 @@ Two acquisition modes, both ``qLogNoisyExpectedImprovement``:
 The experiment always carries the optimization config "minimise ``vibration`` subject to
 ``cycle_time <= Td``"; the modes differ only in the acquisition.
 
-Physics prior (``cycle_time_prior``, ``[campaign] surrogate = "physics"``; fused mode only;
-:mod:`agent.physics_prior`, METHOD.md §1): the ``cycle_time`` metric stored in Ax is the
+Cycle-time prior (``cycle_time_prior``, ``[campaign] surrogate = "cycle_time"``; fused mode
+only; :mod:`agent.physics_prior`, METHOD.md §1): the ``cycle_time`` metric stored in Ax is the
 residual ``T − T_model(x)``. :func:`complete` subtracts ``T_model`` of the trial's
 parameters, :func:`observations` adds it back, the fused objective adds it to every
 posterior sample. The prior (two floats) and the search box live in the experiment's

@@ -18,6 +18,7 @@ Rules spelled out (STYLE.md habit 7):
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,12 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from adapters import Adapter, AdapterError, MotionParams, load_adapter
+from adapters import Adapter, AdapterError, MotionParams, Recording, load_adapter
 from adapters.envelope import EnvelopeViolation, SafetyEnvelope
 from agent.config import Config, ConfigError, parse_config
 from agent.measure import BadSignal, trial_features
 from agent.optimizer import Optimizer
-from agent.physics_prior import cycle_time_prior_for
+from agent.physics_prior import VibrationPrior, cycle_time_prior_for
+from agent.physics_search import propose as propose_physics
 from agent.polish import Polished, polish, tradeoff_curve
 from agent.state import (
     Attempt,
@@ -41,6 +43,7 @@ from agent.state import (
     StateError,
     Trial,
     TrialKind,
+    load_recordings,
     load_state,
     new_state,
     now_iso,
@@ -49,6 +52,8 @@ from agent.state import (
 )
 from agent.surrogate import TwoKernelGPR
 from objectives.fitness import fused_fitness, vibration_range
+
+log = logging.getLogger(__name__)
 
 # Ours: failed candidates in a row after which the adapter is taken to be broken.
 MAX_CONSECUTIVE_FAILED = 3
@@ -176,6 +181,8 @@ class Campaign:
         )
         self._adapter: Adapter | None = None
         self._surrogate: tuple[int, TwoKernelGPR] | None = None
+        self._recordings: dict[int, list[Recording]] = {}  # trial index -> its repeats
+        self._proposed_ei: dict[int, float] = {}  # Ax index -> EI of a physics proposal
 
     # -- state --------------------------------------------------------------------------------
 
@@ -207,7 +214,8 @@ class Campaign:
         trial = Trial(index=len(self.state.trials), ax_index=ax_index, kind=kind,
                       params={k: float(v) for k, v in params.items()}, status="running")
         if kind == "model" and ax_index is not None:
-            trial.expected_improvement = self.optimizer.expected_improvement(ax_index)
+            trial.expected_improvement = (self._proposed_ei.pop(ax_index) if ax_index in self._proposed_ei
+                                          else self.optimizer.expected_improvement(ax_index))
         self.state.trials.append(trial)
         return trial
 
@@ -258,6 +266,7 @@ class Campaign:
             attempt.finished_at = now_iso()
             trial.duration_s = time.monotonic() - started
             trial.recordings = save_recordings(self.state_path, f"trial-{trial.index:04d}", recordings)
+            self._recordings[trial.index] = recordings
             trial.per_repeat, trial.mean, trial.sem = features.per_repeat, features.mean, features.sem
             trial.flags = features.flags
             self._finish(trial, "completed")
@@ -331,7 +340,14 @@ class Campaign:
             done = sum(t.kind == "grid" for t in self.state.trials)
             points = self.grid_points[done : done + self.config.campaign.batch_size]
             return [(self.optimizer.attach(p), p, "grid") for p in points]
-        q = min(self.config.campaign.batch_size, search_budget - len(self.state.counted()))
+        campaign = self.config.campaign
+        if campaign.surrogate == "physics" and len(self.state.counted()) >= campaign.initial_trials:
+            proposal = propose_physics(self.surrogate(), self.td_s,
+                                       seed=campaign.seed + len(self.state.trials))
+            index = self.optimizer.attach(proposal.params)
+            self._proposed_ei[index] = proposal.expected_improvement
+            return [(index, proposal.params, "model")]
+        q = min(campaign.batch_size, search_budget - len(self.state.counted()))
         return [(i, p, self.optimizer.kind_of(i)) for i, p in self.optimizer.propose(q)]  # type: ignore[misc]
 
     def _search_done(self, search_budget: int) -> bool:
@@ -387,7 +403,7 @@ class Campaign:
         if n < 2:
             raise CampaignError(f"{self.state_path}: {n} completed trial(s); the surrogate needs 2")
         if self._surrogate is None or self._surrogate[0] != n:
-            self._surrogate = (n, fit_surrogate(self.state))
+            self._surrogate = (n, fit_surrogate(self.state, str(self.state_path), self._recordings))
         return self._surrogate[1]
 
     def polish_targets(
@@ -495,12 +511,48 @@ def training_data(state: CampaignState) -> tuple[np.ndarray, np.ndarray, np.ndar
     return X, Y, sem**2
 
 
-def fit_surrogate(state: CampaignState, source: str = "<state>") -> TwoKernelGPR:
+def trial_recordings(
+    state: CampaignState, state_path: str | Path, cache: dict[int, list[Recording]] | None = None
+) -> list[Recording]:
+    """Every repeat of every completed trial, from ``cache`` or from beside the state file."""
+    out: list[Recording] = []
+    for trial in state.counted():
+        if cache is not None and trial.index in cache:
+            out.extend(cache[trial.index])
+            continue
+        if trial.recordings is None:
+            raise CampaignError(f"{state_path}: trial {trial.index} has no recordings; the physics "
+                                "surrogate identifies the frame from them")
+        try:
+            recordings = load_recordings(state_path, trial.recordings)
+        except (OSError, ValueError, KeyError) as exc:
+            raise CampaignError(f"{state_path}: cannot read the recordings of trial {trial.index} "
+                                f"({trial.recordings.path}): {exc}") from None
+        if cache is not None:
+            cache[trial.index] = recordings
+        out.extend(recordings)
+    return out
+
+
+def fit_surrogate(
+    state: CampaignState, source: str = "<state>", recordings: dict[int, list[Recording]] | None = None
+) -> TwoKernelGPR:
     """The two-kernel GPR surrogates fitted to a campaign's completed trials (METHOD.md §5).
 
-    Honours ``[campaign] surrogate`` (``"physics"``: the analytic cycle time as the
-    cycle-time GP's prior mean, :mod:`agent.physics_prior`), as the Ax campaign does."""
+    Honours ``[campaign] surrogate`` (:mod:`agent.physics_prior`), as the campaign does:
+    ``"cycle_time"`` and ``"physics"`` give the cycle-time GP the analytic cycle time as prior
+    mean; ``"physics"`` also gives the vibration GP the frame model identified from the
+    recordings, read from beside the state file ``source`` unless ``recordings`` (trial index
+    -> repeats, filled as read) holds them."""
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
+    vibration_prior = None
+    if config.campaign.surrogate == "physics":
+        try:
+            vibration_prior = VibrationPrior.identify(
+                config.cell, trial_recordings(state, source, recordings), Y[:, 1])
+        except ValueError as exc:  # e.g. too little motion in the recordings to see the frame
+            log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
     return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed,
-                        cycle_time_prior=cycle_time_prior_for(config)).fit(X, Y, Yvar)
+                        cycle_time_prior=cycle_time_prior_for(config),
+                        vibration_prior=vibration_prior).fit(X, Y, Yvar)

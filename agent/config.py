@@ -75,16 +75,21 @@ class Campaign(_Table):
     # "constrained"). Off by default: the budget is the engineer's to spend.
     early_stop_ei: float | None = Field(None, gt=0)
     early_stop_trials: int = Field(3, ge=1)
-    # Surrogate of the cycle time: "plain" (METHOD.md §5 as published) or "physics" (the
-    # analytic cycle time of METHOD.md §1 as the GP's prior mean; agent/physics_prior.py).
-    # "physics" needs the fused acquisition. Off by default (issue 9).
-    surrogate: Literal["plain", "physics"] = "plain"
+    # Surrogates (issue 9, agent/physics_prior.py): "plain" (METHOD.md §5 as published),
+    # "cycle_time" (the analytic cycle time of METHOD.md §1 as the cycle-time GP's prior mean,
+    # proposals by Ax) or "physics" (that, plus a vibration prior: the steady-state response of
+    # the commanded motion through a frame model identified from the recordings so far, refitted
+    # before every proposal; proposals by agent/physics_search.py, one at a time). Both priors
+    # need the fused acquisition. Off by default.
+    surrogate: Literal["plain", "cycle_time", "physics"] = "plain"
 
     @model_validator(mode="after")
-    def _physics_needs_fused(self) -> Campaign:
-        if self.surrogate == "physics" and self.acquisition != "fused":
-            raise ValueError("surrogate = 'physics' needs acquisition = 'fused' (the "
+    def _priors_need_fused(self) -> Campaign:
+        if self.surrogate != "plain" and self.acquisition != "fused":
+            raise ValueError(f"surrogate = {self.surrogate!r} needs acquisition = 'fused' (the "
                              "constrained mode's Ax constraint cannot see the prior mean)")
+        if self.surrogate == "physics" and self.batch_size != 1:
+            raise ValueError("surrogate = 'physics' proposes one trial at a time: set batch_size = 1")
         return self
 
 
@@ -111,6 +116,9 @@ class Cell(_Table):
     n_cycles: int = Field(4, ge=1)
     resonance_hz: float | None = Field(None, gt=0)  # frame's natural frequency, if known
     resonance_band_hz: Range | None = None  # measured band around it, if known
+    # Low-pass bandwidth of the frame IMU, Hz (MPU9250 DLPF A_DLPFCFG = 3: 44.8); the physics
+    # surrogate passes its predicted frame response through it, as the sensor did.
+    frame_sensor_bandwidth_hz: float = Field(44.8, gt=0)
 
 
 class Safety(_Table):

@@ -26,7 +26,7 @@ GP, so the model's posterior, its training data and hence the samples ``−F`` s
 units (s, m/s²). ``tests/agent/test_fused_acquisition.py`` checks ``F`` inside Ax against
 ``fused_fitness`` on the raw data.
 
-Physics prior (``[campaign] surrogate = "physics"``, :mod:`agent.physics_prior`): the
+Cycle-time prior (``[campaign] surrogate = "cycle_time"``, :mod:`agent.physics_prior`): the
 ``cycle_time`` metric Ax models is then the residual ``T − T_model(x)``, and the objective
 adds ``T_model`` of each point back to the cycle-time samples before ``F``. The points
 ``X`` the objective receives are in Ax's unit cube (``UnitX``); they are mapped back to raw

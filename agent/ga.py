@@ -207,15 +207,16 @@ def minimize_ga(
     order = np.argsort(scores, kind="stable")
     best_u, best_f = pop[order[0]], float(scores[order[0]])
     if settings.hybrid:
-        for k in _distinct(pop, order, HYBRID_STARTS):
-            u, f, used = _nelder_mead(lambda u: float(evaluate(u[None, :])[0]), pop[k], float(scores[k]))
+        for k in distinct_starts(pop, order, HYBRID_STARTS):
+            u, f, used = nelder_mead_polish(lambda u: float(evaluate(u[None, :])[0]), pop[k],
+                                            float(scores[k]))
             evaluations += used
             if f < best_f:
                 best_u, best_f = u, f
     return GAResult(lo + best_u * width, best_f, len(history) - 1, evaluations, history, stop)
 
 
-def _distinct(pop: NDArray, order: NDArray, n: int, min_distance: float = 0.05) -> list[int]:
+def distinct_starts(pop: NDArray, order: NDArray, n: int, min_distance: float = 0.05) -> list[int]:
     """Up to ``n`` of the best individuals, each at least ``min_distance`` (unit cube) apart."""
     chosen: list[int] = []
     for k in order:
@@ -226,17 +227,18 @@ def _distinct(pop: NDArray, order: NDArray, n: int, min_distance: float = 0.05) 
     return chosen
 
 
-def _nelder_mead(
-    scalar: Callable[[NDArray], float], start: NDArray, start_f: float
+def nelder_mead_polish(
+    scalar: Callable[[NDArray], float], start: NDArray, start_f: float, maxfev: int | None = None
 ) -> tuple[NDArray, float, int]:
     """Bounded Nelder-Mead polish in the unit cube; keeps the start if it does not improve.
 
     Derivative-free, so it copes with the fused fitness' step at ``T = Td`` (METHOD.md §6).
+    ``maxfev`` defaults to 400 calls per input. Returns ``(x, f, calls)``.
     """
     from scipy.optimize import minimize
 
     res = minimize(scalar, start, method="Nelder-Mead", bounds=[(0.0, 1.0)] * start.size,
-                   options={"xatol": 1e-7, "fatol": 1e-9, "maxfev": 400 * start.size,
+                   options={"xatol": 1e-7, "fatol": 1e-9, "maxfev": maxfev or 400 * start.size,
                             "initial_simplex": _simplex(start)})
     if res.fun < start_f:
         return np.clip(res.x, 0.0, 1.0), float(res.fun), int(res.nfev)

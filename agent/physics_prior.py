@@ -1,8 +1,9 @@
-"""Physics-informed cycle-time surrogate: the analytic cycle time as the GP's prior mean.
+"""Physics-informed surrogates: what the time law and the frame already say, as GP prior means.
 
-Reference: METHOD.md §1 (jerk-limited time law, ``T = 2·(L/v_p + v_p/a_p + a_p/j + dwell)``)
-and §5 (the two-kernel GPR kept on top). Selected by ``[campaign] surrogate = "physics"``
-(default ``"plain"``).
+Reference: METHOD.md §1 (jerk-limited time law, ``T = 2·(L/v_p + v_p/a_p + a_p/j + dwell)``),
+§2-3 (the motion's harmonics through the frame) and §5 (the two-kernel GPR kept on top).
+Selected by ``[campaign] surrogate``: ``"cycle_time"`` (the cycle-time prior alone, proposals
+by Ax) or ``"physics"`` (both priors); default ``"plain"``.
 
 The cycle time of a jerk-limited PPM is nearly predictable from ``(v, a, j)``, the path
 length ``L`` and the dwell: :class:`CycleTimePrior` is that prediction ``T_model(x)``. With
@@ -21,9 +22,16 @@ This is a GP with the deterministic prior mean ``T_model`` (no learned parameter
 as a transformed output so it survives Ax's JSON snapshot: only two floats (``stroke_mm``,
 ``dwell_s``) are stored. Only the fused acquisition supports it: the constrained mode's Ax
 outcome constraint ``cycle_time <= Td`` would apply to the residual, so
-``acquisition = "constrained"`` with ``surrogate = "physics"`` is a config error.
+``acquisition = "constrained"`` with either prior is a config error.
 
-The vibration GP is unchanged (see the issue's open part: an FRF-weighted harmonic prior).
+Vibration (``surrogate = "physics"`` only): :class:`VibrationPrior` predicts the vibration index
+as the peak of the frame's steady periodic response to the commanded platform acceleration
+(METHOD.md §2-3: the motion's harmonics weighted by the frame's FRF), with the frame a modal
+model identified from the recordings of the trials so far (:func:`objectives.frame.identify_frame`)
+and refitted before every proposal. The vibration GP learns ``log A − log φ(x)``; its constant
+mean is the learned scale. Because the identified frame changes as trials arrive and Ax's
+stored metric data cannot change with it, this mode's proposals are made outside Ax's
+generation node (:mod:`agent.physics_search`) and attached to the Ax experiment.
 """
 
 from __future__ import annotations
@@ -34,9 +42,18 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
+from adapters import Recording
+from objectives.frame import ModalFrame, identify_frame, steady_state_peaks
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops
+
+# Ours: φ is floored at this fraction of the median measured vibration before its logarithm is
+# taken. The steady-state response of a modal model can cancel almost exactly at one (v, a, j);
+# the real frame, with its transients, start-up and unmodelled modes, never does, and log φ
+# would otherwise dive towards −∞ there and drag the GP with it.
+VIBRATION_FLOOR_FRACTION = 0.05
 
 
 @dataclass(frozen=True)
@@ -100,8 +117,75 @@ class CycleTimePrior:
 
 
 def cycle_time_prior_for(config: Any) -> CycleTimePrior | None:
-    """The prior a campaign config asks for: ``None`` unless ``[campaign] surrogate =
-    "physics"`` (``config`` is an :class:`agent.config.Config`)."""
-    if config.campaign.surrogate != "physics":
+    """The cycle-time prior a campaign config asks for: ``None`` for ``[campaign] surrogate =
+    "plain"`` (``config`` is an :class:`agent.config.Config`)."""
+    if config.campaign.surrogate == "plain":
         return None
     return CycleTimePrior.from_cell(config.cell)
+
+
+@dataclass(frozen=True)
+class VibrationPrior:
+    """Predicted vibration index ``φ(v, a, j)``, m/s² (METHOD.md §2-3).
+
+    The peak frame acceleration of the response to ``n_cycles`` cycles of the commanded platform
+    Y acceleration of the cell's door path through the modal ``frame``, seen through the frame
+    sensor's low-pass (:func:`objectives.frame.steady_state_peaks`), floored at ``floor_m_s2``.
+
+    Parameters
+    ----------
+    path : DoorPath
+        The cell's path.
+    dwell_s : float
+        Rest at each end, s.
+    frame : ModalFrame
+        Identified frame (modes, damping, gains).
+    floor_m_s2 : float
+        Least value returned, m/s², > 0.
+    n_cycles : int
+        Cycles per trial (``[cell] n_cycles``).
+    lowpass_hz : float
+        The frame sensor's bandwidth (``[cell] frame_sensor_bandwidth_hz``), Hz: unfiltered,
+        the acceleration steps at the path's blends would inflate the predicted peak.
+    """
+
+    path: DoorPath
+    dwell_s: float
+    frame: ModalFrame
+    floor_m_s2: float
+    n_cycles: int = 4
+    lowpass_hz: float = 44.8
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.floor_m_s2) and self.floor_m_s2 > 0):
+            raise ValueError(f"floor_m_s2 must be positive and finite, got {self.floor_m_s2!r}")
+
+    def __call__(self, X: ArrayLike) -> NDArray[np.float64]:
+        """``φ`` of raw inputs ``X`` (..., 3) in mm/s, mm/s², mm/s³ -> shape (...), m/s².
+
+        Repeated rows are computed once (the acquisition passes the observed points with every
+        candidate)."""
+        rows = np.asarray(X, dtype=float)
+        flat = rows.reshape(-1, 3)
+        unique, inverse = np.unique(flat, axis=0, return_inverse=True)
+        peaks = steady_state_peaks(self.path, unique, self.dwell_s, self.frame, n_cycles=self.n_cycles,
+                                   lowpass_hz=self.lowpass_hz)
+        return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
+
+    @classmethod
+    def identify(cls, cell: Any, recordings: list[Recording], vibrations: ArrayLike) -> VibrationPrior:
+        """Identify the frame from ``recordings`` (all repeats of the trials so far).
+
+        ``cell`` is the config's ``[cell]`` table; ``vibrations`` the trials' measured vibration
+        indices (m/s²), whose median sets the floor (:data:`VIBRATION_FLOOR_FRACTION`).
+        """
+        if not recordings:
+            raise ValueError("the vibration prior needs the recordings of at least one trial")
+        rates = {float(r.fs) for r in recordings}
+        if len(rates) != 1:
+            raise ValueError(f"the recordings mix sampling rates {sorted(rates)} Hz")
+        frame = identify_frame([r.robot_acc for r in recordings], [r.frame_acc for r in recordings],
+                               rates.pop())
+        floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
+        return cls(DoorPath(cell.path_mm, cell.blend_radius_mm), float(cell.dwell_s), frame, floor,
+                   int(cell.n_cycles), float(cell.frame_sensor_bandwidth_hz))

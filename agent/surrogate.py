@@ -22,9 +22,12 @@ Column order is :data:`OUTPUTS` = ``("cycle_time", "vibration")`` everywhere; in
 :data:`INPUTS` = ``("v", "a", "j")``.
 
 With ``cycle_time_prior`` (a :class:`~agent.physics_prior.CycleTimePrior`, ``[campaign]
-surrogate = "physics"``) the cycle-time GP is fitted to ``T − T_model(x)`` and every
-prediction adds ``T_model(x)`` back: the analytic cycle time of METHOD.md §1 is its prior
-mean. Everything public stays in raw units (s, m/s²).
+surrogate = "cycle_time"`` or ``"physics"``) the cycle-time GP is fitted to ``T − T_model(x)``
+and every prediction adds ``T_model(x)`` back: the analytic cycle time of METHOD.md §1 is its
+prior mean. With ``vibration_prior`` (a :class:`~agent.physics_prior.VibrationPrior`,
+``surrogate = "physics"``) the vibration GP is fitted to ``z = log A − log φ(x)`` and
+predictions are ``A = φ(x)·exp(z)``: log-normal, with mean ``φ·exp(μ + σ²/2)``. Everything
+public stays in raw units (s, m/s²).
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ from gpytorch.mlls import ExactMarginalLogLikelihood
 from numpy.typing import ArrayLike, NDArray
 
 from agent.kernels import TwoScaleRBFKernel
-from agent.physics_prior import CycleTimePrior
+from agent.physics_prior import CycleTimePrior, VibrationPrior
 
 INPUTS: tuple[str, ...] = ("v", "a", "j")  # mm/s, mm/s², mm/s³
 OUTPUTS: tuple[str, ...] = ("cycle_time", "vibration")  # s, m/s²
@@ -180,6 +183,8 @@ class TwoKernelGPR:
     cycle_time_prior : CycleTimePrior, optional
         Prior mean of the cycle time, s (``agent.physics_prior``); ``None``: zero-mean GP on
         the standardised cycle time, as published (METHOD.md §5).
+    vibration_prior : VibrationPrior, optional
+        Predicted vibration ``φ(x)``, m/s²; the vibration GP then models ``log(A/φ)``.
 
     Attributes
     ----------
@@ -198,10 +203,12 @@ class TwoKernelGPR:
         bounds: Mapping[str, Sequence[float]],
         seed: int = 0,
         cycle_time_prior: CycleTimePrior | None = None,
+        vibration_prior: VibrationPrior | None = None,
     ) -> None:
         self.bounds = bounds
         self.seed = seed
         self.cycle_time_prior = cycle_time_prior
+        self.vibration_prior = vibration_prior
 
     # ---------------------------------------------------------------- fit
     def fit(self, X: ArrayLike, Y: ArrayLike, Yvar: ArrayLike | None = None) -> TwoKernelGPR:
@@ -237,11 +244,18 @@ class TwoKernelGPR:
         X_t = torch.as_tensor(X, dtype=DTYPE)
         bounds_t = torch.as_tensor(box, dtype=DTYPE)
         targets = Y.copy()
+        target_var = None if Yvar is None else Yvar.copy()
         if self.cycle_time_prior is not None:
             targets[:, 0] -= self.cycle_time_prior(X)  # the GP learns T − T_model
+        if self.vibration_prior is not None:
+            if np.any(Y[:, 1] <= 0):
+                raise ValueError("a vibration prior needs positive vibrations (it models log A)")
+            targets[:, 1] = np.log(Y[:, 1]) - np.log(self.vibration_prior(X))  # log(A/φ)
+            if target_var is not None:
+                target_var[:, 1] = Yvar[:, 1] / Y[:, 1] ** 2  # delta method: var(log A)
         models = []
         for k in range(len(OUTPUTS)):
-            yvar = None if Yvar is None else torch.as_tensor(Yvar[:, k : k + 1], dtype=DTYPE)
+            yvar = None if target_var is None else torch.as_tensor(target_var[:, k : k + 1], dtype=DTYPE)
             y = torch.as_tensor(targets[:, k : k + 1], dtype=DTYPE)
             gp = build_gp(X_t, y, yvar, bounds_t)
             models.append(fit_gp(gp, seed=self.seed + k))
@@ -268,19 +282,40 @@ class TwoKernelGPR:
         GPyTorchPosterior or TransformedPosterior
             ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise);
             with a cycle-time prior, the GP's posterior shifted by ``T_model(X)`` in column 0
-            (a deterministic shift: variances and sample spreads are unchanged).
+            (a deterministic shift: variances and sample spreads are unchanged); with a
+            vibration prior, column 1 is ``φ(X)·exp(z)`` of the log-ratio GP ``z``
+            (log-normal moments).
         """
         self._check_fitted()
         post: GPyTorchPosterior = self.model_.posterior(X)
-        if self.cycle_time_prior is None:
+        if self.cycle_time_prior is None and self.vibration_prior is None:
             return post
-        shift = torch.zeros(*X.shape[:-1], len(OUTPUTS), dtype=X.dtype)
-        shift[..., 0] = self.cycle_time_prior(X)
+        shift = torch.zeros(X.shape[:-1], dtype=X.dtype)
+        if self.cycle_time_prior is not None:
+            shift = self.cycle_time_prior(X)
+        if self.vibration_prior is None:
+            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
+                return z
+
+            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+                return v
+        else:
+            # φ is numpy code: a constant factor for autograd (no gradient w.r.t. X through it).
+            phi = torch.as_tensor(self.vibration_prior(X.detach().numpy()), dtype=X.dtype)
+
+            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
+                return phi * torch.exp(z if var is None else z + var / 2)  # sample / log-normal mean
+
+            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+                return phi**2 * torch.expm1(v) * torch.exp(2 * m + v)
+
         return TransformedPosterior(
             post,
-            sample_transform=lambda s: s + shift,
-            mean_transform=lambda m, v: m + shift,
-            variance_transform=lambda m, v: v,
+            sample_transform=lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
+            mean_transform=lambda m, v: torch.stack(
+                [m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
+            variance_transform=lambda m, v: torch.stack(
+                [v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1),
         )
 
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -336,12 +371,17 @@ class TwoKernelGPR:
         Returns
         -------
         errors : ndarray of shape (n, 2)
-            Raw units (s, m/s²).
+            Raw units (s, m/s²); with a vibration prior the vibration column is converted from
+            the log-ratio GP's residuals.
         std : ndarray of shape (n, 2), only if ``return_std``
         """
         self._check_fitted()
         errors, std = zip(*(_loo_one(gp) for gp in self.model_.models), strict=True)
         errors, std = np.stack(errors, axis=1), np.stack(std, axis=1)
+        if self.vibration_prior is not None:  # log(A/φ) residuals e -> A − φ·exp(μ₋ᵢ) = A(1 − e^−e)
+            predicted = self.Y_train_[:, 1] * np.exp(-errors[:, 1])
+            errors[:, 1] = self.Y_train_[:, 1] - predicted
+            std[:, 1] = predicted * std[:, 1]  # delta method
         return (errors, std) if return_std else errors
 
     def loo_summary(self) -> dict[str, dict[str, float]]:

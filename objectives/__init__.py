@@ -19,6 +19,7 @@ from objectives.fitness import (
     normalised_vibration,
     vibration_range,
 )
+from objectives.frame import FrameMode, ModalFrame, identify_frame, steady_state_peaks
 from objectives.path import (
     DEFAULT_BLEND_RADIUS_MM,
     DEFAULT_DWELL_S,
@@ -53,9 +54,11 @@ __all__ = [
     "AmplitudeSpectrum",
     "CartesianSamples",
     "DoorPath",
+    "FrameMode",
     "FrequencyResponse",
     "HarmonicSpectrum",
     "JerkLimitedMove",
+    "ModalFrame",
     "MoveSamples",
     "PickPlaceCycle",
     "RepeatSummary",
@@ -69,6 +72,7 @@ __all__ = [
     "fused_fitness",
     "harmonic_amplitudes",
     "harmonic_proximity",
+    "identify_frame",
     "is_saturated",
     "jerk_limited_move",
     "move_duration_s",
@@ -78,6 +82,7 @@ __all__ = [
     "resonant_cycle_times",
     "safe_cycle_time_windows",
     "saturation_fraction",
+    "steady_state_peaks",
     "summarize_repeats",
     "vibration_index",
     "vibration_range",

@@ -345,7 +345,9 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
             # The state file is thrown away, and its save after every state change (an Ax
             # snapshot each time) grows with the trials: 316 grid trials took > 5 min of saving.
             campaign.save = lambda: None  # type: ignore[method-assign]
-            campaign.optimizer.propose = propose.wrap(campaign.optimizer.propose)  # type: ignore[method-assign]
+            # The proposal: Ax's (its model fit included) or, for surrogate = "physics", the frame
+            # identification, the surrogate fit and agent.physics_search's search.
+            campaign._candidates = propose.wrap(campaign._candidates)  # type: ignore[method-assign]
             campaign.surrogate = fit.wrap(campaign.surrogate)  # type: ignore[method-assign]
             campaign.polish = polish.wrap(campaign.polish)  # type: ignore[method-assign]
             state = campaign.run(None if mode == "grid" else task.budget)
@@ -381,8 +383,10 @@ def _entries() -> list[Method]:
                quietframe(), quick=True),
         Method("qf-constrained", "quietframe, constrained qLogNEI (campaign.acquisition)",
                quietframe({"campaign": {"acquisition": "constrained"}})),
-        Method("qf-physics", "quietframe, fused, physics-informed surrogate (campaign.surrogate, issue 9)",
+        Method("qf-physics", "quietframe, fused, cycle-time and vibration priors (surrogate = physics)",
                quietframe({"campaign": {"surrogate": "physics"}})),
+        Method("qf-cycle-time", "quietframe, fused, cycle-time prior only (surrogate = cycle_time)",
+               quietframe({"campaign": {"surrogate": "cycle_time"}})),
         Method("ax-default", "Ax Client, default generation strategy, outcome constraint",
                ask_tell(_AxDefault), quick=True),
         Method("optuna-gp", "Optuna GPSampler, cycle-time constraint",

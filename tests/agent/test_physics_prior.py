@@ -78,10 +78,10 @@ def test_prior_is_the_simulated_cells_cycle_time() -> None:
 # ---------------------------------------------------------------- config
 def test_option_is_off_by_default_and_needs_the_fused_mode() -> None:
     assert Config().campaign.surrogate == "plain" and cycle_time_prior_for(Config()) is None
-    config = parse_config({"campaign": {"surrogate": "physics"}})
+    config = parse_config({"campaign": {"surrogate": "cycle_time"}})
     assert cycle_time_prior_for(config) == PRIOR
     with pytest.raises(ConfigError, match=r"surrogate.*fused"):
-        parse_config({"campaign": {"surrogate": "physics", "acquisition": "constrained"}})
+        parse_config({"campaign": {"surrogate": "cycle_time", "acquisition": "constrained"}})
     with pytest.raises(ValueError, match="fused"):
         acquisition.make_client(BOX, TD_S, mode="constrained", cycle_time_prior=PRIOR)
 
@@ -163,12 +163,13 @@ def test_snapshot_round_trip_proposes_the_same_candidate_with_the_prior() -> Non
 
 
 # ---------------------------------------------------------------- end to end
-def test_short_physics_campaign_completes_and_recommends_a_feasible_point(write_config, tmp_path):
+def test_short_cycle_time_prior_campaign_completes_and_recommends_a_feasible_point(
+        write_config, tmp_path):
     cfg = write_config(budget=8, initial=4, repeats=1, extra="")
-    text = cfg.read_text().replace("initial_trials = 4", 'initial_trials = 4\nsurrogate = "physics"')
+    text = cfg.read_text().replace("initial_trials = 4", 'initial_trials = 4\nsurrogate = "cycle_time"')
     cfg.write_text(text)
     config = load_config(cfg)
-    assert config.campaign.surrogate == "physics"
+    assert config.campaign.surrogate == "cycle_time"
     state = Campaign(config, tmp_path / "S.json").run()
     assert len(state.counted()) == 8 and state.recommendation["feasible"]
     rec = state.recommendation

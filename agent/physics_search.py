@@ -1,0 +1,123 @@
+"""Proposals of the physics-informed campaign (``[campaign] surrogate = "physics"``, issue 9).
+
+Reference: METHOD.md §6 for the fused fitness ``F = h(T) + Â``; Jones et al. (1998) for
+expected improvement.
+
+The next trial maximises the expected improvement of ``−F`` over the best trial so far::
+
+    EI(x) = E[ max(0, F_best − F(T(x), A(x))) ],   F_best = min_i F(μ_T(x_i), μ_A(x_i))
+
+with ``(T, A)`` drawn from the surrogate's posterior at ``x`` (:class:`~agent.surrogate.
+TwoKernelGPR` with both physics priors; ``F_best`` by the posterior means at the observed
+points, so a lucky noisy measurement is not the bar) and ``Â`` normalised over the observed
+vibration range widened as in the Ax acquisition (:func:`agent.fused_acquisition.
+padded_vibration_range`).
+
+Why not Ax's BoTorch node: the vibration prior ``φ`` is refitted from the recordings before
+every proposal, while the data Ax stores for a trial are fixed; and ``φ`` is numpy code (the
+door path's commanded acceleration and an FFT), so the acquisition has no gradient in ``x``
+for L-BFGS-B. The search is therefore gradient-free: a scrambled Sobol set of the box plus
+Gaussian perturbations around the best trials, then Nelder-Mead from the best distinct
+candidates, all on the unit cube. The campaign attaches the point to Ax (``attach_trial``), so
+the ledger and the Ax snapshot hold it like any other trial.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+from scipy.stats import qmc
+
+from agent.fused_acquisition import padded_vibration_range
+from agent.ga import distinct_starts, nelder_mead_polish
+from agent.surrogate import DTYPE, INPUTS, TwoKernelGPR, torch_threads
+from objectives.fitness import fused_fitness
+
+# Ours, measured on the benchmark problems (a few seconds per proposal on 2 cores, most of it
+# in φ): posterior draws per point (common random numbers within one proposal).
+N_SAMPLES = 128
+# Ours: Sobol points of the box, and perturbations (σ = LOCAL_STEP of the box per input) around
+# each of the LOCAL_CENTRES best trials by posterior-mean fitness.
+N_SOBOL = 512
+LOCAL_CENTRES = 4
+N_LOCAL = 64
+LOCAL_STEP = 0.05
+# Ours: Nelder-Mead refinement from this many distinct best candidates, each this many calls.
+NM_STARTS = 3
+NM_MAXFEV = 40
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """The next trial: ``params`` {"v": mm/s, "a": mm/s², "j": mm/s³} and its expected
+    improvement of the fused fitness (dimensionless, >= 0)."""
+
+    params: dict[str, float]
+    expected_improvement: float
+
+
+def fused_expected_improvement(
+    gp: TwoKernelGPR, X: ArrayLike, td_s: float, vib_range: tuple[float, float], best_f: float,
+    *, n_samples: int = N_SAMPLES, seed: int = 0,
+) -> NDArray[np.float64]:
+    """Monte-Carlo ``EI`` of ``−F`` at rows ``X`` (m, 3), raw units -> (m,), dimensionless.
+
+    Each point's marginal posterior is sampled (``q = 1``); the same ``seed`` gives the same
+    draws for the same number of points, so a local search sees a deterministic function.
+    """
+    X = np.asarray(X, dtype=float).reshape(-1, 3)
+    with torch.no_grad(), torch_threads(), torch.random.fork_rng():
+        torch.manual_seed(seed)
+        post = gp.posterior(torch.as_tensor(X[:, None, :], dtype=DTYPE))
+        draws = post.rsample(torch.Size([n_samples])).numpy()[..., 0, :]  # (S, m, 2)
+    fitness = fused_fitness(draws[..., 0], draws[..., 1], td_s, *vib_range)
+    return np.maximum(best_f - fitness, 0.0).mean(axis=0)
+
+
+def propose(gp: TwoKernelGPR, td_s: float, *, seed: int = 0) -> Proposal:
+    """The point of greatest :func:`fused_expected_improvement` in the search box.
+
+    Parameters
+    ----------
+    gp : TwoKernelGPR
+        Fitted to the completed trials (its ``X_train_``, ``Y_train_`` are the observations).
+    td_s : float
+        Required cycle time, s.
+    seed : int
+        Seeds the Sobol set, the perturbations and the posterior draws (a resumed campaign
+        proposes the same point again).
+    """
+    lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
+    vib_range = padded_vibration_range(gp.Y_train_[:, 1])
+    mean, _ = gp.predict(gp.X_train_)
+    observed_f = np.asarray(fused_fitness(mean[:, 0], mean[:, 1], td_s, *vib_range))
+    best_f = float(observed_f.min())
+
+    rng = np.random.default_rng(seed)
+    sobol = qmc.Sobol(3, scramble=True, seed=rng).random(N_SOBOL)
+    centres = (gp.X_train_[np.argsort(observed_f)[:LOCAL_CENTRES]] - lo) / span
+    local = np.clip(np.repeat(centres, N_LOCAL, axis=0)
+                    + LOCAL_STEP * rng.standard_normal((len(centres) * N_LOCAL, 3)), 0.0, 1.0)
+    unit = np.vstack([sobol, local])
+
+    def ei_of_unit(u: NDArray[np.float64]) -> NDArray[np.float64]:
+        return fused_expected_improvement(gp, lo + np.clip(u, 0.0, 1.0) * span, td_s, vib_range,
+                                          best_f, seed=seed)
+
+    ei = ei_of_unit(unit)
+    if not np.any(ei > 0):  # nothing improves in any draw: take the most optimistic mean
+        ei = -np.asarray(fused_fitness(*gp.predict(lo + unit * span)[0].T, td_s, *vib_range))
+    best = int(np.argmax(ei))
+    best_u, best_ei = unit[best], float(ei[best])
+    for i in distinct_starts(unit, np.argsort(-ei), NM_STARTS):
+        u, neg_ei, _ = nelder_mead_polish(lambda u: -float(ei_of_unit(u[None, :])[0]), unit[i],
+                                          -float(ei[i]), maxfev=NM_MAXFEV)
+        if -neg_ei > best_ei:
+            best_u, best_ei = u, -neg_ei
+    x = lo + best_u * span
+    return Proposal({name: float(value) for name, value in zip(INPUTS, x, strict=True)},
+                    max(best_ei, 0.0))
+

@@ -1,0 +1,446 @@
+"""A modal model of the frame, identified from the trials' recordings, and the vibration it predicts.
+
+METHOD.md §3 (eq. 14) treats the robot–frame union as a black box ``X = G·U``. Here ``G`` is a
+sum of lightly damped modes, frame acceleration per commanded platform acceleration::
+
+    G(f) = Σ_m −g_m (iω)² / ((iω)² + 2 ζ_m ω_m iω + ω_m²),    ω = 2πf,  ω_m = 2π f_m
+
+(``g_m`` dimensionless, ``g_m/(2ζ_m)`` at resonance, ``−g_m`` far above it).
+
+* :func:`identify_frame` fits ``(f_m, ζ_m, g_m)`` to the magnitude of the measured response
+  robot IMU → frame IMU, pooled over every recording of every trial run so far (different
+  cycle times put their harmonics at different frequencies, so pooling trials covers more
+  of the band than repeats of one trial do).
+* :func:`steady_state_peaks` predicts the vibration of candidate limits ``(v, a, j)``: the peak
+  ``|frame acceleration|`` of the steady periodic response of ``G`` to one period of the
+  commanded platform Y acceleration along the door path (METHOD.md §1). Unlike the closed-form
+  1-D harmonics of METHOD.md §2 times ``|G|``, this keeps the corner blends and the phases of
+  all harmonics. Opt-in, it drives ``G`` with the trial's finite burst of cycles and applies
+  the frame IMU's low-pass, which is what a trial measures. Spearman rank correlation with the
+  simulator's true vibration over the feasible part of the benchmark boxes, frame identified
+  from 5 trials: 0.78–0.97 steady state, 0.84–0.99 burst + low-pass
+  (tests/objectives/test_frame.py).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import fft as sp_fft
+from scipy import optimize
+from scipy import signal as sps
+
+from objectives.features import _as_signal, _check_band, _check_fs, frequency_response
+from objectives.path import DoorPath, pick_place_cycle
+
+# Physics: the robot hangs from the frame, so the platform IMU reads the commanded acceleration
+# plus the frame's own: robot = u + G·u, frame = G·u, and the measured ratio is G/(1 + G).
+PLATFORM_SEES_FRAME = 1.0
+# Ours: fit bounds of the damping ratio (lightly damped steel frames: 0.2 %–30 %).
+DAMPING_BOUNDS = (0.002, 0.3)
+# Ours: bound of |g|: a platform of a few kg on a frame of tens of kg at the very least.
+MAX_GAIN = 10.0
+# Ours: a frequency is fitted only where the pooled input PSD reaches this fraction of its
+# maximum in the band (elsewhere the frame IMU's noise over almost no input dominates). The
+# input at an upper mode (14–29 Hz) is 1e-3–1e-4 of the peak at the low harmonics ...
+MIN_INPUT_FRACTION = 1e-4
+# ... and where the magnitude coherence over the recordings (see _pooled_gain) reaches this.
+MIN_COHERENCE = 0.8
+# Ours: at least this many usable frequencies per fitted parameter (3 per mode).
+MIN_POINTS_PER_PARAMETER = 5
+# Ours: multi-start from at most this many peaks of the measured gain, each with these dampings.
+MAX_START_PEAKS = 4
+START_DAMPINGS = (0.01, 0.04)
+# Ours: evaluations per start; good starts converge in < 40, starts that merge two modes into
+# one crawl for hundreds. The best start is then polished to convergence.
+START_MAX_NFEV = 50
+# Ours: rows per batched FFT in steady_state_peaks (bounds memory: 256 × 8k samples ≈ 16 MB).
+CHUNK_ROWS = 256
+# Paper: a trial records ≈ 3 s of ringing after the stop (METHOD.md §4). In the burst mode of
+# steady_state_peaks this rest also keeps the circular FFT's wrap-around small: the ringing
+# left after 3 s is exp(−2π ζ f · 3 s) ≤ 10 % of its start for ζ·f ≥ 0.12 Hz.
+BURST_RINGING_S = 3.0
+# Ours: floor of the model gain inside the log, so a mode whose gain crosses 0 stays finite.
+_TINY = 1e-12
+
+
+@dataclass(frozen=True)
+class FrameMode:
+    """One frame mode (METHOD.md §3).
+
+    Attributes
+    ----------
+    freq_hz : float
+        Natural frequency ``f_m``, Hz, > 0.
+    damping : float
+        Damping ratio ``ζ_m``, in (0, 1).
+    gain : float
+        Modal gain ``g_m``, dimensionless (≈ moving mass / modal mass); may be negative.
+    """
+
+    freq_hz: float
+    damping: float
+    gain: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.freq_hz) and self.freq_hz > 0):
+            raise ValueError(f"FrameMode.freq_hz must be positive and finite, got {self.freq_hz!r}")
+        if not (math.isfinite(self.damping) and 0 < self.damping < 1):
+            raise ValueError(f"FrameMode.damping must be in (0, 1), got {self.damping!r}")
+        if not math.isfinite(self.gain):
+            raise ValueError(f"FrameMode.gain must be finite, got {self.gain!r}")
+
+
+@dataclass(frozen=True)
+class ModalFrame:
+    """The frame as a sum of modes: ``G(f) = Σ_m −g_m s²/(s² + 2ζ_m ω_m s + ω_m²)``, ``s = 2πif``.
+
+    Attributes
+    ----------
+    modes : tuple of FrameMode
+        At least one mode.
+    """
+
+    modes: tuple[FrameMode, ...]
+
+    def __post_init__(self) -> None:
+        modes = tuple(self.modes) if isinstance(self.modes, Sequence) else ()
+        if not modes or not all(isinstance(m, FrameMode) for m in modes):
+            raise ValueError(f"ModalFrame.modes must be a non-empty tuple of FrameMode, got {self.modes!r}")
+        object.__setattr__(self, "modes", modes)
+
+    def frf(self, freq_hz: ArrayLike) -> NDArray[np.complex128]:
+        """Frame acceleration per platform acceleration at ``freq_hz`` (METHOD.md §3, eq. 14).
+
+        Parameters
+        ----------
+        freq_hz : array_like of any shape
+            Frequencies, Hz.
+
+        Returns
+        -------
+        ndarray of complex, shape of ``freq_hz``
+            ``G(f)``, dimensionless.
+        """
+        f = np.asarray(freq_hz, dtype=float)
+        params = np.array([(m.freq_hz, m.damping, m.gain) for m in self.modes])
+        return _modal_frf(f, params[:, 0], params[:, 1], params[:, 2])
+
+    def as_options(self) -> list[dict[str, float]]:
+        """The modes as plain data, ``[{"freq_hz", "damping", "gain"}, …]`` (JSON, TOML)."""
+        return [{"freq_hz": m.freq_hz, "damping": m.damping, "gain": m.gain} for m in self.modes]
+
+    @classmethod
+    def from_options(cls, options: Sequence[Mapping[str, float] | Any]) -> ModalFrame:
+        """Inverse of :meth:`as_options`; also takes objects with those attributes (e.g. the
+        simulator's ``cell.options.frame.modes``)."""
+        if isinstance(options, Mapping | str) or not isinstance(options, Sequence):
+            raise ValueError(f"frame options must be a list of modes, got {options!r}")
+        modes = []
+        for k, item in enumerate(options):
+            get = item.get if isinstance(item, Mapping) else lambda key, _i=item: getattr(_i, key, None)
+            values = [get(key) for key in ("freq_hz", "damping", "gain")]
+            if any(v is None for v in values):
+                raise ValueError(f"frame mode {k} must give freq_hz, damping and gain, got {item!r}")
+            modes.append(FrameMode(*(float(v) for v in values)))
+        return cls(tuple(modes))
+
+
+def _modal_frf(f: NDArray, freq_hz: NDArray, damping: NDArray, gain: NDArray) -> NDArray[np.complex128]:
+    """``Σ_m −g_m s²/(s² + 2ζ_m ω_m s + ω_m²)`` at frequencies ``f`` (any shape), modes (M,)."""
+    s = (2j * np.pi * f)[..., None]
+    w = 2.0 * np.pi * freq_hz
+    return np.sum(-gain * s**2 / (s**2 + 2.0 * damping * w * s + w**2), axis=-1)
+
+
+# --------------------------------------------------------------------------- identification
+
+
+def _check_recordings(
+    robot_acc: Sequence[ArrayLike], frame_acc: Sequence[ArrayLike]
+) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
+    for name, recs in (("robot_acc", robot_acc), ("frame_acc", frame_acc)):
+        if isinstance(recs, str) or not isinstance(recs, Sequence | np.ndarray) or len(recs) == 0:
+            raise ValueError(f"{name} must be a non-empty sequence of 1-D recordings")
+    if len(robot_acc) != len(frame_acc):
+        raise ValueError(f"got {len(robot_acc)} robot and {len(frame_acc)} frame recordings")
+    xs = [_as_signal(f"robot_acc[{k}]", x) for k, x in enumerate(robot_acc)]
+    ys = [_as_signal(f"frame_acc[{k}]", y) for k, y in enumerate(frame_acc)]
+    for k, (x, y) in enumerate(zip(xs, ys, strict=True)):
+        if x.size != y.size:
+            raise ValueError(f"recording {k}: robot_acc has {x.size} samples, frame_acc {y.size}")
+    return xs, ys
+
+
+def _pooled_gain(
+    xs: list[NDArray[np.float64]], ys: list[NDArray[np.float64]], fs_hz: float
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Measured ``|H|`` robot → frame pooled over recordings, with its quality.
+
+    Each recording, its median (bias) removed and zero-padded to the longest, gives ``H_r`` and
+    the input PSD ``P_r`` (:func:`objectives.features.frequency_response`, one whole-record
+    segment). Magnitudes are pooled, not complex cross-spectra: the frame IMU's clock offset
+    (±5 ms, a new draw each repeat) tilts each ``H_r``'s phase by ``ωτ_r`` (up to ±0.7 rad at
+    21 Hz), so complex H1 averaging would shrink ``|H|`` and the coherence at the upper modes.
+    ``|H| = Σ|H_r|P_r / ΣP_r`` (the magnitude analogue of H1, weighted by input power) and the
+    magnitude coherence ``γ = (Σ|H_r|P_r)² / (ΣP_r · Σ|H_r|²P_r)`` in [0, 1] (Cauchy–Schwarz;
+    1 when every recording shows the same ``|H|``) are both blind to the offsets.
+
+    Returns
+    -------
+    freq_hz, gain, coherence, input_psd : ndarray of shape (n_freq,)
+        Hz, dimensionless, [0, 1], (m/s²)²/Hz summed over recordings.
+    """
+    n = max(x.size for x in xs)
+    sum_p = sum_hp = sum_h2p = 0.0
+    freq = np.zeros(0)
+    for x, y in zip(xs, ys, strict=True):
+        xr, yr = (np.pad(s - np.median(s), (0, n - s.size)) for s in (x, y))
+        resp = frequency_response(xr, yr, fs_hz)
+        freq, p, h = resp.freq_hz, resp.input_psd, resp.gain
+        sum_p, sum_hp, sum_h2p = sum_p + p, sum_hp + h * p, sum_h2p + h**2 * p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain = np.where(sum_p > 0, sum_hp / sum_p, 0.0)
+        coh = np.where(sum_p * sum_h2p > 0, sum_hp**2 / (sum_p * sum_h2p), 0.0)
+    return freq, gain, np.clip(coh, 0.0, 1.0), np.asarray(sum_p)
+
+
+def _measured_model(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
+    """``|G/(1 + s_p·G)|``: the model of what the two IMUs see (see PLATFORM_SEES_FRAME)."""
+    freq, damping, gain = theta.reshape(-1, 3).T
+    g = _modal_frf(f, freq, damping, gain)
+    return np.abs(g / (1.0 + PLATFORM_SEES_FRAME * g))
+
+
+def _start_points(f: NDArray, gain: NDArray, n_modes: int, band: tuple[float, float]) -> list[NDArray]:
+    """Initial ``θ = (f, ζ, g) × n_modes``: combinations of the highest peaks of ``gain``, every
+    damping of START_DAMPINGS, both signs of the gain of every mode but the first."""
+    peaks, _ = sps.find_peaks(gain)
+    peaks = peaks[np.argsort(gain[peaks])[::-1][:MAX_START_PEAKS]]
+    cand = [(float(f[k]), float(gain[k])) for k in peaks]
+    # Too few peaks (a mode sits outside the data, or the data stop short of it): spread more.
+    for fx in np.geomspace(band[0] * 1.05, band[1] * 0.95, n_modes + 2):
+        if len(cand) >= n_modes + 1:
+            break
+        cand.append((float(fx), float(np.interp(fx, f, gain))))
+    starts = []
+    for combo in itertools.combinations(cand, n_modes):
+        for zeta in START_DAMPINGS:
+            for signs in itertools.product((1.0, -1.0), repeat=n_modes - 1):
+                theta = [(fk, zeta, s * max(2.0 * zeta * hk, 1e-4))
+                         for (fk, hk), s in zip(combo, (1.0, *signs), strict=True)]
+                starts.append(np.ravel(theta))
+    return starts
+
+
+def identify_frame(
+    robot_acc: Sequence[ArrayLike],
+    frame_acc: Sequence[ArrayLike],
+    fs_hz: float,
+    *,
+    n_modes: int = 2,
+    band_hz: tuple[float, float] = (1.0, 40.0),
+) -> ModalFrame:
+    """Fit a modal frame model to the recordings (one or many repeats/trials; same fs).
+
+    1. Measured ``|H(f)|`` robot IMU → frame IMU pooled over all recordings, and its magnitude
+       coherence (:func:`_pooled_gain`; constant biases and the common low-pass drop out).
+    2. Usable frequencies: in ``band_hz``, input PSD ≥ MIN_INPUT_FRACTION of its maximum there,
+       coherence ≥ MIN_COHERENCE (a single recording has coherence 1 everywhere: give several).
+    3. Least squares (:func:`scipy.optimize.least_squares`, bounds: ``f_m`` in the band, ``ζ_m``
+       in DAMPING_BOUNDS, ``|g_m|`` ≤ MAX_GAIN) of ``log|G/(1+G)|`` against ``log|H|``, multi-
+       started from the peaks of ``|H|``; the lowest cost wins. Magnitudes only: the clock
+       offset between the IMUs changes the phase from repeat to repeat, not the magnitude, and
+       log residuals weigh the weak upper mode like the main one. The overall sign of ``G`` is
+       not observable (it does not change any peak ``|·|``): the mode with the highest
+       resonance peak ``|g|/(2ζ)`` is returned with ``g > 0``.
+
+    Fit fewer modes than the band holds (``n_modes=1`` over 1–40 Hz with a second mode in it)
+    and the one mode widens to cover both (ζ 2–7× too high in our checks): narrow ``band_hz``
+    to below the second mode instead.
+
+    Parameters
+    ----------
+    robot_acc, frame_acc : sequence of array_like of shape (n_samples_r,)
+        Platform and frame Y accelerations, m/s², one pair per recording (:class:`adapters.Recording`
+        fields); the two of a pair have equal length, recordings may differ.
+    fs_hz : float
+        Sampling rate of all recordings, Hz.
+    n_modes : int
+        Modes to fit, >= 1.
+    band_hz : (lo, hi)
+        Band of the fit and of the modal frequencies, Hz, ``0 < lo < hi ≤ fs/2``.
+
+    Returns
+    -------
+    ModalFrame
+        Modes sorted by frequency.
+
+    Raises
+    ------
+    ValueError
+        Empty, mismatched or non-finite recordings, a bad band or ``n_modes``, or too few usable
+        frequencies (too little excitation or coherence in the band).
+    """
+    xs, ys = _check_recordings(robot_acc, frame_acc)
+    fs = _check_fs(fs_hz)
+    lo, hi = _check_band(band_hz, fs)
+    if lo <= 0:
+        raise ValueError(f"band_hz must start above 0 Hz, got {band_hz!r}")
+    if isinstance(n_modes, bool) or not isinstance(n_modes, int | np.integer) or n_modes < 1:
+        raise ValueError(f"n_modes must be an integer >= 1, got {n_modes!r}")
+    freq, gain, coh, psd = _pooled_gain(xs, ys, fs)
+    in_band = (freq >= lo) & (freq <= hi)
+    peak_psd = float(psd[in_band].max()) if np.any(in_band) else 0.0
+    use = in_band & (psd >= MIN_INPUT_FRACTION * peak_psd) & (coh >= MIN_COHERENCE) & (gain > 0)
+    needed = MIN_POINTS_PER_PARAMETER * 3 * n_modes
+    if peak_psd <= 0 or np.count_nonzero(use) < needed:
+        raise ValueError(f"only {np.count_nonzero(use)} usable frequencies in band_hz={band_hz!r} "
+                         f"(need {needed} for {n_modes} modes): too little motion or coherence")
+    f, h = freq[use], gain[use]
+    log_h = np.log(h)
+    lower = np.tile([lo, DAMPING_BOUNDS[0], -MAX_GAIN], n_modes)
+    upper = np.tile([hi, DAMPING_BOUNDS[1], MAX_GAIN], n_modes)
+
+    def residuals(theta: NDArray) -> NDArray:
+        return np.log(_measured_model(f, theta) + _TINY) - log_h
+
+    def fit(theta0: NDArray, max_nfev: int | None) -> optimize.OptimizeResult:
+        return optimize.least_squares(residuals, np.clip(theta0, lower, upper), bounds=(lower, upper),
+                                      x_scale="jac", max_nfev=max_nfev)
+
+    trials = [fit(theta0, START_MAX_NFEV) for theta0 in _start_points(f, h, n_modes, (lo, hi))]
+    best = fit(min(trials, key=lambda r: r.cost).x, None)
+    modes = sorted((FrameMode(float(fm), float(z), float(g)) for fm, z, g in best.x.reshape(-1, 3)),
+                   key=lambda m: m.freq_hz)
+    main = max(modes, key=lambda m: abs(m.gain) / m.damping)
+    sign = 1.0 if main.gain > 0 else -1.0
+    return ModalFrame(tuple(FrameMode(m.freq_hz, m.damping, sign * m.gain) for m in modes))
+
+
+# --------------------------------------------------------------------------- prediction
+
+
+def _as_rows(X: ArrayLike) -> NDArray[np.float64]:
+    rows = np.asarray(X, dtype=float)
+    rows = rows[None, :] if rows.ndim == 1 else rows
+    if rows.ndim != 2 or rows.shape[1] != 3:
+        raise ValueError(f"X must have shape (n, 3) of (v, a, j) rows, got {np.shape(X)}")
+    if not np.all(np.isfinite(rows)) or np.any(rows <= 0):
+        raise ValueError("X must hold positive finite (v, a, j) limits")
+    return rows
+
+
+def _one_period(
+    path: DoorPath, rows: NDArray[np.float64], dwell_s: float, n_samples: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Commanded platform Y acceleration over one period of each row's PPM (METHOD.md §1).
+
+    Returns ``acc`` of shape (n, n_samples), m/s², at ``t = k·T/n_samples``, and ``T`` (n,), s.
+    """
+    phase = np.arange(n_samples) / n_samples
+    acc = np.empty((rows.shape[0], n_samples))
+    period = np.empty(rows.shape[0])
+    for i, (v, a, j) in enumerate(rows):
+        cycle = pick_place_cycle(path, v, a, j, dwell_s)
+        period[i] = cycle.period_s
+        acc[i] = cycle.sample(phase * cycle.period_s).acc_mm_s2[:, 1] * 1e-3
+    return acc, period
+
+
+def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:
+    """Analog 2nd-order Butterworth low-pass ``ω_c²/(s² + √2 ω_c s + ω_c²)`` at ``freq_hz``."""
+    s, wc = 2j * np.pi * freq_hz, 2.0 * np.pi * cutoff_hz
+    return wc**2 / (s**2 + math.sqrt(2.0) * wc * s + wc**2)
+
+
+def _check_options(n_samples: int, n_cycles: int | None, lowpass_hz: float | None) -> None:
+    def is_int(x: object) -> bool:
+        return isinstance(x, int | np.integer) and not isinstance(x, bool)
+
+    if not is_int(n_samples) or n_samples < 8:
+        raise ValueError(f"n_samples must be an integer >= 8, got {n_samples!r}")
+    if n_cycles is not None and (not is_int(n_cycles) or n_cycles < 1):
+        raise ValueError(f"n_cycles must be None or an integer >= 1, got {n_cycles!r}")
+    if lowpass_hz is not None and not (isinstance(lowpass_hz, int | float | np.number)
+                                       and math.isfinite(lowpass_hz) and lowpass_hz > 0):
+        raise ValueError(f"lowpass_hz must be None or a positive frequency in Hz, got {lowpass_hz!r}")
+
+
+def steady_state_peaks(
+    path: DoorPath,
+    X: ArrayLike,
+    dwell_s: float,
+    frame: ModalFrame,
+    *,
+    n_samples: int = 512,
+    n_cycles: int | None = None,
+    lowpass_hz: float | None = None,
+) -> NDArray[np.float64]:
+    """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
+    platform Y acceleration, for rows X (n, 3) of (v, a, j). Shape (n,).
+
+    For each row, one period ``T`` of the PPM (METHOD.md §1) is sampled at ``n_samples`` evenly
+    spaced times; its Y acceleration ``u`` (m/s²) is transformed (batched rfft over rows),
+    multiplied by ``G`` (METHOD.md §3, eq. 14: every harmonic ``k/T`` of the cycle through the
+    frame, phases kept), transformed back, and ``max_t |G·u|`` is returned.
+
+    Two opt-in refinements bring φ closer to what a trial measures (max over the window of the
+    frame IMU's reading): ``n_cycles = k`` drives ``G`` with ``k`` cycles from rest followed by
+    BURST_RINGING_S of rest (start transient and free ringing included, as the robot runs them)
+    instead of the endless cycle; ``lowpass_hz`` applies the frame IMU's low-pass (a 2nd-order
+    Butterworth at that −3 dB frequency), which tames the ``−g·u`` feed-through of the steps of
+    the commanded acceleration at the corner blends. Together (``n_cycles`` = the trial's cycles,
+    ``lowpass_hz`` = the frame IMU's bandwidth) they rank the simulator's vibration best.
+
+    Parameters
+    ----------
+    path : DoorPath
+        The door path of the cell.
+    X : array_like of shape (n, 3)
+        Rows ``(v, a, j)``, mm/s, mm/s², mm/s³ (a single row of shape (3,) is accepted).
+    dwell_s : float
+        Rest at each end of the path, s.
+    frame : ModalFrame
+        The frame model, e.g. from :func:`identify_frame`.
+    n_samples : int
+        Samples per period, >= 8 (512: harmonics up to 256/T, ≥ 200 Hz for T ≤ 1.28 s).
+    n_cycles : int, optional
+        None (default): the steady periodic response; ``k >= 1``: the burst of ``k`` cycles.
+    lowpass_hz : float, optional
+        −3 dB frequency of the frame sensor's low-pass, Hz (simulator/MPU9250 default 44.8);
+        None: no sensor filter.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        Predicted vibration, m/s².
+    """
+    rows = _as_rows(X)
+    _check_options(n_samples, n_cycles, lowpass_hz)
+    if not isinstance(frame, ModalFrame):
+        raise ValueError(f"frame must be a ModalFrame, got {type(frame).__name__}")
+    out = np.empty(rows.shape[0])
+    for lo in range(0, rows.shape[0], CHUNK_ROWS):
+        acc, period = _one_period(path, rows[lo : lo + CHUNK_ROWS], dwell_s, n_samples)
+        if n_cycles is None:
+            u, n_fft = acc, n_samples
+        else:
+            rest = math.ceil(BURST_RINGING_S * n_samples / float(period.min()))
+            n_fft = sp_fft.next_fast_len(n_cycles * n_samples + rest, real=True)
+            u = np.zeros((acc.shape[0], n_fft))
+            u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
+        spectrum = sp_fft.rfft(u, axis=1)
+        freq = np.arange(spectrum.shape[1]) / (n_fft * period[:, None] / n_samples)  # Hz
+        transfer = frame.frf(freq)
+        if lowpass_hz is not None:
+            transfer = transfer * _butterworth2(freq, float(lowpass_hz))
+        response = sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
+        out[lo : lo + CHUNK_ROWS] = np.max(np.abs(response), axis=1)
+    return out

@@ -1,0 +1,304 @@
+"""Modal frame model, its identification from recordings and the vibration it predicts (METHOD.md §3).
+
+Identification and prediction run against the real simulated cell (adapters.simulated): its
+recordings carry the IMUs' noise, biases, low-pass, clock offset and the frame's frequency jitter.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import signal as sps
+from scipy.stats import qmc, spearmanr
+
+from adapters import MotionParams
+from adapters.simulated import SimulatedCell
+from benchmarks.ttt.problems import all_problems
+from objectives.frame import FrameMode, ModalFrame, identify_frame, steady_state_peaks
+from objectives.path import pick_place_cycle
+
+FS_HZ = 200.0
+GROUND_TRUTH = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "ground_truth.json"
+PROBLEMS = ("paper", "soft_long", "stiff_short")
+N_TRIALS = 5  # trials (4 repeats each) the frame is identified from
+N_POINTS = 512  # Sobol points of the box for the rank correlation
+# The frame IMU's low-pass in the simulator (MPU9250 DLPF, A_DLPFCFG = 3), Hz.
+DLPF_HZ = 44.8
+
+
+def _sobol(problem, n: int, seed: int) -> np.ndarray:
+    box = problem.bounds()
+    unit = qmc.Sobol(3, scramble=True, seed=seed).random_base2(int(math.log2(n)))
+    return box[0] + unit * (box[1] - box[0])
+
+
+def _recordings(cell, X):
+    recs = [r for x in X for r in cell.run_trial(MotionParams(*x), repeats=4)]
+    return [r.robot_acc for r in recs], [r.frame_acc for r in recs]
+
+
+@pytest.fixture(scope="module")
+def cells():
+    """Per problem: the cell, its true frame and the recordings of N_TRIALS Sobol trials."""
+    out = {}
+    for name in PROBLEMS:
+        problem = all_problems()[name]
+        cell = problem.simulator(0)
+        robot, frame = _recordings(cell, _sobol(problem, 8, seed=0)[:N_TRIALS])
+        out[name] = {"problem": problem, "cell": cell, "robot": robot, "frame": frame,
+                     "true": ModalFrame.from_options(cell.options.frame.modes)}
+    return out
+
+
+@pytest.fixture(scope="module")
+def identified(cells):
+    return {name: identify_frame(c["robot"], c["frame"], FS_HZ) for name, c in cells.items()}
+
+
+# --------------------------------------------------------------------------- the model
+
+
+def test_frf_matches_the_modal_formula_and_keeps_the_shape():
+    frame = ModalFrame((FrameMode(7.6, 0.02, 0.01), FrameMode(21.0, 0.03, -0.004)))
+    f = np.linspace(0.1, 60.0, 36).reshape(3, 12)
+    s = 2j * np.pi * f
+    expected = sum(-g * s**2 / (s**2 + 2 * z * (2 * np.pi * fm) * s + (2 * np.pi * fm) ** 2)
+                   for fm, z, g in ((7.6, 0.02, 0.01), (21.0, 0.03, -0.004)))
+    got = frame.frf(f)
+    assert got.shape == f.shape and got.dtype == np.complex128
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+    assert frame.frf(3.0).shape == ()
+    assert frame.frf(0.0) == 0  # no static response to acceleration
+    np.testing.assert_allclose(frame.frf(1e5), 0.004 - 0.01, rtol=1e-4)  # −Σg far above the modes
+
+
+def test_single_mode_peaks_at_its_frequency_with_gain_over_two_zeta():
+    mode = FrameMode(7.6, 0.02, 0.01)
+    frame = ModalFrame((mode,))
+    f = np.linspace(5.0, 10.0, 200001)
+    gain = np.abs(frame.frf(f))
+    # |r²/(1 − r² + 2iζr)| peaks at r = 1/sqrt(1 − 2ζ²), 0.04 % above f_m for ζ = 0.02.
+    assert f[np.argmax(gain)] == pytest.approx(7.6 / math.sqrt(1 - 2 * 0.02**2), rel=1e-5)
+    assert abs(frame.frf(7.6)) == pytest.approx(0.01 / (2 * 0.02), rel=1e-12)
+
+
+def test_options_round_trip_through_json_and_from_the_simulator():
+    frame = ModalFrame((FrameMode(5.4, 0.035, 0.012), FrameMode(14.0, 0.025, -0.005)))
+    data = json.loads(json.dumps(frame.as_options()))
+    assert data == [{"freq_hz": 5.4, "damping": 0.035, "gain": 0.012},
+                    {"freq_hz": 14.0, "damping": 0.025, "gain": -0.005}]
+    assert ModalFrame.from_options(data) == frame
+    cell = SimulatedCell()
+    sim = ModalFrame.from_options(cell.options.frame.modes)
+    assert sim.as_options() == [m.model_dump() for m in cell.options.frame.modes]
+
+
+@pytest.mark.parametrize("bad", [(0.0, 0.02, 0.01), (7.6, 0.0, 0.01), (7.6, 1.0, 0.01),
+                                 (math.nan, 0.02, 0.01), (7.6, 0.02, math.inf)])
+def test_bad_modes_are_refused(bad):
+    with pytest.raises(ValueError, match="FrameMode"):
+        FrameMode(*bad)
+
+
+def test_bad_frames_and_options_are_refused():
+    with pytest.raises(ValueError, match="non-empty"):
+        ModalFrame(())
+    with pytest.raises(ValueError, match="list of modes"):
+        ModalFrame.from_options({"freq_hz": 7.6, "damping": 0.02, "gain": 0.01})
+    with pytest.raises(ValueError, match="mode 0 must give"):
+        ModalFrame.from_options([{"freq_hz": 7.6, "damping": 0.02}])
+
+
+# --------------------------------------------------------------------------- identification
+
+
+def test_identify_recovers_the_paper_frame(cells, identified):
+    true, fit = cells["paper"]["true"].modes, identified["paper"].modes
+    assert len(fit) == 2 and fit[0].freq_hz < fit[1].freq_hz
+    # Measured on 5 trials (seeds 0–2): main mode within 1.2 %, ζ 1.05–1.2× (the ±0.5 %
+    # frequency jitter between repeats widens the peak), g within 10 %; second mode within 2 %.
+    assert fit[0].freq_hz == pytest.approx(true[0].freq_hz, rel=0.03)
+    assert 1 / 1.6 < fit[0].damping / true[0].damping < 1.6
+    assert fit[0].gain == pytest.approx(true[0].gain, rel=0.25)
+    assert fit[1].freq_hz == pytest.approx(true[1].freq_hz, rel=0.05)
+    assert 1 / 2 < fit[1].damping / true[1].damping < 2
+    assert fit[1].gain == pytest.approx(true[1].gain, rel=0.4)
+
+
+@pytest.mark.parametrize("name", ["soft_long", "stiff_short"])
+def test_identify_recovers_the_other_frames(cells, identified, name):
+    for true, fit in zip(cells[name]["true"].modes, identified[name].modes, strict=True):
+        assert fit.freq_hz == pytest.approx(true.freq_hz, rel=0.03)
+        assert 1 / 1.6 < fit.damping / true.damping < 1.6
+        assert fit.gain == pytest.approx(true.gain, rel=0.25)
+
+
+def test_one_mode_in_a_band_below_the_second_mode(cells):
+    c = cells["paper"]
+    (fit,) = identify_frame(c["robot"], c["frame"], FS_HZ, n_modes=1, band_hz=(1.0, 12.0)).modes
+    assert fit.freq_hz == pytest.approx(7.6, rel=0.03)
+    assert 1 / 1.6 < fit.damping / 0.02 < 1.6
+    assert fit.gain > 0
+
+
+def test_identify_ignores_bias_and_clock_offset(cells, identified):
+    """A 5 ms (one-sample) delay of every frame recording and a 0.3 m/s² bias change nothing much."""
+    c = cells["paper"]
+    shifted = [np.concatenate([y[:1], y[:-1]]) + 0.3 for y in c["frame"]]
+    fit = identify_frame([x - 0.2 for x in c["robot"]], shifted, FS_HZ)
+    for a, b in zip(fit.modes, identified["paper"].modes, strict=True):
+        assert a.freq_hz == pytest.approx(b.freq_hz, rel=0.01)
+        assert a.damping == pytest.approx(b.damping, rel=0.1)
+
+
+# --------------------------------------------------------------------------- prediction
+
+
+def _modal_response(frame, u, fs_hz):
+    """Time-domain response of the continuous modes to ``u`` (first-order hold, lfilter)."""
+    y = np.zeros_like(u)
+    for m in frame.modes:
+        w = 2 * math.pi * m.freq_hz
+        b, a, _ = sps.cont2discrete(([-m.gain, 0, 0], [1, 2 * m.damping * w, w * w]), 1 / fs_hz, method="foh")
+        y += sps.lfilter(np.ravel(b), a, u)
+    return y
+
+
+def test_steady_state_matches_a_long_time_domain_run():
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = np.array([[2000.0, 50000.0, 2.5e6], [1200.0, 30000.0, 8e5], [2900.0, 75000.0, 1.5e6]])
+    phi = steady_state_peaks(cell.path, X, cell.dwell_s, frame, n_samples=1024)
+    fs = 2000.0
+    for row, p in zip(X, phi, strict=True):
+        cycle = pick_place_cycle(cell.path, *row, cell.dwell_s)
+        t = np.arange(round(25 * cycle.period_s * fs)) / fs
+        y = _modal_response(frame, cycle.sample(t).acc_mm_s2[:, 1] * 1e-3, fs)
+        assert p == pytest.approx(np.abs(y[t >= 22 * cycle.period_s]).max(), rel=0.02)
+
+
+def test_burst_with_sensor_lowpass_reproduces_the_simulator():
+    """Four cycles from rest through the true frame and the IMU low-pass is the simulator's index
+    (Z coupling off: the prediction drives the frame with Y only)."""
+    cell = SimulatedCell({"frame": {"z_coupling": 0.0}})
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 16, seed=3)
+    phi = steady_state_peaks(cell.path, X, cell.dwell_s, frame, n_cycles=cell.n_cycles, lowpass_hz=DLPF_HZ)
+    np.testing.assert_allclose(phi, cell.true_features_many(X)[1], rtol=0.04)
+
+
+def test_steady_state_peaks_shapes_and_scaling():
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = np.array([[2000.0, 50000.0, 2.5e6], [1500.0, 40000.0, 1e6]])
+    phi = steady_state_peaks(cell.path, X, cell.dwell_s, frame)
+    assert phi.shape == (2,) and phi.dtype == np.float64 and np.all(phi > 0)
+    assert steady_state_peaks(cell.path, X[0], cell.dwell_s, frame) == pytest.approx(phi[:1])
+    assert steady_state_peaks(cell.path, np.empty((0, 3)), cell.dwell_s, frame).shape == (0,)
+    double = ModalFrame(tuple(FrameMode(m.freq_hz, m.damping, 2 * m.gain) for m in frame.modes))
+    np.testing.assert_allclose(steady_state_peaks(cell.path, X, cell.dwell_s, double), 2 * phi)
+    flipped = ModalFrame(tuple(FrameMode(m.freq_hz, m.damping, -m.gain) for m in frame.modes))
+    np.testing.assert_allclose(steady_state_peaks(cell.path, X, cell.dwell_s, flipped), phi)
+
+
+# Spearman ρ(φ(x), true vibration) over the Sobol points with T ≤ Td, identified frame. Measured
+# (N_POINTS = 512, seed 1; ~50 points at "hard", ~255 at "loose"): steady state paper 0.78/0.95,
+# soft_long 0.90/0.82, stiff_short 0.97/0.90; burst + low-pass 0.98/0.99, 0.84/0.94, 0.98/0.91.
+# The thresholds leave ≈ 0.1 of margin.
+MIN_SPEARMAN = {
+    ("steady", "paper"): (0.65, 0.85), ("steady", "soft_long"): (0.75, 0.7),
+    ("steady", "stiff_short"): (0.85, 0.8),
+    ("burst", "paper"): (0.9, 0.9), ("burst", "soft_long"): (0.7, 0.85),
+    ("burst", "stiff_short"): (0.9, 0.8),
+}
+
+
+@pytest.fixture(scope="module")
+def landscapes(cells):
+    """Per problem and Td label: feasible Sobol points and their true vibration (m/s²)."""
+    targets = json.loads(GROUND_TRUTH.read_text())
+    out = {}
+    for name, c in cells.items():
+        cell = c["cell"]
+        X = _sobol(c["problem"], N_POINTS, seed=1)
+        periods = np.array([pick_place_cycle(cell.path, *x, cell.dwell_s).period_s for x in X])
+        for label in ("hard", "loose"):
+            td_s = targets[name]["landscape"][label]
+            Xf = X[periods <= td_s]
+            out[name, label] = (Xf, cell.true_features_many(Xf)[1])
+    return out
+
+
+@pytest.mark.parametrize("mode", ["steady", "burst"])
+@pytest.mark.parametrize("name", PROBLEMS)
+def test_identified_prediction_ranks_true_vibration(cells, identified, landscapes, name, mode):
+    cell = cells[name]["cell"]
+    kwargs = {} if mode == "steady" else {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
+    for label, threshold in zip(("hard", "loose"), MIN_SPEARMAN[mode, name], strict=True):
+        X, vib = landscapes[name, label]
+        assert len(X) >= 40
+        rho_fit, rho_true = (
+            spearmanr(steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kwargs), vib)[0]
+            for frame in (identified[name], cells[name]["true"])
+        )
+        assert rho_fit >= threshold, (label, rho_fit, rho_true)
+        assert abs(rho_fit - rho_true) < 0.1, (label, rho_fit, rho_true)
+
+
+def test_a_wrong_frame_ranks_worse(cells, identified, landscapes):
+    """The ranking comes from the frame: the paper's modes moved up by 40 % lose most of it."""
+    cell = cells["paper"]["cell"]
+    X, vib = landscapes["paper", "loose"]
+    modes = identified["paper"].modes
+    wrong = ModalFrame(tuple(FrameMode(1.4 * m.freq_hz, m.damping, m.gain) for m in modes))
+    rho = spearmanr(steady_state_peaks(cell.path, X, cell.dwell_s, wrong), vib)[0]
+    assert rho < 0.7
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def _noise(n, seed=0):
+    return np.random.default_rng(seed).standard_normal(n)
+
+
+@pytest.mark.parametrize(
+    ("robot", "frame", "kwargs", "match"),
+    [
+        ([], [], {}, "non-empty"),
+        ([_noise(600)], [], {}, "non-empty"),
+        ([_noise(600), _noise(600)], [_noise(600)], {}, "2 robot and 1 frame"),
+        ([_noise(600)], [_noise(599)], {}, "600 samples, frame_acc 599"),
+        ([np.r_[_noise(599), np.nan]], [_noise(600)], {}, "non-finite"),
+        ([_noise(600)], [_noise(600)], {"band_hz": (1.0, 150.0)}, "Nyquist"),
+        ([_noise(600)], [_noise(600)], {"band_hz": (0.0, 40.0)}, "above 0 Hz"),
+        ([_noise(600)], [_noise(600)], {"n_modes": 0}, "n_modes"),
+        ([np.zeros(600)], [_noise(600)], {}, "usable frequencies"),
+        ([_noise(600)], [_noise(600)], {"band_hz": (7.5, 7.6)}, "usable frequencies"),
+    ],
+)
+def test_identify_refuses_bad_input(robot, frame, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        identify_frame(robot, frame, FS_HZ, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("X", "kwargs", "match"),
+    [
+        (np.ones((2, 2)), {}, "shape"),
+        ([[2000.0, -1.0, 1e6]], {}, "positive finite"),
+        ([[2000.0, 5e4, np.nan]], {}, "positive finite"),
+        ([[2000.0, 5e4, 1e6]], {"n_samples": 4}, "n_samples"),
+        ([[2000.0, 5e4, 1e6]], {"n_cycles": 0}, "n_cycles"),
+        ([[2000.0, 5e4, 1e6]], {"lowpass_hz": -5.0}, "lowpass_hz"),
+    ],
+)
+def test_steady_state_peaks_refuses_bad_input(X, kwargs, match):
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    with pytest.raises(ValueError, match=match):
+        steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kwargs)
+    with pytest.raises(ValueError, match="ModalFrame"):
+        steady_state_peaks(cell.path, [[2000.0, 5e4, 1e6]], cell.dwell_s, cell.options.frame)
