@@ -341,13 +341,15 @@ class Campaign:
             points = self.grid_points[done : done + self.config.campaign.batch_size]
             return [(self.optimizer.attach(p), p, "grid") for p in points]
         campaign = self.config.campaign
-        if campaign.surrogate == "physics" and len(self.state.counted()) >= campaign.initial_trials:
-            proposal = propose_physics(self.surrogate(), self.td_s,
-                                       seed=campaign.seed + len(self.state.trials))
-            index = self.optimizer.attach(proposal.params)
-            self._proposed_ei[index] = proposal.expected_improvement
-            return [(index, proposal.params, "model")]
         q = min(campaign.batch_size, search_budget - len(self.state.counted()))
+        if campaign.surrogate == "physics" and len(self.state.counted()) >= campaign.initial_trials:
+            batch: list[tuple[int, dict[str, float], TrialKind]] = []
+            for proposal in propose_physics(self.surrogate(), self.td_s, q=q,
+                                            seed=campaign.seed + len(self.state.trials)):
+                index = self.optimizer.attach(proposal.params)
+                self._proposed_ei[index] = proposal.expected_improvement
+                batch.append((index, proposal.params, "model"))
+            return batch
         return [(i, p, self.optimizer.kind_of(i)) for i, p in self.optimizer.propose(q)]  # type: ignore[misc]
 
     def _search_done(self, search_budget: int) -> bool:
@@ -543,7 +545,8 @@ def fit_surrogate(
     ``"cycle_time"`` and ``"physics"`` give the cycle-time GP the analytic cycle time as prior
     mean; ``"physics"`` also gives the vibration GP the frame model identified from the
     recordings, read from beside the state file ``source`` unless ``recordings`` (trial index
-    -> repeats, filled as read) holds them."""
+    -> repeats, filled as read) holds them. Without readable recordings, or when they do not
+    show the frame, the vibration GP goes without its prior (logged as a warning)."""
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
     vibration_prior = None
@@ -551,7 +554,7 @@ def fit_surrogate(
         try:
             vibration_prior = VibrationPrior.identify(
                 config.cell, trial_recordings(state, source, recordings), Y[:, 1])
-        except ValueError as exc:  # e.g. too little motion in the recordings to see the frame
+        except (ValueError, CampaignError) as exc:  # recordings gone, or too little motion in them
             log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
     return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed,
                         cycle_time_prior=cycle_time_prior_for(config),

@@ -75,21 +75,27 @@ class Campaign(_Table):
     # "constrained"). Off by default: the budget is the engineer's to spend.
     early_stop_ei: float | None = Field(None, gt=0)
     early_stop_trials: int = Field(3, ge=1)
-    # Surrogates (issue 9, agent/physics_prior.py): "plain" (METHOD.md §5 as published),
-    # "cycle_time" (the analytic cycle time of METHOD.md §1 as the cycle-time GP's prior mean,
-    # proposals by Ax) or "physics" (that, plus a vibration prior: the steady-state response of
+    # Surrogates (issue 9, agent/physics_prior.py): "physics" (default: the analytic cycle time
+    # of METHOD.md §1 as the cycle-time GP's prior mean, and a vibration prior, the response of
     # the commanded motion through a frame model identified from the recordings so far, refitted
-    # before every proposal; proposals by agent/physics_search.py, one at a time). Both priors
-    # need the fused acquisition. Off by default.
-    surrogate: Literal["plain", "cycle_time", "physics"] = "plain"
+    # before every proposal; proposals by agent/physics_search.py), "cycle_time" (the cycle-time
+    # prior alone, proposals by Ax) or "plain" (METHOD.md §5 as published, proposals by Ax).
+    # The priors need the fused acquisition. Unset: "physics" with the fused acquisition (chosen
+    # by the trials-to-target benchmark), "plain" with the constrained one.
+    surrogate: Literal["plain", "cycle_time", "physics"] = "physics"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_surrogate(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "surrogate" not in data and data.get("acquisition") == "constrained":
+            return {**data, "surrogate": "plain"}
+        return data
 
     @model_validator(mode="after")
     def _priors_need_fused(self) -> Campaign:
         if self.surrogate != "plain" and self.acquisition != "fused":
             raise ValueError(f"surrogate = {self.surrogate!r} needs acquisition = 'fused' (the "
                              "constrained mode's Ax constraint cannot see the prior mean)")
-        if self.surrogate == "physics" and self.batch_size != 1:
-            raise ValueError("surrogate = 'physics' proposes one trial at a time: set batch_size = 1")
         return self
 
 

@@ -2,8 +2,9 @@
 
 Reference: METHOD.md §1 (jerk-limited time law, ``T = 2·(L/v_p + v_p/a_p + a_p/j + dwell)``),
 §2-3 (the motion's harmonics through the frame) and §5 (the two-kernel GPR kept on top).
-Selected by ``[campaign] surrogate``: ``"cycle_time"`` (the cycle-time prior alone, proposals
-by Ax) or ``"physics"`` (both priors); default ``"plain"``.
+Selected by ``[campaign] surrogate``: ``"physics"`` (both priors; the default with the fused
+acquisition, chosen by the trials-to-target benchmark), ``"cycle_time"`` (the cycle-time prior
+alone, proposals by Ax) or ``"plain"`` (none: METHOD.md §5 as published).
 
 The cycle time of a jerk-limited PPM is nearly predictable from ``(v, a, j)``, the path
 length ``L`` and the dwell: :class:`CycleTimePrior` is that prediction ``T_model(x)``. With

@@ -48,6 +48,8 @@ LOCAL_STEP = 0.05
 # Ours: Nelder-Mead refinement from this many distinct best candidates, each this many calls.
 NM_STARTS = 3
 NM_MAXFEV = 40
+# Ours: points of one batch are at least this far apart (unit cube, Euclidean).
+BATCH_MIN_DISTANCE = 0.05
 
 
 @dataclass(frozen=True)
@@ -77,8 +79,8 @@ def fused_expected_improvement(
     return np.maximum(best_f - fitness, 0.0).mean(axis=0)
 
 
-def propose(gp: TwoKernelGPR, td_s: float, *, seed: int = 0) -> Proposal:
-    """The point of greatest :func:`fused_expected_improvement` in the search box.
+def propose(gp: TwoKernelGPR, td_s: float, *, q: int = 1, seed: int = 0) -> list[Proposal]:
+    """The ``q`` distinct points of greatest :func:`fused_expected_improvement` in the box.
 
     Parameters
     ----------
@@ -86,10 +88,16 @@ def propose(gp: TwoKernelGPR, td_s: float, *, seed: int = 0) -> Proposal:
         Fitted to the completed trials (its ``X_train_``, ``Y_train_`` are the observations).
     td_s : float
         Required cycle time, s.
+    q : int
+        Points wanted (a batch for ``q`` identical cells): the best local optima of EI found
+        from distinct starts, at least :data:`BATCH_MIN_DISTANCE` apart, best first. (A
+        heuristic batch: EI is not recomputed as if the first points had been measured.)
     seed : int
         Seeds the Sobol set, the perturbations and the posterior draws (a resumed campaign
-        proposes the same point again).
+        proposes the same points again).
     """
+    if q < 1:
+        raise ValueError(f"q must be >= 1, got {q!r}")
     lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
     vib_range = padded_vibration_range(gp.Y_train_[:, 1])
     mean, _ = gp.predict(gp.X_train_)
@@ -108,16 +116,21 @@ def propose(gp: TwoKernelGPR, td_s: float, *, seed: int = 0) -> Proposal:
                                           best_f, seed=seed)
 
     ei = ei_of_unit(unit)
-    if not np.any(ei > 0):  # nothing improves in any draw: take the most optimistic mean
+    if not np.any(ei > 0):  # nothing improves in any draw: rank by the posterior-mean fitness
         ei = -np.asarray(fused_fitness(*gp.predict(lo + unit * span)[0].T, td_s, *vib_range))
-    best = int(np.argmax(ei))
-    best_u, best_ei = unit[best], float(ei[best])
-    for i in distinct_starts(unit, np.argsort(-ei), NM_STARTS):
+    order = np.argsort(-ei)
+    found: list[tuple[float, NDArray[np.float64]]] = []
+    for i in distinct_starts(unit, order, max(NM_STARTS, q), BATCH_MIN_DISTANCE):
         u, neg_ei, _ = nelder_mead_polish(lambda u: -float(ei_of_unit(u[None, :])[0]), unit[i],
                                           -float(ei[i]), maxfev=NM_MAXFEV)
-        if -neg_ei > best_ei:
-            best_u, best_ei = u, -neg_ei
-    x = lo + best_u * span
-    return Proposal({name: float(value) for name, value in zip(INPUTS, x, strict=True)},
-                    max(best_ei, 0.0))
-
+        found.append((-neg_ei, u))
+    found += [(float(ei[i]), unit[i]) for i in order]  # fall-backs if the refined ones merge
+    found.sort(key=lambda item: -item[0])
+    chosen: list[tuple[float, NDArray[np.float64]]] = []
+    for value, u in found:
+        if all(np.linalg.norm(u - c) >= BATCH_MIN_DISTANCE for _, c in chosen):
+            chosen.append((value, u))
+        if len(chosen) == q:
+            break
+    return [Proposal({name: float(x) for name, x in zip(INPUTS, lo + u * span, strict=True)},
+                     max(value, 0.0)) for value, u in chosen]

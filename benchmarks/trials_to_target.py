@@ -48,7 +48,7 @@ DEFAULT_BUDGET = 30
 QUICK = {"problems": ["paper"], "tds": ["hard"], "seeds": 5, "budget": 20,
          "methods": [m.name for m in METHODS.values() if m.quick]}
 # Ours: the headline comparison of the goal check (issue 7).
-HEADLINE, RIVALS = "qf-fused", ("ax-default", "optuna-gp", "optuna-tpe")
+HEADLINE, RIVALS = "qf-physics", ("ax-default", "optuna-gp", "optuna-tpe")
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:

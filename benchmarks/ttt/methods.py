@@ -376,15 +376,19 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
 
 # ------------------------------------------------------------------ the registry
 
+# The published surrogate (METHOD.md §5): the quietframe baselines and the paper's grid pin it,
+# since the default is "physics".
+PLAIN = {"campaign": {"surrogate": "plain"}}
+
 
 def _entries() -> list[Method]:
     return [
-        Method("qf-fused", "quietframe, default config (fused-fitness qLogNEI, 5 Sobol)",
-               quietframe(), quick=True),
-        Method("qf-constrained", "quietframe, constrained qLogNEI (campaign.acquisition)",
+        Method("qf-physics", "quietframe's default: fused fitness, cycle-time and vibration priors "
+               "(surrogate = physics), 5 Sobol", quietframe(), quick=True),
+        Method("qf-fused", "quietframe, plain surrogate: fused-fitness qLogNEI in Ax, 5 Sobol",
+               quietframe(PLAIN)),
+        Method("qf-constrained", "quietframe, plain surrogate, constrained qLogNEI (campaign.acquisition)",
                quietframe({"campaign": {"acquisition": "constrained"}})),
-        Method("qf-physics", "quietframe, fused, cycle-time and vibration priors (surrogate = physics)",
-               quietframe({"campaign": {"surrogate": "physics"}})),
         Method("qf-cycle-time", "quietframe, fused, cycle-time prior only (surrogate = cycle_time)",
                quietframe({"campaign": {"surrogate": "cycle_time"}})),
         Method("ax-default", "Ax Client, default generation strategy, outcome constraint",
@@ -396,11 +400,14 @@ def _entries() -> list[Method]:
         Method("sobol", "scrambled Sobol, best observed feasible", ask_tell(_sobol)),
         Method("random", "uniform random, best observed feasible", ask_tell(_random), quick=True),
         Method("grid", "paper: 315-point grid, two-kernel GPR, GA, confirmation",
-               quietframe(mode="grid"), grid=True),
+               quietframe(PLAIN, mode="grid"), grid=True),
         # Variants for choosing the default (issue 7 "What to act on"); not in the default list.
-        *[Method(f"qf-{acq}-i{n}", f"quietframe, {acq} qLogNEI, {n} Sobol initial trials",
-                 quietframe({"campaign": {"acquisition": acq, "initial_trials": n}}), default=False)
+        *[Method(f"qf-{acq}-i{n}", f"quietframe, plain surrogate, {acq} qLogNEI, {n} Sobol initial trials",
+                 quietframe({"campaign": {"acquisition": acq, "initial_trials": n, "surrogate": "plain"}}),
+                 default=False)
           for acq in ("fused", "constrained") for n in (3, 8, 12)],
+        *[Method(f"qf-physics-i{n}", f"quietframe's default with {n} Sobol initial trials",
+                 quietframe({"campaign": {"initial_trials": n}}), default=False) for n in (3, 8)],
     ]
 
 

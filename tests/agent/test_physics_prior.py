@@ -76,8 +76,11 @@ def test_prior_is_the_simulated_cells_cycle_time() -> None:
 
 
 # ---------------------------------------------------------------- config
-def test_option_is_off_by_default_and_needs_the_fused_mode() -> None:
-    assert Config().campaign.surrogate == "plain" and cycle_time_prior_for(Config()) is None
+def test_prior_is_on_by_default_with_the_fused_mode_and_needs_it() -> None:
+    assert Config().campaign.surrogate == "physics" and cycle_time_prior_for(Config()) == PRIOR
+    constrained = parse_config({"campaign": {"acquisition": "constrained"}})
+    assert constrained.campaign.surrogate == "plain" and cycle_time_prior_for(constrained) is None
+    assert cycle_time_prior_for(parse_config({"campaign": {"surrogate": "plain"}})) is None
     config = parse_config({"campaign": {"surrogate": "cycle_time"}})
     assert cycle_time_prior_for(config) == PRIOR
     with pytest.raises(ConfigError, match=r"surrogate.*fused"):

@@ -10,11 +10,13 @@ from adapters import MotionParams
 from adapters.simulated import SimulatedCell
 from agent.campaign import Campaign, fit_surrogate
 from agent.config import Cell, ConfigError, load_config, parse_config
+from agent.fused_acquisition import padded_vibration_range
 from agent.measure import trial_features
 from agent.physics_prior import CycleTimePrior, VibrationPrior
 from agent.physics_search import fused_expected_improvement, propose
 from agent.state import load_state
 from agent.surrogate import TwoKernelGPR
+from objectives.fitness import fused_fitness
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
 LO = np.array([1000.0, 20000.0, 500000.0])
@@ -41,6 +43,13 @@ def trials() -> dict[str, object]:
     X_test = _sobol(64, seed=11)
     return {"X": X, "Y": np.array(Y), "Yvar": np.array(Yvar), "recordings": recordings,
             "X_test": X_test, "A_test": cell.true_features_many(X_test)[1]}
+
+
+def _best_f(gp: TwoKernelGPR) -> float:
+    """``F_best`` as :func:`agent.physics_search.propose` computes it."""
+    mean, _ = gp.predict(gp.X_train_)
+    return float(fused_fitness(mean[:, 0], mean[:, 1], TD_S,
+                               *padded_vibration_range(gp.Y_train_[:, 1])).min())
 
 
 def _models(trials: dict) -> tuple[TwoKernelGPR, TwoKernelGPR]:
@@ -81,19 +90,31 @@ def test_expected_improvement_is_deterministic_non_negative_and_maximised_by_pro
     # Points far slower than Td never improve: F >= 1 there.
     slow = np.array([[1000.0, 20000.0, 500000.0]])
     assert fused_expected_improvement(physics, slow, TD_S, vib_range, 0.5)[0] == 0.0
-    proposal = propose(physics, TD_S, seed=1)
+    (proposal,) = propose(physics, TD_S, seed=1)
     x = np.array([proposal.params[k] for k in ("v", "a", "j")])
     assert np.all(x >= LO) and np.all(x <= HI)
-    assert proposal == propose(physics, TD_S, seed=1)  # a resumed campaign proposes it again
+    assert [proposal] == propose(physics, TD_S, seed=1)  # a resumed campaign proposes it again
     assert proposal.expected_improvement > 0
+    # Its EI is at least that of every candidate tried at random.
+    assert proposal.expected_improvement >= fused_expected_improvement(
+        physics, _sobol(64, seed=9), TD_S, padded_vibration_range(trials["Y"][:, 1]),
+        _best_f(physics), seed=1).max() - 1e-12
 
 
-def test_physics_needs_the_fused_mode_and_one_trial_at_a_time() -> None:
+def test_a_batch_is_distinct_and_led_by_the_single_proposal(trials) -> None:
+    _, physics = _models(trials)
+    batch = propose(physics, TD_S, q=3, seed=1)
+    assert len(batch) == 3 and batch[0] == propose(physics, TD_S, seed=1)[0]
+    unit = [(np.array([p.params[k] for k in ("v", "a", "j")]) - LO) / (HI - LO) for p in batch]
+    assert min(np.linalg.norm(u - w) for i, u in enumerate(unit) for w in unit[i + 1:]) >= 0.05
+    assert [p.expected_improvement for p in batch] == sorted((p.expected_improvement for p in batch),
+                                                             reverse=True)
+
+
+def test_physics_needs_the_fused_mode() -> None:
     assert parse_config({"campaign": {"surrogate": "physics"}}).campaign.surrogate == "physics"
     with pytest.raises(ConfigError, match="fused"):
         parse_config({"campaign": {"surrogate": "physics", "acquisition": "constrained"}})
-    with pytest.raises(ConfigError, match="batch_size = 1"):
-        parse_config({"campaign": {"surrogate": "physics", "batch_size": 2}})
 
 
 def test_short_physics_campaign_reopens_extends_and_recommends_a_feasible_point(write_config, tmp_path):
