@@ -110,7 +110,7 @@ from agent.surrogate import INPUTS, search_bounds, torch_threads
 
 MODES = ("fused", "constrained")
 METRICS = (CYCLE_TIME, VIBRATION)  # s, m/s²
-N_SOBOL = 5  # default initial trials: ours, "few" (issue 4); 5 ≈ 1.7 points per input
+N_SOBOL = 3  # default initial trials, as agent.config's default (chosen by the benchmark, issue 7)
 MIN_OBSERVED = 2  # completed trials before the first BO proposal (a GP needs two)
 # Acquisition-optimiser effort, chosen by the trials-to-target benchmark (issue 7; Ax's defaults:
 # 20 restarts from 1024 raw Sobol points, L-BFGS-B up to 2000 iterations with 20 line-search

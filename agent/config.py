@@ -61,7 +61,10 @@ class Campaign(_Table):
     budget: int = Field(20, ge=1)  # total trials, confirmation included
     repeats: int = Field(4, ge=1)
     seed: int = 0
-    initial_trials: int = Field(5, ge=1)  # space-filling (Sobol) trials before the model
+    # Space-filling (Sobol) trials before the model. 3, chosen by the trials-to-target benchmark
+    # for the physics default (5 seeds x 6 problems: median trials to 5 % 4/5/5/4/4/6 with 3,
+    # against 6/9/7/6/6/11 with 5); the frame identification needs recordings of >= 2 trials.
+    initial_trials: int = Field(3, ge=2)
     acquisition: Literal["fused", "constrained"] = "fused"
     batch_size: int = Field(1, ge=1)  # q: identical cells running in parallel
     max_retries: int = Field(2, ge=0)  # per candidate, after an adapter error

@@ -376,21 +376,21 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
 
 # ------------------------------------------------------------------ the registry
 
-# The published surrogate (METHOD.md §5): the quietframe baselines and the paper's grid pin it,
-# since the default is "physics".
-PLAIN = {"campaign": {"surrogate": "plain"}}
+# The published surrogate (METHOD.md §5) with session 1's 5 Sobol trials: the quietframe
+# baselines and the paper's grid pin both, since the default is "physics" with 3.
+PLAIN = {"campaign": {"surrogate": "plain", "initial_trials": 5}}
 
 
 def _entries() -> list[Method]:
     return [
         Method("qf-physics", "quietframe's default: fused fitness, cycle-time and vibration priors "
-               "(surrogate = physics), 5 Sobol", quietframe(), quick=True),
+               "(surrogate = physics), 3 Sobol", quietframe(), quick=True),
         Method("qf-fused", "quietframe, plain surrogate: fused-fitness qLogNEI in Ax, 5 Sobol",
                quietframe(PLAIN)),
         Method("qf-constrained", "quietframe, plain surrogate, constrained qLogNEI (campaign.acquisition)",
-               quietframe({"campaign": {"acquisition": "constrained"}})),
+               quietframe({"campaign": {"acquisition": "constrained", "initial_trials": 5}})),
         Method("qf-cycle-time", "quietframe, fused, cycle-time prior only (surrogate = cycle_time)",
-               quietframe({"campaign": {"surrogate": "cycle_time"}})),
+               quietframe({"campaign": {"surrogate": "cycle_time", "initial_trials": 5}})),
         Method("ax-default", "Ax Client, default generation strategy, outcome constraint",
                ask_tell(_AxDefault), quick=True),
         Method("optuna-gp", "Optuna GPSampler, cycle-time constraint",
@@ -407,7 +407,7 @@ def _entries() -> list[Method]:
                  default=False)
           for acq in ("fused", "constrained") for n in (3, 8, 12)],
         *[Method(f"qf-physics-i{n}", f"quietframe's default with {n} Sobol initial trials",
-                 quietframe({"campaign": {"initial_trials": n}}), default=False) for n in (3, 8)],
+                 quietframe({"campaign": {"initial_trials": n}}), default=False) for n in (5, 8)],
     ]
 
 

@@ -84,9 +84,9 @@ def test_optuna_tpe_runs_with_the_constraint() -> None:
 def test_quietframe_default_method_runs_a_short_physics_campaign() -> None:
     problem = all_problems()["paper"]
     td = targets(problem)["hard"]
-    trace = METHODS["qf-physics"].run(Task(problem, "hard", td, "qf-physics", 0, 7))
-    assert trace["kinds"] == ["initial"] * 5 + ["model", "confirm"]
-    assert len(trace["trials"]) == len(trace["recs"]) == len(trace["rec_truth"]) == 7
-    assert len(trace["propose_s"]) == 6 and trace["ga_s"] is not None
+    trace = METHODS["qf-physics"].run(Task(problem, "hard", td, "qf-physics", 0, 6))
+    assert trace["kinds"] == ["initial"] * 3 + ["model"] * 2 + ["confirm"]
+    assert len(trace["trials"]) == len(trace["recs"]) == len(trace["rec_truth"]) == 6
+    assert len(trace["propose_s"]) == 5 and trace["ga_s"] is not None
     final_cycle_time, _ = trace["rec_truth"][-1]
     assert final_cycle_time <= td + 0.005  # the confirmed recommendation meets Td on the truth
