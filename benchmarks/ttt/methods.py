@@ -385,6 +385,8 @@ def _entries() -> list[Method]:
     return [
         Method("qf-physics", "quietframe's default: fused fitness, cycle-time and vibration priors "
                "(surrogate = physics), 3 Sobol", quietframe(), quick=True),
+        Method("qf-physics-i5", "quietframe's default with 5 Sobol initial trials",
+               quietframe({"campaign": {"initial_trials": 5}})),
         Method("qf-fused", "quietframe, plain surrogate: fused-fitness qLogNEI in Ax, 5 Sobol",
                quietframe(PLAIN)),
         Method("qf-constrained", "quietframe, plain surrogate, constrained qLogNEI (campaign.acquisition)",
@@ -406,8 +408,8 @@ def _entries() -> list[Method]:
                  quietframe({"campaign": {"acquisition": acq, "initial_trials": n, "surrogate": "plain"}}),
                  default=False)
           for acq in ("fused", "constrained") for n in (3, 8, 12)],
-        *[Method(f"qf-physics-i{n}", f"quietframe's default with {n} Sobol initial trials",
-                 quietframe({"campaign": {"initial_trials": n}}), default=False) for n in (5, 8)],
+        Method("qf-physics-i8", "quietframe's default with 8 Sobol initial trials",
+               quietframe({"campaign": {"initial_trials": 8}}), default=False),
     ]
 
 

@@ -27,7 +27,7 @@ LO = np.array([1000.0, 20000.0, 500000.0])
 HI = np.array([3000.0, 80000.0, 2500000.0])
 SEM = {"cycle_time": 0.002, "vibration": 0.05}
 TD_S = 0.7
-N_SOBOL = 5
+N_SOBOL = 5  # the plain Ax loop as the thresholds below were tuned (the default is acquisition.N_SOBOL)
 N_BO = 8
 BOX_MID = {k: 0.5 * (lo + hi) for k, (lo, hi) in BOX.items()}
 
@@ -133,7 +133,8 @@ def test_registration_is_idempotent_and_fills_kernel_shapes() -> None:
 
 # ---------------------------------------------------------------- conduct
 def test_sobol_start_is_seeded_and_in_bounds() -> None:
-    first = [acquisition.propose(acquisition.make_client(BOX, TD_S, seed=s), q=N_SOBOL) for s in (3, 3, 4)]
+    first = [acquisition.propose(acquisition.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=s), q=N_SOBOL)
+             for s in (3, 3, 4)]
     assert first[0] == first[1] != first[2]
     assert len(first[0]) == N_SOBOL and all(in_box(p) for p in first[0].values())
 
