@@ -115,10 +115,10 @@ MIN_OBSERVED = 2  # completed trials before the first BO proposal (a GP needs tw
 # Acquisition-optimiser effort, chosen by the trials-to-target benchmark (issue 7; Ax's defaults:
 # 20 restarts from 1024 raw Sobol points, L-BFGS-B up to 2000 iterations with 20 line-search
 # steps). Session 1 used 4 starts from 128 raw points, 25 iterations and 5 line-search steps
-# (0.4 s per proposal); on 3 seeds of the six benchmark problems raising them to the values
-# below cut the median trials to within 5 % of the optimum from 30 to 13 (paper, hard Td), 23 to
-# 13 (soft_long, hard) and 30 to 19 (stiff_short, hard), for 0.7 s per proposal: robot time,
-# not proposal time, is what a campaign spends. F jumps at T = Td, so line searches still end
+# (0.4 s per proposal); on 10 seeds of the six benchmark problems (plain surrogate, fused mode)
+# raising them to the values below moved the median trials to within 5 % of the optimum from
+# 28.5/26/23/18/>30/>30 to 14/>30/22/15/>30/>30, for 0.7 s per proposal: robot time, not
+# proposal time, is what a campaign spends. F jumps at T = Td, so line searches still end
 # "ABNORMAL" now and then; the best point found is kept (see "retry_on_optimization_warning").
 NUM_RESTARTS = 10
 RAW_SAMPLES = 512
