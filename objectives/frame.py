@@ -247,7 +247,7 @@ def identify_frame(
     n_modes: int = 2,
     band_hz: tuple[float, float] = (1.0, 40.0),
 ) -> ModalFrame:
-    """Fit a modal frame model to the recordings (one or many repeats/trials; same fs).
+    """Fit a modal frame model (METHOD.md §3, eq. 14) to the recordings (one or many repeats/trials).
 
     1. Measured ``|H(f)|`` robot IMU → frame IMU pooled over all recordings, and its magnitude
        coherence (:func:`_pooled_gain`; constant biases and the common low-pass drop out).
