@@ -6,7 +6,7 @@ Agg canvas, so it runs headless), writes the file and returns the caption the HT
 prints under it. When the campaign is too small for a figure it raises
 :class:`~agent.report_data.FigureSkipped` with the reason instead.
 
-The figures follow the paper's (see ``../seed/``): cycle time against vibration of every
+The figures follow the paper's (docs/method.md names it): cycle time against vibration of every
 trial (its Fig. 12), surrogate slices (Fig. 13), convergence (Fig. 14), the frame's
 frequency response with the motion harmonics (Figs. 15, 17), time waveforms (Fig. 18), and
 the trade-off between required cycle time and least vibration (its Table 2, as a curve).
