@@ -32,7 +32,13 @@ from adapters.envelope import EnvelopeViolation, SafetyEnvelope
 from agent.config import Config, ConfigError, parse_config
 from agent.measure import BadSignal, trial_features
 from agent.optimizer import Optimizer
-from agent.physics_prior import VibrationPrior, cycle_time_prior_for
+from agent.physics_prior import (
+    CellEstimate,
+    CycleTimePrior,
+    VibrationPrior,
+    cycle_time_prior_for,
+    identify_cell,
+)
 from agent.physics_search import propose as propose_physics
 from agent.polish import Polished, polish, tradeoff_curve
 from agent.state import (
@@ -50,7 +56,7 @@ from agent.state import (
     save_recordings,
     save_state,
 )
-from agent.surrogate import TwoKernelGPR
+from agent.surrogate import OUTPUTS, TwoKernelGPR
 from objectives.fitness import fused_fitness, vibration_range
 
 log = logging.getLogger(__name__)
@@ -162,6 +168,9 @@ class Campaign:
         Builds the adapter from the plain config (default :func:`adapters.load_adapter`).
     mode : {"active", "grid"}
         Ax chooses the trials, or every ``[grid]`` point runs (the paper's baseline).
+    warn : callable, optional
+        Gets the one line that says the trials measure another cell than ``[cell]`` (once per
+        campaign; default: a logged warning).
     """
 
     def __init__(
@@ -170,8 +179,10 @@ class Campaign:
         state_path: str | Path,
         adapter_factory: Callable[[dict[str, Any]], Adapter] = load_adapter,
         mode: CampaignMode = "active",
+        warn: Callable[[str], None] | None = None,
     ) -> None:
         self.config = config
+        self.warn = warn or log.warning
         self.state_path = Path(state_path)
         self.adapter_factory = adapter_factory
         self.state = open_state(config, self.state_path, mode)
@@ -183,6 +194,7 @@ class Campaign:
         self._surrogate: tuple[int, TwoKernelGPR] | None = None
         self._recordings: dict[int, list[Recording]] = {}  # trial index -> its repeats
         self._proposed_ei: dict[int, float] = {}  # Ax index -> EI of a physics proposal
+        self._proposed_by: dict[int, dict[str, dict[str, Any]]] = {}  # Ax index -> surrogate choice
 
     # -- state --------------------------------------------------------------------------------
 
@@ -216,6 +228,7 @@ class Campaign:
         if kind == "model" and ax_index is not None:
             trial.expected_improvement = (self._proposed_ei.pop(ax_index) if ax_index in self._proposed_ei
                                           else self.optimizer.expected_improvement(ax_index))
+            trial.surrogate = self._proposed_by.pop(ax_index, None)
         self.state.trials.append(trial)
         return trial
 
@@ -344,10 +357,11 @@ class Campaign:
         q = min(campaign.batch_size, search_budget - len(self.state.counted()))
         if campaign.surrogate == "physics" and len(self.state.counted()) >= campaign.initial_trials:
             batch: list[tuple[int, dict[str, float], TrialKind]] = []
-            for proposal in propose_physics(self.surrogate(), self.td_s, q=q,
-                                            seed=campaign.seed + len(self.state.trials)):
+            gp = self.surrogate()
+            for proposal in propose_physics(gp, self.td_s, q=q, seed=campaign.seed + len(self.state.trials)):
                 index = self.optimizer.attach(proposal.params)
                 self._proposed_ei[index] = proposal.expected_improvement
+                self._proposed_by[index] = surrogate_choice(gp)
                 batch.append((index, proposal.params, "model"))
             return batch
         return [(i, p, self.optimizer.kind_of(i)) for i, p in self.optimizer.propose(q)]  # type: ignore[misc]
@@ -405,8 +419,20 @@ class Campaign:
         if n < 2:
             raise CampaignError(f"{self.state_path}: {n} completed trial(s); the surrogate needs 2")
         if self._surrogate is None or self._surrogate[0] != n:
-            self._surrogate = (n, fit_surrogate(self.state, str(self.state_path), self._recordings))
+            priors = physics_priors(self.state, str(self.state_path), self._recordings)
+            if priors.cell is not None:
+                self._record_cell(priors.cell)
+            self._surrogate = (n, fit_surrogate(self.state, str(self.state_path), priors=priors))
         return self._surrogate[1]
+
+    def _record_cell(self, cell: CellEstimate) -> None:
+        """Keep the measured cell in the state; say once per campaign when it is not ``[cell]``."""
+        warned = bool(self.state.cell and self.state.cell.get("warned"))
+        if cell.mismatches and not warned:
+            self.warn(f"the trials measure another cell than [cell] says: {', '.join(cell.mismatches)}; "
+                      "the physics prior follows the measured one")
+            warned = True
+        self.state.cell = {**cell.as_record(), "warned": warned}
 
     def polish_targets(
         self, targets: list[float] | None, *, confirm: bool = False, curve_points: int = 10
@@ -495,6 +521,18 @@ class Campaign:
         return {"cycle_time": float(mean[0, 0]), "vibration": float(mean[0, 1])}
 
 
+def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
+    """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``)."""
+    out: dict[str, dict[str, Any]] = {}
+    for name in OUTPUTS:
+        choice = gp.prior_choice_.get(name)
+        has_prior = (gp.cycle_time_prior_ if name == "cycle_time" else gp.vibration_prior_) is not None
+        out[name] = {"used": "physics" if has_prior else "plain"}
+        if choice is not None:
+            out[name].update(lpd_physics=choice["lpd_prior"], lpd_plain=choice["lpd_plain"])
+    return out
+
+
 def load_campaign_config(state: CampaignState, source: str) -> Config:
     """The config a state file was started with."""
     return parse_config(state.config, source)
@@ -515,16 +553,17 @@ def training_data(state: CampaignState) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 def trial_recordings(
     state: CampaignState, state_path: str | Path, cache: dict[int, list[Recording]] | None = None
-) -> list[Recording]:
-    """Every repeat of every completed trial, from ``cache`` or from beside the state file."""
-    out: list[Recording] = []
+) -> list[list[Recording]]:
+    """The repeats of every completed trial (one list per trial, ledger order), from ``cache``
+    or from beside the state file."""
+    out: list[list[Recording]] = []
     for trial in state.counted():
         if cache is not None and trial.index in cache:
-            out.extend(cache[trial.index])
+            out.append(cache[trial.index])
             continue
         if trial.recordings is None:
             raise CampaignError(f"{state_path}: trial {trial.index} has no recordings; the physics "
-                                "surrogate identifies the frame from them")
+                                "surrogate identifies the cell and the frame from them")
         try:
             recordings = load_recordings(state_path, trial.recordings)
         except (OSError, ValueError, KeyError) as exc:
@@ -532,30 +571,59 @@ def trial_recordings(
                                 f"({trial.recordings.path}): {exc}") from None
         if cache is not None:
             cache[trial.index] = recordings
-        out.extend(recordings)
+        out.append(recordings)
     return out
 
 
-def fit_surrogate(
-    state: CampaignState, source: str = "<state>", recordings: dict[int, list[Recording]] | None = None
-) -> TwoKernelGPR:
-    """The two-kernel GPR surrogates fitted to a campaign's completed trials (METHOD.md §5).
+@dataclass(frozen=True)
+class Priors:
+    """The physics priors of a campaign's surrogate and the cell they model (any may be None)."""
 
-    Honours ``[campaign] surrogate`` (:mod:`agent.physics_prior`), as the campaign does:
-    ``"cycle_time"`` and ``"physics"`` give the cycle-time GP the analytic cycle time as prior
-    mean; ``"physics"`` also gives the vibration GP the frame model identified from the
+    cycle_time: CycleTimePrior | None
+    vibration: VibrationPrior | None
+    cell: CellEstimate | None
+
+
+def physics_priors(
+    state: CampaignState, source: str = "<state>", recordings: dict[int, list[Recording]] | None = None
+) -> Priors:
+    """The priors ``[campaign] surrogate`` asks for (:mod:`agent.physics_prior`).
+
+    ``"cycle_time"``: the analytic cycle time of the configured cell. ``"physics"``: the cell
+    identified from the trials first (stroke, dwell, Y span: :func:`~agent.physics_prior.
+    identify_cell`), then that cell's time law and the frame model identified from the
     recordings, read from beside the state file ``source`` unless ``recordings`` (trial index
     -> repeats, filled as read) holds them. Without readable recordings, or when they do not
-    show the frame, the vibration GP goes without its prior (logged as a warning)."""
+    show the frame, there is no vibration prior (logged as a warning).
+    """
+    config = load_campaign_config(state, source)
+    if config.campaign.surrogate != "physics":
+        return Priors(cycle_time_prior_for(config), None, None)
+    X, Y, Yvar = training_data(state)
+    try:
+        per_trial = trial_recordings(state, source, recordings)
+    except CampaignError as exc:  # recordings gone: the configured cell, no vibration prior
+        log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
+        return Priors(cycle_time_prior_for(config), None, None)
+    cell = identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), per_trial)
+    try:
+        vibration = VibrationPrior.identify(cell, [r for recs in per_trial for r in recs], Y[:, 1])
+    except ValueError as exc:  # too little motion in them
+        log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
+        vibration = None
+    return Priors(CycleTimePrior.from_estimate(cell), vibration, cell)
+
+
+def fit_surrogate(
+    state: CampaignState, source: str = "<state>", recordings: dict[int, list[Recording]] | None = None,
+    priors: Priors | None = None,
+) -> TwoKernelGPR:
+    """The two-kernel GPR surrogates fitted to a campaign's completed trials (METHOD.md §5),
+    with the :func:`physics_priors` of its config (or ``priors``). The fitted GP keeps each
+    prior only where it predicts the trials no worse than the plain GP (:class:`~agent.
+    surrogate.TwoKernelGPR`, ``prior_choice_``)."""
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
-    vibration_prior = None
-    if config.campaign.surrogate == "physics":
-        try:
-            vibration_prior = VibrationPrior.identify(
-                config.cell, trial_recordings(state, source, recordings), Y[:, 1])
-        except (ValueError, CampaignError) as exc:  # recordings gone, or too little motion in them
-            log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
-    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed,
-                        cycle_time_prior=cycle_time_prior_for(config),
-                        vibration_prior=vibration_prior).fit(X, Y, Yvar)
+    priors = priors or physics_priors(state, source, recordings)
+    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed, cycle_time_prior=priors.cycle_time,
+                        vibration_prior=priors.vibration).fit(X, Y, Yvar)

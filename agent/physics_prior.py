@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
+from objectives.cell_fit import effective_path, fit_time_law, identify_y_span, y_excursion_mm
 from objectives.frame import ModalFrame, identify_frame, steady_state_peaks
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops
@@ -55,6 +56,138 @@ from objectives.profiles import cycle_time_ops
 # the real frame, with its transients, start-up and unmodelled modes, never does, and log φ
 # would otherwise dive towards −∞ there and drag the GP with it.
 VIBRATION_FLOOR_FRACTION = 0.05
+
+
+# Ours: the measured cell replaces a configured quantity only where the two disagree by more
+# than this many standard errors of the measurement AND by more than the quantity's floor
+# below (what the estimators resolve on the simulated cells: stroke and dwell from 3 trials
+# to < 0.1 %, the Y span to 1-3 %). Inside that, the config stands: a right config keeps
+# exactly the prior it had.
+MISMATCH_SIGMAS = 3.0
+MISMATCH_FLOOR = {"stroke_mm": 0.01, "dwell_s": 0.002, "y_span_mm": 0.05}  # relative, s, relative
+# Ours: the Y span is measured on the first trials only: it is a property of the cell, and each
+# trial costs a synthetic recording per pass of objectives.cell_fit.identify_y_span.
+MAX_SPAN_TRIALS = 6
+
+
+@dataclass(frozen=True)
+class CellEstimate:
+    """The cell the physics priors model: the configured ``[cell]``, corrected by the trials.
+
+    Attributes
+    ----------
+    path : DoorPath
+        The effective path (METHOD.md §1): the configured one, or reshaped to the measured
+        stroke and Y span (:func:`objectives.cell_fit.effective_path`).
+    dwell_s : float
+        Dwell used by the priors, s.
+    n_cycles : int
+        Cycles per trial.
+    lowpass_hz : float
+        The frame sensor's bandwidth, Hz.
+    configured, measured : dict
+        ``stroke_mm``, ``dwell_s``, ``y_span_mm`` as configured, and as measured with their
+        standard errors (``{"value", "sd"}``; empty before the trials identify them).
+    mismatches : tuple of str
+        One phrase per quantity where the two disagree, e.g. ``"stroke 457 mm vs 512 ± 2 mm"``.
+    """
+
+    path: DoorPath
+    dwell_s: float
+    n_cycles: int
+    lowpass_hz: float
+    configured: dict[str, float]
+    measured: dict[str, dict[str, float]]
+    mismatches: tuple[str, ...] = ()
+
+    @classmethod
+    def from_config(cls, cell: Any) -> CellEstimate:
+        """The ``[cell]`` table as written (``path_mm``, ``blend_radius_mm``, ``dwell_s``, …)."""
+        path = DoorPath(cell.path_mm, cell.blend_radius_mm)
+        points = np.asarray(path.points_mm, dtype=float)
+        configured = {"stroke_mm": float(path.length_mm), "dwell_s": float(cell.dwell_s),
+                      "y_span_mm": float(np.ptp(points[:, 1]))}
+        return cls(path, float(cell.dwell_s), int(cell.n_cycles), float(cell.frame_sensor_bandwidth_hz),
+                   configured, {})
+
+    def as_record(self) -> dict[str, Any]:
+        """Plain JSON data for the state file and ``status``."""
+        measured = {name: dict(value) for name, value in self.measured.items()}
+        return {"configured": dict(self.configured), "measured": measured,
+                "mismatches": list(self.mismatches), "path_mm": np.asarray(self.path.points_mm).tolist(),
+                "blend_radius_mm": float(self.path.blend_radius_mm), "dwell_s": self.dwell_s}
+
+
+def _disagrees(name: str, configured: float, value: float, sd: float) -> bool:
+    floor = MISMATCH_FLOOR[name] * (1.0 if name == "dwell_s" else abs(configured))
+    return abs(value - configured) > max(MISMATCH_SIGMAS * sd, floor)
+
+
+def _phrase(name: str, configured: float, value: float, sd: float) -> str:
+    if name == "dwell_s":
+        return f"dwell {1e3 * configured:.0f} ms vs {1e3 * value:.0f} ± {1e3 * sd:.0f} ms"
+    label = {"stroke_mm": "stroke", "y_span_mm": "Y span"}[name]
+    return f"{label} {configured:.0f} mm vs {value:.0f} ± {sd:.0f} mm"
+
+
+def identify_cell(
+    cell: Any, X: ArrayLike, cycle_time_s: ArrayLike, cycle_time_sem_s: ArrayLike,
+    recordings: list[list[Recording]],
+) -> CellEstimate:
+    """The cell as the trials measured it (:mod:`objectives.cell_fit`), against ``[cell]``.
+
+    The stroke and dwell come from the trials' cycle times (METHOD.md §1), the Y span from the
+    platform IMU's recordings; each replaces its configured value only where they disagree
+    (:data:`MISMATCH_SIGMAS`, :data:`MISMATCH_FLOOR`). Too little data (fewer than 2 trials,
+    speeds too alike, no motion in the recordings) leaves the configured cell.
+
+    Parameters
+    ----------
+    cell : agent.config.Cell
+        The ``[cell]`` table.
+    X : array_like of shape (n, 3)
+        The completed trials' ``(v, a, j)``, mm/s, mm/s², mm/s³.
+    cycle_time_s, cycle_time_sem_s : array_like of shape (n,)
+        Their mean cycle times and standard errors, s.
+    recordings : list of n lists of Recording
+        Each trial's repeats.
+
+    Returns
+    -------
+    CellEstimate
+    """
+    estimate = CellEstimate.from_config(cell)
+    configured = estimate.configured
+    try:
+        law = fit_time_law(X, cycle_time_s, cycle_time_sem_s)
+    except ValueError:
+        return estimate
+    measured = {"stroke_mm": {"value": law.stroke_mm, "sd": law.stroke_sd_mm},
+                "dwell_s": {"value": law.dwell_s, "sd": law.dwell_sd_s}}
+    use = {name: (m["value"] if _disagrees(name, configured[name], m["value"], m["sd"]) else configured[name])
+           for name, m in measured.items()}
+    try:
+        spans = [float(np.median([y_excursion_mm(r.robot_acc, r.fs, r.n_cycles) for r in recs]))
+                 for recs in recordings[:MAX_SPAN_TRIALS]]
+        fs = float(recordings[0][0].fs)
+        span_X = np.asarray(X, dtype=float)[:MAX_SPAN_TRIALS]
+        span, _ = identify_y_span(estimate.path, use["stroke_mm"], span_X, spans, dwell_s=use["dwell_s"],
+                                  n_cycles=estimate.n_cycles, fs_hz=fs, lowpass_hz=estimate.lowpass_hz)
+        ratios = np.asarray(spans) / np.median(spans)
+        sd = span * float(np.std(ratios, ddof=1) / math.sqrt(len(spans))) if len(spans) > 1 else span
+        measured["y_span_mm"] = {"value": span, "sd": sd}
+        if _disagrees("y_span_mm", configured["y_span_mm"], span, sd):
+            use["y_span_mm"] = span
+    except (ValueError, IndexError):
+        pass
+    mismatches = tuple(_phrase(name, configured[name], m["value"], m["sd"]) for name, m in measured.items()
+                       if _disagrees(name, configured[name], m["value"], m["sd"]))
+    path = estimate.path
+    if use["stroke_mm"] != configured["stroke_mm"] or use.get("y_span_mm", configured["y_span_mm"]) \
+            != configured["y_span_mm"]:
+        path = effective_path(estimate.path, use["stroke_mm"], use.get("y_span_mm", configured["y_span_mm"]))
+    return CellEstimate(path, use["dwell_s"], estimate.n_cycles, estimate.lowpass_hz, configured, measured,
+                        mismatches)
 
 
 @dataclass(frozen=True)
@@ -113,8 +246,12 @@ class CycleTimePrior:
     @classmethod
     def from_cell(cls, cell: Any) -> CycleTimePrior:
         """From the config's ``[cell]`` table (``path_mm``, ``blend_radius_mm``, ``dwell_s``)."""
-        path = DoorPath(cell.path_mm, cell.blend_radius_mm)
-        return cls(stroke_mm=float(path.length_mm), dwell_s=float(cell.dwell_s))
+        return cls.from_estimate(CellEstimate.from_config(cell))
+
+    @classmethod
+    def from_estimate(cls, estimate: CellEstimate) -> CycleTimePrior:
+        """From the cell the trials measured (:func:`identify_cell`)."""
+        return cls(stroke_mm=float(estimate.path.length_mm), dwell_s=float(estimate.dwell_s))
 
 
 def cycle_time_prior_for(config: Any) -> CycleTimePrior | None:
@@ -174,11 +311,14 @@ class VibrationPrior:
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
 
     @classmethod
-    def identify(cls, cell: Any, recordings: list[Recording], vibrations: ArrayLike) -> VibrationPrior:
+    def identify(
+        cls, cell: CellEstimate, recordings: list[Recording], vibrations: ArrayLike
+    ) -> VibrationPrior:
         """Identify the frame from ``recordings`` (all repeats of the trials so far).
 
-        ``cell`` is the config's ``[cell]`` table; ``vibrations`` the trials' measured vibration
-        indices (m/s²), whose median sets the floor (:data:`VIBRATION_FLOOR_FRACTION`).
+        ``cell`` is the modelled cell (:func:`identify_cell`, or :meth:`CellEstimate.from_config`
+        of the config's ``[cell]``); ``vibrations`` the trials' measured vibration indices
+        (m/s²), whose median sets the floor (:data:`VIBRATION_FLOOR_FRACTION`).
         """
         if not recordings:
             raise ValueError("the vibration prior needs the recordings of at least one trial")
@@ -188,5 +328,4 @@ class VibrationPrior:
         frame = identify_frame([r.robot_acc for r in recordings], [r.frame_acc for r in recordings],
                                rates.pop())
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
-        return cls(DoorPath(cell.path_mm, cell.blend_radius_mm), float(cell.dwell_s), frame, floor,
-                   int(cell.n_cycles), float(cell.frame_sensor_bandwidth_hz))
+        return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz)

@@ -79,6 +79,9 @@ class Trial(_Data):
     recordings: RecordingsRef | None = None
     predicted: dict[str, Any] | None = None  # the surrogate's view, for GA-polished trials
     expected_improvement: float | None = None  # the acquisition's value when Ax proposed it
+    # The surrogate that chose a model trial, per output: {"used": "physics" | "plain", and the
+    # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats)}.
+    surrogate: dict[str, dict[str, Any]] | None = None
 
 
 class CampaignState(_Data):
@@ -93,6 +96,9 @@ class CampaignState(_Data):
     trials: list[Trial] = Field(default_factory=list)
     recommendation: dict[str, Any] | None = None
     events: list[str] = Field(default_factory=list)
+    # The cell the trials measured against the configured [cell] (agent.physics_prior.
+    # CellEstimate.as_record), plus "warned": the mismatch line once shown on stderr.
+    cell: dict[str, Any] | None = None
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 

@@ -55,6 +55,15 @@ DTYPE = torch.float64  # inputs reach 2.5e6: single precision loses the small le
 # are tiny (n <= a few hundred, d = 3), and with 2 intra-op threads MKL's and OpenMP's worker
 # threads contend, making millisecond kernels take 10-400 ms. One thread is 5-20x faster.
 TORCH_THREADS = 1
+# Ours: an output's physics prior is dropped when the plain GP predicts the trials better:
+# when its leave-one-out log predictive density (summed over the trials, nats, in raw units)
+# beats the prior's by more than this margin. The margin is the benefit of the doubt the
+# prior gets (a Bayes factor of e² ≈ 7): with 3-5 trials one lucky or unlucky point swings
+# the sums by a nat or so, and on the cells the prior was built for, it is what makes 4-6
+# trials enough.
+PRIOR_LPD_MARGIN = 2.0
+# Ours: below this many trials a leave-one-out score says nothing; the prior is kept.
+MIN_TRIALS_FOR_CHOICE = 3
 
 
 @contextmanager
@@ -150,6 +159,17 @@ def _as_inputs(X: ArrayLike) -> NDArray[np.float64]:
     return array
 
 
+def _loo_log_density(gp: SingleTaskGP, log_jacobian: NDArray[np.float64] | float = 0.0) -> float:
+    """Leave-one-out log predictive density of a fitted GP's training targets, summed, nats.
+
+    ``log_jacobian`` (per trial) converts it to the raw output's density: ``−log A_i`` for a
+    GP of ``log A − log φ``, 0 for a GP of the output or of a shifted output.
+    """
+    errors, std = _loo_one(gp)
+    log_density = -0.5 * np.log(2.0 * np.pi * std**2) - 0.5 * (errors / std) ** 2 + log_jacobian
+    return float(np.sum(log_density))
+
+
 def _loo_one(gp: SingleTaskGP) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """LOO residuals and predictive std of one fitted single-output GP, raw units, (n,) each."""
     with torch.no_grad():
@@ -196,6 +216,17 @@ class TwoKernelGPR:
     model_ : botorch.models.ModelListGP
         The two fitted ``SingleTaskGP`` (cycle time, vibration), for torch code inside
         ``agent/`` only.
+    cycle_time_prior_, vibration_prior_ : prior or None
+        The priors the fitted GPs use: the given ones, or ``None`` where the data chose the
+        plain GP (see :attr:`prior_choice_`).
+    prior_choice_ : dict
+        Per output with a prior: ``{"prior": bool, "lpd_prior": nats, "lpd_plain": nats}``,
+        the leave-one-out log predictive densities compared (``None`` below
+        :data:`MIN_TRIALS_FOR_CHOICE` trials, where the prior is kept).
+
+    Each output's prior is kept unless the plain GP's leave-one-out log predictive density of
+    the trials beats it by more than :data:`PRIOR_LPD_MARGIN` (``select_priors=False`` keeps
+    the priors always). A prior that predicts the cell worse than no prior is not followed.
     """
 
     def __init__(
@@ -204,11 +235,13 @@ class TwoKernelGPR:
         seed: int = 0,
         cycle_time_prior: CycleTimePrior | None = None,
         vibration_prior: VibrationPrior | None = None,
+        select_priors: bool = True,
     ) -> None:
         self.bounds = bounds
         self.seed = seed
         self.cycle_time_prior = cycle_time_prior
         self.vibration_prior = vibration_prior
+        self.select_priors = select_priors
 
     # ---------------------------------------------------------------- fit
     def fit(self, X: ArrayLike, Y: ArrayLike, Yvar: ArrayLike | None = None) -> TwoKernelGPR:
@@ -243,25 +276,46 @@ class TwoKernelGPR:
         box = search_bounds(self.bounds)
         X_t = torch.as_tensor(X, dtype=DTYPE)
         bounds_t = torch.as_tensor(box, dtype=DTYPE)
-        targets = Y.copy()
-        target_var = None if Yvar is None else Yvar.copy()
-        if self.cycle_time_prior is not None:
-            targets[:, 0] -= self.cycle_time_prior(X)  # the GP learns T − T_model
-        if self.vibration_prior is not None:
+        raw_var = [None if Yvar is None else torch.as_tensor(Yvar[:, k : k + 1], dtype=DTYPE)
+                   for k in range(len(OUTPUTS))]
+
+        def fitted(k: int, target: NDArray, target_var: torch.Tensor | None) -> SingleTaskGP:
+            y = torch.as_tensor(target.reshape(-1, 1), dtype=DTYPE)
+            return fit_gp(build_gp(X_t, y, target_var, bounds_t), seed=self.seed + k)
+
+        # Per output with a prior: (column, prior, target, its variance, log-Jacobian to raw units).
+        with_prior = []
+        if self.cycle_time_prior is not None:  # the GP learns T − T_model
+            with_prior.append((0, self.cycle_time_prior, Y[:, 0] - self.cycle_time_prior(X), raw_var[0], 0.0))
+        if self.vibration_prior is not None:  # the GP learns log(A/φ)
             if np.any(Y[:, 1] <= 0):
                 raise ValueError("a vibration prior needs positive vibrations (it models log A)")
-            targets[:, 1] = np.log(Y[:, 1]) - np.log(self.vibration_prior(X))  # log(A/φ)
-            if target_var is not None:
-                target_var[:, 1] = Yvar[:, 1] / Y[:, 1] ** 2  # delta method: var(log A)
-        models = []
-        for k in range(len(OUTPUTS)):
-            yvar = None if target_var is None else torch.as_tensor(target_var[:, k : k + 1], dtype=DTYPE)
-            y = torch.as_tensor(targets[:, k : k + 1], dtype=DTYPE)
-            gp = build_gp(X_t, y, yvar, bounds_t)
-            models.append(fit_gp(gp, seed=self.seed + k))
+            var = None if Yvar is None else torch.as_tensor(Yvar[:, 1:2] / Y[:, 1:2] ** 2, dtype=DTYPE)
+            with_prior.append((1, self.vibration_prior, np.log(Y[:, 1]) - np.log(self.vibration_prior(X)),
+                               var, -np.log(Y[:, 1])))  # delta method: var(log A)
+        models: dict[int, SingleTaskGP | None] = dict.fromkeys(range(len(OUTPUTS)))
+        used: dict[int, CycleTimePrior | VibrationPrior | None] = {0: None, 1: None}
+        self.prior_choice_: dict[str, dict[str, float | bool] | None] = {}
+        for k, prior, target, target_var, log_jac in with_prior:
+            gp = fitted(k, target, target_var)
+            models[k], used[k] = gp, prior
+            if not self.select_priors or X.shape[0] < MIN_TRIALS_FOR_CHOICE:
+                self.prior_choice_[OUTPUTS[k]] = None
+                continue
+            plain = fitted(k, Y[:, k], raw_var[k])
+            lpd_prior, lpd_plain = _loo_log_density(gp, log_jac), _loo_log_density(plain)
+            keep = not lpd_plain > lpd_prior + PRIOR_LPD_MARGIN
+            if not keep:
+                models[k], used[k] = plain, None
+            self.prior_choice_[OUTPUTS[k]] = {"prior": keep, "lpd_prior": lpd_prior, "lpd_plain": lpd_plain}
+        for k, gp in models.items():
+            if gp is None:
+                models[k] = fitted(k, Y[:, k], raw_var[k])
+        self.cycle_time_prior_ = used[0]
+        self.vibration_prior_ = used[1]
         self.X_train_, self.Y_train_, self.Yvar_train_ = X, Y, Yvar
         self.bounds_ = box
-        self.model_ = ModelListGP(*models).eval()
+        self.model_ = ModelListGP(*(models[k] for k in range(len(OUTPUTS)))).eval()
         return self
 
     def _check_fitted(self) -> None:
@@ -288,12 +342,12 @@ class TwoKernelGPR:
         """
         self._check_fitted()
         post: GPyTorchPosterior = self.model_.posterior(X)
-        if self.cycle_time_prior is None and self.vibration_prior is None:
+        if self.cycle_time_prior_ is None and self.vibration_prior_ is None:
             return post
         shift = torch.zeros(X.shape[:-1], dtype=X.dtype)
-        if self.cycle_time_prior is not None:
-            shift = self.cycle_time_prior(X)
-        if self.vibration_prior is None:
+        if self.cycle_time_prior_ is not None:
+            shift = self.cycle_time_prior_(X)
+        if self.vibration_prior_ is None:
             def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
                 return z
 
@@ -301,7 +355,7 @@ class TwoKernelGPR:
                 return v
         else:
             # φ is numpy code: a constant factor for autograd (no gradient w.r.t. X through it).
-            phi = torch.as_tensor(self.vibration_prior(X.detach().numpy()), dtype=X.dtype)
+            phi = torch.as_tensor(self.vibration_prior_(X.detach().numpy()), dtype=X.dtype)
 
             def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
                 return phi * torch.exp(z if var is None else z + var / 2)  # sample / log-normal mean
@@ -378,7 +432,7 @@ class TwoKernelGPR:
         self._check_fitted()
         errors, std = zip(*(_loo_one(gp) for gp in self.model_.models), strict=True)
         errors, std = np.stack(errors, axis=1), np.stack(std, axis=1)
-        if self.vibration_prior is not None:  # log(A/φ) residuals e -> A − φ·exp(μ₋ᵢ) = A(1 − e^−e)
+        if self.vibration_prior_ is not None:  # log(A/φ) residuals e -> A − φ·exp(μ₋ᵢ) = A(1 − e^−e)
             predicted = self.Y_train_[:, 1] * np.exp(-errors[:, 1])
             errors[:, 1] = self.Y_train_[:, 1] - predicted
             std[:, 1] = predicted * std[:, 1]  # delta method

@@ -58,7 +58,7 @@ MIN_INPUT_FRACTION = 1e-3
 # --------------------------------------------------------------------------- input checks
 
 
-def _as_signal(name: str, values: ArrayLike) -> NDArray[np.float64]:
+def as_signal(name: str, values: ArrayLike) -> NDArray[np.float64]:
     arr = np.asarray(values, dtype=float)
     if arr.ndim != 1 or arr.size == 0:
         raise ValueError(f"{name} must be a non-empty 1-D array, got shape {arr.shape}")
@@ -67,14 +67,14 @@ def _as_signal(name: str, values: ArrayLike) -> NDArray[np.float64]:
     return arr
 
 
-def _check_fs(fs_hz: float) -> float:
+def check_fs(fs_hz: float) -> float:
     if not (isinstance(fs_hz, int | float | np.floating | np.integer) and math.isfinite(fs_hz)
             and fs_hz > 0):
         raise ValueError(f"fs_hz must be a positive finite sampling rate, got {fs_hz!r}")
     return float(fs_hz)
 
 
-def _check_band(band_hz: tuple[float, float], fs_hz: float) -> tuple[float, float]:
+def check_band(band_hz: tuple[float, float], fs_hz: float) -> tuple[float, float]:
     lo, hi = (float(x) for x in band_hz)
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
         raise ValueError(f"band_hz must be (lo, hi) with 0 <= lo < hi, got {band_hz!r}")
@@ -175,8 +175,8 @@ def estimate_cycle_time_s(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> 
     ValueError
         Bad input, or no motion above the noise.
     """
-    x = _as_signal("robot_acc", robot_acc)
-    fs = _check_fs(fs_hz)
+    x = as_signal("robot_acc", robot_acc)
+    fs = check_fs(fs_hz)
     if isinstance(n_cycles, bool) or not isinstance(n_cycles, int | np.integer) or n_cycles < 1:
         raise ValueError(f"n_cycles must be an integer >= 1, got {n_cycles!r}")
     x = x - np.median(x)
@@ -214,7 +214,7 @@ def vibration_index(frame_acc: ArrayLike) -> float:
     float
         Vibration index ``A``, m/s².
     """
-    x = _as_signal("frame_acc", frame_acc)
+    x = as_signal("frame_acc", frame_acc)
     return float(np.max(np.abs(x - np.median(x))))
 
 
@@ -254,7 +254,7 @@ def summarize_repeats(values: ArrayLike) -> RepeatSummary:
     -------
     RepeatSummary
     """
-    arr = _as_signal("values", np.atleast_1d(np.asarray(values, dtype=float)))
+    arr = as_signal("values", np.atleast_1d(np.asarray(values, dtype=float)))
     sem = float(np.std(arr, ddof=1) / math.sqrt(arr.size)) if arr.size > 1 else 0.0
     return RepeatSummary(tuple(float(v) for v in arr), float(arr.mean()), sem)
 
@@ -281,7 +281,7 @@ def saturation_fraction(
     float
         Fraction in ``[0, 1]``.
     """
-    x = _as_signal("acc", acc)
+    x = as_signal("acc", acc)
     if not (math.isfinite(range_m_s2) and range_m_s2 > 0):
         raise ValueError(f"range_m_s2 must be positive and finite, got {range_m_s2!r}")
     tol = SATURATION_TOLERANCE * range_m_s2 if tolerance_m_s2 is None else tolerance_m_s2
@@ -366,10 +366,10 @@ class Resonance:
 
 def _as_recordings(name: str, signals: ArrayLike | Sequence[ArrayLike]) -> list[NDArray]:
     if isinstance(signals, np.ndarray) and signals.ndim == 1:
-        return [_as_signal(name, signals)]
+        return [as_signal(name, signals)]
     if isinstance(signals, Sequence | np.ndarray) and len(signals) > 0 and np.ndim(signals[0]) == 1:
-        return [_as_signal(f"{name}[{k}]", s) for k, s in enumerate(signals)]
-    return [_as_signal(name, signals)]
+        return [as_signal(f"{name}[{k}]", s) for k, s in enumerate(signals)]
+    return [as_signal(name, signals)]
 
 
 def frequency_response(
@@ -404,7 +404,7 @@ def frequency_response(
     -------
     FrequencyResponse
     """
-    fs = _check_fs(fs_hz)
+    fs = check_fs(fs_hz)
     xs, ys = _as_recordings("robot_acc", robot_acc), _as_recordings("frame_acc", frame_acc)
     if len(xs) != len(ys):
         raise ValueError(f"got {len(xs)} robot and {len(ys)} frame recordings")
@@ -474,7 +474,7 @@ def find_resonance(
     if not (math.isfinite(min_input_fraction) and 0 <= min_input_fraction < 1):
         raise ValueError(f"min_input_fraction must be in [0, 1), got {min_input_fraction!r}")
     f_all = response.freq_hz
-    lo, hi = (f_all[1], f_all[-1]) if band_hz is None else _check_band(band_hz, response.fs_hz)
+    lo, hi = (f_all[1], f_all[-1]) if band_hz is None else check_band(band_hz, response.fs_hz)
     in_band = (f_all >= lo) & (f_all <= hi)
     if not np.any(in_band):
         raise ValueError(f"band_hz={band_hz!r} holds no frequency of the response grid")

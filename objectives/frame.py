@@ -36,7 +36,7 @@ from scipy import fft as sp_fft
 from scipy import optimize
 from scipy import signal as sps
 
-from objectives.features import _as_signal, _check_band, _check_fs, frequency_response
+from objectives.features import as_signal, check_band, check_fs, frequency_response
 from objectives.path import DoorPath, pick_place_cycle
 
 # Physics: the robot hangs from the frame, so the platform IMU reads the commanded acceleration
@@ -170,8 +170,8 @@ def _check_recordings(
             raise ValueError(f"{name} must be a non-empty sequence of 1-D recordings")
     if len(robot_acc) != len(frame_acc):
         raise ValueError(f"got {len(robot_acc)} robot and {len(frame_acc)} frame recordings")
-    xs = [_as_signal(f"robot_acc[{k}]", x) for k, x in enumerate(robot_acc)]
-    ys = [_as_signal(f"frame_acc[{k}]", y) for k, y in enumerate(frame_acc)]
+    xs = [as_signal(f"robot_acc[{k}]", x) for k, x in enumerate(robot_acc)]
+    ys = [as_signal(f"frame_acc[{k}]", y) for k, y in enumerate(frame_acc)]
     for k, (x, y) in enumerate(zip(xs, ys, strict=True)):
         if x.size != y.size:
             raise ValueError(f"recording {k}: robot_acc has {x.size} samples, frame_acc {y.size}")
@@ -289,8 +289,8 @@ def identify_frame(
         frequencies (too little excitation or coherence in the band).
     """
     xs, ys = _check_recordings(robot_acc, frame_acc)
-    fs = _check_fs(fs_hz)
-    lo, hi = _check_band(band_hz, fs)
+    fs = check_fs(fs_hz)
+    lo, hi = check_band(band_hz, fs)
     if lo <= 0:
         raise ValueError(f"band_hz must start above 0 Hz, got {band_hz!r}")
     if isinstance(n_modes, bool) or not isinstance(n_modes, int | np.integer) or n_modes < 1:

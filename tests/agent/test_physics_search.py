@@ -12,7 +12,7 @@ from agent.campaign import Campaign, fit_surrogate
 from agent.config import Cell, ConfigError, load_config, parse_config
 from agent.fused_acquisition import padded_vibration_range
 from agent.measure import trial_features
-from agent.physics_prior import CycleTimePrior, VibrationPrior
+from agent.physics_prior import CellEstimate, CycleTimePrior, VibrationPrior
 from agent.physics_search import fused_expected_improvement, propose
 from agent.state import load_state
 from agent.surrogate import TwoKernelGPR
@@ -53,7 +53,7 @@ def _best_f(gp: TwoKernelGPR) -> float:
 
 
 def _models(trials: dict) -> tuple[TwoKernelGPR, TwoKernelGPR]:
-    prior = VibrationPrior.identify(Cell(), trials["recordings"], trials["Y"][:, 1])
+    prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), trials["recordings"], trials["Y"][:, 1])
     plain = TwoKernelGPR(BOX).fit(trials["X"], trials["Y"], trials["Yvar"])
     physics = TwoKernelGPR(BOX, cycle_time_prior=CycleTimePrior.from_cell(Cell()),
                            vibration_prior=prior).fit(trials["X"], trials["Y"], trials["Yvar"])

@@ -1,0 +1,320 @@
+"""The cell as the trials measured it: stroke, dwell and the platform's Y excursion.
+
+The physics priors (METHOD.md §1, §3) need the path the robot *executes* and its dwell. The
+config's ``[cell]`` says what the engineer believes; the trials measure the truth anyway:
+
+* **Time law** (METHOD.md §1). Every trial's cycle time obeys ``T = 2·(L/v_p + v_p/a_p +
+  a_p/j + t_dwell)`` with the stroke ``L`` and the dwell unknown. At different ``(v, a, j)``
+  they are identifiable: where the peaks are reached, ``T/2 − v/a − a/j = L·(1/v) + t_dwell``
+  is linear in ``(L, t_dwell)``. :func:`fit_time_law` solves the weighted least squares of the
+  full law (:func:`objectives.profiles.cycle_time_s`) from that linear start. A constant
+  controller overhead per cycle is indistinguishable from the dwell and is folded into it.
+* **Y excursion**. The platform IMU's Y signal, integrated twice over the motion, swings by
+  the path's Y span every move (:func:`y_excursion_mm`).
+* **Effective path** (:func:`effective_path`): the configured polyline with its Y coordinates
+  scaled to the measured excursion and its lift (Z) scaled until its arc length is the fitted
+  stroke; a straight Y stroke when the data show no lift.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import optimize
+from scipy import signal as sps
+
+from objectives.features import as_signal, check_fs, estimate_cycle_time_s
+from objectives.path import DoorPath, pick_place_cycle
+from objectives.profiles import cycle_time_s
+
+# Ours: least relative spread of 1/v over the trials for the stroke to be identifiable from
+# their cycle times (below it, L/v and the dwell are one constant).
+MIN_INV_SPEED_SPREAD = 0.05
+# Ours: a Y span within this fraction of the stroke is a straight stroke: the lift that would
+# make up the difference is within the span's measuring error (1-3 %), and a blend small enough
+# to fit such legs would put absurd centripetal accelerations into the model.
+STRAIGHT_FRACTION = 0.05
+# Ours: rate of the synthetic platform signal before it is read at the IMU's rate, Hz, and the
+# rest simulated around the motion, s.
+SYNTHETIC_FS_HZ = 1000.0
+SYNTHETIC_REST_S = 0.5
+# Ours: fixed-point passes of identify_y_span (the estimator's bias depends on the path's shape;
+# two passes settle it to < 0.1 % on the door path and on straight strokes).
+SPAN_PASSES = 3
+# Ours: the motion segment is taken from this long (s) before the first to this long after the
+# last sample above the noise, so the integration starts and ends at rest.
+SEGMENT_MARGIN_S = 0.1
+
+
+@dataclass(frozen=True)
+class TimeLawFit:
+    """Stroke and dwell fitted to measured cycle times (METHOD.md §1).
+
+    Attributes
+    ----------
+    stroke_mm, dwell_s : float
+        Path length ``L`` (mm) and dwell (s, any constant per-cycle overhead included).
+    stroke_sd_mm, dwell_sd_s : float
+        Their standard errors (mm, s): the least-squares covariance, scaled up by the reduced
+        chi-square when the residuals exceed the stated errors.
+    rms_residual_s : float
+        Root mean square of the measured minus fitted cycle times, s.
+    n_trials : int
+    """
+
+    stroke_mm: float
+    dwell_s: float
+    stroke_sd_mm: float
+    dwell_sd_s: float
+    rms_residual_s: float
+    n_trials: int
+
+
+def _check_trials(
+    X: ArrayLike, cycle_times_s: ArrayLike, sem_s: ArrayLike
+) -> tuple[NDArray, NDArray, NDArray]:
+    rows = np.asarray(X, dtype=float)
+    if rows.ndim != 2 or rows.shape[1] != 3 or not np.all(np.isfinite(rows)) or np.any(rows <= 0):
+        raise ValueError(f"X must be (n, 3) positive finite (v, a, j) rows, got shape {np.shape(X)}")
+    T = np.asarray(cycle_times_s, dtype=float).reshape(-1)
+    sem = np.asarray(sem_s, dtype=float).reshape(-1)
+    if T.shape != (rows.shape[0],) or sem.shape != T.shape:
+        raise ValueError(f"cycle_times_s and sem_s must hold {rows.shape[0]} values each")
+    if not (np.all(np.isfinite(T)) and np.all(T > 0) and np.all(np.isfinite(sem)) and np.all(sem > 0)):
+        raise ValueError("cycle_times_s and sem_s must be positive and finite")
+    return rows, T, sem
+
+
+def fit_time_law(X: ArrayLike, cycle_times_s: ArrayLike, sem_s: ArrayLike) -> TimeLawFit:
+    """Stroke ``L`` and dwell from the trials' cycle times (METHOD.md §1).
+
+    Parameters
+    ----------
+    X : array_like of shape (n, 3)
+        Trial limits ``(v, a, j)``, mm/s, mm/s², mm/s³; ``n >= 2`` with distinct speeds.
+    cycle_times_s, sem_s : array_like of shape (n,)
+        Measured mean cycle times and their standard errors, s.
+
+    Returns
+    -------
+    TimeLawFit
+
+    Raises
+    ------
+    ValueError
+        Malformed input, fewer than 2 trials, or speeds too alike to tell ``L`` from the dwell.
+    """
+    rows, T, sem = _check_trials(X, cycle_times_s, sem_s)
+    if rows.shape[0] < 2:
+        raise ValueError(f"the time law needs the cycle times of >= 2 trials, got {rows.shape[0]}")
+    inv_v = 1.0 / rows[:, 0]
+    if (inv_v.max() - inv_v.min()) / inv_v.mean() < MIN_INV_SPEED_SPREAD:
+        raise ValueError("the trials' speeds are too alike to separate the stroke from the dwell")
+    v, a, j = rows.T
+    # Linear start (peaks reached): T/2 − v/a − a/j = L/v + dwell, weighted by 1/sem.
+    design = np.column_stack([inv_v, np.ones_like(inv_v)]) / sem[:, None]
+    (stroke0, dwell0), *_ = np.linalg.lstsq(design, (T / 2 - v / a - a / j) / sem, rcond=None)
+
+    def residuals(theta: NDArray) -> NDArray:
+        return (cycle_time_s(theta[0], v, a, j, theta[1]) - T) / sem
+
+    start = np.array([max(float(stroke0), 1.0), max(float(dwell0), 0.0)])
+    fit = optimize.least_squares(residuals, start, bounds=([1e-3, 0.0], [np.inf, np.inf]),
+                                 x_scale=np.array([100.0, 0.01]))
+    dof = rows.shape[0] - 2
+    chi2 = float(np.sum(fit.fun**2) / dof) if dof > 0 else 1.0
+    try:
+        cov = np.linalg.inv(fit.jac.T @ fit.jac) * max(1.0, chi2)
+        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    except np.linalg.LinAlgError:
+        sd = np.array([np.inf, np.inf])
+    resid_s = fit.fun * sem
+    return TimeLawFit(float(fit.x[0]), float(fit.x[1]), float(sd[0]), float(sd[1]),
+                      float(np.sqrt(np.mean(resid_s**2))), int(rows.shape[0]))
+
+
+def y_excursion_mm(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> float:
+    """Peak-to-peak Y displacement of the platform over a recording, mm.
+
+    The signal minus its median (the rest level: bias) is cut to the motion with
+    ``SEGMENT_MARGIN_S`` of rest at each end, integrated to a velocity that ends at rest (a
+    linear term removes what is left of the bias) and to a displacement that ends where it
+    started (whole cycles return to P0; a linear term removes the bias' second integral). The
+    frame's own acceleration in the platform signal moves it by well under a millimetre.
+
+    Parameters
+    ----------
+    robot_acc : array_like of shape (n_samples,)
+        Platform Y acceleration, m/s².
+    fs_hz : float
+        Sampling rate, Hz.
+    n_cycles : int
+        PPM cycles in the recording (checked through :func:`estimate_cycle_time_s`).
+
+    Returns
+    -------
+    float
+        The Y span of the executed path, mm.
+    """
+    x = as_signal("robot_acc", robot_acc)
+    fs = check_fs(fs_hz)
+    estimate_cycle_time_s(x, fs, n_cycles)  # raises a clear error when no motion is found
+    x = x - np.median(x)
+    width = max(1, round(0.05 * fs))
+    envelope = np.convolve(np.abs(x), np.ones(width) / width, mode="same")
+    above = np.flatnonzero(envelope > 0.1 * envelope.max())
+    margin = round(SEGMENT_MARGIN_S * fs)
+    seg = x[max(0, above[0] - margin) : above[-1] + margin + 1]
+    ramp = np.arange(1, seg.size + 1) / seg.size
+    vel = np.cumsum(seg) / fs
+    vel = vel - vel[-1] * ramp
+    disp = np.cumsum(vel) / fs
+    disp = disp - disp[-1] * ramp
+    return float(1000.0 * (disp.max() - disp.min()))
+
+
+def _y_span(points: NDArray) -> float:
+    return float(points[:, 1].max() - points[:, 1].min())
+
+
+def effective_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> DoorPath:
+    """The configured path reshaped to the measured stroke and Y span.
+
+    Y coordinates (about the path's first point) are scaled to ``y_span_mm``, then the Z
+    coordinates (the lift) are scaled until the arc length is ``stroke_mm``, with the blend
+    radius shrunk where the shorter legs need it. When the span is within ``STRAIGHT_FRACTION``
+    of the stroke (or the configured path has no lift), the result is a straight Y stroke of
+    ``stroke_mm``.
+
+    Parameters
+    ----------
+    configured : DoorPath
+        The ``[cell]`` path.
+    stroke_mm, y_span_mm : float
+        Fitted arc length and measured Y span of the executed path, mm, > 0.
+
+    Returns
+    -------
+    DoorPath
+    """
+    if not (math.isfinite(stroke_mm) and stroke_mm > 0 and math.isfinite(y_span_mm) and y_span_mm > 0):
+        raise ValueError(f"stroke_mm and y_span_mm must be positive, got {stroke_mm!r}, {y_span_mm!r}")
+    points = np.asarray(configured.points_mm, dtype=float)
+    origin = points[0]
+    span = _y_span(points)
+    shaped = points.copy()
+    if span > 0:
+        shaped[:, 1] = origin[1] + (points[:, 1] - origin[1]) * (y_span_mm / span)
+    lift = np.abs(points[:, 2] - origin[2]).max()
+
+    def path_with(z_scale: float) -> DoorPath:
+        p = shaped.copy()
+        p[:, 2] = origin[2] + (points[:, 2] - origin[2]) * z_scale
+        radius = configured.blend_radius_mm
+        for _ in range(200):  # shrink the blend until it fits the shorter legs
+            try:
+                return DoorPath(p, radius)
+            except ValueError:
+                radius *= 0.97
+        return DoorPath(p, 0.0)
+
+    def straight() -> DoorPath:
+        direction = np.sign(points[-1, 1] - origin[1]) or 1.0
+        return DoorPath([origin, origin + np.array([0.0, direction * stroke_mm, 0.0])], 0.0)
+
+    if lift <= 0 or y_span_mm >= (1.0 - STRAIGHT_FRACTION) * stroke_mm:
+        return straight()
+    lo = 1e-3
+    while path_with(lo).length_mm >= stroke_mm:  # a span near the stroke: almost no lift
+        lo /= 10.0
+        if lo < 1e-9:
+            return straight()
+    hi = 1.0
+    while path_with(hi).length_mm < stroke_mm:
+        hi *= 2.0
+        if hi > 1e4:
+            raise ValueError(f"stroke_mm={stroke_mm!r} is out of reach of the configured path's shape")
+    z_scale = optimize.brentq(lambda s: path_with(s).length_mm - stroke_mm, lo, hi, xtol=1e-9)
+    return path_with(z_scale)
+
+
+def synthetic_platform_acc(
+    path: DoorPath, params: ArrayLike, dwell_s: float, n_cycles: int, fs_hz: float, lowpass_hz: float
+) -> NDArray[np.float64]:
+    """The platform Y acceleration a trial of ``params`` would record, noise-free, m/s².
+
+    ``n_cycles`` cycles along ``path`` (METHOD.md §1) between ``SYNTHETIC_REST_S`` of rest,
+    computed at ``SYNTHETIC_FS_HZ``, through a 2nd-order Butterworth low-pass at
+    ``lowpass_hz`` (the IMU's filter) and read every ``1/fs_hz`` s. Shape (n_samples,).
+    """
+    v, a, j = (float(x) for x in np.asarray(params, dtype=float).reshape(3))
+    cycle = pick_place_cycle(path, v, a, j, dwell_s)
+    span_s = n_cycles * cycle.period_s
+    t = np.arange(-SYNTHETIC_REST_S, span_s + 2 * SYNTHETIC_REST_S, 1.0 / SYNTHETIC_FS_HZ)
+    acc = np.zeros_like(t)
+    moving = (t >= 0.0) & (t < span_s)
+    acc[moving] = cycle.sample(t[moving]).acc_mm_s2[:, 1] * 1e-3
+    b, a_coef = sps.butter(2, min(lowpass_hz, 0.45 * SYNTHETIC_FS_HZ), fs=SYNTHETIC_FS_HZ)
+    filtered = sps.lfilter(b, a_coef, acc)
+    return np.interp(np.arange(0.0, t[-1] - t[0], 1.0 / fs_hz) + t[0], t, filtered)
+
+
+def identify_y_span(
+    configured: DoorPath,
+    stroke_mm: float,
+    params: ArrayLike,
+    measured_span_mm: ArrayLike,
+    *,
+    dwell_s: float,
+    n_cycles: int,
+    fs_hz: float,
+    lowpass_hz: float,
+) -> tuple[float, DoorPath]:
+    """The executed path's Y span, with the bias of :func:`y_excursion_mm` taken out.
+
+    Double integration of a sampled, filtered acceleration with steps (the blends) misreads
+    the span by a few percent, differently for each path shape. So the same estimator is run
+    on the synthetic signal of the current effective path (:func:`synthetic_platform_acc`) and
+    the span is scaled by measured over synthetic, then the path is rebuilt
+    (:func:`effective_path`); ``SPAN_PASSES`` passes.
+
+    Parameters
+    ----------
+    configured : DoorPath
+        The ``[cell]`` path (its shape is kept).
+    stroke_mm : float
+        Fitted arc length (:func:`fit_time_law`), mm.
+    params : array_like of shape (n, 3)
+        The trials' ``(v, a, j)``.
+    measured_span_mm : array_like of shape (n,)
+        :func:`y_excursion_mm` of each trial (median over its repeats), mm.
+    dwell_s : float
+        Fitted dwell, s.
+    n_cycles : int
+        Cycles per recording.
+    fs_hz, lowpass_hz : float
+        The platform IMU's rate and bandwidth, Hz.
+
+    Returns
+    -------
+    span_mm : float
+        Y span of the executed path, mm.
+    path : DoorPath
+        The effective path of that span and ``stroke_mm``.
+    """
+    rows = np.asarray(params, dtype=float).reshape(-1, 3)
+    measured = np.asarray(measured_span_mm, dtype=float).reshape(-1)
+    if measured.shape != (rows.shape[0],) or not np.all(np.isfinite(measured) & (measured > 0)):
+        raise ValueError(f"measured_span_mm must hold {rows.shape[0]} positive spans")
+    span = _y_span(np.asarray(configured.points_mm, dtype=float))
+    path = effective_path(configured, stroke_mm, span if span > 0 else stroke_mm)
+    for _ in range(SPAN_PASSES):
+        synthetic = np.array([
+            y_excursion_mm(synthetic_platform_acc(path, x, dwell_s, n_cycles, fs_hz, lowpass_hz),
+                           fs_hz, n_cycles) for x in rows])
+        span = _y_span(np.asarray(path.points_mm, dtype=float)) * float(np.median(measured / synthetic))
+        path = effective_path(configured, stroke_mm, span)
+    return span, path
