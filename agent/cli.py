@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from adapters import AdapterError
@@ -31,6 +32,11 @@ _err = Console(stderr=True, highlight=False)
 
 class CliError(Exception):
     """A user-facing failure: printed as one line, exit status 2."""
+
+
+def _warn(line: str) -> None:
+    """One warning line on stderr, never wrapped (rich would fold it at the terminal width)."""
+    print(f"quietframe: warning: {line}", file=sys.stderr, flush=True)
 
 
 def _emit_json(obj: Any) -> None:
@@ -184,7 +190,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from agent.campaign import Campaign
 
     config = load_config(args.config)
-    campaign = Campaign(config, args.state)
+    campaign = Campaign(config, args.state, warn=_warn)
     budget = args.budget or config.campaign.budget
     state = _run_with_progress(campaign, budget, quiet=args.json or not _err.is_terminal)
     return _report_run(args, config, state)
@@ -233,9 +239,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
         measured = ([mean["cycle_time_s"], mean["vibration"], sem["vibration"]] if mean else ["", "", ""])
         note = t["error"] or " ".join(t["flags"])
         rows.append([t["index"], t["kind"], t["status"], f"{p['v']:.0f}", f"{p['a'] / 1e3:.1f}",
-                     f"{p['j'] / 1e6:.3f}", *measured, len(t["attempts"]), note])
+                     f"{p['j'] / 1e6:.3f}", *measured, len(t["attempts"]), _model_used(t), note])
     columns = ["#", "kind", "status", "v mm/s", "a 1e3mm/s²", "j 1e6mm/s³", "T s", "A m/s²", "±A",
-               "runs", "note"]
+               "runs", "model T/A", "note"]
     _out.print(_table(f"campaign {args.state}", columns, rows))
     counts = report["counts"]
     _out.print(f"completed {counts['completed']}, failed {counts['failed']}, abandoned "
@@ -246,6 +252,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
         verdict = "feasible" if best["feasible"] else "infeasible"
         _out.print(f"incumbent: trial {best['index']} v={p['v']:.1f} a={p['a']:.0f} j={p['j']:.0f}: "
                    f"T={m['cycle_time_s']:.4f} s, A={m['vibration']:.4f} m/s² ({verdict})")
+    cell = report.get("cell")
+    if cell:
+        _out.print(_cell_line(cell))
     model = report.get("model")
     if model:
         loo = ", ".join(f"{name}: RMSE {m['rmse']:.4g}, {100 * m['relative']:.1f} % of spread"
@@ -254,6 +263,29 @@ def _cmd_status(args: argparse.Namespace) -> int:
     else:
         _out.print(f"model: {report.get('model_note', 'not enough data yet')}")
     return 0
+
+
+def _model_used(trial: dict[str, Any]) -> str:
+    """``physics/plain``: the surrogate that chose a model trial, cycle time / vibration."""
+    choice = trial.get("surrogate")
+    if not choice:
+        return ""
+    short = {"physics": "phys", "plain": "plain"}
+    return "/".join(short.get(choice.get(name, {}).get("used"), "?") for name in ("cycle_time", "vibration"))
+
+
+def _cell_line(cell: dict[str, Any]) -> str:
+    """The measured cell against ``[cell]``, one line."""
+    units = {"stroke_mm": ("stroke", 1.0, "mm"), "dwell_s": ("dwell", 1e3, "ms"),
+             "y_span_mm": ("Y span", 1.0, "mm")}
+    parts = []
+    for name, m in cell["measured"].items():
+        label, scale, unit = units[name]
+        parts.append(f"{label} {scale * m['value']:.0f} ± {scale * m['sd']:.0f} {unit} "
+                     f"(configured {scale * cell['configured'][name]:.0f})")
+    verdict = ("differs from the config's [cell]; the prior uses the measured one" if cell["mismatches"]
+               else "as configured")
+    return escape(f"cell measured: {', '.join(parts) or 'not yet'} — {verdict}")
 
 
 def _add_status(sub: argparse._SubParsersAction) -> None:

@@ -65,6 +65,9 @@ VIBRATION_FLOOR_FRACTION = 0.05
 # exactly the prior it had.
 MISMATCH_SIGMAS = 3.0
 MISMATCH_FLOOR = {"stroke_mm": 0.01, "dwell_s": 0.002, "y_span_mm": 0.05}  # relative, s, relative
+# Ours: the Y span's systematic accuracy (relative), whatever the trials' scatter: what
+# objectives.cell_fit.identify_y_span reaches on door paths and straight strokes.
+SPAN_ACCURACY = 0.01
 # Ours: the Y span is measured on the first trials only: it is a property of the cell, and each
 # trial costs a synthetic recording per pass of objectives.cell_fit.identify_y_span.
 MAX_SPAN_TRIALS = 6
@@ -174,7 +177,8 @@ def identify_cell(
         span, _ = identify_y_span(estimate.path, use["stroke_mm"], span_X, spans, dwell_s=use["dwell_s"],
                                   n_cycles=estimate.n_cycles, fs_hz=fs, lowpass_hz=estimate.lowpass_hz)
         ratios = np.asarray(spans) / np.median(spans)
-        sd = span * float(np.std(ratios, ddof=1) / math.sqrt(len(spans))) if len(spans) > 1 else span
+        scatter = float(np.std(ratios, ddof=1) / math.sqrt(len(spans))) if len(spans) > 1 else 1.0
+        sd = span * max(scatter, SPAN_ACCURACY)
         measured["y_span_mm"] = {"value": span, "sd": sd}
         if _disagrees("y_span_mm", configured["y_span_mm"], span, sd):
             use["y_span_mm"] = span

@@ -22,7 +22,9 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
         ``trials`` (the ledger rows), ``counts`` by status plus ``rerun`` (trials that needed
         more than one run), ``incumbent`` (ledger row + ``feasible``) and ``model``:
         leave-one-out ``rmse`` and ``relative`` (RMSE over the data's standard deviation)
-        per output, when there are at least :data:`MIN_TRIALS_FOR_MODEL` completed trials.
+        per output, when there are at least :data:`MIN_TRIALS_FOR_MODEL` completed trials, and
+        ``cell``: the cell the trials measured against ``[cell]`` (physics surrogate; None
+        before it is identified).
     """
     state = load_state(state_path)
     config = load_campaign_config(state, str(state_path))
@@ -40,6 +42,7 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
         "incumbent": None if best is None else {**best.model_dump(mode="json"),
                                                 "feasible": is_feasible(best, td)},
         "recommendation": state.recommendation,
+        "cell": state.cell,
     }
     if counts["completed"] < MIN_TRIALS_FOR_MODEL:
         report["model_note"] = (f"{counts['completed']} completed trial(s); the model is scored "

@@ -1,0 +1,158 @@
+"""The self-calibrating prior: the cell identified from the trials, the mismatch line, the
+model choice between the physics prior and the plain GP (issue 13)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adapters import MotionParams
+from adapters.simulated import SimulatedCell
+from agent.config import Cell, parse_config
+from agent.measure import trial_features
+from agent.physics_prior import CellEstimate, CycleTimePrior, VibrationPrior, identify_cell
+from agent.surrogate import PRIOR_LPD_MARGIN, TwoKernelGPR
+from objectives.cell_fit import effective_path, fit_time_law
+from objectives.frame import FrameMode, ModalFrame
+from objectives.path import DoorPath
+from objectives.profiles import cycle_time_s
+
+BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
+# Three Sobol-like trials spread over the box (the campaign's start).
+THREE = np.array([[1950.0, 55600.0, 1.489e6], [2271.0, 30300.0, 2.21e6], [2847.0, 65300.0, 0.73e6]])
+STRAIGHT_512 = ((0.0, -256.0, -900.0), (0.0, 256.0, -900.0))
+
+
+def _measure(cell: SimulatedCell, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
+    T, sem, recordings = [], [], []
+    for x in X:
+        recs = cell.run_trial(MotionParams(*x), repeats=4)
+        features = trial_features(recs)
+        T.append(features.mean["cycle_time_s"])
+        sem.append(features.sem["cycle_time_s"])
+        recordings.append(recs)
+    return np.array(T), np.array(sem), recordings
+
+
+@pytest.mark.parametrize(("path_mm", "blend_mm", "dwell_s"), [
+    (DoorPath().points_mm, 50.0, 0.05),  # the paper's door path
+    (STRAIGHT_512, 0.0, 0.08),  # a straight 512 mm stroke with another dwell
+    (((0.0, -200.0, -960.0), (0.0, -200.0, -900.0), (0.0, 200.0, -900.0), (0.0, 200.0, -960.0)), 30.0, 0.03),
+])
+def test_stroke_and_dwell_are_recovered_within_one_percent_from_three_trials(
+    path_mm, blend_mm, dwell_s
+) -> None:
+    cell = SimulatedCell(seed=3, path_mm=path_mm, blend_radius_mm=blend_mm, dwell_s=dwell_s)
+    T, sem, _ = _measure(cell, THREE)
+    fit = fit_time_law(THREE, T, sem)
+    assert fit.stroke_mm == pytest.approx(cell.path.length_mm, rel=0.01)
+    assert fit.dwell_s == pytest.approx(dwell_s, rel=0.01)
+    assert fit.n_trials == 3 and fit.rms_residual_s < 1e-3
+
+
+def test_time_law_fit_refuses_what_it_cannot_separate() -> None:
+    X = np.array([[2000.0, 5e4, 1e6], [2000.0, 6e4, 2e6]])  # one speed: L/v and the dwell are one
+    T = cycle_time_s(457.0, X[:, 0], X[:, 1], X[:, 2], 0.05)
+    with pytest.raises(ValueError, match="too alike"):
+        fit_time_law(X, T, [5e-4, 5e-4])
+    with pytest.raises(ValueError, match=">= 2 trials"):
+        fit_time_law(X[:1], T[:1], [5e-4])
+
+
+def test_effective_path_keeps_the_shape_and_meets_the_stroke() -> None:
+    door = DoorPath()
+    longer = effective_path(door, 520.0, 300.0)  # same span, more lift
+    assert longer.length_mm == pytest.approx(520.0, rel=1e-6)
+    assert np.ptp(np.asarray(longer.points_mm)[:, 1]) == pytest.approx(300.0)
+    straight = effective_path(door, 512.0, 505.0)  # the span is the stroke: no lift
+    assert len(straight.points_mm) == 2 and straight.length_mm == pytest.approx(512.0)
+
+
+def test_a_right_config_keeps_its_cell_and_a_wrong_one_is_named() -> None:
+    right = SimulatedCell(seed=1)
+    T, sem, recs = _measure(right, THREE)
+    kept = identify_cell(Cell(), THREE, T, sem, recs)
+    assert kept.mismatches == () and kept.path == CellEstimate.from_config(Cell()).path
+    assert kept.measured["stroke_mm"]["value"] == pytest.approx(right.path.length_mm, rel=0.01)
+
+    wrong = SimulatedCell(seed=1, path_mm=STRAIGHT_512, blend_radius_mm=0.0, dwell_s=0.08)
+    T, sem, recs = _measure(wrong, THREE)
+    found = identify_cell(Cell(), THREE, T, sem, recs)
+    assert {m.split()[0] for m in found.mismatches} >= {"stroke", "dwell"}
+    assert "457 mm vs 512" in found.mismatches[0]
+    assert found.path.length_mm == pytest.approx(512.0, rel=0.01)
+    assert found.dwell_s == pytest.approx(0.08, rel=0.01)
+    assert np.ptp(np.asarray(found.path.points_mm)[:, 1]) == pytest.approx(512.0, rel=0.03)
+
+
+def _true_trials(cell: SimulatedCell, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` random points of the box with the cell's noise-free features and small noise."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array([v[0] for v in BOX.values()]), np.array([v[1] for v in BOX.values()])
+    X = lo + rng.random((n, 3)) * (hi - lo)
+    T, A = cell.true_features_many(X)
+    Y = np.column_stack([T + 2e-4 * rng.standard_normal(n), A * (1 + 0.01 * rng.standard_normal(n))])
+    return X, Y, np.column_stack([np.full(n, 4e-8), (0.01 * A) ** 2])
+
+
+def _vibration_prior(modes: list[tuple[float, float, float]]) -> VibrationPrior:
+    frame = ModalFrame(tuple(FrameMode(*m) for m in modes))
+    return VibrationPrior(DoorPath(), 0.05, frame, floor_m_s2=0.05, n_cycles=4, lowpass_hz=44.8)
+
+
+def test_model_choice_follows_the_prior_where_it_is_right_and_drops_it_where_it_is_wrong() -> None:
+    cell = SimulatedCell(seed=0)
+    X, Y, Yvar = _true_trials(cell, 20)
+    true_modes = [(m.freq_hz, m.damping, m.gain) for m in cell.options.frame.modes]
+    right = TwoKernelGPR(BOX, cycle_time_prior=CycleTimePrior.from_cell(Cell()),
+                         vibration_prior=_vibration_prior(true_modes)).fit(X, Y, Yvar)
+    for name in ("cycle_time", "vibration"):
+        assert right.prior_choice_[name]["prior"], (name, right.prior_choice_[name])
+    assert right.vibration_prior_ is not None and right.cycle_time_prior_ is not None
+
+    # A frame model of another cell (its resonance at 4 Hz, not 7.6): φ's valleys are in the
+    # wrong places and log(A/φ) is rougher than A itself.
+    wrong = TwoKernelGPR(BOX, vibration_prior=_vibration_prior([(4.0, 0.02, 0.01)])).fit(X, Y, Yvar)
+    choice = wrong.prior_choice_["vibration"]
+    assert choice["lpd_plain"] > choice["lpd_prior"] + PRIOR_LPD_MARGIN, choice
+    assert not choice["prior"] and wrong.vibration_prior_ is None
+    plain = TwoKernelGPR(BOX).fit(X, Y, Yvar)  # what the campaign then follows
+    np.testing.assert_allclose(wrong.predict(X[:3])[0], plain.predict(X[:3])[0], rtol=1e-6)
+
+    kept = TwoKernelGPR(BOX, vibration_prior=_vibration_prior([(4.0, 0.02, 0.01)]),
+                        select_priors=False).fit(X, Y, Yvar)
+    assert kept.vibration_prior_ is not None and kept.prior_choice_["vibration"] is None
+
+
+def _mismatched_campaign(tmp_path: Path, budget: int, warnings: list[str]):
+    from agent.campaign import Campaign
+
+    config = parse_config({
+        "campaign": {"budget": budget, "repeats": 2, "confirm_repeats": 2, "seed": 0},
+        "objective": {"cycle_time_max_s": 0.8},
+    })  # no [cell]: the default door path is assumed
+
+    def executed_cell(_: dict) -> SimulatedCell:  # the robot runs a straight stroke instead
+        return SimulatedCell(seed=0, path_mm=STRAIGHT_512, blend_radius_mm=0.0, dwell_s=0.08)
+
+    return Campaign(config, tmp_path / "S.json", adapter_factory=executed_cell, warn=warnings.append)
+
+
+def test_the_mismatch_line_appears_once_lands_in_the_state_and_the_ledger_records_the_choice(
+    tmp_path,
+) -> None:
+    from agent.state import load_state
+
+    warnings: list[str] = []
+    _mismatched_campaign(tmp_path, 5, warnings).run()
+    _mismatched_campaign(tmp_path, 6, warnings).run()  # resumed with a larger budget
+    assert len(warnings) == 1, warnings
+    assert "stroke 457 mm vs 512" in warnings[0] and "\n" not in warnings[0]
+    state = load_state(tmp_path / "S.json")
+    assert state.cell["warned"] and any(m.startswith("dwell 50 ms vs 80") for m in state.cell["mismatches"])
+    assert state.cell["measured"]["stroke_mm"]["value"] == pytest.approx(512.0, rel=0.01)
+    model_trials = [t for t in state.trials if t.kind == "model"]
+    assert model_trials and all(t.surrogate and t.surrogate["cycle_time"]["used"] in ("physics", "plain")
+                                for t in model_trials)
