@@ -19,6 +19,7 @@ config's ``[cell]`` says what the engineer believes; the trials measure the trut
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,12 @@ SYNTHETIC_REST_S = 0.5
 # Ours: fixed-point passes of identify_y_span (the estimator's bias depends on the path's shape;
 # two passes settle it to < 0.1 % on the door path and on straight strokes).
 SPAN_PASSES = 3
+# Ours: band and least relative synthetic amplitude where the executed profile's low-pass is
+# fitted (the harmonics that drive the frame's modes; above 40 Hz the IMU's own filter rules),
+# and the bandwidths searched, Hz (500: no filter the 200 Hz IMU could see).
+PROFILE_BAND_HZ = (2.0, 40.0)
+PROFILE_MIN_FRACTION = 0.05
+PROFILE_BANDWIDTH_BOUNDS_HZ = (2.0, 500.0)
 # Ours: the motion segment is taken from this long (s) before the first to this long after the
 # last sample above the noise, so the integration starts and ends at rest.
 SEGMENT_MARGIN_S = 0.1
@@ -318,3 +325,70 @@ def identify_y_span(
         span = _y_span(np.asarray(path.points_mm, dtype=float)) * float(np.median(measured / synthetic))
         path = effective_path(configured, stroke_mm, span)
     return span, path
+
+
+def servo_lowpass(freq_hz: ArrayLike, bandwidth_hz: float) -> NDArray[np.complex128]:
+    """``H(f) = 1/(1 + i f/f_b)²``: a critically damped position loop of bandwidth ``f_b``, Hz.
+
+    The executed platform motion is the commanded one through this filter (a servo's following
+    lag, or a controller's set-point smoothing, which has the same low-pass magnitude).
+    """
+    return 1.0 / (1.0 + 1j * np.asarray(freq_hz, dtype=float) / float(bandwidth_hz)) ** 2
+
+
+def fit_profile_bandwidth(
+    measured: list[ArrayLike],
+    synthetic: list[ArrayLike],
+    fs_hz: float,
+    frame_frf: Callable[[NDArray[np.float64]], NDArray[np.complex128]] | None = None,
+) -> float:
+    """Bandwidth ``f_b`` of the low-pass between the commanded and the executed profile, Hz.
+
+    Each measured platform recording and the synthetic one of its trial
+    (:func:`synthetic_platform_acc`, the ideal S-curve through the sensor's filter) are both
+    bursts of the same cycles, so their magnitude spectra differ by ``|H(f)|·|1 + G(f)|``: the
+    executed profile's filter and the frame's motion the platform sensor also reads
+    (``frame_frf`` = ``G``, e.g. :meth:`objectives.frame.ModalFrame.frf`). ``log|H_{f_b}|`` of
+    :func:`servo_lowpass` is fitted to ``log(|R|/(|S|·|1 + G|))`` over ``PROFILE_BAND_HZ``
+    where ``|S|`` reaches ``PROFILE_MIN_FRACTION`` of its peak, weighted by ``|S|²``.
+
+    Parameters
+    ----------
+    measured, synthetic : list of array_like of shape (n_samples_r,)
+        Pairs of platform Y accelerations, m/s², at ``fs_hz`` (lengths may differ).
+    fs_hz : float
+        Sampling rate, Hz.
+    frame_frf : callable, optional
+        ``G(f)`` of the frame, dimensionless; None: the platform sensor reads no frame motion.
+
+    Returns
+    -------
+    float
+        ``f_b`` in Hz, within ``PROFILE_BANDWIDTH_BOUNDS_HZ`` (the upper bound: no filter seen).
+    """
+    if len(measured) != len(synthetic) or not measured:
+        raise ValueError("give one synthetic recording per measured one, at least one pair")
+    fs = check_fs(fs_hz)
+    n_fft = 2 * max(max(np.size(r), np.size(s)) for r, s in zip(measured, synthetic, strict=True))
+    freq = np.fft.rfftfreq(n_fft, 1.0 / fs)
+    band = (freq >= PROFILE_BAND_HZ[0]) & (freq <= min(PROFILE_BAND_HZ[1], 0.45 * fs))
+    frame = np.ones_like(freq) if frame_frf is None else np.abs(1.0 + frame_frf(freq))
+    logs, weights, freqs = [], [], []
+    for r, s in zip(measured, synthetic, strict=True):
+        r = as_signal("measured", r)
+        s = as_signal("synthetic", s)
+        R = np.abs(np.fft.rfft(r - np.median(r), n_fft))
+        S = np.abs(np.fft.rfft(s - np.median(s), n_fft))
+        use = band & (PROFILE_MIN_FRACTION * S[band].max() <= S) & (R > 0)
+        logs.append(np.log(R[use] / (S[use] * frame[use])))
+        weights.append(S[use] ** 2)
+        freqs.append(freq[use])
+    log_ratio, w, f = (np.concatenate(x) for x in (logs, weights, freqs))
+
+    def cost(log_fb: float) -> float:
+        model = np.log(np.abs(servo_lowpass(f, math.exp(log_fb))))
+        return float(np.sum(w * (log_ratio - model) ** 2))
+
+    lo, hi = (math.log(b) for b in PROFILE_BANDWIDTH_BOUNDS_HZ)
+    best = optimize.minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
+    return float(math.exp(best.x))
