@@ -37,7 +37,7 @@ from scipy import optimize
 from scipy import signal as sps
 
 from objectives.features import _as_signal, _check_band, _check_fs, frequency_response
-from objectives.path import DoorPath, pick_place_cycle
+from objectives.path import DoorPath, sample_cycles
 
 # Physics: the robot hangs from the frame, so the platform IMU reads the commanded acceleration
 # plus the frame's own: robot = u + G·u, frame = G·u, and the measured ratio is G/(1 + G).
@@ -153,10 +153,22 @@ class ModalFrame:
 
 
 def _modal_frf(f: NDArray, freq_hz: NDArray, damping: NDArray, gain: NDArray) -> NDArray[np.complex128]:
-    """``Σ_m −g_m s²/(s² + 2ζ_m ω_m s + ω_m²)`` at frequencies ``f`` (any shape), modes (M,)."""
-    s = (2j * np.pi * f)[..., None]
-    w = 2.0 * np.pi * freq_hz
-    return np.sum(-gain * s**2 / (s**2 + 2.0 * damping * w * s + w**2), axis=-1)
+    """``Σ_m −g_m s²/(s² + 2ζ_m ω_m s + ω_m²)`` at frequencies ``f`` (any shape), modes (M,).
+
+    Evaluated in real arithmetic: with ``s = iω``, each term is ``g_m ω²/(ω_m² − ω² + 2iζ_m ω_m ω)``
+    (φ evaluates it on (candidates × frequencies) grids, where complex powers dominated).
+    """
+    w = 2.0 * np.pi * np.asarray(f, dtype=float)
+    w2 = w * w
+    re = np.zeros(w.shape)
+    im = np.zeros(w.shape)
+    for fm, zeta, g in zip(freq_hz, damping, gain, strict=True):
+        wm = 2.0 * np.pi * fm
+        den_re, den_im = wm * wm - w2, (2.0 * zeta * wm) * w
+        scale = g * w2 / (den_re * den_re + den_im * den_im)
+        re += scale * den_re
+        im -= scale * den_im
+    return re + 1j * im
 
 
 # --------------------------------------------------------------------------- identification
@@ -344,20 +356,20 @@ def _one_period(
 
     Returns ``acc`` of shape (n, n_samples), m/s², at ``t = k·T/n_samples``, and ``T`` (n,), s.
     """
-    phase = np.arange(n_samples) / n_samples
-    acc = np.empty((rows.shape[0], n_samples))
-    period = np.empty(rows.shape[0])
-    for i, (v, a, j) in enumerate(rows):
-        cycle = pick_place_cycle(path, v, a, j, dwell_s)
-        period[i] = cycle.period_s
-        acc[i] = cycle.sample(phase * cycle.period_s).acc_mm_s2[:, 1] * 1e-3
-    return acc, period
+    samples, period = sample_cycles(path, rows[:, 0], rows[:, 1], rows[:, 2], dwell_s,
+                                    np.arange(n_samples) / n_samples)
+    return samples.acc_mm_s2[..., 1] * 1e-3, period
 
 
 def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:
-    """Analog 2nd-order Butterworth low-pass ``ω_c²/(s² + √2 ω_c s + ω_c²)`` at ``freq_hz``."""
-    s, wc = 2j * np.pi * freq_hz, 2.0 * np.pi * cutoff_hz
-    return wc**2 / (s**2 + math.sqrt(2.0) * wc * s + wc**2)
+    """Analog 2nd-order Butterworth low-pass ``ω_c²/(s² + √2 ω_c s + ω_c²)`` at ``freq_hz``.
+
+    Real arithmetic, as :func:`_modal_frf`: ``ω_c²/(ω_c² − ω² + i√2 ω_c ω)``.
+    """
+    w, wc = 2.0 * np.pi * np.asarray(freq_hz, dtype=float), 2.0 * np.pi * cutoff_hz
+    den_re, den_im = wc * wc - w * w, (math.sqrt(2.0) * wc) * w
+    scale = wc * wc / (den_re * den_re + den_im * den_im)
+    return scale * den_re - 1j * (scale * den_im)
 
 
 def _check_options(n_samples: int, n_cycles: int | None, lowpass_hz: float | None) -> None:

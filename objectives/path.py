@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from objectives.profiles import JerkLimitedMove, MoveSamples, jerk_limited_move
+from objectives.profiles import JerkLimitedMove, MoveSamples, jerk_limited_move, move_segments_s, sample_moves
 
 # The paper's cell (METHOD.md §1), mm in the robot base frame: 100 mm lift, 300 mm along Y,
 # 100 mm lower.
@@ -176,33 +176,88 @@ class PickPlaceCycle:
     def arc_motion(self, t_s: ArrayLike) -> MoveSamples:
         """Arc-length motion (mm, mm/s, mm/s², mm/s³) at times ``t_s``; rest at 0 before 0."""
         t = np.asarray(t_s, dtype=float)
-        half = self.period_s / 2.0
-        phase = np.mod(t, self.period_s)
-        back = phase >= half
-        f = self.move.sample(np.where(back, phase - half, phase))
-        sign = np.where(back, -1.0, 1.0)
-        pos = np.where(back, self.move.stroke_mm - f.pos_mm, f.pos_mm)
-        before = t < 0.0
-        return MoveSamples(
-            np.where(before, 0.0, pos),
-            np.where(before, 0.0, sign * f.vel_mm_s),
-            np.where(before, 0.0, sign * f.acc_mm_s2),
-            np.where(before, 0.0, sign * f.jerk_mm_s3),
-        )
+        move = self.move
+        arc = _arc_motions(np.array([move.segment_durations_s]), np.array([move.jerk_mm_s3]),
+                           np.array([move.stroke_mm]), np.array([self.period_s]), t.reshape(1, -1))
+        return MoveSamples(*(part.reshape(t.shape) for part in arc))
 
     def sample(self, t_s: ArrayLike) -> CartesianSamples:
         """Platform position, velocity and acceleration at times ``t_s`` (shape (n,)).
 
         Velocity is ``p'(s)·ṡ`` and acceleration ``p''(s)·ṡ² + p'(s)·s̈`` (chain rule).
         """
-        arc = self.arc_motion(np.atleast_1d(t_s))
-        pos, d1, d2 = self.path.geometry(arc.pos_mm)
-        sdot, sddot = arc.vel_mm_s[:, None], arc.acc_mm_s2[:, None]
-        return CartesianSamples(pos, d1 * sdot, d2 * sdot**2 + d1 * sddot)
+        return _cartesian(self.path, self.arc_motion(np.atleast_1d(t_s)))
+
+
+def _arc_motions(
+    durations_s: NDArray, jerk_mm_s3: NDArray, stroke_mm: NDArray, period_s: NDArray, t_s: NDArray
+) -> MoveSamples:
+    """Arc-length motion of ``n`` cycles (go, dwell, return, dwell) at times ``t_s`` (n, m), s.
+
+    Moves as :func:`objectives.profiles.sample_moves` (``durations_s`` (n, 7), the rest (n,));
+    ``period_s`` (n,) is each cycle's period. Fields of shape (n, m); rest at 0 before 0.
+    """
+    half = period_s[:, None] / 2.0
+    phase = np.mod(t_s, period_s[:, None])
+    back = phase >= half
+    f = sample_moves(durations_s, jerk_mm_s3, stroke_mm, np.where(back, phase - half, phase))
+    sign = np.where(back, -1.0, 1.0)
+    pos = np.where(back, stroke_mm[:, None] - f.pos_mm, f.pos_mm)
+    before = t_s < 0.0
+    return MoveSamples(
+        np.where(before, 0.0, pos),
+        np.where(before, 0.0, sign * f.vel_mm_s),
+        np.where(before, 0.0, sign * f.acc_mm_s2),
+        np.where(before, 0.0, sign * f.jerk_mm_s3),
+    )
+
+
+def _cartesian(path: DoorPath, arc: MoveSamples) -> CartesianSamples:
+    """Platform motion of arc-length samples of any shape: fields of that shape + (3,)."""
+    shape = (*arc.pos_mm.shape, 3)
+    pos, d1, d2 = (part.reshape(shape) for part in path.geometry(arc.pos_mm.reshape(-1)))
+    sdot, sddot = arc.vel_mm_s[..., None], arc.acc_mm_s2[..., None]
+    return CartesianSamples(pos, d1 * sdot, d2 * sdot**2 + d1 * sddot)
+
+
+def _check_dwell(dwell_s: float) -> None:
+    if not (math.isfinite(dwell_s) and dwell_s >= 0):
+        raise ValueError(f"dwell_s must be >= 0, got {dwell_s!r}")
+
+
+def sample_cycles(
+    path: DoorPath, v: ArrayLike, a: ArrayLike, j: ArrayLike, dwell_s: float, phase: ArrayLike
+) -> tuple[CartesianSamples, NDArray[np.float64]]:
+    """Many PPM cycles at once: the batched :func:`pick_place_cycle` + :meth:`PickPlaceCycle.sample`.
+
+    Parameters
+    ----------
+    path : DoorPath
+        The path of every cycle.
+    v, a, j : array_like of shape (n,)
+        Limits of each cycle, mm/s, mm/s², mm/s³.
+    dwell_s : float
+        Rest at each end of the path, s.
+    phase : array_like of shape (m,)
+        Sample times as fractions of each cycle's period (``t = phase · T``).
+
+    Returns
+    -------
+    samples : CartesianSamples
+        Fields of shape (n, m, 3): mm, mm/s, mm/s².
+    period_s : ndarray of shape (n,)
+        Cycle times ``T``, s.
+    """
+    _check_dwell(dwell_s)
+    stroke = np.full(np.shape(v), path.length_mm)
+    durations = move_segments_s(stroke, v, a, j)
+    period = 2.0 * (np.cumsum(durations, axis=1)[:, -1] + float(dwell_s))  # summed as duration_s
+    t = np.asarray(phase, dtype=float)[None, :] * period[:, None]
+    arc = _arc_motions(durations, np.asarray(j, dtype=float), stroke, period, t)
+    return _cartesian(path, arc), period
 
 
 def pick_place_cycle(path: DoorPath, v: float, a: float, j: float, dwell_s: float) -> PickPlaceCycle:
     """The PPM along ``path`` under limits ``(v, a, j)`` (mm/s, mm/s², mm/s³), dwell in s."""
-    if not (math.isfinite(dwell_s) and dwell_s >= 0):
-        raise ValueError(f"dwell_s must be >= 0, got {dwell_s!r}")
+    _check_dwell(dwell_s)
     return PickPlaceCycle(path, jerk_limited_move(path.length_mm, v, a, j), float(dwell_s))

@@ -13,12 +13,14 @@ Units are the paper's: mm, mm/s, mm/s², mm/s³, seconds.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+# Physics: the jerk of the 7 segments in units of j (METHOD.md §1).
+_JERK_SIGNS = np.array([1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0])
 
 
 class MoveSamples(NamedTuple):
@@ -121,25 +123,9 @@ class JerkLimitedMove:
         Before 0 the axis rests at 0, after :attr:`duration_s` at ``stroke_mm``.
         """
         t = np.asarray(t_s, dtype=float)
-        durations = np.asarray(self.segment_durations_s)
-        starts = np.concatenate([[0.0], np.cumsum(durations)])
-        jerks = self.jerk_mm_s3 * np.array([1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0])
-        # State (p, v, a) at each segment start, integrated exactly segment by segment.
-        p0, v0, a0 = np.zeros(8), np.zeros(8), np.zeros(8)
-        for k, (dt, jk) in enumerate(zip(durations, jerks, strict=True)):
-            a0[k + 1] = a0[k] + jk * dt
-            v0[k + 1] = v0[k] + a0[k] * dt + jk * dt**2 / 2
-            p0[k + 1] = p0[k] + v0[k] * dt + a0[k] * dt**2 / 2 + jk * dt**3 / 6
-        seg = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, 6)
-        tau = np.clip(t, 0.0, starts[-1]) - starts[seg]
-        jk = jerks[seg]
-        acc = a0[seg] + jk * tau
-        vel = v0[seg] + a0[seg] * tau + jk * tau**2 / 2
-        pos = p0[seg] + v0[seg] * tau + a0[seg] * tau**2 / 2 + jk * tau**3 / 6
-        moving = (t >= 0.0) & (t <= starts[-1])
-        pos = np.where(t > starts[-1], self.stroke_mm, np.where(t < 0.0, 0.0, pos))
-        return MoveSamples(pos, np.where(moving, vel, 0.0), np.where(moving, acc, 0.0),
-                           np.where(moving, jk, 0.0))
+        moves = sample_moves(np.asarray([self.segment_durations_s]), np.array([self.jerk_mm_s3]),
+                             np.array([self.stroke_mm]), t.reshape(1, -1))
+        return MoveSamples(*(part.reshape(t.shape) for part in moves))
 
 
 def jerk_limited_move(stroke_mm: float, v: float, a: float, j: float) -> JerkLimitedMove:
@@ -158,19 +144,91 @@ def jerk_limited_move(stroke_mm: float, v: float, a: float, j: float) -> JerkLim
     >>> round(move.duration_s, 3)
     0.31
     """
-    v_peak, a_peak = (float(x) for x in reached_peaks(stroke_mm, v, a, j))
-    t_jerk = a_peak / j
-    t_const_acc = max(v_peak / a_peak - t_jerk, 0.0)
-    t_cruise = max(stroke_mm / v_peak - v_peak / a_peak - t_jerk, 0.0)
-    if not math.isfinite(t_cruise):
+    v_peak, a_peak = reached_peaks(stroke_mm, v, a, j)
+    durations = _segment_durations(stroke_mm, v_peak, a_peak, j)
+    if not np.all(np.isfinite(durations)):
         raise ValueError(f"cannot plan a move of stroke {stroke_mm!r} mm")
     return JerkLimitedMove(
         stroke_mm=float(stroke_mm),
-        v_peak=v_peak,
-        a_peak=a_peak,
+        v_peak=float(v_peak),
+        a_peak=float(a_peak),
         jerk_mm_s3=float(j),
-        segment_durations_s=(t_jerk, t_const_acc, t_jerk, t_cruise, t_jerk, t_const_acc, t_jerk),
+        segment_durations_s=tuple(float(d) for d in durations),
     )
+
+
+def move_segments_s(stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLike) -> NDArray[np.float64]:
+    """Durations of the 7 segments (jerk +j, 0, −j, 0, −j, 0, +j) of each move (METHOD.md §1).
+
+    Parameters
+    ----------
+    stroke_mm, v, a, j : array_like, broadcastable
+        Stroke (mm) and limits (mm/s, mm/s², mm/s³), as :func:`reached_peaks`.
+
+    Returns
+    -------
+    ndarray of shape (*broadcast, 7)
+        Segment durations, s; the constant-acceleration (1, 5) and cruise (3) segments are 0
+        where the move does not reach ``a`` or ``v``.
+    """
+    return _segment_durations(stroke_mm, *reached_peaks(stroke_mm, v, a, j), j)
+
+
+def _segment_durations(stroke_mm: ArrayLike, v_peak: NDArray, a_peak: NDArray, j: ArrayLike) -> NDArray:
+    """Segment durations (..., 7), s, of moves that reach ``v_peak``, ``a_peak``."""
+    t_jerk = a_peak / np.asarray(j, dtype=float)
+    t_const_acc = np.maximum(v_peak / a_peak - t_jerk, 0.0)
+    t_cruise = np.maximum(np.asarray(stroke_mm, dtype=float) / v_peak - v_peak / a_peak - t_jerk, 0.0)
+    return np.stack([t_jerk, t_const_acc, t_jerk, t_cruise, t_jerk, t_const_acc, t_jerk], axis=-1)
+
+
+def sample_moves(
+    durations_s: NDArray[np.float64], jerk_mm_s3: NDArray[np.float64], stroke_mm: NDArray[np.float64],
+    t_s: NDArray[np.float64],
+) -> MoveSamples:
+    """Sample ``n`` 7-segment moves at once (the batched :meth:`JerkLimitedMove.sample`).
+
+    Parameters
+    ----------
+    durations_s : ndarray of shape (n, 7)
+        Segment durations of each move, s (:func:`move_segments_s`).
+    jerk_mm_s3, stroke_mm : ndarray of shape (n,)
+        Jerk magnitude (mm/s³) and travel (mm) of each move.
+    t_s : ndarray of shape (n, m)
+        Times of move ``i`` in row ``i``, s; before 0 the axis rests at 0, after the move's
+        end at its stroke.
+
+    Returns
+    -------
+    MoveSamples
+        Fields of shape (n, m): mm, mm/s, mm/s², mm/s³.
+    """
+    n = durations_s.shape[0]
+    starts = np.concatenate([np.zeros((n, 1)), np.cumsum(durations_s, axis=1)], axis=1)  # (n, 8)
+    jerks = jerk_mm_s3[:, None] * _JERK_SIGNS  # (n, 7)
+    # State (p, v, a) at each segment start, integrated exactly segment by segment.
+    p0, v0, a0 = np.zeros((n, 8)), np.zeros((n, 8)), np.zeros((n, 8))
+    for k in range(7):
+        dt, jk = durations_s[:, k], jerks[:, k]
+        a0[:, k + 1] = a0[:, k] + jk * dt
+        v0[:, k + 1] = v0[:, k] + a0[:, k] * dt + jk * dt**2 / 2
+        p0[:, k + 1] = p0[:, k] + v0[:, k] * dt + a0[:, k] * dt**2 / 2 + jk * dt**3 / 6
+    end = starts[:, -1:]
+    # The segment holding t: the last whose start is <= t (searchsorted "right", per row).
+    seg = np.clip(np.sum(starts[:, None, :] <= t_s[:, :, None], axis=2) - 1, 0, 6)
+
+    def at_seg(table: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.take_along_axis(table, seg, axis=1)
+
+    tau = np.clip(t_s, 0.0, end) - at_seg(starts)
+    jk, a_s, v_s, p_s = at_seg(jerks), at_seg(a0), at_seg(v0), at_seg(p0)
+    acc = a_s + jk * tau
+    vel = v_s + a_s * tau + jk * tau**2 / 2
+    pos = p_s + v_s * tau + a_s * tau**2 / 2 + jk * tau**3 / 6
+    moving = (t_s >= 0.0) & (t_s <= end)
+    pos = np.where(t_s > end, stroke_mm[:, None], np.where(t_s < 0.0, 0.0, pos))
+    return MoveSamples(pos, np.where(moving, vel, 0.0), np.where(moving, acc, 0.0),
+                       np.where(moving, jk, 0.0))
 
 
 # ---------------------------------------------------------------- operator-only twins

@@ -10,13 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import fft as sp_fft
 from scipy import signal as sps
 from scipy.stats import qmc, spearmanr
 
 from adapters import MotionParams
 from adapters.simulated import SimulatedCell
 from benchmarks.ttt.problems import all_problems
-from objectives.frame import FrameMode, ModalFrame, identify_frame, steady_state_peaks
+from objectives.frame import BURST_RINGING_S, FrameMode, ModalFrame, identify_frame, steady_state_peaks
 from objectives.path import pick_place_cycle
 
 FS_HZ = 200.0
@@ -201,6 +202,36 @@ def test_steady_state_peaks_shapes_and_scaling():
     np.testing.assert_allclose(steady_state_peaks(cell.path, X, cell.dwell_s, double), 2 * phi)
     flipped = ModalFrame(tuple(FrameMode(m.freq_hz, m.damping, -m.gain) for m in frame.modes))
     np.testing.assert_allclose(steady_state_peaks(cell.path, X, cell.dwell_s, flipped), phi)
+
+
+@pytest.mark.parametrize("burst", [False, True])
+def test_batched_peaks_match_a_row_by_row_reference(burst):
+    """φ of many rows at once equals one row at a time with the textbook complex formulas."""
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    rng = np.random.default_rng(5)
+    box = all_problems()["paper"].bounds()
+    X = np.vstack([[[1000.0, 80000.0, 5e5], [3000.0, 20000.0, 5e5], [3000.0, 80000.0, 5e5]],
+                   box[0] + rng.random((40, 3)) * (box[1] - box[0])])
+    n_samples, n_cycles, lowpass_hz = 256, (3 if burst else None), (44.8 if burst else None)
+    got = steady_state_peaks(cell.path, X, cell.dwell_s, frame, n_samples=n_samples,
+                             n_cycles=n_cycles, lowpass_hz=lowpass_hz)
+    periods = np.array([pick_place_cycle(cell.path, *x, cell.dwell_s).period_s for x in X])
+    rest = math.ceil(BURST_RINGING_S * n_samples / periods.min())  # as the batch pads
+    n_fft = n_samples if not burst else sp_fft.next_fast_len(n_cycles * n_samples + rest, real=True)
+    for row, period, phi in zip(X, periods, got, strict=True):
+        cycle = pick_place_cycle(cell.path, *row, cell.dwell_s)
+        acc = cycle.sample(np.arange(n_samples) / n_samples * period).acc_mm_s2[:, 1] * 1e-3
+        u = acc if not burst else np.r_[np.tile(acc, n_cycles), np.zeros(n_fft - n_cycles * n_samples)]
+        f = np.fft.rfftfreq(n_fft, d=period / n_samples)
+        s = 2j * np.pi * f
+        transfer = sum(-m.gain * s**2 / (s**2 + 2 * m.damping * (2 * np.pi * m.freq_hz) * s
+                                         + (2 * np.pi * m.freq_hz) ** 2) for m in frame.modes)
+        if burst:
+            wc = 2 * np.pi * lowpass_hz
+            transfer = transfer * wc**2 / (s**2 + math.sqrt(2) * wc * s + wc**2)
+        want = np.abs(np.fft.irfft(np.fft.rfft(u) * transfer, n=n_fft)).max()
+        assert phi == pytest.approx(want, rel=1e-9)
 
 
 # Spearman ρ(φ(x), true vibration) over the Sobol points with T ≤ Td, identified frame. Measured

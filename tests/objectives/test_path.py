@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from objectives.path import PAPER_PATH_MM, DoorPath, pick_place_cycle
+from objectives.path import PAPER_PATH_MM, DoorPath, pick_place_cycle, sample_cycles
+from objectives.profiles import reached_peaks
 
 
 def test_path_starts_and_ends_at_p0_and_p3_with_blended_length():
@@ -69,3 +70,38 @@ def test_paper_checks_on_the_default_cell():
     path = DoorPath()
     assert 0.60 <= pick_place_cycle(path, 2000.0, 50000.0, 2.5e6, 0.05).period_s <= 0.70
     assert pick_place_cycle(path, 1000.0, 20000.0, 5e5, 0.05).period_s == pytest.approx(1.2, rel=0.02)
+
+
+def _box_rows(n, seed):
+    """Random rows of the paper's box plus corners where the move reaches neither a nor v."""
+    rng = np.random.default_rng(seed)
+    box = np.array([[1000.0, 20000.0, 5e5], [3000.0, 80000.0, 2.5e6]])
+    corners = np.array([[1000.0, 80000.0, 5e5],  # v·j < a²: no constant-acceleration phase
+                        [3000.0, 20000.0, 5e5],  # no cruise
+                        [3000.0, 80000.0, 5e5],  # neither
+                        [2000.0, 50000.0, 2.5e6]])  # both (Case B)
+    return np.vstack([corners, box[0] + rng.random((n, 3)) * (box[1] - box[0])])
+
+
+def test_batched_cycles_match_one_cycle_at_a_time():
+    path = DoorPath()
+    X = _box_rows(60, seed=4)
+    v_peak, a_peak = reached_peaks(path.length_mm, *X.T)
+    assert np.any(v_peak < X[:, 0]) and np.any(a_peak < X[:, 1])  # both short regimes covered
+    assert np.any((v_peak < X[:, 0]) & (a_peak < X[:, 1]))
+    phase = np.linspace(0.0, 1.0, 301, endpoint=False)
+    samples, period = sample_cycles(path, *X.T, 0.05, phase)
+    assert samples.acc_mm_s2.shape == (len(X), phase.size, 3) and period.shape == (len(X),)
+    for i, row in enumerate(X):
+        cycle = pick_place_cycle(path, *row, 0.05)
+        assert period[i] == pytest.approx(cycle.period_s, rel=1e-15)
+        one = cycle.sample(phase * cycle.period_s)
+        for got, want in zip(samples, one, strict=True):
+            np.testing.assert_allclose(got[i], want, rtol=1e-12, atol=1e-9 * np.abs(want).max())
+
+
+def test_batched_cycles_refuse_bad_limits_and_dwell():
+    with pytest.raises(ValueError, match="dwell_s"):
+        sample_cycles(DoorPath(), [2000.0], [5e4], [1e6], -0.1, [0.0])
+    with pytest.raises(ValueError, match="a must be positive"):
+        sample_cycles(DoorPath(), [2000.0], [-5e4], [1e6], 0.05, [0.0])

@@ -5,7 +5,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from objectives.profiles import cycle_time_s, jerk_limited_move, move_duration_s, reached_peaks
+from objectives.profiles import (
+    cycle_time_s,
+    jerk_limited_move,
+    move_duration_s,
+    move_segments_s,
+    reached_peaks,
+)
 
 strokes = st.floats(1.0, 1000.0)
 velocities = st.floats(100.0, 5000.0)
@@ -103,3 +109,13 @@ def test_bad_input_names_the_value(kwargs, name):
     args = {"stroke_mm": 500.0, "v": 2000.0, "a": 50000.0, "j": 2.5e6} | kwargs
     with pytest.raises(ValueError, match=name):
         jerk_limited_move(**args)
+
+
+def test_vectorised_segments_match_scalar_moves():
+    rng = np.random.default_rng(2)
+    stroke, v, a, j = (rng.uniform(lo, hi, 200) for lo, hi in ((1.0, 1000.0), (100.0, 5000.0),
+                                                              (1e3, 1e5), (1e5, 1e7)))
+    durations = move_segments_s(stroke, v, a, j)
+    assert durations.shape == (200, 7)
+    for row, args in zip(durations, zip(stroke, v, a, j, strict=True), strict=True):
+        assert tuple(row) == jerk_limited_move(*args).segment_durations_s
