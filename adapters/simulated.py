@@ -28,17 +28,32 @@ MPU9250's internal accelerometer rate), never a Python loop over time:
    the datasheet's 4.9 ms), is read at ``fs_hz`` (200 Hz) on its own clock, and quantises to
    16 bits (``range/32768`` per LSB).
 
+4. **Beyond the ideal cell** (issue 13; :mod:`adapters.sim_effects`, all off by default): the
+   executed path, blend and dwell may differ from ``[cell]`` (``[executed]``), the executed
+   profile may be smoothed and lag behind the S-curve (set-point FIR, servo loop), modes may
+   rock about an axis (driven through Z and seen off-centre: ``pivot_mm``, ``frame.sensor_mm``)
+   or be nonlinear (amplitude-dependent stiffness and damping, integrated in time instead of
+   ``lfilter``), and repeats may be hit by outliers (a knock on the frame, a sensor gain
+   error). Steps 1–2 above are then::
+
+       p(t), a_p(t)  = H_profile · (door path with the executed time law)   (mm, m/s²)
+       u_i(t)        = φ_Y,i(p)·a_p,y + (φ_Z,i(p) + c_z)·a_p,z
+       ẍ_i           = G_i · u_i          (linear)  or  RK4 of the nonlinear mode
+       a_frame       = Σ_i φ_Y,i(r_s)·ẍ_i (frame sensor),  Σ_i φ_Y,i(p)·ẍ_i (at the platform)
+
 Randomness (reproducible, documented in :meth:`SimulatedCell.trial_seed_sequence`): one
 ``numpy.random.SeedSequence`` per trial from ``(seed, trial index, float bits of v, a, j)``,
 spawned once per repeat. Each repeat draws its lead-in, the clock offset between the two
 sensors, a relative shift of every frame frequency (same for all modes: temperature,
 payload), a small bias drift and the noise. The sensors' initial biases are properties of
 the rig: drawn once from ``(seed, RIG_STREAM)``. A fresh cell with the same seed and the same
-sequence of calls returns identical recordings.
+sequence of calls returns identical recordings. Outliers draw from a child of the repeat's
+seed sequence, so switching them on leaves every other draw unchanged.
 
-:meth:`SimulatedCell.true_features` runs the same physics with every random and sensor
-artefact off (no noise, bias, clipping, quantisation, jitter; lead-in 0) and returns the
-ground truth ``(cycle time, vibration)`` the benchmarks score against.
+:meth:`SimulatedCell.true_features` runs the same physics (executed motion, profile filters,
+rocking and nonlinear modes included) with every random and sensor artefact off (no noise,
+bias, clipping, quantisation, jitter, outliers; lead-in 0) and returns the ground truth
+``(cycle time, vibration)`` the benchmarks score against.
 
 Examples
 --------
@@ -63,6 +78,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from scipy import signal as sps
 
 from adapters.contract import MotionParams, Recording
+from adapters.sim_effects import (
+    ExecutedOptions,
+    OutlierOptions,
+    apply_profile,
+    draw_outlier,
+    knock,
+    nonlinear_mode_acc,
+    profile_filters,
+    rocking_shape,
+)
 from objectives.path import (
     DEFAULT_BLEND_RADIUS_MM,
     DEFAULT_DWELL_S,
@@ -101,12 +126,30 @@ class ModeOptions(BaseModel):
     gain : float
         Modal gain ``g`` (≈ moving mass / modal mass): frame acceleration per platform
         acceleration above the mode; ``g/(2ζ)`` at resonance. Dimensionless, >= 0.
+    pivot_mm : (y, z) or None
+        Rocking axis (parallel to X) of the mode in the robot base frame, mm, ``z != 0``;
+        None: a translational mode (:func:`adapters.sim_effects.rocking_shape`).
+    stiffness_ratio : float
+        Large- over small-amplitude stiffness ``ρ`` (< 1 softens), in [0.25, 4]; 1: linear.
+    damping_growth : float
+        Damping ratio added at ``ref_amplitude_m_s2``, growing with amplitude, >= 0.
+    ref_amplitude_m_s2 : float
+        Mode acceleration amplitude at which the stiffness has changed half-way, m/s², > 0.
     """
 
     model_config = _Strict
     freq_hz: float = Field(gt=0)
     damping: float = Field(gt=0, lt=1)
     gain: float = Field(ge=0)
+    pivot_mm: list[float] | None = Field(None, min_length=2, max_length=2)
+    stiffness_ratio: float = Field(1.0, ge=0.25, le=4.0)
+    damping_growth: float = Field(0.0, ge=0, le=1.0)
+    ref_amplitude_m_s2: float = Field(1.0, gt=0)
+
+    @property
+    def nonlinear(self) -> bool:
+        """Whether the mode needs time integration (not ``lfilter``)."""
+        return self.stiffness_ratio != 1.0 or self.damping_growth != 0.0
 
 
 # Paper: main mode at 7.6 Hz (measured FRF, Fig. 15). Paper + physics: ζ = 0.02 leaves
@@ -134,6 +177,9 @@ class FrameOptions(BaseModel):
     frequency_jitter : float
         Every repeat scales all frame frequencies by ``1 + ε``, ``ε ~ U(−x, x)``; >= 0.
         Ours: 0.005 (± 0.5 %, a few kelvin of temperature or a payload change).
+    sensor_mm : (y, z)
+        Frame sensor position in the robot base frame, mm; matters for rocking modes only.
+        Default: at the robot mount (the origin).
     """
 
     model_config = _Strict
@@ -142,6 +188,7 @@ class FrameOptions(BaseModel):
     )
     z_coupling: float = Field(0.1, ge=0)
     frequency_jitter: float = Field(0.005, ge=0, lt=0.5)
+    sensor_mm: list[float] = Field(default_factory=lambda: [0.0, 0.0], min_length=2, max_length=2)
 
 
 class ImuOptions(BaseModel):
@@ -211,7 +258,12 @@ class SimOptions(BaseModel):
     platform_imu, frame_imu : ImuOptions
         The two sensors.
     frame : FrameOptions
-        Modes, Z coupling and frequency drift.
+        Modes, Z coupling, frequency drift and the frame sensor's position.
+    executed : ExecutedOptions
+        The motion the robot really runs (path, blend, dwell, set-point filter, servo lag);
+        default: ``[cell]`` with the ideal S-curve.
+    outliers : OutlierOptions
+        Repeat-level artefacts; default none.
     """
 
     model_config = _Strict
@@ -226,6 +278,8 @@ class SimOptions(BaseModel):
     platform_imu: ImuOptions = Field(default_factory=ImuOptions)
     frame_imu: ImuOptions = Field(default_factory=ImuOptions)
     frame: FrameOptions = Field(default_factory=FrameOptions)
+    executed: ExecutedOptions = Field(default_factory=ExecutedOptions)
+    outliers: OutlierOptions = Field(default_factory=OutlierOptions)
 
 
 _PREFIX = "adapter.options"
@@ -298,6 +352,9 @@ def parse_options(options: Mapping[str, Any] | None) -> SimOptions:
         if mode.freq_hz * (1 + opts.frame.frequency_jitter) >= nyquist / 2:
             raise ValueError(f"{_PREFIX}.frame.modes[{k}].freq_hz: must be < internal_fs_hz/4 = "
                              f"{nyquist / 2}, got {mode.freq_hz!r}")
+        if mode.pivot_mm is not None and mode.pivot_mm[1] == 0:
+            raise ValueError(f"{_PREFIX}.frame.modes[{k}].pivot_mm: the axis must not be at the "
+                             f"mount's height (z != 0), got {mode.pivot_mm!r}")
     return opts
 
 
@@ -310,6 +367,13 @@ class TrueSignals(NamedTuple):
     t_s: NDArray[np.float64]  # s, from the motion start
     platform_acc: NDArray[np.float64]  # m/s², platform Y as the robot moves it (no frame)
     frame_acc: NDArray[np.float64]  # m/s², frame Y after the frame sensor's low-pass
+
+
+class _Motion(NamedTuple):
+    """The executed platform motion on a time grid; both arrays have shape (n, 3)."""
+
+    pos_mm: NDArray[np.float64]  # mm, robot base frame
+    acc_m_s2: NDArray[np.float64]  # m/s²
 
 
 @dataclass(frozen=True)
@@ -350,7 +414,7 @@ class SimulatedCell:
     options : SimOptions or mapping, optional
         ``[adapter.options]``; validated by :func:`parse_options`. Default: the paper's cell.
     path_mm : sequence of (x, y, z), mm
-        Door path corners P0…P3 (METHOD.md §1).
+        Door path corners P0…P3 (METHOD.md §1), as configured (``[cell]``).
     blend_radius_mm : float
         Corner blend radius, mm.
     dwell_s : float
@@ -362,6 +426,10 @@ class SimulatedCell:
 
     Attributes
     ----------
+    path : DoorPath
+        The executed path: ``options.executed`` where set, else the configured one.
+    dwell_s : float
+        The executed dwell, s.
     trials_run : int
         Trials simulated so far; the next trial's index. Settable, e.g. to continue a
         resumed campaign's noise stream.
@@ -378,10 +446,17 @@ class SimulatedCell:
         seed: int = 0,
     ) -> None:
         self.options = options if isinstance(options, SimOptions) else parse_options(options)
-        self.path = DoorPath(path_mm, blend_radius_mm)
         if not (math.isfinite(dwell_s) and dwell_s >= 0):
             raise ValueError(f"cell.dwell_s must be >= 0, got {dwell_s!r}")
-        self.dwell_s = float(dwell_s)
+        ex = self.options.executed
+        try:
+            self.path = DoorPath(path_mm if ex.path_mm is None else ex.path_mm,
+                                 blend_radius_mm if ex.blend_radius_mm is None else ex.blend_radius_mm)
+        except ValueError as exc:
+            if ex.path_mm is None and ex.blend_radius_mm is None:
+                raise
+            raise ValueError(f"{_PREFIX}.executed: {exc}") from None
+        self.dwell_s = float(dwell_s if ex.dwell_s is None else ex.dwell_s)
         if not (isinstance(n_cycles, int) and not isinstance(n_cycles, bool) and n_cycles >= 1):
             raise ValueError(f"cell.n_cycles must be an integer >= 1, got {n_cycles!r}")
         self.n_cycles = n_cycles
@@ -398,6 +473,7 @@ class SimulatedCell:
         fs_in = self.options.internal_fs_hz
         self._dlpf = tuple(sps.butter(2, imu.dlpf_hz, fs=fs_in) for imu in imus)
         self._nominal_modes = self._mode_filters(1.0)
+        self._profile = profile_filters(ex, fs_in)
 
     # ----------------------------------------------------------------- adapter contract
 
@@ -428,7 +504,7 @@ class SimulatedCell:
         trial = self.trials_run
         self.trials_run += 1
         seqs = self.trial_seed_sequence(params, trial).spawn(int(repeats))
-        return [self._repeat(cycle, np.random.default_rng(seq), trial, k) for k, seq in enumerate(seqs)]
+        return [self._repeat(cycle, seq, trial, k) for k, seq in enumerate(seqs)]
 
     def close(self) -> None:
         """Nothing to release; safe to call twice."""
@@ -450,7 +526,8 @@ class SimulatedCell:
         Returns
         -------
         cycle_time_s : float
-            ``T = 2·(T_p2p + dwell)``, s.
+            ``T = 2·(T_p2p + dwell)`` of the executed path and dwell, s (the profile filters
+            are LTI: they keep the period).
         vibration : float
             ``max |frame acceleration|``, m/s².
 
@@ -462,6 +539,11 @@ class SimulatedCell:
         """
         cycle, truth = self._truth(params)
         return cycle.period_s, float(np.max(np.abs(truth.frame_acc)))
+
+    def true_cycle_time_s(self, params: MotionParams | Sequence[float]) -> float:
+        """The first value of :meth:`true_features` alone (analytic, no simulation), s."""
+        p = _as_params(params)
+        return pick_place_cycle(self.path, p.v, p.a, p.j, self.dwell_s).period_s
 
     def true_features_many(self, params: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """:meth:`true_features` for many points.
@@ -504,10 +586,10 @@ class SimulatedCell:
         fs_in = self.options.internal_fs_hz
         span_s = self.n_cycles * cycle.period_s + self.options.ringing_s
         t = np.arange(math.ceil(span_s * fs_in)) / fs_in
-        acc = self._platform_acc(cycle, t)
+        motion = self._platform_motion(cycle, t)
         b, a = self._dlpf[1]
-        frame = sps.lfilter(b, a, self._frame_acc(acc, self._nominal_modes))
-        return cycle, TrueSignals(t, acc[:, 1], frame)
+        frame = sps.lfilter(b, a, self._frame_acc(motion, 1.0, self._nominal_modes)[0])
+        return cycle, TrueSignals(t, motion.acc_m_s2[:, 1], frame)
 
     # ----------------------------------------------------------------- seeds
 
@@ -528,21 +610,48 @@ class SimulatedCell:
         return [_mode_filter(m.freq_hz * freq_scale, m.damping, m.gain, fs_in)
                 for m in self.options.frame.modes]
 
-    def _platform_acc(self, cycle: PickPlaceCycle, t_motion_s: NDArray) -> NDArray:
-        """Platform acceleration (m/s², (n, 3)) at times from the motion start; rest outside."""
+    def _platform_motion(self, cycle: PickPlaceCycle, t_motion_s: NDArray) -> _Motion:
+        """Executed platform motion at times from the set-point's start; rest at P0 outside.
+
+        The set-point is the ideal cycle; the profile filters (if any) run over the whole
+        grid, which must start at rest.
+        """
         span = self.n_cycles * cycle.period_s
         moving = (t_motion_s >= 0.0) & (t_motion_s < span)
+        home = self.path.geometry(0.0)[0][0]
         acc = np.zeros((t_motion_s.size, 3))
-        acc[moving] = cycle.sample(t_motion_s[moving]).acc_mm_s2 * 1e-3
-        return acc
+        pos = np.tile(home, (t_motion_s.size, 1))
+        ideal = cycle.sample(t_motion_s[moving])
+        acc[moving] = ideal.acc_mm_s2 * 1e-3
+        pos[moving] = ideal.pos_mm
+        if self._profile:
+            acc = apply_profile(acc, self._profile)
+            pos = apply_profile(pos - home, self._profile) + home
+        return _Motion(pos, acc)
 
-    def _frame_acc(self, acc: NDArray, filters: list[tuple[NDArray, NDArray]]) -> NDArray:
-        """Frame Y acceleration (m/s², (n,)) driven by platform acceleration ``acc`` (n, 3)."""
-        drive = acc[:, 1] + self.options.frame.z_coupling * acc[:, 2]
-        out = np.zeros_like(drive)
-        for b, a in filters:
-            out += sps.lfilter(b, a, drive)
-        return out
+    def _frame_acc(self, motion: _Motion, freq_scale: float,
+                   filters: list[tuple[NDArray, NDArray]]) -> tuple[NDArray, NDArray]:
+        """Frame Y acceleration (m/s², (n,) each) at the frame sensor and at the platform.
+
+        Linear modes run ``filters`` (:meth:`_mode_filters` at ``freq_scale``); nonlinear
+        modes are integrated at that frequency scale.
+        """
+        frame = self.options.frame
+        acc = motion.acc_m_s2
+        sensor_mm = np.array([0.0, *frame.sensor_mm])
+        at_sensor, at_platform = np.zeros(acc.shape[0]), np.zeros(acc.shape[0])
+        for mode, (b, a) in zip(frame.modes, filters, strict=True):
+            phi_y, phi_z = rocking_shape(mode.pivot_mm, motion.pos_mm)
+            drive = phi_y * acc[:, 1] + (phi_z + frame.z_coupling) * acc[:, 2]
+            if mode.nonlinear:
+                x_acc = nonlinear_mode_acc(
+                    drive, self.options.internal_fs_hz, mode.freq_hz * freq_scale, mode.damping,
+                    mode.gain, mode.stiffness_ratio, mode.damping_growth, mode.ref_amplitude_m_s2)
+            else:
+                x_acc = sps.lfilter(b, a, drive)
+            at_sensor += rocking_shape(mode.pivot_mm, sensor_mm)[0] * x_acc
+            at_platform += phi_y * x_acc
+        return at_sensor, at_platform
 
     def window_s(self, cycle_time_s: float) -> float:
         """Recording length for a cycle time, s: ``max(min_window, lead_max + n·T + ringing)``."""
@@ -579,16 +688,32 @@ class SimulatedCell:
         counts = np.clip(np.round(read / lsb), -ADC_HALF_SCALE_LSB, ADC_HALF_SCALE_LSB - 1)
         return counts * lsb, clipped
 
-    def _repeat(self, cycle: PickPlaceCycle, rng: np.random.Generator, trial: int, k: int) -> Recording:
+    def _outlier(self, seq: np.random.SeedSequence, freq_scale: float, window_s: float,
+                 t_fine: NDArray, frame: NDArray) -> tuple[NDArray, dict[str, Any] | None]:
+        """The frame sensor's true signal (n,) of one repeat after its outlier draw, and what hit."""
         o = self.options
+        if not o.outliers.active:
+            return frame, None
+        hit = draw_outlier(o.outliers, window_s, np.random.default_rng(seq.spawn(1)[0]))
+        if hit is None:
+            return frame, None
+        if hit.bump_at_s is not None:
+            modes = [(m.freq_hz * freq_scale, m.damping, m.gain) for m in o.frame.modes]
+            frame = frame + knock(t_fine, hit.bump_at_s, o.outliers.bump_m_s2, modes)
+        return frame * hit.scale, {"bump_at_s": hit.bump_at_s, "scale": hit.scale}
+
+    def _repeat(self, cycle: PickPlaceCycle, seq: np.random.SeedSequence, trial: int, k: int) -> Recording:
+        o = self.options
+        rng = np.random.default_rng(seq)
         draw = self._draw(rng)
         window = self.window_s(cycle.period_s)
         n_out = math.ceil(window * o.fs_hz)
         fs_in = o.internal_fs_hz
         t_fine = -_PAD_S + np.arange(math.ceil((window + 2 * _PAD_S) * fs_in)) / fs_in
-        acc = self._platform_acc(cycle, t_fine - draw.lead_in_s)
-        frame = self._frame_acc(acc, self._mode_filters(draw.freq_scale))
-        platform = acc[:, 1] + o.platform_sees_frame * frame
+        motion = self._platform_motion(cycle, t_fine - draw.lead_in_s)
+        frame, at_platform = self._frame_acc(motion, draw.freq_scale, self._mode_filters(draw.freq_scale))
+        platform = motion.acc_m_s2[:, 1] + o.platform_sees_frame * at_platform
+        frame, outlier = self._outlier(seq, draw.freq_scale, window, t_fine, frame)
         t_out = np.arange(n_out) / o.fs_hz
         robot_acc, robot_sat = self._sensor(0, platform, t_fine, t_out, draw.bias_m_s2[0], rng)
         frame_acc, frame_sat = self._sensor(1, frame, t_fine, t_out + draw.clock_offset_s,
@@ -602,6 +727,7 @@ class SimulatedCell:
             "clock_offset_s": draw.clock_offset_s,
             "frame_freq_scale": draw.freq_scale,
             "saturated": {"robot": robot_sat, "frame": frame_sat},
+            "outlier": outlier,
             "range_m_s2": {"robot": o.platform_imu.range_m_s2, "frame": o.frame_imu.range_m_s2},
             "sim_seed": self.seed,
             "trial_index": trial,
