@@ -389,6 +389,10 @@ def _entries() -> list[Method]:
                quietframe({"campaign": {"initial_trials": 5}})),
         Method("qf-fused", "quietframe, plain surrogate: fused-fitness qLogNEI in Ax, 5 Sobol",
                quietframe(PLAIN)),
+        # Issue 13: the default with the prior switched off (the same campaign as qf-fused-i3),
+        # the yardstick of "never worse than the plain surrogate".
+        Method("qf-plain", "quietframe's default with the plain surrogate (fused, 3 Sobol)",
+               quietframe({"campaign": {"surrogate": "plain"}}), default=False),
         Method("qf-constrained", "quietframe, plain surrogate, constrained qLogNEI (campaign.acquisition)",
                quietframe({"campaign": {"acquisition": "constrained", "initial_trials": 5}})),
         Method("qf-cycle-time", "quietframe, fused, cycle-time prior only (surrogate = cycle_time)",

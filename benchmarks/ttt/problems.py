@@ -1,7 +1,18 @@
-"""Benchmark problems: three simulated cells, two required cycle times each, and ground truth.
+"""Benchmark problems: nine simulated cells, two required cycle times each, and ground truth.
 
 A *problem* is a simulated robot–frame–IMU cell (:class:`adapters.simulated.SimulatedCell`):
-its door path (stroke), dwell and frame modes. Each is benchmarked at two required cycle times
+its door path (stroke), dwell and frame modes. Three are inside the physics prior's model
+class (the robot runs the configured ``[cell]`` with the ideal S-curve; a few linear modes
+driven by the platform's Y acceleration): ``paper``, ``soft_long``, ``stiff_short``. Six are
+outside it (issue 13), each with one thing a real cell does that the prior does not know
+(:mod:`adapters.sim_effects`): the campaign's ``[cell]`` is the default door path as the
+engineer wrote it, while ``[adapter.options]`` tells the simulator what really happens —
+another executed stroke (``mismatch_stroke``), dwell and blend (``mismatch_dwell_blend``), a
+rocking mode seen off-centre (``coupled_rocking``), bolted-joint nonlinearity
+(``nonlinear_frame``), servo lag and set-point smoothing (``servo_lag_filter``), or heavy
+noise and outlier repeats (``noisy_outliers``).
+
+Each is benchmarked at two required cycle times
 ``Td`` read off its own noise-free landscape (:func:`targets`):
 
 * ``hard``: the 10 % quantile of the cycle time over the search box (only a tenth of the box
@@ -9,13 +20,18 @@ its door path (stroke), dwell and frame modes. Each is benchmarked at two requir
 * ``loose``: the median cycle time over the box (half the box meets Td).
 
 Both quantiles come from :data:`TD_SAMPLES` scrambled-Sobol points (seed 0) of the analytic
-cycle time (METHOD.md §1), rounded to the millisecond.
+cycle time (METHOD.md §1) of the *executed* cell (:meth:`SimulatedCell.true_cycle_time_s`: the
+executed path and dwell; the profile filters are LTI and keep the period), rounded to the
+millisecond.
 
 The ground truth of a (problem, Td) is the constrained optimum of the noise-free simulator
 (:meth:`SimulatedCell.true_features`): ``min A(x)`` subject to ``T(x) <= Td`` over the box, by
 scipy's differential evolution with the constraint (feasibility rules, several seeds), each
 run polished by a bounded Nelder-Mead on the barrier function, cross-checked against the best
 feasible point of a dense Sobol sample; the best of all is the optimum (:func:`ground_truth`).
+The simulator is the executed cell, so the truth is what the robot really does, not what the
+config says. ``nonlinear_frame`` integrates its main mode in time (≈ 15 ms per evaluation
+against ≈ 2 ms), so its ground truth takes a few minutes per Td with the same DE settings.
 """
 
 from __future__ import annotations
@@ -34,7 +50,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from adapters.simulated import SimulatedCell
-from objectives.path import pick_place_cycle
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_TOML = ROOT / "configs" / "sim.toml"
@@ -64,6 +79,15 @@ def _modes(*modes: tuple[float, float, float]) -> dict[str, Any]:
     return {"modes": [{"freq_hz": f, "damping": z, "gain": g} for f, z, g in modes]}
 
 
+def _merged(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``update`` merged into it, nested tables key by key (lists replaced)."""
+    out = dict(base)
+    for key, value in update.items():
+        old = out.get(key)
+        out[key] = _merged(old, value) if isinstance(old, Mapping) and isinstance(value, Mapping) else value
+    return out
+
+
 @dataclass(frozen=True)
 class Problem:
     """One simulated cell of the benchmark.
@@ -77,10 +101,12 @@ class Problem:
     search : dict
         ``[search]``: ``{"v": [lo, hi], "a": ..., "j": ...}``, mm/s, mm/s², mm/s³.
     cell : dict
-        ``[cell]``: path, blend radius, dwell, cycles, resonance (plain TOML data).
+        ``[cell]``: path, blend radius, dwell, cycles, resonance (plain TOML data) — what the
+        campaign is told.
     options : dict
         ``[adapter.options]`` of the simulated cell (validated by
-        :func:`adapters.simulated.parse_options`).
+        :func:`adapters.simulated.parse_options`); its ``executed`` table, when present, is
+        what the robot really runs instead of ``cell`` (the campaign never reads it).
     """
 
     name: str
@@ -146,8 +172,42 @@ def _variant(name: str, description: str, half_stroke_mm: float, resonance_hz: f
     return Problem(name, description, base.search, cell, options)
 
 
+def _outside(name: str, description: str, options: Mapping[str, Any],
+             cell: Mapping[str, Any] | None = None) -> Problem:
+    """A cell outside the prior's model class: the default config, ``options`` merged into the
+    simulator's (``cell`` into ``[cell]``: what the engineer measured and wrote)."""
+    base = _default_problem()
+    return Problem(name, description, base.search, {**base.cell, **(cell or {})},
+                   _merged(base.options, options))
+
+
+# Ours: the rocking cell's frame. The robot hangs 1.8 m above the floor, about which the frame's
+# second mode rocks (φ_Y = 0.47 at the platform, 1.33 at the sensor 0.6 m above the mount).
+_ROCKING_FRAME = {
+    "modes": [{"freq_hz": 7.6, "damping": 0.02, "gain": 0.008},
+              {"freq_hz": 10.5, "damping": 0.025, "gain": 0.008, "pivot_mm": [0.0, -1800.0]}],
+    "sensor_mm": [0.0, 600.0],
+}
+# Ours: bolted joints in the main mode, 70 % of the stiffness and +0.02 damping ratio at large
+# amplitude (half-way at 0.5 m/s²): free ringing is 3 % slower at 0.35 m/s², 10 % at 1 m/s².
+_NONLINEAR_FRAME = {
+    "modes": [{"freq_hz": 7.6, "damping": 0.02, "gain": 0.01, "stiffness_ratio": 0.7,
+               "damping_growth": 0.02, "ref_amplitude_m_s2": 0.5},
+              {"freq_hz": 21.0, "damping": 0.03, "gain": 0.004}],
+}
+# Ours: ≈ 8× the datasheet's noise density on both sensors; 8 % of repeats knocked (peak 3 m/s²,
+# about twice the vibration at the hard Td), on a cell with a 360 mm stroke and an 8.4 Hz frame.
+_NOISY_IMU = {"noise_ug_rthz": 2500.0}
+_NOISY = {
+    "platform_imu": _NOISY_IMU, "frame_imu": _NOISY_IMU,
+    "outliers": {"probability": 0.08, "bump_m_s2": 3.0},
+    "frame": _modes((8.4, 0.025, 0.01), (23.0, 0.03, 0.004)),
+}
+
+
 def all_problems() -> dict[str, Problem]:
-    """The benchmark's problems by name (ours: the two variants bracket the paper's cell)."""
+    """The benchmark's problems by name (ours: the two variants bracket the paper's cell; the
+    six of issue 13 leave the prior's model class one way each)."""
     problems = [
         _default_problem(),
         # A softer, better-damped frame with a strong low second mode and a longer stroke.
@@ -156,6 +216,18 @@ def all_problems() -> dict[str, Problem]:
         # A stiffer, lightly damped frame with a strong second mode and a short stroke.
         _variant("stiff_short", "200 mm stroke, 10.5 Hz ζ=0.012 + strong 29 Hz",
                  100.0, 10.5, (10.5, 0.012, 0.008), (29.0, 0.02, 0.006)),
+        _outside("mismatch_stroke", "config: paper's door path (457 mm); runs a straight 520 mm stroke",
+                 {"executed": {"path_mm": [[0.0, -260.0, -900.0], [0.0, 260.0, -900.0]]}}),
+        _outside("mismatch_dwell_blend", "config: paper's cell; runs dwell 0.10 s (not 0.05), blend 30 mm",
+                 {"executed": {"dwell_s": 0.10, "blend_radius_mm": 30.0}}),
+        _outside("coupled_rocking", "7.6 Hz + 10.5 Hz rocking about the floor, frame sensor 0.6 m up",
+                 {"frame": _ROCKING_FRAME}),
+        _outside("nonlinear_frame", "paper's modes, 7.6 Hz softening (ρ=0.7), damping grows with amplitude",
+                 {"frame": _NONLINEAR_FRAME}),
+        _outside("servo_lag_filter", "paper's cell; runs through a 30 ms set-point FIR and a 15 Hz servo",
+                 {"executed": {"smoothing_ms": 30.0, "servo_bandwidth_hz": 15.0}}),
+        _outside("noisy_outliers", "360 mm stroke, 8.4 Hz; 2500 µg/√Hz noise, 8 % of repeats knocked",
+                 _NOISY, {"path_mm": _door(180.0), "resonance_hz": 8.4}),
     ]
     return {p.name: p for p in problems}
 
@@ -164,8 +236,9 @@ def all_problems() -> dict[str, Problem]:
 
 
 def cycle_time_s(cell: SimulatedCell, X: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Analytic cycle time (METHOD.md §1) of rows ``X`` (n, 3) of (v, a, j), s, shape (n,)."""
-    return np.array([pick_place_cycle(cell.path, *row, cell.dwell_s).period_s for row in X])
+    """Analytic cycle time (METHOD.md §1) of the executed cell at rows ``X`` (n, 3) of (v, a, j),
+    s, shape (n,)."""
+    return np.array([cell.true_cycle_time_s(row) for row in X])
 
 
 def _sobol_box(problem: Problem, n: int, seed: int = 0) -> NDArray[np.float64]:
@@ -222,8 +295,7 @@ def ground_truth(problem: Problem, td_s: float) -> dict[str, Any]:
         return lo + np.clip(u, 0.0, 1.0) * width
 
     def period(u: NDArray[np.float64]) -> float:
-        x = to_x(u)
-        return pick_place_cycle(cell.path, *x, cell.dwell_s).period_s
+        return cell.true_cycle_time_s(to_x(u))
 
     def vibration(u: NDArray[np.float64]) -> float:
         nonlocal evaluations
