@@ -29,7 +29,7 @@ MPU9250's internal accelerometer rate), never a Python loop over time:
    16 bits (``range/32768`` per LSB).
 
 4. **Beyond the ideal cell** (issue 13; :mod:`adapters.sim_effects`, all off by default): the
-   executed path, blend and dwell may differ from ``[cell]`` (``[executed]``), the executed
+   executed path, blend and dwell may differ from ``[cell]`` (``executed``), the executed
    profile may be smoothed and lag behind the S-curve (set-point FIR, servo loop), modes may
    rock about an axis (driven through Z and seen off-centre: ``pivot_mm``, ``frame.sensor_mm``)
    or be nonlinear (amplitude-dependent stiffness and damping, integrated in time instead of
