@@ -103,6 +103,7 @@ class OutlierOptions(BaseModel):
 
     @property
     def active(self) -> bool:
+        """Whether a hit would change anything (and so whether any draw is made)."""
         return self.probability > 0 and (self.bump_m_s2 > 0 or self.scale != 1.0)
 
 

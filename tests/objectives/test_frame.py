@@ -92,7 +92,9 @@ def test_options_round_trip_through_json_and_from_the_simulator():
     assert ModalFrame.from_options(data) == frame
     cell = SimulatedCell()
     sim = ModalFrame.from_options(cell.options.frame.modes)
-    assert sim.as_options() == [m.model_dump() for m in cell.options.frame.modes]
+    # The linear modal part; rocking and nonlinearity are the simulator's own (adapters.sim_effects).
+    linear = {"freq_hz", "damping", "gain"}
+    assert sim.as_options() == [m.model_dump(include=linear) for m in cell.options.frame.modes]
 
 
 @pytest.mark.parametrize("bad", [(0.0, 0.02, 0.01), (7.6, 0.0, 0.01), (7.6, 1.0, 0.01),
