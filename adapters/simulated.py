@@ -55,7 +55,7 @@ import math
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -63,6 +63,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from scipy import signal as sps
 
 from adapters.contract import MotionParams, Recording
+from adapters.mpu9250 import STANDARD_GRAVITY, ImuOptions, read_axis
 from objectives.path import (
     DEFAULT_BLEND_RADIUS_MM,
     DEFAULT_DWELL_S,
@@ -72,10 +73,6 @@ from objectives.path import (
     pick_place_cycle,
 )
 
-# Physics: standard gravity, m/s² (converts g and mg of the datasheet).
-STANDARD_GRAVITY = 9.80665
-# Physics: a signed 16-bit output register spans ±32768 LSB over ± range.
-ADC_HALF_SCALE_LSB = 32768
 # Ours: a fixed stream tag for the rig's constant properties (sensor biases), so they never
 # collide with a trial's stream (trial streams start with the trial index, >= 0, then params).
 RIG_STREAM = 0x51F0_C0DE
@@ -142,45 +139,6 @@ class FrameOptions(BaseModel):
     )
     z_coupling: float = Field(0.1, ge=0)
     frequency_jitter: float = Field(0.005, ge=0, lt=0.5)
-
-
-class ImuOptions(BaseModel):
-    """One MPU9250-like accelerometer axis (Y). Defaults from the MPU-9250 datasheet.
-
-    Attributes
-    ----------
-    range_g : {2, 4, 8, 16}
-        Full scale, g. Ours: 16 (the platform reaches ≈ 16 g on the blends at 3 m/s).
-    dlpf_hz : float
-        −3 dB bandwidth of the digital low-pass, Hz, < ``internal_fs_hz/2``. Datasheet
-        choices: 5.05, 10.2, 21.2, 44.8, 99, 218.1, 420; default 44.8 (A_DLPFCFG = 3, the
-        usual choice at 200 Hz output).
-    noise_ug_rthz : float
-        White-noise density, µg/√Hz, >= 0 (datasheet: 300).
-    bias_mg : float
-        Largest initial zero-g offset, mg, >= 0 (datasheet X/Y: ±60); the rig draws each
-        sensor's bias uniformly in ±bias_mg once.
-    bias_drift_mg : float
-        Standard deviation of the repeat-to-repeat bias change, mg, >= 0. Ours: 1 (datasheet
-        ±1.5 mg/K, a fraction of a kelvin between repeats).
-    """
-
-    model_config = _Strict
-    range_g: Literal[2, 4, 8, 16] = 16
-    dlpf_hz: float = Field(44.8, gt=0)
-    noise_ug_rthz: float = Field(300.0, ge=0)
-    bias_mg: float = Field(60.0, ge=0)
-    bias_drift_mg: float = Field(1.0, ge=0)
-
-    @property
-    def range_m_s2(self) -> float:
-        """Full scale, m/s²."""
-        return self.range_g * STANDARD_GRAVITY
-
-    @property
-    def lsb_m_s2(self) -> float:
-        """Quantisation step, ``range/32768``, m/s²."""
-        return self.range_m_s2 / ADC_HALF_SCALE_LSB
 
 
 class SimOptions(BaseModel):
@@ -396,7 +354,7 @@ class SimulatedCell:
             float(rig.uniform(-1.0, 1.0) * imu.bias_mg * 1e-3 * STANDARD_GRAVITY) for imu in imus
         )
         fs_in = self.options.internal_fs_hz
-        self._dlpf = tuple(sps.butter(2, imu.dlpf_hz, fs=fs_in) for imu in imus)
+        self._dlpf = tuple(imu.dlpf(fs_in) for imu in imus)
         self._nominal_modes = self._mode_filters(1.0)
 
     # ----------------------------------------------------------------- adapter contract
@@ -564,20 +522,10 @@ class SimulatedCell:
         self, which: int, true_acc: NDArray, t_fine: NDArray, t_read: NDArray, bias: float,
         rng: np.random.Generator,
     ) -> tuple[NDArray, bool]:
-        """One IMU: bias + noise, ADC clip, DLPF, read at ``t_read``, 16-bit quantisation."""
+        """One IMU through :func:`adapters.mpu9250.read_axis`."""
         o = self.options
         imu = (o.platform_imu, o.frame_imu)[which]
-        sigma = imu.noise_ug_rthz * 1e-6 * STANDARD_GRAVITY * math.sqrt(o.internal_fs_hz / 2.0)
-        x = true_acc + bias + sigma * rng.standard_normal(true_acc.size)
-        full = imu.range_m_s2
-        clipped = bool(np.any(np.abs(x) > full))
-        x = np.clip(x, -full, full)
-        b, a = self._dlpf[which]
-        x, _ = sps.lfilter(b, a, x, zi=sps.lfilter_zi(b, a) * x[0])
-        read = np.interp(t_read, t_fine, x)
-        lsb = imu.lsb_m_s2
-        counts = np.clip(np.round(read / lsb), -ADC_HALF_SCALE_LSB, ADC_HALF_SCALE_LSB - 1)
-        return counts * lsb, clipped
+        return read_axis(true_acc, t_fine, t_read, imu, o.internal_fs_hz, self._dlpf[which], bias, rng)
 
     def _repeat(self, cycle: PickPlaceCycle, rng: np.random.Generator, trial: int, k: int) -> Recording:
         o = self.options
