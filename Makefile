@@ -17,7 +17,7 @@ $(BIN)/quietframe: pyproject.toml
 	  $(BIN)/pip install --quiet torch --index-url https://download.pytorch.org/whl/cpu \
 	    || $(BIN)/pip install --quiet torch; \
 	fi
-	$(BIN)/pip install --quiet -e ".[test,report]"
+	$(BIN)/pip install --quiet -e ".[test,report,mujoco]"
 	@touch $@
 
 setup: $(BIN)/quietframe

@@ -12,6 +12,8 @@ from adapters.contract import Adapter
 BUILTIN_ADAPTERS: dict[str, str] = {
     "simulated": "adapters.simulated:from_config",
     "keba": "adapters.keba:from_config",
+    # The physics-engine cell; needs the mujoco extra (a one-line error names it otherwise).
+    "mujoco": "adapters.mujoco_cell:from_config",
 }
 
 
@@ -42,7 +44,7 @@ def load_adapter(config: Mapping[str, Any]) -> Adapter:
     Returns
     -------
     Adapter
-        ``simulated`` and ``keba`` get the whole config (they read ``[cell]`` too);
+        ``simulated``, ``mujoco`` and ``keba`` get the whole config (they read ``[cell]`` too);
         ``python`` returns ``Factory(**options)``.
 
     Raises

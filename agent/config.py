@@ -105,7 +105,7 @@ class Campaign(_Table):
 class Adapter(_Table):
     """DESIGN.md "Contracts": ``kind`` and, for ``"python"``, ``target``."""
 
-    kind: Literal["simulated", "keba", "python"] = "simulated"
+    kind: Literal["simulated", "mujoco", "keba", "python"] = "simulated"
     target: str | None = None
     options: dict[str, Any] = Field(default_factory=dict)
 

@@ -1,0 +1,667 @@
+"""The physics-engine cell: a Delta robot on a compliant frame in MuJoCo, moved by Ruckig.
+
+``[adapter] kind = "mujoco"`` (needs the extra: ``pip install -e ".[mujoco]"``). Unlike
+:mod:`adapters.simulated`, whose frame is the same few linear modes the physics prior
+assumes, here a multibody engine computes the frame's excitation from the robot's dynamics:
+pose-dependent inertia, the forearms' reactions, the lift and lower against gravity.
+
+One repeat:
+
+1. **Motion**. The ``[cell]`` door path with its blends (:class:`objectives.path.DoorPath`);
+   the position along its arc length is a rest-to-rest jerk-limited profile computed by
+   Ruckig under ``(v, a, j)``, ``n_cycles`` times go/dwell/return/dwell, sampled at the
+   control rate. Closed-form inverse kinematics (:mod:`adapters.delta_kinematics`) turns it
+   into arm angles; their rates feed the servos forward.
+2. **Physics** (:mod:`adapters.mujoco_model`). The servos (PD with the motor's armature and
+   torque limit) track the references; MuJoCo integrates robot and frame at ``timestep_s``
+   (``mujoco.rollout``, no Python loop per step). The frame's modes are the configured ones.
+   A random lead-in of rest precedes the motion (the cell is at its static equilibrium, so
+   the rest is not integrated), the frame rings ``ringing_s`` after the stop.
+3. **Sensors**. MuJoCo accelerometers on the platform and off-centre on the frame, Y axis,
+   read through the MPU9250 model of :mod:`adapters.mpu9250` (noise, bias, clipping,
+   low-pass, 200 Hz, 16 bits), the frame sensor on its own clock.
+
+A repeat is an :class:`~adapters.contract.AdapterError` when a drive lags its reference by
+more than ``servo.max_following_error_deg`` (the motors cannot follow ``(v, a, j)``) or the
+integration goes unstable. Randomness is seeded and reproducible as in
+:mod:`adapters.simulated`: one ``SeedSequence`` per trial from ``(seed, trial index, bits of
+v, a, j)``, spawned per repeat (lead-in, clock offset, frame frequency drift, bias drift,
+noise); the sensors' initial biases from ``(seed, RIG_STREAM)``.
+
+Examples
+--------
+>>> from adapters import MotionParams
+>>> cell = MujocoCell(seed=0)                                     # doctest: +SKIP
+>>> recs = cell.run_trial(MotionParams(2000.0, 50000.0, 2.5e6), repeats=4)   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from scipy import optimize
+from scipy import signal as sps
+
+from adapters.contract import AdapterError, MotionParams, Recording
+from adapters.delta_kinematics import inverse_kinematics
+from adapters.mpu9250 import STANDARD_GRAVITY, ImuOptions, read_axis
+from adapters.mujoco_model import FRAME_JOINTS, FrameOptions, RobotOptions, ServoOptions, build_model
+from adapters.simulated import RIG_STREAM, _as_params, _describe, _params_words
+from objectives.path import DEFAULT_BLEND_RADIUS_MM, DEFAULT_DWELL_S, PAPER_PATH_MM, DoorPath
+
+MISSING_EXTRA = 'kind = "mujoco" needs the mujoco extra: pip install -e ".[mujoco]"'
+_PREFIX = "adapter.options"
+# Ours: rest simulated before t = 0 and after the window, s, so the sensors' clock offset
+# and the interpolation never read outside the simulated span (as adapters.simulated).
+_PAD_S = 0.05
+# Ours: settling of the cell at its home pose before the first trial: the frame springs are
+# made near-critically damped for SETTLE_S, then released for as long again.
+SETTLE_S = 1.0
+SETTLE_DAMPING = 0.9
+# Ours: a repeat whose frame moves more than this (m or rad) has gone unstable, far beyond
+# any elastic frame (its static sag is a fraction of a millimetre).
+UNSTABLE_FRAME_Q = 0.05
+
+# Physics + Ours: the explicit frame springs need >= 10 steps per period of the fastest mode
+# (symplectic Euler is stable up to ω·dt = 2; 10 steps keep its frequency error below 2 %).
+STEPS_PER_PERIOD = 10
+
+_Strict = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+# Two frames for the benchmark, as ``[adapter.options]`` dicts: "stiff" (lowest mode 14 Hz,
+# ζ = 0.03, above the 5th harmonic of every cycle of the search box) and "soft" (6.5 Hz,
+# ζ = 0.015, the paper's kind of frame, whose 3rd–5th harmonics pass through its lowest mode).
+FRAME_PRESETS: dict[str, dict[str, Any]] = {
+    "stiff": {"frame": {"modes": [{"freq_hz": 14.0, "damping": 0.03},
+                                  {"freq_hz": 19.0, "damping": 0.03},
+                                  {"freq_hz": 26.0, "damping": 0.035}]}},
+    "soft": {"frame": {"modes": [{"freq_hz": 6.5, "damping": 0.015},
+                                 {"freq_hz": 9.0, "damping": 0.02},
+                                 {"freq_hz": 13.0, "damping": 0.025}]}},
+}
+
+
+class MujocoOptions(BaseModel):
+    """``[adapter.options]`` of ``kind = "mujoco"``; every key has a default.
+
+    Attributes
+    ----------
+    fs_hz : float
+        Output rate of both IMUs, Hz (paper: 200).
+    timestep_s : float
+        Physics step, s, also the IMUs' internal clock; ``1/timestep_s >= 5·fs_hz``.
+        Physics + Ours: 0.001 (the MPU9250's internal 1 kHz; the stiffest dynamics, the
+        servos at 40 Hz and the chain constraints, stay well resolved).
+    control_rate_hz : float
+        Rate the trajectory is sampled and sent to the drives, Hz; ``timestep_s ·
+        control_rate_hz`` must be ``1/k`` for an integer ``k``. Ours: 1000 (a 1 ms
+        controller cycle).
+    lead_in_s : [lo, hi]
+        Rest before the motion starts, drawn uniformly per repeat, s. Ours: [0.3, 0.8].
+    ringing_s : float
+        Rest recorded after the motion ends, s (paper: the frame rings ≈ 3 s more).
+    min_window_s : float
+        Shortest window, s (paper: 6); the window is
+        ``max(min_window_s, lead_in_s[1] + n_cycles·T + ringing_s)``.
+    clock_offset_ms : float
+        Largest offset of the frame sensor's clock against the platform sensor's, ms.
+    seed : int or None
+        Overrides ``[campaign].seed`` for the simulator, >= 0.
+    platform_imu, frame_imu : ImuOptions
+        The two sensors (:mod:`adapters.mpu9250`).
+    robot, frame, servo : options
+        :class:`~adapters.mujoco_model.RobotOptions`, :class:`~adapters.mujoco_model.FrameOptions`,
+        :class:`~adapters.mujoco_model.ServoOptions`.
+    """
+
+    model_config = _Strict
+    fs_hz: float = Field(200.0, gt=0)
+    timestep_s: float = Field(0.001, gt=0, le=0.002)
+    control_rate_hz: float = Field(1000.0, gt=0)
+    lead_in_s: list[float] = Field(default_factory=lambda: [0.3, 0.8], min_length=2, max_length=2)
+    ringing_s: float = Field(3.0, ge=0)
+    min_window_s: float = Field(6.0, ge=0)
+    clock_offset_ms: float = Field(5.0, ge=0, le=_PAD_S * 1000)
+    seed: int | None = Field(None, ge=0)
+    platform_imu: ImuOptions = Field(default_factory=ImuOptions)
+    frame_imu: ImuOptions = Field(default_factory=ImuOptions)
+    robot: RobotOptions = Field(default_factory=RobotOptions)
+    frame: FrameOptions = Field(default_factory=FrameOptions)
+    servo: ServoOptions = Field(default_factory=ServoOptions)
+
+    @property
+    def internal_fs_hz(self) -> float:
+        """Physics and IMU internal rate, ``1/timestep_s``, Hz."""
+        return 1.0 / self.timestep_s
+
+    @property
+    def steps_per_control(self) -> int:
+        """Physics steps per control sample (the drives hold each sample)."""
+        return round(1.0 / (self.timestep_s * self.control_rate_hz))
+
+
+def parse_options(options: Mapping[str, Any] | None) -> MujocoOptions:
+    """Validate ``[adapter.options]`` of the MuJoCo cell.
+
+    Parameters
+    ----------
+    options : mapping or None
+        Plain data from TOML; None or ``{}`` gives the default cell.
+
+    Returns
+    -------
+    MujocoOptions
+
+    Raises
+    ------
+    ValueError
+        One line naming the first bad key, e.g.
+        ``adapter.options.frame.modes[0].damping: must be < 1, got 1.5``.
+    """
+    if options is not None and not isinstance(options, Mapping):
+        raise ValueError(f"{_PREFIX}: must be a table, got {options!r}")
+    try:
+        opts = MujocoOptions.model_validate(dict(options or {}))
+    except ValidationError as exc:
+        errors = exc.errors()
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        first = errors[0]
+        if first["type"] == "value_error":  # a model validator's message names its own key
+            loc = ".".join([_PREFIX, *(str(p) for p in first["loc"])])
+            raise ValueError(f"{loc}.{str(first['msg']).removeprefix('Value error, ')}{more}") from None
+        raise ValueError(_describe(first) + more) from None
+    lo, hi = opts.lead_in_s
+    if not (0 <= lo <= hi and math.isfinite(hi)):
+        raise ValueError(f"{_PREFIX}.lead_in_s: must be [lo, hi] with 0 <= lo <= hi, got {opts.lead_in_s!r}")
+    if opts.internal_fs_hz < 5 * opts.fs_hz:
+        raise ValueError(f"{_PREFIX}.timestep_s: must be <= 1/(5·fs_hz) = {0.2 / opts.fs_hz}, "
+                         f"got {opts.timestep_s!r}")
+    ratio = 1.0 / (opts.timestep_s * opts.control_rate_hz)
+    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+        raise ValueError(f"{_PREFIX}.control_rate_hz: must be 1/(k·timestep_s) for an integer k >= 1, "
+                         f"got {opts.control_rate_hz!r}")
+    highest_hz = max(f for f, _ in opts.frame.all_modes())
+    if highest_hz > opts.internal_fs_hz / STEPS_PER_PERIOD:
+        raise ValueError(f"{_PREFIX}.frame.modes: the highest of the six frame modes ({highest_hz:.1f} Hz; "
+                         f"those not given follow the portal ratios) must be <= 1/({STEPS_PER_PERIOD}·"
+                         f"timestep_s) = {opts.internal_fs_hz / STEPS_PER_PERIOD:.1f} Hz")
+    nyquist = opts.internal_fs_hz / 2
+    for name in ("platform_imu", "frame_imu"):
+        if getattr(opts, name).dlpf_hz >= nyquist:
+            raise ValueError(f"{_PREFIX}.{name}.dlpf_hz: must be < 1/(2·timestep_s) = {nyquist}, "
+                             f"got {getattr(opts, name).dlpf_hz!r}")
+    return opts
+
+
+def _engine() -> tuple[ModuleType, ModuleType, ModuleType]:
+    """``(mujoco, mujoco.rollout, ruckig)``, imported on first use (the optional extra)."""
+    try:
+        return (importlib.import_module("mujoco"), importlib.import_module("mujoco.rollout"),
+                importlib.import_module("ruckig"))
+    except ImportError:
+        raise ValueError(MISSING_EXTRA) from None
+
+
+# --------------------------------------------------------------------------- motion
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The drives' references of one trial on the control clock, from the motion start.
+
+    Attributes
+    ----------
+    t_s : ndarray of shape (n,)
+        Control sample times, s.
+    pos_mm : ndarray of shape (n, 3)
+        Platform centre, mm.
+    theta_rad, omega_rad_s, alpha_rad_s2 : ndarray of shape (n, 3)
+        Arm angles (rad), rates (rad/s) and angular accelerations (rad/s²).
+    params : MotionParams
+        The limits ``(v, a, j)`` along the path.
+    move_s : float
+        Duration of one move (Ruckig), s.
+    period_s : float
+        Cycle time ``2·(move + dwell)``, s.
+    """
+
+    t_s: NDArray[np.float64]
+    pos_mm: NDArray[np.float64]
+    theta_rad: NDArray[np.float64]
+    omega_rad_s: NDArray[np.float64]
+    alpha_rad_s2: NDArray[np.float64]
+    params: MotionParams
+    move_s: float
+    period_s: float
+
+
+def ruckig_move(ruckig: ModuleType, stroke_mm: float, params: MotionParams) -> Any:
+    """The rest-to-rest, time-optimal jerk-limited move ``0 → stroke_mm`` (a ``ruckig.Trajectory``).
+
+    Raises
+    ------
+    AdapterError
+        Ruckig finds no trajectory (its result names why).
+    """
+    inp = ruckig.InputParameter(1)
+    inp.current_position, inp.target_position = [0.0], [float(stroke_mm)]
+    inp.current_velocity = inp.current_acceleration = inp.target_velocity = inp.target_acceleration = [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [params.v], [params.a], [params.j]
+    traj = ruckig.Trajectory(1)
+    result = ruckig.Ruckig(1).calculate(inp, traj)
+    if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+        raise AdapterError(f"Ruckig found no trajectory for {params.as_dict()}: {result}")
+    return traj
+
+
+def arc_positions_mm(traj: Any, stroke_mm: float, period_s: float, t_s: NDArray) -> NDArray[np.float64]:
+    """Arc length along the path at times ``t_s`` (shape (n,)) of go, dwell, return, dwell, mm."""
+    move = traj.duration
+    phase = np.mod(t_s, period_s)
+    back = phase >= period_s / 2
+    tau = np.minimum(np.where(back, phase - period_s / 2, phase), move)
+    s = np.array([traj.at_time(float(x))[0][0] for x in tau])
+    return np.where(back, stroke_mm - s, s)
+
+
+# --------------------------------------------------------------------------- the cell
+
+
+@dataclass(frozen=True)
+class _Draw:
+    """The random quantities of one repeat."""
+
+    lead_in_s: float
+    clock_offset_s: float
+    freq_scale: float
+    bias_m_s2: tuple[float, float]  # platform, frame
+
+
+class MujocoCell:
+    """A Delta robot on a compliant frame, simulated in MuJoCo (an :class:`adapters.Adapter`).
+
+    Parameters
+    ----------
+    options : MujocoOptions or mapping, optional
+        ``[adapter.options]``; validated by :func:`parse_options`.
+    path_mm : sequence of (x, y, z), mm
+        Door path corners P0…P3; P0 is the robot's home (rest) pose.
+    blend_radius_mm : float
+        Corner blend radius, mm.
+    dwell_s : float
+        Rest at each end of the path, s.
+    n_cycles : int
+        PPM cycles per repeat (paper: 4).
+    seed : int
+        Base seed, >= 0 (``options.seed`` wins when set).
+
+    Attributes
+    ----------
+    trials_run : int
+        Trials simulated so far; the next trial's index.
+    design : adapters.mujoco_model.FrameDesign
+        The frame's designed modes (frequencies, damping, shapes, mass matrix).
+
+    Raises
+    ------
+    ValueError
+        Bad options, a path the robot cannot reach, or the mujoco extra is missing.
+    """
+
+    def __init__(
+        self,
+        options: MujocoOptions | Mapping[str, Any] | None = None,
+        *,
+        path_mm: Sequence[Sequence[float]] = PAPER_PATH_MM,
+        blend_radius_mm: float = DEFAULT_BLEND_RADIUS_MM,
+        dwell_s: float = DEFAULT_DWELL_S,
+        n_cycles: int = 4,
+        seed: int = 0,
+    ) -> None:
+        self._mj, self._rollout, self._ruckig = _engine()
+        self.options = options if isinstance(options, MujocoOptions) else parse_options(options)
+        self.path = DoorPath(path_mm, blend_radius_mm)
+        if not (math.isfinite(dwell_s) and dwell_s >= 0):
+            raise ValueError(f"cell.dwell_s must be >= 0, got {dwell_s!r}")
+        self.dwell_s = float(dwell_s)
+        if not (isinstance(n_cycles, int) and not isinstance(n_cycles, bool) and n_cycles >= 1):
+            raise ValueError(f"cell.n_cycles must be an integer >= 1, got {n_cycles!r}")
+        self.n_cycles = n_cycles
+        seed = self.options.seed if self.options.seed is not None else seed
+        if not (isinstance(seed, int | np.integer) and not isinstance(seed, bool) and seed >= 0):
+            raise ValueError(f"campaign.seed must be an integer >= 0, got {seed!r}")
+        self.seed = int(seed)
+        self.trials_run = 0
+        o = self.options
+        self.geometry = o.robot.geometry()
+        samples = np.linspace(0.0, self.path.length_mm, 200)
+        try:
+            inverse_kinematics(self.geometry, self.path.geometry(samples)[0])
+        except ValueError as exc:
+            raise ValueError(f"cell.path_mm: {exc}") from None
+        self.home_mm = self.path.geometry([0.0])[0][0]
+        self._theta_home = inverse_kinematics(self.geometry, self.home_mm[None, :])[0]
+        self.model, self.design = build_model(self._mj, o.robot, o.frame, o.servo, self.home_mm, o.timestep_s)
+        self._data = self._mj.MjData(self.model)
+        self._nominal = (self.model.tendon_stiffness.copy(), self.model.tendon_damping.copy(),
+                         self.model.tendon_lengthspring.copy())
+        self._kp, self._kv, self._inertia = o.servo.gains(o.robot.arm_inertia_kg_m2())
+        self._arm_qpos = [self.model.jnt_qposadr[self.model.joint(f"shoulder{i}").id] for i in range(3)]
+        self._frame_qpos = [self.model.jnt_qposadr[self.model.joint(n).id] for n in FRAME_JOINTS]
+        self._frame_dofs = [self.model.jnt_dofadr[self.model.joint(n).id] for n in FRAME_JOINTS]
+        self._rest_state, self._rest_acc = self._settle()
+        rig = np.random.default_rng(np.random.SeedSequence([self.seed, RIG_STREAM]))
+        imus = (o.platform_imu, o.frame_imu)
+        self._rig_bias_m_s2 = tuple(
+            float(rig.uniform(-1.0, 1.0) * imu.bias_mg * 1e-3 * STANDARD_GRAVITY) for imu in imus
+        )
+        self._dlpf = tuple(imu.dlpf(o.internal_fs_hz) for imu in imus)
+
+    # ----------------------------------------------------------------- adapter contract
+
+    def run_trial(self, params: MotionParams, *, repeats: int) -> list[Recording]:
+        """Simulate ``repeats`` repeats of one trial.
+
+        Parameters
+        ----------
+        params : MotionParams
+            ``(v, a, j)`` in mm/s, mm/s², mm/s³.
+        repeats : int
+            Repeats, >= 1.
+
+        Returns
+        -------
+        list of Recording, length ``repeats``
+            200 Hz platform and frame Y accelerations (m/s²); ``meta`` as
+            :mod:`adapters.simulated` (``lead_in_s``, ``cycle_time_true_s``, ``motion_stop_s``,
+            ``window_s``, ``clock_offset_s``, ``frame_freq_scale``, ``saturated``,
+            ``range_m_s2``, ``sim_seed``, ``trial_index``, ``repeat_index``) plus
+            ``engine = "mujoco"`` and ``max_following_error_deg``.
+
+        Raises
+        ------
+        AdapterError
+            The drives cannot follow (following error beyond ``servo.max_following_error_deg``)
+            or the simulation went unstable.
+        """
+        params = _as_params(params)
+        if not (isinstance(repeats, int | np.integer) and not isinstance(repeats, bool) and repeats >= 1):
+            raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
+        ref = self.reference(params)
+        trial = self.trials_run
+        self.trials_run += 1
+        seqs = np.random.SeedSequence([self.seed, trial, *_params_words(params)]).spawn(int(repeats))
+        return [self._repeat(ref, np.random.default_rng(seq), trial, k) for k, seq in enumerate(seqs)]
+
+    def close(self) -> None:
+        """Nothing to release; safe to call twice."""
+
+    # ----------------------------------------------------------------- ground truth
+
+    def true_features(self, params: MotionParams | Sequence[float]) -> tuple[float, float]:
+        """Noise-free ``(cycle time, vibration)`` of ``params``.
+
+        The same physics as :meth:`run_trial` with the nominal frame and no lead-in; the frame
+        acceleration (Y, minus its rest reading) after the frame sensor's low-pass, on the
+        internal clock, without noise, bias, clipping or quantisation.
+
+        Returns
+        -------
+        cycle_time_s : float
+            ``2·(T_move + dwell)`` with Ruckig's move duration, s.
+        vibration : float
+            ``max |frame acceleration|``, m/s².
+
+        Raises
+        ------
+        AdapterError
+            As :meth:`run_trial`.
+        """
+        ref = self.reference(_as_params(params))
+        span_s = self.n_cycles * ref.period_s + self.options.ringing_s
+        _, frame, _ = self._simulate(ref, span_s, 1.0)
+        b, a = self._dlpf[1]
+        return ref.period_s, float(np.max(np.abs(sps.lfilter(b, a, frame - self._rest_acc[1]))))
+
+    def reference(self, params: MotionParams) -> Reference:
+        """The trial's references on the control clock: ``n_cycles`` cycles from ``t = 0``.
+
+        Parameters
+        ----------
+        params : MotionParams
+            ``(v, a, j)`` along the path, mm/s, mm/s², mm/s³.
+
+        Returns
+        -------
+        Reference
+        """
+        stroke = self.path.length_mm
+        traj = ruckig_move(self._ruckig, stroke, params)
+        period = 2.0 * (traj.duration + self.dwell_s)
+        dt = 1.0 / self.options.control_rate_hz
+        t = np.arange(math.ceil(self.n_cycles * period / dt)) * dt
+        pos = self.path.geometry(arc_positions_mm(traj, stroke, period, t))[0]
+        theta = inverse_kinematics(self.geometry, pos)
+        omega = np.gradient(theta, dt, axis=0)
+        alpha = np.gradient(omega, dt, axis=0)
+        return Reference(t, pos, theta, omega, alpha, params, traj.duration, period)
+
+    def window_s(self, cycle_time_s: float) -> float:
+        """Recording length for a cycle time, s: ``max(min_window, lead_max + n·T + ringing)``."""
+        o = self.options
+        return max(o.min_window_s, o.lead_in_s[1] + self.n_cycles * cycle_time_s + o.ringing_s)
+
+    # ----------------------------------------------------------------- frame checks
+
+    def ring_down(self, frame_velocity: Sequence[float],
+                  duration_s: float) -> tuple[NDArray, NDArray, NDArray]:
+        """The cell's free response to an impact on the frame, robot holding its home pose.
+
+        An impulse ``M·v₀`` on the frame coordinates gives them the initial velocity ``v₀``;
+        ``v₀ = c·φ_k`` (:attr:`design` ``.shapes[:, k]``) excites mode ``k`` alone, a single
+        component a hammer blow along one axis.
+
+        Parameters
+        ----------
+        frame_velocity : sequence of 6 floats
+            ``v₀`` in :data:`~adapters.mujoco_model.FRAME_JOINTS` order, m/s and rad/s (small:
+            the response stays linear).
+        duration_s : float
+            Length of the response, s.
+
+        Returns
+        -------
+        t_s : ndarray of shape (n,)
+            Time after the impact, s (step ``timestep_s``).
+        frame_q : ndarray of shape (n, 6)
+            Frame coordinates minus their rest values, m and rad.
+        frame_acc : ndarray of shape (n,)
+            The frame accelerometer's Y reading minus its rest value, m/s² (no sensor model).
+        """
+        mj, data = self._mj, self._data
+        mj.mj_setState(self.model, data, self._rest_state, mj.mjtState.mjSTATE_FULLPHYSICS)
+        data.qvel[self._frame_dofs] += np.asarray(frame_velocity, dtype=float)
+        start = np.empty_like(self._rest_state)
+        mj.mj_getState(self.model, data, start, mj.mjtState.mjSTATE_FULLPHYSICS)
+        n = math.ceil(duration_s / self.options.timestep_s)
+        state, sensors = self._run(start, np.zeros((n, self.model.nu)))
+        columns = [1 + k for k in self._frame_qpos]
+        t_s = np.arange(n) * self.options.timestep_s
+        return t_s, state[:, columns] - self._rest_state[columns], sensors[:, 4] - self._rest_acc[1]
+
+    # ----------------------------------------------------------------- internals
+
+    def _settle(self) -> tuple[NDArray, NDArray]:
+        """Full physics state and (platform Y, frame Y) accelerations at rest at home."""
+        mj, model, data = self._mj, self.model, self._data
+        mj.mj_resetData(model, data)
+        mj.mj_forward(model, data)
+        start = np.empty(mj.mj_stateSize(model, mj.mjtState.mjSTATE_FULLPHYSICS))
+        mj.mj_getState(model, data, start, mj.mjtState.mjSTATE_FULLPHYSICS)
+        hold = np.zeros((math.ceil(SETTLE_S / self.options.timestep_s), model.nu))
+        model.tendon_damping[:] = 2 * SETTLE_DAMPING * np.sqrt(self._nominal[0])
+        try:
+            state, _ = self._run(start, hold)
+        finally:
+            model.tendon_damping[:] = self._nominal[1]
+        state, sensors = self._run(state[-1], hold)
+        return state[-1].copy(), sensors[-1, [1, 4]].copy()
+
+    def _draw(self, rng: np.random.Generator) -> _Draw:
+        o = self.options
+        lead = float(rng.uniform(*o.lead_in_s))
+        offset = float(rng.uniform(-1.0, 1.0) * o.clock_offset_ms * 1e-3)
+        scale = 1.0 + float(rng.uniform(-1.0, 1.0) * o.frame.frequency_jitter)
+        drift = rng.standard_normal(2) * 1e-3 * STANDARD_GRAVITY
+        imus = (o.platform_imu, o.frame_imu)
+        bias_p, bias_f = (float(b + d * imu.bias_drift_mg)
+                          for b, d, imu in zip(self._rig_bias_m_s2, drift, imus, strict=True))
+        return _Draw(lead, offset, scale, (bias_p, bias_f))
+
+    def _controls(self, ref: Reference, n_steps: int) -> NDArray[np.float64]:
+        """Drive commands per physics step, shape (n_steps, 3): the PD set-point with rate and
+        inertia feed-forward (``c = θ − θ_home + (kv/kp)·ω + (J/kp)·α``), held between control
+        samples; after the motion the drives hold home."""
+        command = (ref.theta_rad - self._theta_home + (self._kv / self._kp) * ref.omega_rad_s
+                   + (self._inertia / self._kp) * ref.alpha_rad_s2)
+        held = np.repeat(command, self.options.steps_per_control, axis=0)[:n_steps]
+        return np.concatenate([held, np.zeros((n_steps - len(held), 3))]) if len(held) < n_steps else held
+
+    def _simulate(self, ref: Reference, span_s: float, freq_scale: float) -> tuple[NDArray, NDArray, float]:
+        """Platform and frame Y accelerometer readings (m/s², shape (n,)) at ``k·timestep`` from
+        the motion start, for ``span_s``, with the frame's frequencies scaled by ``freq_scale``,
+        and the drives' largest following error (deg)."""
+        model = self.model
+        dt = self.options.timestep_s
+        n = math.ceil(span_s / dt)
+        stiffness, damping, rest = self._nominal
+        model.tendon_stiffness[:] = stiffness * freq_scale**2
+        model.tendon_damping[:] = damping * freq_scale
+        model.tendon_lengthspring[:] = rest / freq_scale**2
+        try:
+            state, sensors = self._run(self._rest_state, self._controls(ref, n))
+        finally:
+            model.tendon_stiffness[:], model.tendon_damping[:], model.tendon_lengthspring[:] = self._nominal
+        return sensors[:, 1], sensors[:, 4], self._check_following(ref, state)
+
+    def _run(self, start: NDArray, controls: NDArray) -> tuple[NDArray, NDArray]:
+        """``mujoco.rollout`` from ``start`` (full physics state) under ``controls`` (n, 3):
+        states (n, n_state) and sensor readings (n, 6); AdapterError if it went unstable."""
+        bad_acc = self._data.warning[int(self._mj.mjtWarning.mjWARN_BADQACC)]
+        bad_acc.number = 0
+        state, sensors = self._rollout.rollout(self.model, self._data, start, controls)
+        state, sensors = state[0], sensors[0]
+        frame_q = state[:, [1 + k for k in self._frame_qpos]]
+        finite = np.all(np.isfinite(sensors)) and np.all(np.abs(frame_q) < UNSTABLE_FRAME_Q)
+        if bad_acc.number or not finite:
+            raise AdapterError("the MuJoCo simulation went unstable "
+                               "(try a smaller adapter.options.timestep_s)")
+        return state, sensors
+
+    def _check_following(self, ref: Reference, state: NDArray) -> float:
+        """Largest following error of the drives over the motion, deg; AdapterError beyond the limit."""
+        per_control = self.options.steps_per_control
+        # State row k is after step k: the arm angle at the start of control sample (k+1)/per.
+        rows = np.arange(per_control - 1, min(len(state), len(ref.t_s) * per_control), per_control)
+        actual = state[rows][:, [1 + k for k in self._arm_qpos]]
+        target = ref.theta_rad[1:len(rows) + 1] - self._theta_home
+        error_deg = np.degrees(np.abs(actual[: len(target)] - target))
+        worst = float(error_deg.max(initial=0.0))
+        limit = self.options.servo.max_following_error_deg
+        if worst > limit:
+            arm, t_s = np.unravel_index(np.argmax(error_deg), error_deg.shape)[::-1]
+            raise AdapterError(
+                f"the drives cannot follow {ref.params.as_dict()}: arm {arm} lags its reference by "
+                f"{worst:.2f} deg at t = {ref.t_s[t_s + 1]:.3f} s (adapter.options.servo."
+                f"max_following_error_deg = {limit})")
+        return worst
+
+    def _repeat(self, ref: Reference, rng: np.random.Generator, trial: int, k: int) -> Recording:
+        o = self.options
+        draw = self._draw(rng)
+        window = self.window_s(ref.period_s)
+        dt = o.timestep_s
+        span_s = window - draw.lead_in_s + _PAD_S
+        platform_sim, frame_sim, following_deg = self._simulate(ref, span_s, draw.freq_scale)
+        n_before = math.ceil((draw.lead_in_s + _PAD_S) / dt)
+        t_fine = draw.lead_in_s + (np.arange(n_before + len(platform_sim)) - n_before) * dt
+        platform = np.concatenate([np.full(n_before, self._rest_acc[0]), platform_sim])
+        frame = np.concatenate([np.full(n_before, self._rest_acc[1]), frame_sim])
+        n_out = math.ceil(window * o.fs_hz)
+        t_out = np.arange(n_out) / o.fs_hz
+        robot_acc, robot_sat = read_axis(platform, t_fine, t_out, o.platform_imu, o.internal_fs_hz,
+                                         self._dlpf[0], draw.bias_m_s2[0], rng)
+        frame_acc, frame_sat = read_axis(frame, t_fine, t_out + draw.clock_offset_s, o.frame_imu,
+                                         o.internal_fs_hz, self._dlpf[1], draw.bias_m_s2[1], rng)
+        meta = {
+            "simulated": True,
+            "engine": "mujoco",
+            "lead_in_s": draw.lead_in_s,
+            "cycle_time_true_s": ref.period_s,
+            "motion_stop_s": draw.lead_in_s + self.n_cycles * ref.period_s - self.dwell_s,
+            "window_s": n_out / o.fs_hz,
+            "clock_offset_s": draw.clock_offset_s,
+            "frame_freq_scale": draw.freq_scale,
+            "saturated": {"robot": robot_sat, "frame": frame_sat},
+            "range_m_s2": {"robot": o.platform_imu.range_m_s2, "frame": o.frame_imu.range_m_s2},
+            "sim_seed": self.seed,
+            "trial_index": trial,
+            "repeat_index": k,
+            "max_following_error_deg": following_deg,
+        }
+        return Recording(o.fs_hz, robot_acc, frame_acc, self.n_cycles, meta)
+
+
+def measure_mode(t_s: NDArray, response: NDArray) -> tuple[float, float]:
+    """Frequency (Hz) and damping ratio of a single-mode free response, by least squares.
+
+    Fits ``x(t) = A e^{−ζωt} sin(ω√(1−ζ²) t + φ)``, started from the FFT peak.
+
+    Parameters
+    ----------
+    t_s, response : ndarray of shape (n,)
+        Time (s, uniform) and the response (any unit).
+
+    Returns
+    -------
+    freq_hz, damping : float
+    """
+    dt = float(t_s[1] - t_s[0])
+    spectrum = np.abs(np.fft.rfft(response * np.hanning(len(response))))
+    f0 = float(np.fft.rfftfreq(len(response), dt)[np.argmax(spectrum[1:]) + 1])
+
+    def model(t: NDArray, amp: float, freq: float, zeta: float, phase: float) -> NDArray:
+        w = 2 * math.pi * freq
+        return amp * np.exp(-zeta * w * t) * np.sin(w * math.sqrt(max(1 - zeta**2, 1e-12)) * t + phase)
+
+    start = (float(np.max(np.abs(response))), f0, 0.02, 0.0)
+    (_, freq, zeta, _), _ = optimize.curve_fit(model, t_s - t_s[0], response, p0=start, maxfev=20000)
+    return float(freq), float(abs(zeta))
+
+
+def from_config(config: Mapping[str, Any]) -> MujocoCell:
+    """Build the MuJoCo cell from a whole campaign config (plain dict).
+
+    Reads ``[cell]`` (``path_mm``, ``blend_radius_mm``, ``dwell_s``, ``n_cycles``),
+    ``[campaign].seed`` and ``[adapter.options]`` (:func:`parse_options`), as
+    :func:`adapters.simulated.from_config` does.
+    """
+    cell = dict(config.get("cell") or {})
+    campaign = dict(config.get("campaign") or {})
+    adapter = dict(config.get("adapter") or {})
+    return MujocoCell(
+        adapter.get("options"),
+        path_mm=cell.get("path_mm", PAPER_PATH_MM),
+        blend_radius_mm=float(cell.get("blend_radius_mm", DEFAULT_BLEND_RADIUS_MM)),
+        dwell_s=float(cell.get("dwell_s", DEFAULT_DWELL_S)),
+        n_cycles=cell.get("n_cycles", 4),
+        seed=campaign.get("seed", 0),
+    )
