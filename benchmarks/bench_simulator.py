@@ -1,4 +1,4 @@
-"""Speed and behaviour of the simulated cell (issue 3): prints a table, writes a Markdown copy.
+"""Speed and behaviour of the simulated cells (issues 3, 18): prints tables, writes a Markdown copy.
 
 Run from the repository root::
 
@@ -8,6 +8,11 @@ Speed: median wall time of one repeat, of one 4-repeat trial (Case B, the slowes
 fastest point of the METHOD.md §8 grid) and of one noise-free evaluation
 (:meth:`SimulatedCell.true_features`) over the whole 315-point grid. Behaviour: the checks of
 ``tests/adapters/test_simulated.py`` as numbers (METHOD.md §2–4, §8).
+
+The physics-engine cell (:class:`adapters.mujoco_cell.MujocoCell`, needs the mujoco extra)
+beside it: the same trials with their simulated time and real-time factor (issue 18 asks for
+at least 10×: a 4-repeat trial of ~6 s windows in <= 2.4 s on 2 cores), and the checks of
+``tests/adapters/test_mujoco_cell.py`` as numbers, for the default frame and the two presets.
 """
 
 from __future__ import annotations
@@ -18,21 +23,25 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
 from scipy.stats import spearmanr
 
 from adapters import MotionParams
+from adapters.mujoco_cell import FRAME_PRESETS, MujocoCell, measure_mode
 from adapters.simulated import SimulatedCell
 from objectives import features
+from objectives.path import pick_place_cycle
 
 RESULTS = Path(__file__).resolve().parent / "results" / "simulator.md"
 CASE_B = MotionParams(2000.0, 50000.0, 2.5e6)
 SLOWEST = MotionParams(1000.0, 20000.0, 5e5)
 FASTEST = MotionParams(3000.0, 80000.0, 2.5e6)
-# Ours: timing runs per measurement (median reported).
+# Ours: timing runs per measurement (median reported); fewer for the physics engine.
 RUNS = 20
+MUJOCO_RUNS = 5
 
 
 def grid() -> np.ndarray:
@@ -107,6 +116,55 @@ def behaviour_rows(cell: SimulatedCell) -> list[tuple[str, str]]:
     ]
 
 
+def mujoco_speed_rows(cell: MujocoCell) -> list[tuple[str, ...]]:
+    """``(what, simulated s, wall ms, CPU ms, × real time)`` rows for the MuJoCo cell."""
+    cases = [("1 repeat, Case B (2000, 50000, 2.5e6)", CASE_B, 1),
+             ("4-repeat trial, Case B", CASE_B, 4),
+             ("4-repeat trial, slowest grid point", SLOWEST, 4),
+             ("4-repeat trial, fastest grid point", FASTEST, 4)]
+    rows = []
+    for name, params, repeats in cases:
+        simulated_s = repeats * cell.window_s(cell.reference(params).period_s)
+        wall, cpu = median_ms(lambda p=params, n=repeats: cell.run_trial(p, repeats=n), MUJOCO_RUNS)
+        rows.append((name, f"{simulated_s:.1f}", f"{wall:.0f}", f"{cpu:.0f}",
+                     f"{1e3 * simulated_s / wall:.0f}×"))
+    ref = cell.reference(CASE_B)
+    simulated_s = cell.n_cycles * ref.period_s + cell.options.ringing_s
+    wall, cpu = median_ms(lambda: cell.true_features(CASE_B), MUJOCO_RUNS)
+    rows.append(("noise-free evaluation (true_features), Case B", f"{simulated_s:.1f}", f"{wall:.0f}",
+                 f"{cpu:.0f}", f"{1e3 * simulated_s / wall:.0f}×"))
+    return rows
+
+
+def mujoco_behaviour_rows(cell: MujocoCell) -> list[tuple[str, str]]:
+    """``(check, value)`` rows: modes measured back, cycle time, following error, vibration."""
+    rows = []
+    for name in (None, *FRAME_PRESETS):
+        frame = cell if name is None else MujocoCell(FRAME_PRESETS[name])
+        shapes, mass = frame.design.shapes, frame.design.mass_matrix
+        for k, mode in enumerate(frame.options.frame.modes):
+            t, q, _ = frame.ring_down(1e-3 * shapes[:, k], duration_s=4.0)
+            freq, zeta = measure_mode(t[1:], q[1:] @ (mass @ shapes[:, k]))
+            rows.append((f"frame {name or 'default'}, mode {k}: configured {mode.freq_hz} Hz, "
+                         f"ζ = {mode.damping}", f"{freq:.2f} Hz, ζ = {zeta:.4f}"))
+    errors, following = [], []
+    for params in (CASE_B, FASTEST, SLOWEST):
+        recs = cell.run_trial(params, repeats=2)
+        law = pick_place_cycle(cell.path, params.v, params.a, params.j, cell.dwell_s).period_s
+        errors += [abs(features.estimate_cycle_time_s(r.robot_acc, r.fs, r.n_cycles) / law - 1) for r in recs]
+        following.append(max(r.meta["max_following_error_deg"] for r in recs))
+    truth = [cell.true_features(p)[1] for p in (CASE_B, FASTEST, SLOWEST)]
+    saturated = cell.run_trial(FASTEST, repeats=1)[0].meta["saturated"]
+    rows += [
+        ("worst cycle-time error vs the time law (objectives), 6 repeats", f"{100 * max(errors):.3f} %"),
+        ("largest following error, Case B / fastest / slowest, deg",
+         " / ".join(f"{x:.2f}" for x in following)),
+        ("vibration (noise-free), Case B / fastest / slowest, m/s²", " / ".join(f"{x:.2f}" for x in truth)),
+        ("fastest grid point at 16 g: saturation flags", str(saturated)),
+    ]
+    return rows
+
+
 def table(title: str, header: tuple[str, ...], rows: list[tuple[str, ...]]) -> str:
     """A Markdown table with a heading; every column after the first is right-aligned."""
     lines = [f"## {title}", "", "| " + " | ".join(header) + " |",
@@ -120,6 +178,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS, help="Markdown file to write")
     args = parser.parse_args()
     cell = SimulatedCell(seed=0)
+    mujoco_cell = MujocoCell(seed=0)
     text = "\n".join([
         "# Simulated cell: speed and behaviour",
         "",
@@ -130,6 +189,15 @@ def main() -> None:
         "",
         table("Speed", ("what", "wall ms", "CPU ms"), speed_rows(cell)),
         table("Behaviour", ("check", "value"), behaviour_rows(cell)),
+        "# Physics-engine cell (MuJoCo + Ruckig): speed and behaviour",
+        "",
+        f"Default options (configs/mujoco.toml), seed 0; mujoco {version('mujoco')}, ruckig "
+        f"{version('ruckig')}; median of {MUJOCO_RUNS} runs, one thread. "
+        "Simulated time counts every repeat's whole window.",
+        "",
+        table("Speed", ("what", "simulated s", "wall ms", "CPU ms", "× real time"),
+              mujoco_speed_rows(mujoco_cell)),
+        table("Behaviour", ("check", "value"), mujoco_behaviour_rows(mujoco_cell)),
     ])
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
