@@ -17,9 +17,9 @@ spheres of radius ``l`` around ``E_i − r·u_i`` (the lower intersection). Unit
 Examples
 --------
 >>> geo = DeltaGeometry()
->>> theta = inverse_kinematics(geo, [[0.0, 0.0, -910.0]])
->>> [round(float(x), 3) for x in forward_kinematics(geo, theta)[0]]
-[0.0, 0.0, -910.0]
+>>> theta = inverse_kinematics(geo, [[0.0, 100.0, -910.0]])
+>>> [round(float(x), 1) + 0.0 for x in forward_kinematics(geo, theta)[0]]   # + 0.0: no -0.0
+[0.0, 100.0, -910.0]
 """
 
 from __future__ import annotations

@@ -31,8 +31,10 @@ noise); the sensors' initial biases from ``(seed, RIG_STREAM)``.
 Examples
 --------
 >>> from adapters import MotionParams
->>> cell = MujocoCell(seed=0)                                     # doctest: +SKIP
->>> recs = cell.run_trial(MotionParams(2000.0, 50000.0, 2.5e6), repeats=4)   # doctest: +SKIP
+>>> cell = MujocoCell(seed=0)
+>>> recs = cell.run_trial(MotionParams(2000.0, 50000.0, 2.5e6), repeats=4)   # Case B
+>>> len(recs), recs[0].fs, recs[0].n_cycles, round(recs[0].meta["cycle_time_true_s"], 3)
+(4, 200.0, 4, 0.677)
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from scipy import optimize
 from scipy import signal as sps
@@ -69,6 +71,9 @@ SETTLE_DAMPING = 0.9
 # Ours: a repeat whose frame moves more than this (m or rad) has gone unstable, far beyond
 # any elastic frame (its static sag is a fraction of a millimetre).
 UNSTABLE_FRAME_Q = 0.05
+# Ours: points integrated per mujoco.rollout call by true_features_many (memory: the states of
+# a batch, 16 × 8000 steps × 68 doubles ≈ 70 MB).
+TRUTH_BATCH = 16
 
 # Physics + Ours: the explicit frame springs need >= 10 steps per period of the fastest mode
 # (symplectic Euler is stable up to ω·dt = 2; 10 steps keep its frequency error below 2 %).
@@ -413,6 +418,11 @@ class MujocoCell:
         acceleration (Y, minus its rest reading) after the frame sensor's low-pass, on the
         internal clock, without noise, bias, clipping or quantisation.
 
+        Parameters
+        ----------
+        params : MotionParams or (v, a, j)
+            mm/s, mm/s², mm/s³.
+
         Returns
         -------
         cycle_time_s : float
@@ -425,11 +435,47 @@ class MujocoCell:
         AdapterError
             As :meth:`run_trial`.
         """
-        ref = self.reference(_as_params(params))
-        span_s = self.n_cycles * ref.period_s + self.options.ringing_s
-        _, frame, _ = self._simulate(ref, span_s, 1.0)
+        p = _as_params(params)
+        cycle, vibration = self.true_features_many([[p.v, p.a, p.j]])
+        return float(cycle[0]), float(vibration[0])
+
+    def true_features_many(self, params: ArrayLike, *, threads: int = 1) -> tuple[NDArray, NDArray]:
+        """:meth:`true_features` for many points, integrated in batches on ``threads`` threads.
+
+        Parameters
+        ----------
+        params : array_like of shape (n, 3)
+            Rows ``(v, a, j)``, mm/s, mm/s², mm/s³.
+        threads : int
+            Threads of ``mujoco.rollout``, >= 1 (the results do not depend on it).
+
+        Returns
+        -------
+        cycle_time_s, vibration : ndarray of shape (n,)
+            s and m/s².
+        """
+        rows = np.asarray(params, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != 3:
+            raise ValueError(f"params must have shape (n, 3) of (v, a, j) rows, got {rows.shape}")
+        if not (isinstance(threads, int) and threads >= 1):
+            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+        refs = [self.reference(_as_params(row)) for row in rows]
+        spans = [math.ceil((self.n_cycles * r.period_s + self.options.ringing_s) / self.options.timestep_s)
+                 for r in refs]
+        datas = [self._data] if threads == 1 else [self._mj.MjData(self.model) for _ in range(threads)]
         b, a = self._dlpf[1]
-        return ref.period_s, float(np.max(np.abs(sps.lfilter(b, a, frame - self._rest_acc[1]))))
+        vibration = np.empty(len(refs))
+        order = np.argsort(spans, kind="stable")  # similar lengths share a batch: little padding
+        for lo in range(0, len(refs), TRUTH_BATCH):
+            batch = order[lo : lo + TRUTH_BATCH]
+            n = max(spans[i] for i in batch)
+            controls = np.stack([self._controls(refs[i], n) for i in batch])
+            states, sensors = self._run(self._rest_state, controls, datas)
+            for k, i in enumerate(batch):
+                self._check_following(refs[i], states[k])
+                frame = sensors[k, : spans[i], 4] - self._rest_acc[1]
+                vibration[i] = np.max(np.abs(sps.lfilter(b, a, frame)))
+        return np.array([r.period_s for r in refs]), vibration
 
     def reference(self, params: MotionParams) -> Reference:
         """The trial's references on the control clock: ``n_cycles`` cycles from ``t = 0``.
@@ -492,7 +538,7 @@ class MujocoCell:
         start = np.empty_like(self._rest_state)
         mj.mj_getState(self.model, data, start, mj.mjtState.mjSTATE_FULLPHYSICS)
         n = math.ceil(duration_s / self.options.timestep_s)
-        state, sensors = self._run(start, np.zeros((n, self.model.nu)))
+        state, sensors = (x[0] for x in self._run(start, np.zeros((1, n, self.model.nu))))
         columns = [1 + k for k in self._frame_qpos]
         t_s = np.arange(n) * self.options.timestep_s
         return t_s, state[:, columns] - self._rest_state[columns], sensors[:, 4] - self._rest_acc[1]
@@ -506,14 +552,14 @@ class MujocoCell:
         mj.mj_forward(model, data)
         start = np.empty(mj.mj_stateSize(model, mj.mjtState.mjSTATE_FULLPHYSICS))
         mj.mj_getState(model, data, start, mj.mjtState.mjSTATE_FULLPHYSICS)
-        hold = np.zeros((math.ceil(SETTLE_S / self.options.timestep_s), model.nu))
+        hold = np.zeros((1, math.ceil(SETTLE_S / self.options.timestep_s), model.nu))
         model.tendon_damping[:] = 2 * SETTLE_DAMPING * np.sqrt(self._nominal[0])
         try:
             state, _ = self._run(start, hold)
         finally:
             model.tendon_damping[:] = self._nominal[1]
-        state, sensors = self._run(state[-1], hold)
-        return state[-1].copy(), sensors[-1, [1, 4]].copy()
+        state, sensors = self._run(state[0, -1], hold)
+        return state[0, -1].copy(), sensors[0, -1, [1, 4]].copy()
 
     def _draw(self, rng: np.random.Generator) -> _Draw:
         o = self.options
@@ -547,21 +593,24 @@ class MujocoCell:
         model.tendon_damping[:] = damping * freq_scale
         model.tendon_lengthspring[:] = rest / freq_scale**2
         try:
-            state, sensors = self._run(self._rest_state, self._controls(ref, n))
+            state, sensors = (x[0] for x in self._run(self._rest_state, self._controls(ref, n)[None]))
         finally:
             model.tendon_stiffness[:], model.tendon_damping[:], model.tendon_lengthspring[:] = self._nominal
         return sensors[:, 1], sensors[:, 4], self._check_following(ref, state)
 
-    def _run(self, start: NDArray, controls: NDArray) -> tuple[NDArray, NDArray]:
-        """``mujoco.rollout`` from ``start`` (full physics state) under ``controls`` (n, 3):
-        states (n, n_state) and sensor readings (n, 6); AdapterError if it went unstable."""
-        bad_acc = self._data.warning[int(self._mj.mjtWarning.mjWARN_BADQACC)]
-        bad_acc.number = 0
-        state, sensors = self._rollout.rollout(self.model, self._data, start, controls)
-        state, sensors = state[0], sensors[0]
-        frame_q = state[:, [1 + k for k in self._frame_qpos]]
+    def _run(self, start: NDArray, controls: NDArray,
+             datas: list[Any] | None = None) -> tuple[NDArray, NDArray]:
+        """``mujoco.rollout`` from ``start`` (full physics state) under ``controls`` (batch, n, 3),
+        one thread per ``datas`` entry: states (batch, n, n_state) and sensor readings
+        (batch, n, 6); AdapterError if any went unstable."""
+        datas = datas or [self._data]
+        warnings = [d.warning[int(self._mj.mjtWarning.mjWARN_BADQACC)] for d in datas]
+        for w in warnings:
+            w.number = 0
+        state, sensors = self._rollout.rollout(self.model, datas, start, controls)
+        frame_q = state[..., [1 + k for k in self._frame_qpos]]
         finite = np.all(np.isfinite(sensors)) and np.all(np.abs(frame_q) < UNSTABLE_FRAME_Q)
-        if bad_acc.number or not finite:
+        if any(w.number for w in warnings) or not finite:
             raise AdapterError("the MuJoCo simulation went unstable "
                                "(try a smaller adapter.options.timestep_s)")
         return state, sensors

@@ -34,6 +34,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -307,7 +308,7 @@ def mjcf(robot: RobotOptions, frame: FrameOptions, servo: ServoOptions, home_mm:
                     f'            <geom type="cylinder" size="{r + 0.01:.9g} 0.01" '
                     f'mass="{robot.platform_kg:.9g}"/>',
                     f'            <geom type="sphere" size="0.04" pos="0 0 -0.05" '
-                    f'mass="{max(robot.payload_kg, 1e-6):.9g}"/>',
+                    f'mass="{robot.payload_kg:.9g}"/>',
                     '            <site name="platform_imu"/>',
                     '          </body>',
                 ]
@@ -337,7 +338,7 @@ def mjcf(robot: RobotOptions, frame: FrameOptions, servo: ServoOptions, home_mm:
     return "\n".join(lines)
 
 
-def _frame_loads(mj: mujoco, model: mujoco.MjModel) -> tuple[NDArray, NDArray]:
+def _frame_loads(mj: ModuleType, model: mujoco.MjModel) -> tuple[NDArray, NDArray]:
     """``(M (6, 6), g (6,))`` of the frame coordinates at the reference pose, at rest."""
     data = mj.MjData(model)
     mj.mj_forward(model, data)
@@ -350,7 +351,7 @@ def _frame_loads(mj: mujoco, model: mujoco.MjModel) -> tuple[NDArray, NDArray]:
     return full[np.ix_(dofs, dofs)], data.qfrc_bias[dofs].copy()
 
 
-def build_model(mj: mujoco, robot: RobotOptions, frame: FrameOptions, servo: ServoOptions,
+def build_model(mj: ModuleType, robot: RobotOptions, frame: FrameOptions, servo: ServoOptions,
                 home_mm: NDArray, timestep_s: float) -> tuple[mujoco.MjModel, FrameDesign]:
     """Compile the cell with its frame springs designed for the configured modes.
 

@@ -144,6 +144,15 @@ def test_true_features_agree_with_the_measured_ones(cell):
     assert measured.mean["vibration"] == pytest.approx(vibration, rel=0.15)
 
 
+def test_true_features_many_is_true_features_per_point_whatever_the_threads(cell):
+    points = [[2000.0, 50000.0, 2.5e6], [1000.0, 20000.0, 5e5], [3000.0, 80000.0, 2.5e6]]
+    cycle, vibration = cell.true_features_many(points, threads=2)
+    for k, point in enumerate(points):
+        assert (cycle[k], vibration[k]) == cell.true_features(point)
+    with pytest.raises(ValueError, match=r"shape \(n, 3\)"):
+        cell.true_features_many([1.0, 2.0, 3.0])
+
+
 def test_options_are_checked_with_one_line_errors_naming_the_key():
     cases = [
         ({"frame": {"modes": [{"freq_hz": 10.0, "damping": 1.5}]}},
