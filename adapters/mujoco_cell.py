@@ -106,9 +106,9 @@ class MujocoOptions(BaseModel):
         Physics + Ours: 0.001 (the MPU9250's internal 1 kHz; the stiffest dynamics, the
         servos at 40 Hz and the chain constraints, stay well resolved).
     control_rate_hz : float
-        Rate the trajectory is sampled and sent to the drives, Hz; ``timestep_s ·
-        control_rate_hz`` must be ``1/k`` for an integer ``k``. Ours: 1000 (a 1 ms
-        controller cycle).
+        Rate the trajectory is sampled and sent to the drives, Hz (the drives interpolate
+        linearly between samples); ``timestep_s · control_rate_hz`` must be ``1/k`` for an
+        integer ``k``. Ours: 1000 (a 1 ms controller cycle).
     lead_in_s : [lo, hi]
         Rest before the motion starts, drawn uniformly per repeat, s. Ours: [0.3, 0.8].
     ringing_s : float
@@ -149,7 +149,7 @@ class MujocoOptions(BaseModel):
 
     @property
     def steps_per_control(self) -> int:
-        """Physics steps per control sample (the drives hold each sample)."""
+        """Physics steps per control sample."""
         return round(1.0 / (self.timestep_s * self.control_rate_hz))
 
 
@@ -574,12 +574,13 @@ class MujocoCell:
 
     def _controls(self, ref: Reference, n_steps: int) -> NDArray[np.float64]:
         """Drive commands per physics step, shape (n_steps, 3): the PD set-point with rate and
-        inertia feed-forward (``c = θ − θ_home + (kv/kp)·ω + (J/kp)·α``), held between control
-        samples; after the motion the drives hold home."""
+        inertia feed-forward (``c = θ − θ_home + (kv/kp)·ω + (J/kp)·α``), interpolated linearly
+        between control samples (as drives interpolate their set-points); after the motion the
+        drives hold home."""
         command = (ref.theta_rad - self._theta_home + (self._kv / self._kp) * ref.omega_rad_s
                    + (self._inertia / self._kp) * ref.alpha_rad_s2)
-        held = np.repeat(command, self.options.steps_per_control, axis=0)[:n_steps]
-        return np.concatenate([held, np.zeros((n_steps - len(held), 3))]) if len(held) < n_steps else held
+        t_s = np.arange(n_steps) * self.options.timestep_s
+        return np.stack([np.interp(t_s, ref.t_s, command[:, i], right=0.0) for i in range(3)], axis=1)
 
     def _simulate(self, ref: Reference, span_s: float, freq_scale: float) -> tuple[NDArray, NDArray, float]:
         """Platform and frame Y accelerometer readings (m/s², shape (n,)) at ``k·timestep`` from
