@@ -56,9 +56,11 @@ from adapters.contract import AdapterError, MotionParams, Recording
 from adapters.delta_kinematics import inverse_kinematics
 from adapters.mpu9250 import STANDARD_GRAVITY, ImuOptions, read_axis
 from adapters.mujoco_model import FRAME_JOINTS, FrameOptions, RobotOptions, ServoOptions, build_model
-from adapters.simulated import RIG_STREAM, _as_params, _describe, _params_words
+from adapters.simulated import RIG_STREAM, _as_params, _describe, _Draw, _params_words
 from objectives.path import DEFAULT_BLEND_RADIUS_MM, DEFAULT_DWELL_S, PAPER_PATH_MM, DoorPath
 
+# The simulated cell's seeding (RIG_STREAM, _params_words), repeat draws (_Draw) and option
+# messages (_describe) are reused, so both cells behave alike.
 MISSING_EXTRA = 'kind = "mujoco" needs the mujoco extra: pip install -e ".[mujoco]"'
 _PREFIX = "adapter.options"
 # Ours: rest simulated before t = 0 and after the window, s, so the sensors' clock offset
@@ -278,16 +280,6 @@ def arc_positions_mm(traj: Any, stroke_mm: float, period_s: float, t_s: NDArray)
 
 
 # --------------------------------------------------------------------------- the cell
-
-
-@dataclass(frozen=True)
-class _Draw:
-    """The random quantities of one repeat."""
-
-    lead_in_s: float
-    clock_offset_s: float
-    freq_scale: float
-    bias_m_s2: tuple[float, float]  # platform, frame
 
 
 class MujocoCell:
