@@ -139,14 +139,24 @@ def mujoco_speed_rows(cell: MujocoCell) -> list[tuple[str, ...]]:
 def mujoco_behaviour_rows(cell: MujocoCell) -> list[tuple[str, str]]:
     """``(check, value)`` rows: modes measured back, cycle time, following error, vibration."""
     rows = []
+    coarse = grid()[::5]  # every 5th point of the 315-point grid: all v and a, 2 of 9 jerks
     for name in (None, *FRAME_PRESETS):
         frame = cell if name is None else MujocoCell(FRAME_PRESETS[name])
         shapes, mass = frame.design.shapes, frame.design.mass_matrix
+        label = f"frame {name or 'default'}"
         for k, mode in enumerate(frame.options.frame.modes):
             t, q, _ = frame.ring_down(1e-3 * shapes[:, k], duration_s=4.0)
             freq, zeta = measure_mode(t[1:], q[1:] @ (mass @ shapes[:, k]))
-            rows.append((f"frame {name or 'default'}, mode {k}: configured {mode.freq_hz} Hz, "
-                         f"ζ = {mode.damping}", f"{freq:.2f} Hz, ζ = {zeta:.4f}"))
+            rows.append((f"{label}, mode {k}: configured {mode.freq_hz} Hz, ζ = {mode.damping}",
+                         f"{freq:.2f} Hz, ζ = {zeta:.4f}"))
+        start = time.perf_counter()
+        cycle, vib = frame.true_features_many(coarse)
+        wall = time.perf_counter() - start
+        spread = max(vib[m].max() / vib[m].min() for m in (np.abs(cycle - c) <= 0.02 * c for c in cycle))
+        rows.append((f"{label}, {len(coarse)} grid points (noise-free, {wall:.0f} s): vibration range, "
+                     "Spearman(T, A), largest ratio at equal T (±2 %)",
+                     f"{vib.min():.2f} – {vib.max():.2f} m/s², {spearmanr(cycle, vib).statistic:.2f}, "
+                     f"{spread:.2f}×"))
     errors, following = [], []
     for params in (CASE_B, FASTEST, SLOWEST):
         recs = cell.run_trial(params, repeats=2)
