@@ -253,29 +253,41 @@ class Reference:
 def ruckig_move(ruckig: ModuleType, stroke_mm: float, params: MotionParams) -> Any:
     """The rest-to-rest, time-optimal jerk-limited move ``0 → stroke_mm`` (a ``ruckig.Trajectory``).
 
+    Planned in metres (positions in m, limits in m/s, m/s², m/s³): in millimetres Ruckig's
+    root finding fails on about 2.5 % of the search box (ruckig 0.19, e.g. ``v = 2500``,
+    ``a = 30000``, ``j = 2.25e6`` on the 457 mm door path); in metres on none of ~7000 points.
+
     Raises
     ------
     AdapterError
-        Ruckig finds no trajectory (its result names why).
+        Ruckig finds no trajectory (its message says why).
     """
     inp = ruckig.InputParameter(1)
-    inp.current_position, inp.target_position = [0.0], [float(stroke_mm)]
+    inp.current_position, inp.target_position = [0.0], [float(stroke_mm) * 1e-3]
     inp.current_velocity = inp.current_acceleration = inp.target_velocity = inp.target_acceleration = [0.0]
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [params.v], [params.a], [params.j]
+    inp.max_velocity, inp.max_acceleration = [params.v * 1e-3], [params.a * 1e-3]
+    inp.max_jerk = [params.j * 1e-3]
     traj = ruckig.Trajectory(1)
-    result = ruckig.Ruckig(1).calculate(inp, traj)
+    try:
+        result = ruckig.Ruckig(1).calculate(inp, traj)
+    except ruckig.RuckigError as exc:
+        raise AdapterError(f"Ruckig found no trajectory for {params.as_dict()}: "
+                           f"{str(exc).strip().splitlines()[0]}") from None
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
         raise AdapterError(f"Ruckig found no trajectory for {params.as_dict()}: {result}")
     return traj
 
 
 def arc_positions_mm(traj: Any, stroke_mm: float, period_s: float, t_s: NDArray) -> NDArray[np.float64]:
-    """Arc length along the path at times ``t_s`` (shape (n,)) of go, dwell, return, dwell, mm."""
+    """Arc length along the path at times ``t_s`` (shape (n,)) of go, dwell, return, dwell, mm.
+
+    ``traj`` is :func:`ruckig_move`'s trajectory (in metres).
+    """
     move = traj.duration
     phase = np.mod(t_s, period_s)
     back = phase >= period_s / 2
     tau = np.minimum(np.where(back, phase - period_s / 2, phase), move)
-    s = np.array([traj.at_time(float(x))[0][0] for x in tau])
+    s = 1e3 * np.array([traj.at_time(float(x))[0][0] for x in tau])
     return np.where(back, stroke_mm - s, s)
 
 

@@ -69,6 +69,20 @@ def test_ruckig_plans_the_time_law_and_the_measured_cycle_time_matches_it(cell):
         assert features.mean["cycle_time_s"] == pytest.approx(law, rel=0.01)
 
 
+def test_ruckig_plans_every_point_of_a_fine_grid_of_the_box(cell):
+    """(2500, 30000, 2.25e6) and 175 more of these points fail in Ruckig when planned in mm."""
+    import ruckig
+
+    from adapters.mujoco_cell import ruckig_move
+
+    v, a, j = np.meshgrid(np.arange(1000.0, 3001.0, 250.0), np.arange(20000.0, 80001.0, 5000.0),
+                          np.arange(5e5, 2.5e6 + 1.0, 1.25e5), indexing="ij")
+    stroke = DoorPath().length_mm
+    for point in np.column_stack([v.ravel(), a.ravel(), j.ravel()]):
+        traj = ruckig_move(ruckig, stroke, MotionParams(*point))
+        assert traj.duration == pytest.approx(float(move_duration_s(stroke, *point)), rel=1e-9)
+
+
 def test_the_reference_follows_the_door_path_with_its_blends(cell):
     ref = cell.reference(CASE_B)
     path = DoorPath()
