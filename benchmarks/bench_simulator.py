@@ -139,7 +139,7 @@ def mujoco_speed_rows(cell: MujocoCell) -> list[tuple[str, ...]]:
 def mujoco_behaviour_rows(cell: MujocoCell) -> list[tuple[str, str]]:
     """``(check, value)`` rows: modes measured back, cycle time, following error, vibration."""
     rows = []
-    coarse = grid()[::5]  # every 5th point of the 315-point grid: all v and a, 2 of 9 jerks
+    coarse = grid()[::5]  # every 5th point of the 315-point grid: 63 points spread over v, a and j
     for name in (None, *FRAME_PRESETS):
         frame = cell if name is None else MujocoCell(FRAME_PRESETS[name])
         shapes, mass = frame.design.shapes, frame.design.mass_matrix
