@@ -616,8 +616,9 @@ class MujocoCell:
         frame_q = state[..., [1 + k for k in self._frame_qpos]]
         finite = np.all(np.isfinite(sensors)) and np.all(np.abs(frame_q) < UNSTABLE_FRAME_Q)
         if any(w.number for w in warnings) or not finite:
-            raise AdapterError("the MuJoCo simulation went unstable "
-                               "(try a smaller adapter.options.timestep_s)")
+            raise AdapterError("the MuJoCo simulation went unstable (non-finite accelerations or the "
+                               f"frame beyond {UNSTABLE_FRAME_Q} m/rad); try a smaller "
+                               "adapter.options.timestep_s")
         return state, sensors
 
     def _check_following(self, ref: Reference, state: NDArray) -> float:

@@ -132,6 +132,12 @@ def test_jerk_far_beyond_the_motors_is_a_clean_adapter_error(cell):
     assert 0 < rec.meta["max_following_error_deg"] < parse_options(None).servo.max_following_error_deg
 
 
+def test_a_frame_driven_beyond_its_elastic_range_is_an_adapter_error(cell):
+    with pytest.raises(AdapterError, match=r"simulation went unstable"):
+        cell.ring_down([0.0, 10.0, 0.0, 0.0, 0.0, 0.0], duration_s=0.1)  # a 10 m/s blow
+    assert cell.true_features(CASE_B)[0] == pytest.approx(0.677, abs=1e-3)  # still usable
+
+
 def test_recordings_follow_the_contract_and_are_deterministic(cell):
     recs = MujocoCell(seed=3).run_trial(CASE_B, repeats=2)
     again = MujocoCell(seed=3).run_trial(CASE_B, repeats=2)
