@@ -11,7 +11,7 @@ One repeat:
    the position along its arc length is a rest-to-rest jerk-limited profile computed by
    Ruckig under ``(v, a, j)``, ``n_cycles`` times go/dwell/return/dwell, sampled at the
    control rate. Closed-form inverse kinematics (:mod:`adapters.delta_kinematics`) turns it
-   into arm angles; their rates feed the servos forward.
+   into arm angles; their rates feed the servos forward (:mod:`adapters.delta_motion`).
 2. **Physics** (:mod:`adapters.mujoco_model`). The servos (PD with the motor's armature and
    torque limit) track the references; MuJoCo integrates robot and frame at ``timestep_s``
    (``mujoco.rollout``, no Python loop per step). The frame's modes are the configured ones.
@@ -42,7 +42,6 @@ from __future__ import annotations
 import importlib
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
@@ -54,6 +53,7 @@ from scipy import signal as sps
 
 from adapters.contract import AdapterError, MotionParams, Recording
 from adapters.delta_kinematics import inverse_kinematics
+from adapters.delta_motion import Reference, plan_reference
 from adapters.mpu9250 import STANDARD_GRAVITY, ImuOptions, read_axis
 from adapters.mujoco_model import FRAME_JOINTS, FrameOptions, RobotOptions, ServoOptions, build_model
 from adapters.simulated import RIG_STREAM, _as_params, _describe, _Draw, _params_words
@@ -215,80 +215,6 @@ def _engine() -> tuple[ModuleType, ModuleType, ModuleType]:
                 importlib.import_module("ruckig"))
     except ImportError:
         raise ValueError(MISSING_EXTRA) from None
-
-
-# --------------------------------------------------------------------------- motion
-
-
-@dataclass(frozen=True)
-class Reference:
-    """The drives' references of one trial on the control clock, from the motion start.
-
-    Attributes
-    ----------
-    t_s : ndarray of shape (n,)
-        Control sample times, s.
-    pos_mm : ndarray of shape (n, 3)
-        Platform centre, mm.
-    theta_rad, omega_rad_s, alpha_rad_s2 : ndarray of shape (n, 3)
-        Arm angles (rad), rates (rad/s) and angular accelerations (rad/s²).
-    params : MotionParams
-        The limits ``(v, a, j)`` along the path.
-    move_s : float
-        Duration of one move (Ruckig), s.
-    period_s : float
-        Cycle time ``2·(move + dwell)``, s.
-    """
-
-    t_s: NDArray[np.float64]
-    pos_mm: NDArray[np.float64]
-    theta_rad: NDArray[np.float64]
-    omega_rad_s: NDArray[np.float64]
-    alpha_rad_s2: NDArray[np.float64]
-    params: MotionParams
-    move_s: float
-    period_s: float
-
-
-def ruckig_move(ruckig: ModuleType, stroke_mm: float, params: MotionParams) -> Any:
-    """The rest-to-rest, time-optimal jerk-limited move ``0 → stroke_mm`` (a ``ruckig.Trajectory``).
-
-    Planned in metres (positions in m, limits in m/s, m/s², m/s³): in millimetres Ruckig's
-    root finding fails on about 2.5 % of the search box (ruckig 0.19, e.g. ``v = 2500``,
-    ``a = 30000``, ``j = 2.25e6`` on the 457 mm door path); in metres on none of ~7000 points.
-
-    Raises
-    ------
-    AdapterError
-        Ruckig finds no trajectory (its message says why).
-    """
-    inp = ruckig.InputParameter(1)
-    inp.current_position, inp.target_position = [0.0], [float(stroke_mm) * 1e-3]
-    inp.current_velocity = inp.current_acceleration = inp.target_velocity = inp.target_acceleration = [0.0]
-    inp.max_velocity, inp.max_acceleration = [params.v * 1e-3], [params.a * 1e-3]
-    inp.max_jerk = [params.j * 1e-3]
-    traj = ruckig.Trajectory(1)
-    try:
-        result = ruckig.Ruckig(1).calculate(inp, traj)
-    except ruckig.RuckigError as exc:
-        raise AdapterError(f"Ruckig found no trajectory for {params.as_dict()}: "
-                           f"{str(exc).strip().splitlines()[0]}") from None
-    if result not in (ruckig.Result.Working, ruckig.Result.Finished):
-        raise AdapterError(f"Ruckig found no trajectory for {params.as_dict()}: {result}")
-    return traj
-
-
-def arc_positions_mm(traj: Any, stroke_mm: float, period_s: float, t_s: NDArray) -> NDArray[np.float64]:
-    """Arc length along the path at times ``t_s`` (shape (n,)) of go, dwell, return, dwell, mm.
-
-    ``traj`` is :func:`ruckig_move`'s trajectory (in metres).
-    """
-    move = traj.duration
-    phase = np.mod(t_s, period_s)
-    back = phase >= period_s / 2
-    tau = np.minimum(np.where(back, phase - period_s / 2, phase), move)
-    s = 1e3 * np.array([traj.at_time(float(x))[0][0] for x in tau])
-    return np.where(back, stroke_mm - s, s)
 
 
 # --------------------------------------------------------------------------- the cell
@@ -493,16 +419,8 @@ class MujocoCell:
         -------
         Reference
         """
-        stroke = self.path.length_mm
-        traj = ruckig_move(self._ruckig, stroke, params)
-        period = 2.0 * (traj.duration + self.dwell_s)
-        dt = 1.0 / self.options.control_rate_hz
-        t = np.arange(math.ceil(self.n_cycles * period / dt)) * dt
-        pos = self.path.geometry(arc_positions_mm(traj, stroke, period, t))[0]
-        theta = inverse_kinematics(self.geometry, pos)
-        omega = np.gradient(theta, dt, axis=0)
-        alpha = np.gradient(omega, dt, axis=0)
-        return Reference(t, pos, theta, omega, alpha, params, traj.duration, period)
+        return plan_reference(self._ruckig, self.path, self.geometry, params, dwell_s=self.dwell_s,
+                              n_cycles=self.n_cycles, control_rate_hz=self.options.control_rate_hz)
 
     def window_s(self, cycle_time_s: float) -> float:
         """Recording length for a cycle time, s: ``max(min_window, lead_max + n·T + ringing)``."""

@@ -51,10 +51,10 @@ _Strict = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 # Ours: the frame's six coordinates, in the order of the joints and of PORTAL_FREQUENCY_RATIOS.
 FRAME_JOINTS = ("frame_x", "frame_y", "frame_z", "frame_rx", "frame_ry", "frame_rz")
-# Ours: decoupled frequencies of a portal frame relative to its Y sway, in FRAME_JOINTS order
-# (sway across the beam lowest, sway along it, bounce, rocking, torsion). They only shape the
-# modes (how Y sway couples with rocking through the robot's hanging mass); the frequencies
-# themselves come from FrameOptions.modes.
+# Ours: decoupled frequencies of a portal frame relative to its Y sway, in FRAME_JOINTS order:
+# X sway 1.3, Y sway 1.0 (the lowest), bounce 4.0, rocking about X and Y 2.6 and 2.9, torsion
+# 1.8. They only shape the modes (how sway couples with rocking through the robot's hanging
+# mass) and space the modes not configured; the frequencies come from FrameOptions.modes.
 PORTAL_FREQUENCY_RATIOS = (1.3, 1.0, 4.0, 2.6, 2.9, 1.8)
 N_FRAME_MODES = len(FRAME_JOINTS)
 

@@ -73,7 +73,7 @@ def test_ruckig_plans_every_point_of_a_fine_grid_of_the_box(cell):
     """(2500, 30000, 2.25e6) and 175 more of these points fail in Ruckig when planned in mm."""
     import ruckig
 
-    from adapters.mujoco_cell import ruckig_move
+    from adapters.delta_motion import ruckig_move
 
     v, a, j = np.meshgrid(np.arange(1000.0, 3001.0, 250.0), np.arange(20000.0, 80001.0, 5000.0),
                           np.arange(5e5, 2.5e6 + 1.0, 1.25e5), indexing="ij")
