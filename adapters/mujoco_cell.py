@@ -289,8 +289,14 @@ class MujocoCell:
         self._nominal = (self.model.tendon_stiffness.copy(), self.model.tendon_damping.copy(),
                          self.model.tendon_lengthspring.copy())
         self._kp, self._kv, self._inertia = o.servo.gains(o.robot.arm_inertia_kg_m2())
-        self._arm_qpos = [self.model.jnt_qposadr[self.model.joint(f"shoulder{i}").id] for i in range(3)]
-        self._frame_qpos = [self.model.jnt_qposadr[self.model.joint(n).id] for n in FRAME_JOINTS]
+        # Columns of a full-physics state row, [time, qpos…, qvel…, …], holding these qpos.
+        qpos0 = self._mj.mj_stateSize(self.model, self._mj.mjtState.mjSTATE_TIME)
+        joint = self.model.joint
+        self._arm_cols = [qpos0 + self.model.jnt_qposadr[joint(f"shoulder{i}").id] for i in range(3)]
+        self._frame_cols = [qpos0 + self.model.jnt_qposadr[joint(n).id] for n in FRAME_JOINTS]
+        # Sensor-data columns of the two accelerometers' Y axes (platform, frame).
+        self._acc_y = [self.model.sensor_adr[self.model.sensor(name).id] + 1
+                       for name in ("platform_acc", "frame_acc")]
         self._frame_dofs = [self.model.jnt_dofadr[self.model.joint(n).id] for n in FRAME_JOINTS]
         self._rest_state, self._rest_acc = self._settle()
         rig = np.random.default_rng(np.random.SeedSequence([self.seed, RIG_STREAM]))
@@ -403,7 +409,7 @@ class MujocoCell:
             states, sensors = self._run(self._rest_state, controls, datas)
             for k, i in enumerate(batch):
                 self._check_following(refs[i], states[k])
-                frame = sensors[k, : spans[i], 4] - self._rest_acc[1]
+                frame = sensors[k, : spans[i], self._acc_y[1]] - self._rest_acc[1]
                 vibration[i] = np.max(np.abs(sps.lfilter(b, a, frame)))
         return np.array([r.period_s for r in refs]), vibration
 
@@ -461,9 +467,9 @@ class MujocoCell:
         mj.mj_getState(self.model, data, start, mj.mjtState.mjSTATE_FULLPHYSICS)
         n = math.ceil(duration_s / self.options.timestep_s)
         state, sensors = (x[0] for x in self._run(start, np.zeros((1, n, self.model.nu))))
-        columns = [1 + k for k in self._frame_qpos]
         t_s = np.arange(n) * self.options.timestep_s
-        return t_s, state[:, columns] - self._rest_state[columns], sensors[:, 4] - self._rest_acc[1]
+        frame_q = state[:, self._frame_cols] - self._rest_state[self._frame_cols]
+        return t_s, frame_q, sensors[:, self._acc_y[1]] - self._rest_acc[1]
 
     # ----------------------------------------------------------------- internals
 
@@ -481,7 +487,7 @@ class MujocoCell:
         finally:
             model.tendon_damping[:] = self._nominal[1]
         state, sensors = self._run(state[0, -1], hold)
-        return state[0, -1].copy(), sensors[0, -1, [1, 4]].copy()
+        return state[0, -1].copy(), sensors[0, -1, self._acc_y].copy()
 
     def _draw(self, rng: np.random.Generator) -> _Draw:
         o = self.options
@@ -519,7 +525,8 @@ class MujocoCell:
             state, sensors = (x[0] for x in self._run(self._rest_state, self._controls(ref, n)[None]))
         finally:
             model.tendon_stiffness[:], model.tendon_damping[:], model.tendon_lengthspring[:] = self._nominal
-        return sensors[:, 1], sensors[:, 4], self._check_following(ref, state)
+        platform, frame = (sensors[:, col] for col in self._acc_y)
+        return platform, frame, self._check_following(ref, state)
 
     def _run(self, start: NDArray, controls: NDArray,
              datas: list[Any] | None = None) -> tuple[NDArray, NDArray]:
@@ -531,7 +538,7 @@ class MujocoCell:
         for w in warnings:
             w.number = 0
         state, sensors = self._rollout.rollout(self.model, datas, start, controls)
-        frame_q = state[..., [1 + k for k in self._frame_qpos]]
+        frame_q = state[..., self._frame_cols]
         finite = np.all(np.isfinite(sensors)) and np.all(np.abs(frame_q) < UNSTABLE_FRAME_Q)
         if any(w.number for w in warnings) or not finite:
             raise AdapterError("the MuJoCo simulation went unstable (non-finite accelerations or the "
@@ -544,7 +551,7 @@ class MujocoCell:
         per_control = self.options.steps_per_control
         # State row k is after step k: the arm angle at the start of control sample (k+1)/per.
         rows = np.arange(per_control - 1, min(len(state), len(ref.t_s) * per_control), per_control)
-        actual = state[rows][:, [1 + k for k in self._arm_qpos]]
+        actual = state[rows][:, self._arm_cols]
         target = ref.theta_rad[1:len(rows) + 1] - self._theta_home
         error_deg = np.degrees(np.abs(actual[: len(target)] - target))
         worst = float(error_deg.max(initial=0.0))
