@@ -405,7 +405,7 @@ class MujocoCell:
         for lo in range(0, len(refs), TRUTH_BATCH):
             batch = order[lo : lo + TRUTH_BATCH]
             n = max(spans[i] for i in batch)
-            controls = np.stack([self._controls(refs[i], n) for i in batch])
+            controls = np.stack([self.drive_commands(refs[i], n) for i in batch])
             states, sensors = self._run(self._rest_state, controls, datas)
             for k, i in enumerate(batch):
                 self._check_following(refs[i], states[k])
@@ -500,7 +500,7 @@ class MujocoCell:
                           for b, d, imu in zip(self._rig_bias_m_s2, drift, imus, strict=True))
         return _Draw(lead, offset, scale, (bias_p, bias_f))
 
-    def _controls(self, ref: Reference, n_steps: int) -> NDArray[np.float64]:
+    def drive_commands(self, ref: Reference, n_steps: int) -> NDArray[np.float64]:
         """Drive commands per physics step, shape (n_steps, 3): the PD set-point with rate and
         inertia feed-forward (``c = θ − θ_home + (kv/kp)·ω + (J/kp)·α``), interpolated linearly
         between control samples (as drives interpolate their set-points); after the motion the
@@ -522,7 +522,7 @@ class MujocoCell:
         model.tendon_damping[:] = damping * freq_scale
         model.tendon_lengthspring[:] = rest / freq_scale**2
         try:
-            state, sensors = (x[0] for x in self._run(self._rest_state, self._controls(ref, n)[None]))
+            state, sensors = (x[0] for x in self._run(self._rest_state, self.drive_commands(ref, n)[None]))
         finally:
             model.tendon_stiffness[:], model.tendon_damping[:], model.tendon_lengthspring[:] = self._nominal
         platform, frame = (sensors[:, col] for col in self._acc_y)

@@ -313,8 +313,10 @@ def mjcf(robot: RobotOptions, frame: FrameOptions, servo: ServoOptions, home_mm:
                     '          </body>',
                 ]
             else:
+                # Physics + Ours: as stiff as MuJoCo resolves stably (time constant of two steps);
+                # the chains then close within 0.4 mm at the fastest corner of the search box.
                 equality.append(f'    <connect body1="{rod}" body2="platform" anchor="{_vec(bottom - top)}"'
-                                ' solref="0.004 1"/>')
+                                f' solref="{2 * timestep_s:.9g} 1"/>')
             lines.append('        </body>')
         lines.append('      </body>')
     lines += ['    </body>', '  </worldbody>', '  <equality>', *equality, '  </equality>']

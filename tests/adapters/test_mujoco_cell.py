@@ -116,6 +116,30 @@ def test_the_model_closes_its_chains_where_the_kinematics_put_the_platform(cell)
     assert np.max(np.abs(data.efc_pos[data.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY])) < 1e-9
 
 
+def test_the_parallelograms_keep_the_platform_level_at_the_fastest_corner_of_the_box(cell):
+    """Stepping the engine with the drives' commands: the platform turns by less than 0.5°
+    against the frame and the chains stay closed within 0.5 mm (the constraints' compliance)."""
+    import mujoco
+
+    ref = cell.reference(MotionParams(3000.0, 80000.0, 2.5e6))
+    n = len(ref.t_s) // 2  # one go and one return
+    commands = cell.drive_commands(ref, n)
+    data = mujoco.MjData(cell.model)
+    mujoco.mj_resetData(cell.model, data)
+    platform, frame = cell.model.body("platform").id, cell.model.body("frame").id
+    tilt_deg, gap_mm = 0.0, 0.0
+    for k in range(n):
+        data.ctrl[:] = commands[k]
+        mujoco.mj_step(cell.model, data)
+        relative, inverse = np.empty(4), np.empty(4)
+        mujoco.mju_negQuat(inverse, data.xquat[frame])
+        mujoco.mju_mulQuat(relative, inverse, data.xquat[platform])
+        tilt_deg = max(tilt_deg, 2 * np.degrees(np.arccos(min(1.0, abs(relative[0])))))
+        chains = data.efc_pos[data.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY]
+        gap_mm = max(gap_mm, 1e3 * np.max(np.abs(chains)))
+    assert tilt_deg < 0.5 and gap_mm < 0.5
+
+
 def test_an_unreachable_point_or_path_is_a_one_line_error():
     with pytest.raises(ValueError, match=r"out of the Delta robot's reach"):
         inverse_kinematics(DeltaGeometry(), [[0.0, 0.0, -2000.0]])
