@@ -117,7 +117,8 @@ def behaviour_rows(cell: SimulatedCell) -> list[tuple[str, str]]:
 
 
 def mujoco_speed_rows(cell: MujocoCell) -> list[tuple[str, ...]]:
-    """``(what, simulated s, wall ms, CPU ms, × real time)`` rows for the MuJoCo cell."""
+    """``(what, simulated s, wall ms, CPU ms, × real time by wall and by CPU)`` rows for the
+    MuJoCo cell; on a loaded machine the CPU column is the cell's own speed."""
     cases = [("1 repeat, Case B (2000, 50000, 2.5e6)", CASE_B, 1),
              ("4-repeat trial, Case B", CASE_B, 4),
              ("4-repeat trial, slowest grid point", SLOWEST, 4),
@@ -127,12 +128,12 @@ def mujoco_speed_rows(cell: MujocoCell) -> list[tuple[str, ...]]:
         simulated_s = repeats * cell.window_s(cell.reference(params).period_s)
         wall, cpu = median_ms(lambda p=params, n=repeats: cell.run_trial(p, repeats=n), MUJOCO_RUNS)
         rows.append((name, f"{simulated_s:.1f}", f"{wall:.0f}", f"{cpu:.0f}",
-                     f"{1e3 * simulated_s / wall:.0f}×"))
+                     f"{1e3 * simulated_s / wall:.0f}×", f"{1e3 * simulated_s / cpu:.0f}×"))
     ref = cell.reference(CASE_B)
     simulated_s = cell.n_cycles * ref.period_s + cell.options.ringing_s
     wall, cpu = median_ms(lambda: cell.true_features(CASE_B), MUJOCO_RUNS)
     rows.append(("noise-free evaluation (true_features), Case B", f"{simulated_s:.1f}", f"{wall:.0f}",
-                 f"{cpu:.0f}", f"{1e3 * simulated_s / wall:.0f}×"))
+                 f"{cpu:.0f}", f"{1e3 * simulated_s / wall:.0f}×", f"{1e3 * simulated_s / cpu:.0f}×"))
     return rows
 
 
@@ -205,7 +206,7 @@ def main() -> None:
         f"{version('ruckig')}; median of {MUJOCO_RUNS} runs, one thread. "
         "Simulated time counts every repeat's whole window.",
         "",
-        table("Speed", ("what", "simulated s", "wall ms", "CPU ms", "× real time"),
+        table("Speed", ("what", "simulated s", "wall ms", "CPU ms", "× real time", "× real time (CPU)"),
               mujoco_speed_rows(mujoco_cell)),
         table("Behaviour", ("check", "value"), mujoco_behaviour_rows(mujoco_cell)),
     ])

@@ -44,8 +44,8 @@ def test_frame_modes_measured_from_an_impulse_match_the_configured_ones(preset):
         t, frame_q, _ = cell.ring_down(1e-3 * shapes[:, k], duration_s=4.0)
         freq_hz, damping = measure_mode(t[1:], frame_q[1:] @ (mass @ shapes[:, k]))
         assert freq_hz == pytest.approx(mode.freq_hz, rel=0.05), f"mode {k}"
-        # The robot's drives add damping of their own (kv through the arms' reaction): +4 to
-        # +11 % on the lowest mode, up to +26 % on the second mode of the stiff frame.
+        # The robot's drives add damping of their own (kv through the arms' reaction): +1 to
+        # +7 % on the lowest mode, up to +20 % on the second mode of the stiff frame.
         assert mode.damping * 0.95 < damping < mode.damping * (1.15 if k == 0 else 1.3), f"mode {k}"
 
 
