@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 pytest.importorskip("mujoco", reason='the mujoco extra is not installed (pip install -e ".[mujoco]")')
 pytest.importorskip("ruckig", reason='the mujoco extra is not installed (pip install -e ".[mujoco]")')
@@ -222,9 +223,7 @@ def test_a_missing_extra_is_one_line_naming_it(monkeypatch):
     assert str(info.value) == MISSING_EXTRA
 
 
-def test_load_adapter_builds_it_from_the_example_config(tmp_path):
-    from tests.conftest import ROOT
-
+def test_load_adapter_builds_it_from_the_example_config():
     config = load_config(ROOT / "configs" / "mujoco.toml")
     adapter = load_adapter(config.as_plain())
     assert isinstance(adapter, MujocoCell) and adapter.options == parse_options(None)
