@@ -420,19 +420,25 @@ class Campaign:
             raise CampaignError(f"{self.state_path}: {n} completed trial(s); the surrogate needs 2")
         if self._surrogate is None or self._surrogate[0] != n:
             priors = physics_priors(self.state, str(self.state_path), self._recordings)
-            if priors.cell is not None:
-                self._record_cell(priors.cell)
+            self._record_cell(priors)
             self._surrogate = (n, fit_surrogate(self.state, str(self.state_path), priors=priors))
         return self._surrogate[1]
 
-    def _record_cell(self, cell: CellEstimate) -> None:
+    def _record_cell(self, priors: Priors) -> None:
         """Keep the measured cell in the state; say once per campaign when it is not ``[cell]``."""
+        if priors.cell is None:
+            return
+        mismatches = list(priors.cell.mismatches)
+        bandwidth = None if priors.vibration is None else priors.vibration.profile_bandwidth_hz
+        if bandwidth is not None:
+            mismatches.append(f"the executed profile is the S-curve through a {bandwidth:.0f} Hz low-pass")
         warned = bool(self.state.cell and self.state.cell.get("warned"))
-        if cell.mismatches and not warned:
-            self.warn(f"the trials measure another cell than [cell] says: {', '.join(cell.mismatches)}; "
+        if mismatches and not warned:
+            self.warn(f"the trials measure another cell than [cell] says: {', '.join(mismatches)}; "
                       "the physics prior follows the measured one")
             warned = True
-        self.state.cell = {**cell.as_record(), "warned": warned}
+        self.state.cell = {**priors.cell.as_record(), "mismatches": mismatches,
+                           "profile_bandwidth_hz": bandwidth, "warned": warned}
 
     def polish_targets(
         self, targets: list[float] | None, *, confirm: bool = False, curve_points: int = 10
@@ -607,7 +613,7 @@ def physics_priors(
         return Priors(cycle_time_prior_for(config), None, None)
     cell = identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), per_trial)
     try:
-        vibration = VibrationPrior.identify(cell, [r for recs in per_trial for r in recs], Y[:, 1])
+        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1])
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None

@@ -46,7 +46,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
-from objectives.cell_fit import effective_path, fit_time_law, identify_y_span, y_excursion_mm
+from objectives.cell_fit import (
+    effective_path,
+    fit_profile_bandwidth,
+    fit_time_law,
+    identify_y_span,
+    synthetic_platform_acc,
+    y_excursion_mm,
+)
 from objectives.frame import ModalFrame, identify_frame, steady_state_peaks
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops
@@ -65,6 +72,9 @@ VIBRATION_FLOOR_FRACTION = 0.05
 # exactly the prior it had.
 MISMATCH_SIGMAS = 3.0
 MISMATCH_FLOOR = {"stroke_mm": 0.01, "dwell_s": 0.002, "y_span_mm": 0.05}  # relative, s, relative
+# Ours: an executed profile's low-pass is modelled only below this bandwidth, Hz: at 50 Hz it
+# takes 4 % off a 10 Hz harmonic; above, the fit sees the estimator's own bias, not a filter.
+PROFILE_FILTER_MAX_HZ = 50.0
 # Ours: the Y span's systematic accuracy (relative), whatever the trials' scatter: what
 # objectives.cell_fit.identify_y_span reaches on door paths and straight strokes.
 SPAN_ACCURACY = 0.01
@@ -289,6 +299,9 @@ class VibrationPrior:
     lowpass_hz : float
         The frame sensor's bandwidth (``[cell] frame_sensor_bandwidth_hz``), Hz: unfiltered,
         the acceleration steps at the path's blends would inflate the predicted peak.
+    profile_bandwidth_hz : float, optional
+        The executed profile's low-pass against the ideal S-curve (a servo's following lag, a
+        controller's set-point smoothing), Hz; None: the ideal S-curve.
     """
 
     path: DoorPath
@@ -297,6 +310,7 @@ class VibrationPrior:
     floor_m_s2: float
     n_cycles: int = 4
     lowpass_hz: float = 44.8
+    profile_bandwidth_hz: float | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.floor_m_s2) and self.floor_m_s2 > 0):
@@ -311,25 +325,39 @@ class VibrationPrior:
         flat = rows.reshape(-1, 3)
         unique, inverse = np.unique(flat, axis=0, return_inverse=True)
         peaks = steady_state_peaks(self.path, unique, self.dwell_s, self.frame, n_cycles=self.n_cycles,
-                                   lowpass_hz=self.lowpass_hz)
+                                   lowpass_hz=self.lowpass_hz, profile_bandwidth_hz=self.profile_bandwidth_hz)
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
 
     @classmethod
     def identify(
-        cls, cell: CellEstimate, recordings: list[Recording], vibrations: ArrayLike
+        cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike
     ) -> VibrationPrior:
-        """Identify the frame from ``recordings`` (all repeats of the trials so far).
+        """Identify the frame and the executed profile's low-pass from the trials so far.
 
         ``cell`` is the modelled cell (:func:`identify_cell`, or :meth:`CellEstimate.from_config`
-        of the config's ``[cell]``); ``vibrations`` the trials' measured vibration indices
-        (m/s²), whose median sets the floor (:data:`VIBRATION_FLOOR_FRACTION`).
+        of the config's ``[cell]``); ``recordings`` each trial's repeats and ``X`` (n, 3) its
+        ``(v, a, j)``; ``vibrations`` the trials' measured vibration indices (m/s²), whose
+        median sets the floor (:data:`VIBRATION_FLOOR_FRACTION`). The frame comes from every
+        repeat (:func:`objectives.frame.identify_frame`: the frame/platform ratio, whatever
+        the profile); the profile's bandwidth from the platform signals of the first
+        :data:`MAX_SPAN_TRIALS` trials against the ideal S-curve
+        (:func:`objectives.cell_fit.fit_profile_bandwidth`), kept when below
+        :data:`PROFILE_FILTER_MAX_HZ`.
         """
-        if not recordings:
+        flat = [r for recs in recordings for r in recs]
+        if not flat:
             raise ValueError("the vibration prior needs the recordings of at least one trial")
-        rates = {float(r.fs) for r in recordings}
+        rates = {float(r.fs) for r in flat}
         if len(rates) != 1:
             raise ValueError(f"the recordings mix sampling rates {sorted(rates)} Hz")
-        frame = identify_frame([r.robot_acc for r in recordings], [r.frame_acc for r in recordings],
-                               rates.pop())
+        fs = rates.pop()
+        frame = identify_frame([r.robot_acc for r in flat], [r.frame_acc for r in flat], fs)
+        measured, synthetic = [], []
+        for recs, x in zip(recordings[:MAX_SPAN_TRIALS], np.asarray(X, dtype=float), strict=False):
+            ideal = synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
+            measured += [r.robot_acc for r in recs]
+            synthetic += [ideal] * len(recs)
+        bandwidth = fit_profile_bandwidth(measured, synthetic, fs, frame.frf)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
-        return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz)
+        return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz,
+                   bandwidth if bandwidth < PROFILE_FILTER_MAX_HZ else None)

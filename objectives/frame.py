@@ -36,6 +36,7 @@ from scipy import fft as sp_fft
 from scipy import optimize
 from scipy import signal as sps
 
+from objectives.cell_fit import servo_lowpass
 from objectives.features import as_signal, check_band, check_fs, frequency_response
 from objectives.path import DoorPath, sample_cycles
 
@@ -394,6 +395,7 @@ def steady_state_peaks(
     n_samples: int = 512,
     n_cycles: int | None = None,
     lowpass_hz: float | None = None,
+    profile_bandwidth_hz: float | None = None,
 ) -> NDArray[np.float64]:
     """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
     platform Y acceleration, for rows X (n, 3) of (v, a, j). Shape (n,).
@@ -453,6 +455,8 @@ def steady_state_peaks(
         transfer = frame.frf(freq)
         if lowpass_hz is not None:
             transfer = transfer * _butterworth2(freq, float(lowpass_hz))
+        if profile_bandwidth_hz is not None:
+            transfer = transfer * servo_lowpass(freq, profile_bandwidth_hz)
         response = sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
         out[lo : lo + CHUNK_ROWS] = np.max(np.abs(response), axis=1)
     return out

@@ -37,7 +37,7 @@ def trials() -> dict[str, object]:
     for x in X:
         reps = cell.run_trial(MotionParams(*x), repeats=2)
         features = trial_features(reps)
-        recordings.extend(reps)
+        recordings.append(reps)
         Y.append([features.mean["cycle_time_s"], features.mean["vibration"]])
         Yvar.append([features.sem["cycle_time_s"] ** 2, features.sem["vibration"] ** 2])
     X_test = _sobol(64, seed=11)
@@ -53,7 +53,8 @@ def _best_f(gp: TwoKernelGPR) -> float:
 
 
 def _models(trials: dict) -> tuple[TwoKernelGPR, TwoKernelGPR]:
-    prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), trials["recordings"], trials["Y"][:, 1])
+    prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), trials["recordings"], trials["X"],
+                                    trials["Y"][:, 1])
     plain = TwoKernelGPR(BOX).fit(trials["X"], trials["Y"], trials["Yvar"])
     physics = TwoKernelGPR(BOX, cycle_time_prior=CycleTimePrior.from_cell(Cell()),
                            vibration_prior=prior).fit(trials["X"], trials["Y"], trials["Yvar"])
