@@ -10,10 +10,13 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from adapters import Recording
 from objectives.features import (
     estimate_cycle_time_s,
     is_saturated,
+    outlier_repeats,
     summarize_repeats,
     vibration_index,
 )
@@ -39,10 +42,12 @@ class TrialFeatures:
     per_repeat : dict
         ``cycle_time_s`` (s) and ``vibration`` (m/s²), one value per repeat.
     mean, sem : dict
-        Mean and standard error of the mean over repeats (at least :data:`SEM_FLOOR`),
-        same keys and units.
+        Mean and standard error of the mean over the repeats that are not outliers
+        (:func:`objectives.features.outlier_repeats`; at least :data:`SEM_FLOOR`), same keys
+        and units.
     flags : list of str
-        E.g. ``"saturated:frame"`` when a repeat's frame signal sat at the sensor's range.
+        E.g. ``"saturated:frame"`` when a repeat's frame signal sat at the sensor's range,
+        ``"outlier:vibration:repeat 3"`` for a repeat left out of the summary.
     """
 
     per_repeat: dict[str, list[float]]
@@ -95,7 +100,11 @@ def trial_features(recordings: Sequence[Recording]) -> TrialFeatures:
                 raise BadSignal(f"repeat {k + 1}: non-finite {name} ({value})")
             per_repeat[name].append(float(value))
         flags |= _saturation_flags(rec)
-    summaries = {name: summarize_repeats(values) for name, values in per_repeat.items()}
+    summaries = {}
+    for name, values in per_repeat.items():  # outliers stay in per_repeat, not in the summary
+        outliers = outlier_repeats(values)
+        flags |= {f"outlier:{name}:repeat {k + 1}" for k in np.flatnonzero(outliers)}
+        summaries[name] = summarize_repeats(np.asarray(values)[~outliers])
     return TrialFeatures(
         per_repeat=per_repeat,
         mean={name: s.mean for name, s in summaries.items()},

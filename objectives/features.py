@@ -47,6 +47,12 @@ SATURATION_TOLERANCE = 0.005
 SATURATION_MIN_FRACTION = 0.001
 # Physics: half-power (−3 dB) level of a resonance peak.
 HALF_POWER = 1.0 / math.sqrt(2.0)
+# Ours: a repeat is an outlier beyond this many robust standard deviations of its trial's
+# repeats (4: a Gaussian repeat of 4 is flagged about once in 10⁴ trials) ...
+OUTLIER_Z = 4.0
+# ... and never within this fraction of the median (four repeats that agree to 0.1 % give a
+# MAD of almost nothing; the cycle-to-cycle scatter of real cells is a few percent).
+OUTLIER_FLOOR = 0.05
 # Ours: zero-padding factor of the FRF (finer frequency grid for the peak search).
 FRF_ZERO_PAD = 4
 # Ours: a resonance is only looked for where the input PSD is at least this fraction of its
@@ -257,6 +263,35 @@ def summarize_repeats(values: ArrayLike) -> RepeatSummary:
     arr = as_signal("values", np.atleast_1d(np.asarray(values, dtype=float)))
     sem = float(np.std(arr, ddof=1) / math.sqrt(arr.size)) if arr.size > 1 else 0.0
     return RepeatSummary(tuple(float(v) for v in arr), float(arr.mean()), sem)
+
+
+def outlier_repeats(values: ArrayLike) -> NDArray[np.bool_]:
+    """Repeats that disagree with the others beyond repeat-to-repeat scatter (a knock on the
+    frame, a loose sensor): ``|x − median| > OUTLIER_Z · max(1.4826·MAD, OUTLIER_FLOOR·|median|)``.
+
+    At most ``(n − 1) // 2`` repeats, the farthest, are flagged, so the rest is always a
+    majority; fewer than 3 repeats flag none.
+
+    Parameters
+    ----------
+    values : array_like of shape (n_repeats,)
+        One feature per repeat, finite.
+
+    Returns
+    -------
+    ndarray of bool, shape (n_repeats,)
+        True for an outlier.
+    """
+    arr = as_signal("values", np.atleast_1d(np.asarray(values, dtype=float)))
+    out = np.zeros(arr.size, dtype=bool)
+    if arr.size < 3:
+        return out
+    centre = float(np.median(arr))
+    spread = max(1.4826 * float(np.median(np.abs(arr - centre))), OUTLIER_FLOOR * abs(centre))
+    distance = np.abs(arr - centre)
+    for k in np.argsort(-distance)[: (arr.size - 1) // 2]:
+        out[k] = distance[k] > OUTLIER_Z * spread
+    return out
 
 
 # --------------------------------------------------------------------------- saturation

@@ -240,3 +240,28 @@ _OK = np.sin(np.arange(1200) / 10.0)
 def test_bad_input_raises_value_error(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_outlier_repeats_flags_a_knocked_repeat_and_never_a_majority() -> None:
+    from objectives.features import outlier_repeats
+
+    assert not outlier_repeats([1.00, 1.02, 0.99, 1.01]).any()  # ordinary scatter
+    assert outlier_repeats([1.00, 1.02, 2.90, 1.01]).tolist() == [False, False, True, False]
+    assert not outlier_repeats([1.0, 3.0]).any()  # two repeats: no majority to judge by
+    assert outlier_repeats([1.0, 1.0, 5.0, 9.0, 1.0]).sum() == 2  # at most (n - 1) // 2
+    assert not outlier_repeats([0.7000, 0.7001, 0.7003, 0.7000]).any()  # tight, within the floor
+
+
+def test_trial_features_leave_an_outlier_repeat_out_of_the_mean_and_flag_it() -> None:
+    from adapters import MotionParams
+    from adapters.simulated import SimulatedCell
+    from agent.measure import trial_features
+
+    recs = SimulatedCell(seed=0).run_trial(MotionParams(2000.0, 50000.0, 2.5e6), repeats=4)
+    clean = trial_features(recs)
+    recs[2].frame_acc[300] += 20.0  # a knock on the frame in repeat 3
+    knocked = trial_features(recs)
+    assert "outlier:vibration:repeat 3" in knocked.flags
+    assert knocked.per_repeat["vibration"][2] > 10.0  # kept in the ledger's per-repeat data
+    assert knocked.mean["vibration"] == pytest.approx(
+        np.mean([v for k, v in enumerate(clean.per_repeat["vibration"]) if k != 2]))
