@@ -47,10 +47,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
 from objectives.cell_fit import (
+    blended_path,
     effective_path,
     fit_profile_bandwidth,
     fit_time_law,
     identify_y_span,
+    profile_mismatch,
     synthetic_platform_acc,
     y_excursion_mm,
 )
@@ -75,6 +77,8 @@ MISMATCH_FLOOR = {"stroke_mm": 0.01, "dwell_s": 0.002, "y_span_mm": 0.05}  # rel
 # Ours: an executed profile's low-pass is modelled only below this bandwidth, Hz: at 50 Hz it
 # takes 4 % off a 10 Hz harmonic; above, the fit sees the estimator's own bias, not a filter.
 PROFILE_FILTER_MAX_HZ = 50.0
+# Ours: trials whose platform signals decide between a changed lift and a changed blend.
+PATH_CHOICE_TRIALS = 3
 # Ours: the Y span's systematic accuracy (relative), whatever the trials' scatter: what
 # objectives.cell_fit.identify_y_span reaches on door paths and straight strokes.
 SPAN_ACCURACY = 0.01
@@ -143,6 +147,33 @@ def _phrase(name: str, configured: float, value: float, sd: float) -> str:
     return f"{label} {configured:.0f} mm vs {value:.0f} ± {sd:.0f} mm"
 
 
+def _likeliest_path(
+    estimate: CellEstimate, stroke_mm: float, y_span_mm: float, dwell_s: float, X: ArrayLike,
+    recordings: list[list[Recording]],
+) -> DoorPath:
+    """The path of the measured stroke and span whose synthetic platform signal matches the
+    recordings best: the configured shape with another lift (:func:`objectives.cell_fit.
+    effective_path`) or with another blend (:func:`objectives.cell_fit.blended_path`); the
+    cycle times alone cannot tell them apart."""
+    candidates = [effective_path(estimate.path, stroke_mm, y_span_mm)]
+    blended = blended_path(estimate.path, stroke_mm, y_span_mm)
+    if blended is None or not recordings:
+        return candidates[0]
+    candidates.append(blended)
+    rows = np.asarray(X, dtype=float)
+    fs = float(recordings[0][0].fs)
+
+    def mismatch(path: DoorPath) -> float:
+        measured, synthetic = [], []
+        for recs, x in zip(recordings[:PATH_CHOICE_TRIALS], rows, strict=False):
+            ideal = synthetic_platform_acc(path, x, dwell_s, estimate.n_cycles, fs, estimate.lowpass_hz)
+            measured += [r.robot_acc for r in recs]
+            synthetic += [ideal] * len(recs)
+        return profile_mismatch(measured, synthetic, fs)
+
+    return min(candidates, key=mismatch)
+
+
 def identify_cell(
     cell: Any, X: ArrayLike, cycle_time_s: ArrayLike, cycle_time_sem_s: ArrayLike,
     recordings: list[list[Recording]],
@@ -197,9 +228,12 @@ def identify_cell(
     mismatches = tuple(_phrase(name, configured[name], m["value"], m["sd"]) for name, m in measured.items()
                        if _disagrees(name, configured[name], m["value"], m["sd"]))
     path = estimate.path
-    if use["stroke_mm"] != configured["stroke_mm"] or use.get("y_span_mm", configured["y_span_mm"]) \
-            != configured["y_span_mm"]:
-        path = effective_path(estimate.path, use["stroke_mm"], use.get("y_span_mm", configured["y_span_mm"]))
+    span = use.get("y_span_mm", configured["y_span_mm"])
+    if use["stroke_mm"] != configured["stroke_mm"] or span != configured["y_span_mm"]:
+        path = _likeliest_path(estimate, use["stroke_mm"], span, use["dwell_s"], X, recordings)
+        if not math.isclose(path.blend_radius_mm, estimate.path.blend_radius_mm, rel_tol=0.1) \
+                and len(path.points_mm) == len(estimate.path.points_mm):
+            mismatches += (f"blend {estimate.path.blend_radius_mm:.0f} mm vs {path.blend_radius_mm:.0f} mm",)
     return CellEstimate(path, use["dwell_s"], estimate.n_cycles, estimate.lowpass_hz, configured, measured,
                         mismatches)
 

@@ -336,6 +336,79 @@ def servo_lowpass(freq_hz: ArrayLike, bandwidth_hz: float) -> NDArray[np.complex
     return 1.0 / (1.0 + 1j * np.asarray(freq_hz, dtype=float) / float(bandwidth_hz)) ** 2
 
 
+def _log_spectral_ratio(
+    measured: list[ArrayLike],
+    synthetic: list[ArrayLike],
+    fs_hz: float,
+    frame_frf: Callable[[NDArray[np.float64]], NDArray[np.complex128]] | None,
+) -> tuple[NDArray, NDArray, NDArray]:
+    """``log(|R|/(|S|·|1 + G|))``, its weights ``|S|²`` and frequencies (Hz), pooled over the
+    pairs, where the synthetic spectrum matters (see :func:`fit_profile_bandwidth`)."""
+    if len(measured) != len(synthetic) or not measured:
+        raise ValueError("give one synthetic recording per measured one, at least one pair")
+    fs = check_fs(fs_hz)
+    n_fft = 2 * max(max(np.size(r), np.size(s)) for r, s in zip(measured, synthetic, strict=True))
+    freq = np.fft.rfftfreq(n_fft, 1.0 / fs)
+    band = (freq >= PROFILE_BAND_HZ[0]) & (freq <= min(PROFILE_BAND_HZ[1], 0.45 * fs))
+    frame = np.ones_like(freq) if frame_frf is None else np.abs(1.0 + frame_frf(freq))
+    logs, weights, freqs = [], [], []
+    for r, s in zip(measured, synthetic, strict=True):
+        r = as_signal("measured", r)
+        s = as_signal("synthetic", s)
+        R = np.abs(np.fft.rfft(r - np.median(r), n_fft))
+        S = np.abs(np.fft.rfft(s - np.median(s), n_fft))
+        use = band & (PROFILE_MIN_FRACTION * S[band].max() <= S) & (R > 0)
+        logs.append(np.log(R[use] / (S[use] * frame[use])))
+        weights.append(S[use] ** 2)
+        freqs.append(freq[use])
+    return tuple(np.concatenate(x) for x in (logs, weights, freqs))  # type: ignore[return-value]
+
+
+
+def profile_mismatch(
+    measured: list[ArrayLike], synthetic: list[ArrayLike], fs_hz: float,
+) -> float:
+    """Weighted mean square of the log spectral ratio measured/synthetic platform signals
+    (:func:`fit_profile_bandwidth`'s residual with no filter): 0 when the model's motion has
+    the measured harmonics; used to tell candidate paths apart."""
+    log_ratio, w, _ = _log_spectral_ratio(measured, synthetic, fs_hz, None)
+    return float(np.sum(w * log_ratio**2) / np.sum(w))
+
+
+def blended_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> DoorPath | None:
+    """The configured corners, Y scaled to ``y_span_mm``, with the blend radius that makes the
+    arc length ``stroke_mm`` (the other way than :func:`effective_path` to explain a stroke
+    that differs: another blend, not another lift); None when no radius does."""
+    points = np.asarray(configured.points_mm, dtype=float).copy()
+    span = _y_span(points)
+    if span > 0:
+        points[:, 1] = points[0, 1] + (points[:, 1] - points[0, 1]) * (y_span_mm / span)
+
+    def length(radius: float) -> float:
+        return DoorPath(points, radius).length_mm - stroke_mm
+
+    if len(points) < 3 or length(0.0) < 0:
+        return None
+    def fits(radius: float) -> bool:
+        try:
+            DoorPath(points, radius)
+        except ValueError:
+            return False
+        return True
+
+    lo, hi = 0.0, max(configured.blend_radius_mm, 1.0)
+    while fits(hi) and length(hi) > 0:  # grow until the length is met or the legs refuse
+        lo, hi = hi, 1.5 * hi
+    if not fits(hi):  # the largest radius the legs allow lies in (lo, hi)
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+        hi = lo
+    if length(hi) > 0:
+        return None
+    return DoorPath(points, optimize.brentq(length, 0.0, hi, xtol=1e-6))
+
+
 def fit_profile_bandwidth(
     measured: list[ArrayLike],
     synthetic: list[ArrayLike],
@@ -366,24 +439,7 @@ def fit_profile_bandwidth(
     float
         ``f_b`` in Hz, within ``PROFILE_BANDWIDTH_BOUNDS_HZ`` (the upper bound: no filter seen).
     """
-    if len(measured) != len(synthetic) or not measured:
-        raise ValueError("give one synthetic recording per measured one, at least one pair")
-    fs = check_fs(fs_hz)
-    n_fft = 2 * max(max(np.size(r), np.size(s)) for r, s in zip(measured, synthetic, strict=True))
-    freq = np.fft.rfftfreq(n_fft, 1.0 / fs)
-    band = (freq >= PROFILE_BAND_HZ[0]) & (freq <= min(PROFILE_BAND_HZ[1], 0.45 * fs))
-    frame = np.ones_like(freq) if frame_frf is None else np.abs(1.0 + frame_frf(freq))
-    logs, weights, freqs = [], [], []
-    for r, s in zip(measured, synthetic, strict=True):
-        r = as_signal("measured", r)
-        s = as_signal("synthetic", s)
-        R = np.abs(np.fft.rfft(r - np.median(r), n_fft))
-        S = np.abs(np.fft.rfft(s - np.median(s), n_fft))
-        use = band & (PROFILE_MIN_FRACTION * S[band].max() <= S) & (R > 0)
-        logs.append(np.log(R[use] / (S[use] * frame[use])))
-        weights.append(S[use] ** 2)
-        freqs.append(freq[use])
-    log_ratio, w, f = (np.concatenate(x) for x in (logs, weights, freqs))
+    log_ratio, w, f = _log_spectral_ratio(measured, synthetic, fs_hz, frame_frf)
 
     def cost(log_fb: float) -> float:
         model = np.log(np.abs(servo_lowpass(f, math.exp(log_fb))))

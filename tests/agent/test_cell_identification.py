@@ -156,3 +156,23 @@ def test_the_mismatch_line_appears_once_lands_in_the_state_and_the_ledger_record
     model_trials = [t for t in state.trials if t.kind == "model"]
     assert model_trials and all(t.surrogate and t.surrogate["cycle_time"]["used"] in ("physics", "plain")
                                 for t in model_trials)
+
+
+def test_blended_path_meets_the_stroke_with_another_radius() -> None:
+    from objectives.cell_fit import blended_path
+
+    door = DoorPath()
+    tighter = DoorPath(door.points_mm, 30.0)
+    found = blended_path(door, tighter.length_mm, 300.0)
+    assert found is not None and found.blend_radius_mm == pytest.approx(30.0, rel=1e-4)
+    assert blended_path(door, 800.0, 300.0) is None  # longer than any blend of these corners
+    assert blended_path(DoorPath(STRAIGHT_512, 0.0), 600.0, 512.0) is None  # no corner to blend
+
+
+def test_another_blend_is_told_from_another_lift_by_the_platform_signal() -> None:
+    cell = SimulatedCell(seed=2, blend_radius_mm=30.0, dwell_s=0.10)
+    T, sem, recs = _measure(cell, THREE)
+    found = identify_cell(Cell(), THREE, T, sem, recs)
+    assert found.path.blend_radius_mm == pytest.approx(30.0, rel=0.1)
+    assert np.asarray(found.path.points_mm)[1, 2] == pytest.approx(-860.0, abs=1.0)  # the lift kept
+    assert any(m.startswith("blend 50 mm vs 30") for m in found.mismatches)
