@@ -64,7 +64,9 @@ START_MAX_NFEV = 50
 CHUNK_ROWS = 256
 # Paper: a trial records ≈ 3 s of ringing after the stop (METHOD.md §4). In the burst mode of
 # steady_state_peaks this rest also keeps the circular FFT's wrap-around small: the ringing
-# left after 3 s is exp(−2π ζ f · 3 s) ≤ 10 % of its start for ζ·f ≥ 0.12 Hz.
+# left after 3 s is exp(−2π ζ f · 3 s) ≤ 10 % of its start for ζ·f ≥ 0.12 Hz. Each row gets its
+# own rest (≥ 3 s at its own period): a common one would make a row's φ depend, by up to a few
+# per cent, on the rows evaluated with it.
 BURST_RINGING_S = 3.0
 # Ours: floor of the model gain inside the log, so a mode whose gain crosses 0 stays finite.
 _TINY = 1e-12
@@ -372,6 +374,24 @@ def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:
     return scale * den_re - 1j * (scale * den_im)
 
 
+def _response_peaks(
+    acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
+    frame: ModalFrame, lowpass_hz: float | None,
+) -> NDArray[np.float64]:
+    """``max_t |G·u|`` of rows ``acc`` (n, n_samples), m/s², repeated ``n_cycles`` times and
+    zero-padded to ``n_fft`` samples (``n_fft = n_samples``: the periodic steady state)."""
+    n_samples = acc.shape[1]
+    u = np.zeros((acc.shape[0], n_fft))
+    u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
+    spectrum = sp_fft.rfft(u, axis=1)
+    freq = np.arange(spectrum.shape[1]) / (n_fft * period_s[:, None] / n_samples)  # Hz
+    transfer = frame.frf(freq)
+    if lowpass_hz is not None:
+        transfer = transfer * _butterworth2(freq, float(lowpass_hz))
+    response = sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
+    return np.max(np.abs(response), axis=1)
+
+
 def _check_options(n_samples: int, n_cycles: int | None, lowpass_hz: float | None) -> None:
     def is_int(x: object) -> bool:
         return isinstance(x, int | np.integer) and not isinstance(x, bool)
@@ -442,17 +462,12 @@ def steady_state_peaks(
     for lo in range(0, rows.shape[0], CHUNK_ROWS):
         acc, period = _one_period(path, rows[lo : lo + CHUNK_ROWS], dwell_s, n_samples)
         if n_cycles is None:
-            u, n_fft = acc, n_samples
-        else:
-            rest = math.ceil(BURST_RINGING_S * n_samples / float(period.min()))
-            n_fft = sp_fft.next_fast_len(n_cycles * n_samples + rest, real=True)
-            u = np.zeros((acc.shape[0], n_fft))
-            u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
-        spectrum = sp_fft.rfft(u, axis=1)
-        freq = np.arange(spectrum.shape[1]) / (n_fft * period[:, None] / n_samples)  # Hz
-        transfer = frame.frf(freq)
-        if lowpass_hz is not None:
-            transfer = transfer * _butterworth2(freq, float(lowpass_hz))
-        response = sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
-        out[lo : lo + CHUNK_ROWS] = np.max(np.abs(response), axis=1)
+            n_fft = np.full(len(period), n_samples)
+        else:  # each row's own rest, so a row's φ does not depend on the rows batched with it
+            rest = np.ceil(BURST_RINGING_S * n_samples / period).astype(int)
+            n_fft = np.array([sp_fft.next_fast_len(n_cycles * n_samples + int(r), real=True) for r in rest])
+        peaks, repeats = out[lo : lo + CHUNK_ROWS], n_cycles or 1
+        for size in np.unique(n_fft):
+            same = n_fft == size
+            peaks[same] = _response_peaks(acc[same], period[same], int(size), repeats, frame, lowpass_hz)
     return out

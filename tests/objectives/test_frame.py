@@ -206,7 +206,8 @@ def test_steady_state_peaks_shapes_and_scaling():
 
 @pytest.mark.parametrize("burst", [False, True])
 def test_batched_peaks_match_a_row_by_row_reference(burst):
-    """φ of many rows at once equals one row at a time with the textbook complex formulas."""
+    """φ of many rows at once equals one row at a time with the textbook complex formulas (so a
+    row's φ does not depend on the rows evaluated with it)."""
     cell = SimulatedCell()
     frame = ModalFrame.from_options(cell.options.frame.modes)
     rng = np.random.default_rng(5)
@@ -216,11 +217,11 @@ def test_batched_peaks_match_a_row_by_row_reference(burst):
     n_samples, n_cycles, lowpass_hz = 256, (3 if burst else None), (44.8 if burst else None)
     got = steady_state_peaks(cell.path, X, cell.dwell_s, frame, n_samples=n_samples,
                              n_cycles=n_cycles, lowpass_hz=lowpass_hz)
-    periods = np.array([pick_place_cycle(cell.path, *x, cell.dwell_s).period_s for x in X])
-    rest = math.ceil(BURST_RINGING_S * n_samples / periods.min())  # as the batch pads
-    n_fft = n_samples if not burst else sp_fft.next_fast_len(n_cycles * n_samples + rest, real=True)
-    for row, period, phi in zip(X, periods, got, strict=True):
+    for row, phi in zip(X, got, strict=True):
         cycle = pick_place_cycle(cell.path, *row, cell.dwell_s)
+        period = cycle.period_s
+        rest = math.ceil(BURST_RINGING_S * n_samples / period)  # ≥ 3 s of ringing at its own period
+        n_fft = n_samples if not burst else sp_fft.next_fast_len(n_cycles * n_samples + rest, real=True)
         acc = cycle.sample(np.arange(n_samples) / n_samples * period).acc_mm_s2[:, 1] * 1e-3
         u = acc if not burst else np.r_[np.tile(acc, n_cycles), np.zeros(n_fft - n_cycles * n_samples)]
         f = np.fft.rfftfreq(n_fft, d=period / n_samples)
