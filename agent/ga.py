@@ -16,19 +16,25 @@ reproduces those operators on a box:
 * **stop** when the best fitness changed by less than ``function_tolerance`` (relative,
   averaged) over ``stall_generations``, or at ``max_generations``.
 
-The whole population is evaluated in one call, so a surrogate predicts it in one batch.
+The whole population is evaluated in one call, so a surrogate predicts it in one batch; the
+local searches that ask for one point at a time (the Nelder-Mead hybrid from several starts,
+the multi-start L-BFGS-B) run side by side and pool their points into one call per round
+(:func:`run_in_lockstep`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 BatchFitness = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+T = TypeVar("T")
 
 # Ours: mutation step (fraction of the box edge) grows after a generation that improved the best
 # fitness and shrinks otherwise; the floor keeps some exploration alive during a stall.
@@ -207,9 +213,12 @@ def minimize_ga(
     order = np.argsort(scores, kind="stable")
     best_u, best_f = pop[order[0]], float(scores[order[0]])
     if settings.hybrid:
-        for k in distinct_starts(pop, order, HYBRID_STARTS):
-            u, f, used = nelder_mead_polish(lambda u: float(evaluate(u[None, :])[0]), pop[k],
-                                            float(scores[k]))
+        def hybrid(k: int) -> Callable[[BatchFitness], tuple[NDArray, float, int]]:
+            return lambda request: nelder_mead_polish(lambda u: float(request(u[None, :])[0]), pop[k],
+                                                      float(scores[k]))
+
+        polished = run_in_lockstep(evaluate, [hybrid(k) for k in distinct_starts(pop, order, HYBRID_STARTS)])
+        for u, f, used in polished:
             evaluations += used
             if f < best_f:
                 best_u, best_f = u, f
@@ -268,14 +277,114 @@ def multistart_lbfgsb(
     lo, width = box[0], box[1] - box[0]
     rng = np.random.default_rng(seed)
 
-    def scalar(u: NDArray) -> float:
-        value = float(np.asarray(fitness((lo + u * width)[None, :])).reshape(-1)[0])
-        return value if math.isfinite(value) else 1e12
+    def finite(values: NDArray) -> NDArray:
+        return np.where(np.isfinite(values), values, 1e12)
+
+    def batch(unit: NDArray) -> NDArray:
+        return finite(np.asarray(fitness(lo + unit * width), dtype=float).reshape(-1))
+
+    def run(start: NDArray) -> Callable[[BatchFitness], object]:
+        def task(request: BatchFitness) -> object:
+            # The finite-difference points of each gradient go to ``request`` together.
+            return minimize(lambda u: float(request(u[None, :])[0]), start, method="L-BFGS-B",
+                            bounds=[(0.0, 1.0)] * box.shape[1],
+                            options={"workers": lambda _fun, points: list(request(np.array(list(points))))})
+        return task
 
     best_u, best_f = None, math.inf
-    for start in rng.random((n_starts, box.shape[1])):
-        res = minimize(scalar, start, method="L-BFGS-B", bounds=[(0.0, 1.0)] * box.shape[1])
+    for res in run_in_lockstep(batch, [run(start) for start in rng.random((n_starts, box.shape[1]))]):
         if res.fun < best_f:
             best_u, best_f = res.x, float(res.fun)
     assert best_u is not None
     return lo + best_u * width, best_f
+
+
+class _Lockstep:
+    """Pools the points of tasks in threads: a round ends when every running task waits."""
+
+    def __init__(self, fitness: BatchFitness, n_tasks: int) -> None:
+        self.fitness = fitness
+        self.running = n_tasks
+        self.asked: dict[int, NDArray[np.float64]] = {}
+        self.answers: dict[int, NDArray[np.float64]] = {}
+        self.failed = False
+        self.cond = threading.Condition()
+
+    def request(self, task: int, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        with self.cond:
+            self.asked[task] = np.atleast_2d(points)
+            self.cond.notify_all()
+            while task not in self.answers and not self.failed:
+                self.cond.wait()
+            if self.failed:
+                raise RuntimeError("the pooled fitness evaluation failed")
+            return self.answers.pop(task)
+
+    def finished(self) -> None:
+        with self.cond:
+            self.running -= 1
+            self.cond.notify_all()
+
+    def serve(self) -> None:
+        """Evaluate rounds until every task has finished (the calling thread does all calls)."""
+        with self.cond:
+            while True:
+                while self.running and len(self.asked) < self.running:
+                    self.cond.wait()
+                if not self.running:
+                    return
+                tasks = sorted(self.asked)
+                points = [self.asked.pop(k) for k in tasks]
+                try:
+                    values = np.asarray(self.fitness(np.vstack(points)), dtype=float)
+                except BaseException:
+                    self.failed = True
+                    self.cond.notify_all()
+                    raise
+                for k, part in zip(tasks, np.split(values, np.cumsum([len(x) for x in points])[:-1]),
+                                   strict=True):
+                    self.answers[k] = part
+                self.cond.notify_all()
+
+
+def run_in_lockstep(fitness: BatchFitness, tasks: Sequence[Callable[[BatchFitness], T]]) -> list[T]:
+    """Run sequential searches side by side, pooling the points they ask for.
+
+    Each task gets ``request(X) -> values`` (``X`` of shape (k, d); values of shape (k, ...), the
+    rows of ``fitness`` for its points) and calls it as
+    often as it likes, e.g. inside a scipy optimiser. The tasks run in threads; this thread waits
+    until every unfinished task is waiting for its values, evaluates all their points in one
+    ``fitness`` call, and answers. A task sees exactly the values it would see alone (for a
+    ``fitness`` whose value at a point does not depend on the batch), so results are those of
+    running the tasks one after the other, with one batched call per round instead of one call
+    per point: a surrogate's per-call overhead is paid once for all tasks.
+
+    Returns
+    -------
+    list
+        The tasks' results, in order. The first exception of a task (or of ``fitness``) is
+        raised after every task has ended.
+    """
+    pool = _Lockstep(fitness, len(tasks))
+    results: list[T | None] = [None] * len(tasks)
+    errors: list[BaseException] = []
+
+    def work(k: int, task: Callable[[BatchFitness], T]) -> None:
+        try:
+            results[k] = task(lambda X: pool.request(k, X))
+        except BaseException as exc:  # re-raised in the caller's thread below
+            errors.append(exc)
+        finally:
+            pool.finished()
+
+    threads = [threading.Thread(target=work, args=(k, task), daemon=True) for k, task in enumerate(tasks)]
+    for thread in threads:
+        thread.start()
+    try:
+        pool.serve()
+    finally:
+        for thread in threads:
+            thread.join()
+    if errors:
+        raise errors[0]
+    return results  # type: ignore[return-value]

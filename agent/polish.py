@@ -8,14 +8,14 @@ A multi-start L-BFGS-B on the same function cross-checks the GA.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from agent.ga import BatchFitness, GASettings, minimize_ga, multistart_lbfgsb
+from agent.ga import BatchFitness, GASettings, minimize_ga, multistart_lbfgsb, run_in_lockstep
 from agent.surrogate import INPUTS, TwoKernelGPR
 from objectives.fitness import fused_fitness, vibration_range
 
@@ -67,29 +67,98 @@ class Polished:
         return asdict(self)
 
 
-def surrogate_fitness(
-    gp: TwoKernelGPR, td_s: float, vib_lo: float, vib_hi: float, kappa: float = 0.0
-) -> BatchFitness:
-    """``F(x)`` of the posterior mean, batched: ``X`` (n, 3) in paper units → (n,)."""
+Predict = Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]]
 
+
+def _fitness_of(predict: Predict, td_s: float, vib_lo: float, vib_hi: float, kappa: float) -> BatchFitness:
     def fitness(X: NDArray[np.float64]) -> NDArray[np.float64]:
-        mean, std = gp.predict(X)
+        mean, std = predict(X)
         cycle_time = mean[:, 0] + kappa * std[:, 0]
         return np.asarray(fused_fitness(cycle_time, mean[:, 1], td_s, vib_lo, vib_hi))
 
     return fitness
 
 
-def _infeasible_message(gp: TwoKernelGPR, td_s: float, kappa: float, seed: int) -> str:
+def surrogate_fitness(
+    gp: TwoKernelGPR, td_s: float, vib_lo: float, vib_hi: float, kappa: float = 0.0
+) -> BatchFitness:
+    """``F(x)`` of the posterior mean, batched: ``X`` (n, 3) in paper units → (n,)."""
+    return _fitness_of(gp.predict, td_s, vib_lo, vib_hi, kappa)
+
+
+def _infeasible_message(predict: Predict, bounds: NDArray, td_s: float, kappa: float, seed: int) -> str:
     def cycle_time(X: NDArray[np.float64]) -> NDArray[np.float64]:
-        mean, std = gp.predict(X)
+        mean, std = predict(X)
         return mean[:, 0] + kappa * std[:, 0]
 
-    fastest = minimize_ga(cycle_time, gp.bounds_, seed=seed)
+    fastest = minimize_ga(cycle_time, bounds, seed=seed)
     where = ", ".join(f"{n}={x:.4g}" for n, x in zip(INPUTS, fastest.x, strict=True))
     margin = f" + {kappa:g}σ" if kappa else ""
     return (f"no parameters in the search box are predicted to meet Td = {td_s:g} s: the least "
             f"predicted cycle time{margin} is {fastest.fitness:.4f} s (at {where})")
+
+
+def _polish_one(
+    predict: Predict, gp: TwoKernelGPR, td_s: float, vib_lo: float, vib_hi: float, kappa: float,
+    settings: GASettings | None, seed: int, cross_check: bool,
+) -> Polished:
+    """:func:`polish` with every surrogate call through ``predict``."""
+    fitness = _fitness_of(predict, td_s, vib_lo, vib_hi, kappa)
+    seeds = gp.X_train_[np.argsort(fitness(gp.X_train_))[:5]]  # the best trials join the start
+    result = minimize_ga(fitness, gp.bounds_, settings, seed=seed, initial=seeds)
+    mean, std = predict(result.x[None, :])
+    check = None
+    if cross_check:
+        _, lbfgsb = multistart_lbfgsb(fitness, gp.bounds_, n_starts=CROSS_CHECK_STARTS, seed=seed)
+        check = {"lbfgsb_fitness": lbfgsb,
+                 "ga_not_beaten": bool(result.fitness <= lbfgsb + CROSS_CHECK_TOLERANCE)}
+    feasible = result.fitness < 1.0
+    return Polished(
+        td_s=td_s,
+        params={n: float(x) for n, x in zip(INPUTS, result.x, strict=True)},
+        predicted={"cycle_time": float(mean[0, 0]), "cycle_time_std": float(std[0, 0]),
+                   "vibration": float(mean[0, 1]), "vibration_std": float(std[0, 1])},
+        fitness=result.fitness,
+        feasible=feasible,
+        message="" if feasible else _infeasible_message(predict, gp.bounds_, td_s, kappa, seed),
+        ga={"generations": result.generations, "evaluations": result.evaluations,
+            "stop_reason": result.stop_reason},
+        cross_check=check,
+    )
+
+
+def polish_many(
+    gp: TwoKernelGPR,
+    targets_s: Sequence[float],
+    vibration_data: Sequence[float],
+    *,
+    kappa: float = 0.0,
+    settings: GASettings | None = None,
+    seed: int = 0,
+    cross_check: bool = True,
+) -> list[Polished]:
+    """:func:`polish` for several required cycle times at once, one result per target.
+
+    The targets' searches run side by side (:func:`agent.ga.run_in_lockstep`): each round, the
+    points all of them ask for are predicted in one surrogate call. Each result equals that of
+    :func:`polish` for its target alone.
+    """
+    lo, hi = vibration_range(vibration_data)
+
+    def pooled(X: NDArray[np.float64]) -> NDArray[np.float64]:
+        mean, std = gp.predict(X)
+        return np.hstack([mean, std])  # (n, 4): the columns each target splits back
+
+    def task(td: float) -> Callable[[BatchFitness], Polished]:
+        def run(request: BatchFitness) -> Polished:
+            def predict(X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                both = request(X)
+                return both[:, :2], both[:, 2:]
+
+            return _polish_one(predict, gp, float(td), lo, hi, kappa, settings, seed, cross_check)
+        return run
+
+    return run_in_lockstep(pooled, [task(td) for td in targets_s])
 
 
 def polish(
@@ -120,28 +189,7 @@ def polish(
         Also run :func:`agent.ga.multistart_lbfgsb` on the same function.
     """
     lo, hi = vibration_range(vibration_data)
-    fitness = surrogate_fitness(gp, td_s, lo, hi, kappa)
-    seeds = gp.X_train_[np.argsort(fitness(gp.X_train_))[:5]]  # the best trials join the start
-    result = minimize_ga(fitness, gp.bounds_, settings, seed=seed, initial=seeds)
-    mean, std = gp.predict(result.x[None, :])
-    check = None
-    if cross_check:
-        _, lbfgsb = multistart_lbfgsb(fitness, gp.bounds_, n_starts=CROSS_CHECK_STARTS, seed=seed)
-        check = {"lbfgsb_fitness": lbfgsb,
-                 "ga_not_beaten": bool(result.fitness <= lbfgsb + CROSS_CHECK_TOLERANCE)}
-    feasible = result.fitness < 1.0
-    return Polished(
-        td_s=td_s,
-        params={n: float(x) for n, x in zip(INPUTS, result.x, strict=True)},
-        predicted={"cycle_time": float(mean[0, 0]), "cycle_time_std": float(std[0, 0]),
-                   "vibration": float(mean[0, 1]), "vibration_std": float(std[0, 1])},
-        fitness=result.fitness,
-        feasible=feasible,
-        message="" if feasible else _infeasible_message(gp, td_s, kappa, seed),
-        ga={"generations": result.generations, "evaluations": result.evaluations,
-            "stop_reason": result.stop_reason},
-        cross_check=check,
-    )
+    return _polish_one(gp.predict, gp, td_s, lo, hi, kappa, settings, seed, cross_check)
 
 
 def tradeoff_curve(
@@ -151,7 +199,8 @@ def tradeoff_curve(
     """Least predicted vibration for each required cycle time across the data's range.
 
     Td runs over ``n_points`` values between the least and the largest measured cycle time;
-    one :func:`polish` each (GA alone by default, :data:`TRADEOFF_GA`). A larger Td admits
+    one :func:`polish` each (GA alone by default, :data:`TRADEOFF_GA`), side by side
+    (:func:`polish_many`). A larger Td admits
     every point a smaller one did, so the least vibration cannot rise with Td: where a GA run
     came out worse than the previous Td's optimum, that optimum is kept.
 
@@ -161,10 +210,10 @@ def tradeoff_curve(
         ``{"td_s", "vibration", "cycle_time", "params", "feasible"}`` per Td (s, m/s², s).
     """
     cycle_times = gp.Y_train_[:, 0]
+    targets = np.linspace(cycle_times.min(), cycle_times.max(), n_points)
     curve: list[dict[str, Any]] = []
-    for td in np.linspace(cycle_times.min(), cycle_times.max(), n_points):
-        best = polish(gp, float(td), vibration_data, kappa=kappa, seed=seed, cross_check=False,
-                      settings=settings)
+    for td, best in zip(targets, polish_many(gp, list(targets), vibration_data, kappa=kappa, seed=seed,
+                                             cross_check=False, settings=settings), strict=True):
         point = {"td_s": float(td), "vibration": best.predicted["vibration"],
                  "cycle_time": best.predicted["cycle_time"], "params": best.params,
                  "feasible": best.feasible}

@@ -8,7 +8,9 @@ from agent.ga import (
     feasible_mutation,
     minimize_ga,
     multistart_lbfgsb,
+    nelder_mead_polish,
     rank_expectation,
+    run_in_lockstep,
     scattered_crossover,
     stochastic_uniform,
 )
@@ -106,3 +108,55 @@ def test_bad_bounds_and_shape():
         minimize_ga(branin, [[0, 0], [0, 1]])
     with pytest.raises(ValueError, match="shape"):
         minimize_ga(lambda X: np.zeros(3), BRANIN_BOX)
+
+
+class _Counting:
+    """A batched fitness that records the size of every call."""
+
+    def __init__(self, fitness):
+        self.fitness, self.sizes = fitness, []
+
+    def __call__(self, X):
+        self.sizes.append(len(X))
+        return self.fitness(np.atleast_2d(X))
+
+
+def test_lockstep_searches_give_the_sequential_results_in_fewer_calls():
+    starts = np.random.default_rng(0).random((4, 3))
+    alone = [nelder_mead_polish(lambda u: float(hartmann3(u[None, :])[0]), x, 0.0) for x in starts]
+    counting = _Counting(hartmann3)
+    tasks = [lambda request, x=x: nelder_mead_polish(lambda u: float(request(u[None, :])[0]), x, 0.0)
+             for x in starts]
+    together = run_in_lockstep(counting, tasks)
+    for (u1, f1, n1), (u2, f2, n2) in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(u1, u2)
+        assert (f1, n1) == (f2, n2)
+    assert sum(counting.sizes) == sum(n for *_, n in alone)  # every point asked for, once
+    assert len(counting.sizes) == max(n for *_, n in alone)  # one call per round
+    assert max(counting.sizes) == len(starts)
+
+
+def test_lockstep_lbfgsb_pools_its_gradient_points():
+    counting = _Counting(hartmann3)
+    _x, f = multistart_lbfgsb(counting, [[0, 0, 0], [1, 1, 1]], n_starts=6, seed=3)
+    assert f == pytest.approx(HARTMANN3_MIN, abs=1e-4)
+    assert max(counting.sizes) > 6  # several starts' finite-difference points in one call
+
+
+def test_lockstep_raises_the_first_error_after_every_task_ends():
+    def broken(request):
+        request(np.zeros((1, 3)))
+        raise ValueError("task broke")
+
+    def fine(request):
+        return [float(request(np.full((1, 3), 0.5))[0]) for _ in range(3)]
+
+    with pytest.raises(ValueError, match="task broke"):
+        run_in_lockstep(hartmann3, [fine, broken, fine])
+
+    def failing_fitness(X):
+        raise ZeroDivisionError("surrogate failed")
+
+    with pytest.raises(ZeroDivisionError, match="surrogate failed"):
+        run_in_lockstep(failing_fitness, [fine, fine])
+    assert run_in_lockstep(hartmann3, []) == []

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from adapters.simulated import SimulatedCell
-from agent.polish import CROSS_CHECK_TOLERANCE, polish, surrogate_fitness
+from agent.polish import CROSS_CHECK_TOLERANCE, polish, polish_many, surrogate_fitness
 from agent.surrogate import TwoKernelGPR
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (5e5, 2.5e6)}
@@ -54,3 +54,16 @@ def test_fitness_of_the_surrogate_is_the_fused_fitness(fitted):
     mean, _ = gp.predict(X)
     feasible = mean[:, 0] <= 0.8
     assert np.all((F < 1.0) == feasible)
+
+
+def test_targets_polished_side_by_side_match_one_at_a_time(fitted):
+    gp, A = fitted
+    together = polish_many(gp, [0.8, 0.3], A, seed=0, cross_check=False)
+    for td, both in zip([0.8, 0.3], together, strict=True):
+        alone = polish(gp, td, A, seed=0, cross_check=False)
+        assert both.td_s == td and both.feasible == alone.feasible and both.message[:60] == alone.message[:60]
+        # Pooled predictions differ from one-point ones by float rounding only, but the GA and
+        # Nelder-Mead amplify it: the same optimum, to the cross-check's tolerance.
+        assert both.fitness == pytest.approx(alone.fitness, abs=CROSS_CHECK_TOLERANCE)
+        for name in ("v", "a", "j"):
+            assert both.params[name] == pytest.approx(alone.params[name], rel=0.02)
