@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,10 +31,7 @@ from adapters import Adapter, AdapterError, MotionParams, Recording, load_adapte
 from adapters.envelope import EnvelopeViolation, SafetyEnvelope
 from agent.config import Config, ConfigError, parse_config
 from agent.measure import BadSignal, trial_features
-from agent.optimizer import Optimizer
 from agent.physics_prior import VibrationPrior, cycle_time_prior_for
-from agent.physics_search import propose as propose_physics
-from agent.polish import Polished, polish, tradeoff_curve
 from agent.state import (
     Attempt,
     CampaignError,
@@ -50,8 +47,12 @@ from agent.state import (
     save_recordings,
     save_state,
 )
-from agent.surrogate import TwoKernelGPR
 from objectives.fitness import fused_fitness, vibration_range
+
+if TYPE_CHECKING:  # imported where used: reading a campaign (status) needs neither Ax nor torch
+    from agent.optimizer import Optimizer
+    from agent.polish import Polished
+    from agent.surrogate import TwoKernelGPR
 
 log = logging.getLogger(__name__)
 
@@ -176,13 +177,22 @@ class Campaign:
         self.adapter_factory = adapter_factory
         self.state = open_state(config, self.state_path, mode)
         self.envelope = envelope_for(config)
-        self.optimizer = (
-            Optimizer.restore(config, self.state.ax) if self.state.ax else Optimizer.new(config)
-        )
+        self._optimizer: Optimizer | None = None  # Ax, imported and restored on first use
         self._adapter: Adapter | None = None
         self._surrogate: tuple[int, TwoKernelGPR] | None = None
         self._recordings: dict[int, list[Recording]] = {}  # trial index -> its repeats
         self._proposed_ei: dict[int, float] = {}  # Ax index -> EI of a physics proposal
+
+    @property
+    def optimizer(self) -> Optimizer:
+        """The Ax handle, restored from the state's snapshot (or new) when first needed: reading
+        a campaign (polish without confirmation) never imports Ax."""
+        if self._optimizer is None:
+            from agent.optimizer import Optimizer
+
+            self._optimizer = (Optimizer.restore(self.config, self.state.ax) if self.state.ax
+                               else Optimizer.new(self.config))
+        return self._optimizer
 
     # -- state --------------------------------------------------------------------------------
 
@@ -343,6 +353,8 @@ class Campaign:
         campaign = self.config.campaign
         q = min(campaign.batch_size, search_budget - len(self.state.counted()))
         if campaign.surrogate == "physics" and len(self.state.counted()) >= campaign.initial_trials:
+            from agent.physics_search import propose as propose_physics  # imports Ax (via the acquisition)
+
             batch: list[tuple[int, dict[str, float], TrialKind]] = []
             for proposal in propose_physics(self.surrogate(), self.td_s, q=q,
                                             seed=campaign.seed + len(self.state.trials)):
@@ -392,6 +404,8 @@ class Campaign:
 
         ``td_s`` defaults to the config's required cycle time.
         """
+        from agent.polish import polish
+
         campaign = self.config.campaign
         return polish(self.surrogate(), self.td_s if td_s is None else td_s, self._vibrations(),
                       kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=cross_check)
@@ -406,6 +420,7 @@ class Campaign:
             raise CampaignError(f"{self.state_path}: {n} completed trial(s); the surrogate needs 2")
         if self._surrogate is None or self._surrogate[0] != n:
             self._surrogate = (n, fit_surrogate(self.state, str(self.state_path), self._recordings))
+            self.state.model_fit = {"completed": n, "loo": self._surrogate[1].loo_summary()}
         return self._surrogate[1]
 
     def polish_targets(
@@ -420,9 +435,17 @@ class Campaign:
             and ``confirm_trial`` when confirmed), ``tradeoff``: the least predicted
             vibration per Td over the data's cycle-time range.
         """
+        from agent.polish import polish_many, tradeoff_curve
+
         rows = []
-        for td in targets or [self.td_s]:
-            polished = self.polish(td, cross_check=True)
+        targets = targets or [self.td_s]
+        campaign = self.config.campaign
+        # Without confirmations every target sees the same surrogate: polish them side by side.
+        side_by_side = None if confirm else iter(polish_many(
+            self.surrogate(), targets, self._vibrations(), kappa=campaign.polish_kappa,
+            seed=campaign.seed, cross_check=True))
+        for td in targets:
+            polished = next(side_by_side) if side_by_side else self.polish(td, cross_check=True)
             row: dict[str, Any] = polished.as_dict()
             if confirm and polished.feasible:
                 trial = self.confirm(polished)
@@ -547,6 +570,8 @@ def fit_surrogate(
     recordings, read from beside the state file ``source`` unless ``recordings`` (trial index
     -> repeats, filled as read) holds them. Without readable recordings, or when they do not
     show the frame, the vibration GP goes without its prior (logged as a warning)."""
+    from agent.surrogate import TwoKernelGPR
+
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
     vibration_prior = None

@@ -442,7 +442,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quietframe`` console script."""
     try:
         args = build_parser().parse_args(argv)
-        quiet_libraries(load_ax=args.command in {"run", "status", "polish", "grid", "report"})
+        # Only the verbs that run trials need Ax; reading a campaign must not pay its import.
+        quiet_libraries(load_ax=args.command in {"run", "grid"} or getattr(args, "confirm", False))
         return int(args.func(args))
     except (CliError, ConfigError, StateError, CampaignError, AdapterError, ValueError, OSError) as exc:
         _err.print(f"quietframe: error: {exc}", markup=False, soft_wrap=True)

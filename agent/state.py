@@ -93,6 +93,9 @@ class CampaignState(_Data):
     trials: list[Trial] = Field(default_factory=list)
     recommendation: dict[str, Any] | None = None
     events: list[str] = Field(default_factory=list)
+    # The leave-one-out summary of the newest surrogate fit, {"completed": n, "loo": {...}}
+    # (agent.status shows it without refitting while n is still the number of completed trials).
+    model_fit: dict[str, Any] | None = None
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.campaign import fit_surrogate, incumbent, is_feasible, load_campaign_config
-from agent.state import load_state
+from agent.state import CampaignState, load_state
 
 # Ours: fewer completed trials than this and a leave-one-out score says nothing.
 MIN_TRIALS_FOR_MODEL = 4
@@ -45,8 +45,21 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
         report["model_note"] = (f"{counts['completed']} completed trial(s); the model is scored "
                                 f"from {MIN_TRIALS_FOR_MODEL}")
         return report
-    summary = fit_surrogate(state, str(state_path)).loo_summary()
     report["model"] = {"loo": {name: {"rmse": s["rmse"], "relative": s["rmse_over_std"]}
-                               for name, s in summary.items()
+                               for name, s in loo_summary(state, state_path).items()
                                if math.isfinite(s["rmse"])}}
     return report
+
+
+def loo_summary(state: CampaignState, state_path: str | Path) -> dict[str, dict[str, float]]:
+    """:meth:`agent.surrogate.TwoKernelGPR.loo_summary` of the surrogate of the completed trials.
+
+    The campaign stores the summary of every surrogate it fits (``state.model_fit``, with the
+    number of completed trials it saw); while that number still holds, the stored summary is
+    the one a refit would give (same data, same seed), so ``status`` shows it without importing
+    torch or identifying the frame again. Otherwise the surrogate is fitted here.
+    """
+    cached = state.model_fit
+    if cached is not None and cached.get("completed") == len(state.counted()):
+        return cached["loo"]
+    return fit_surrogate(state, str(state_path)).loo_summary()
