@@ -1,0 +1,207 @@
+"""Where a campaign's computer time goes, at 10, 30 and 100 trials (issue 16).
+
+Run: ``.venv/bin/python -m benchmarks.bench_speed``. For each size it runs the simulated cell
+of the default config directly (no optimiser: trials at scrambled Sobol points, 4 repeats, as
+cheap as the simulator is), writes the campaign state and its recordings to a temporary
+folder, and times, on the default physics surrogate:
+
+* **frame** — identifying the modal frame from every recording (``VibrationPrior.identify``);
+* **GP fit** — fitting both GPs with their physics priors (``TwoKernelGPR.fit``);
+* **φ** — the vibration prior on one proposal's candidate set (Sobol + local points);
+* **search** — one physics-default proposal (``agent.physics_search.propose``), against
+  **Ax** — one plain proposal through Ax's BoTorch node (:mod:`benchmarks.bench_proposal`);
+* **GA** — polish of four targets (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B cross-check)
+  plus the 10-point trade-off curve, on the fitted surrogate;
+* **status** / **polish CLI** — ``quietframe status`` (on a state holding the stored model
+  fit, as a campaign leaves it) and ``quietframe polish --target …`` (at 10 trials) as a user
+  runs them (a fresh process: imports, state load, fits included);
+* **save** — the Ax snapshot and the atomic JSON write of the state at 10, 100 and 300
+  trials (what the campaign does after every state change).
+
+Prints the tables and writes ``benchmarks/results/speed.md``. Wall seconds, median of
+``REPEATS`` runs (one for the GA and the polish command); the machine and its load are
+recorded with the numbers.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import qmc
+
+from adapters import MotionParams, load_adapter
+from agent.config import Config
+from agent.measure import trial_features
+from agent.state import CampaignState, Trial, new_state, save_recordings, save_state
+
+SIZES = (10, 30, 100)
+SAVE_SIZES = (10, 100, 300)
+REPEATS = 3
+HEAVY_REPEATS = 1  # the GA and the polish command: tens of seconds each on a busy machine
+POLISH_CLI_SIZES = (10,)  # the polish command end to end (the issue measured it at 8 trials)
+TARGETS_S = (0.7, 0.75, 0.8, 0.9)  # the polish targets of the issue's measurement
+RESULTS = Path(__file__).parent / "results" / "speed.md"
+# One proposal's candidate set: physics_search's Sobol points plus its local perturbations.
+N_CANDIDATES = 512 + 4 * 64
+
+
+def _sobol(n: int, seed: int) -> np.ndarray:
+    """``n`` scrambled Sobol points of the unit cube (any ``n``: balance is not needed here)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*balance properties of Sobol", category=UserWarning)
+        return qmc.Sobol(3, scramble=True, seed=seed).random(n)
+
+
+def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> CampaignState:
+    """A completed-looking campaign of ``n`` simulated trials at Sobol points, saved to
+    ``state_path`` with its recordings beside it (ledger only: no Ax snapshot)."""
+    adapter = load_adapter(config.as_plain())
+    box = np.array([config.search.v, config.search.a, config.search.j]).T
+    unit = _sobol(n, seed)
+    state = new_state({**config.as_plain(), "campaign": {**config.as_plain()["campaign"], "budget": n}})
+    for index, x in enumerate(box[0] + unit * (box[1] - box[0])):
+        params = dict(zip(("v", "a", "j"), map(float, x), strict=True))
+        recordings = adapter.run_trial(MotionParams(**params), repeats=config.campaign.repeats)
+        features = trial_features(recordings)
+        state.trials.append(Trial(
+            index=index, kind="initial", params=params, status="completed",
+            per_repeat=features.per_repeat, mean=features.mean, sem=features.sem,
+            recordings=save_recordings(state_path, f"trial-{index:04d}", recordings)))
+    save_state(state_path, state)
+    return state
+
+
+def _median_s(run: Callable[[], Any], repeats: int = REPEATS) -> float:
+    """Median wall seconds of ``repeats`` calls of ``run``."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _cli_s(*args: str, repeats: int = REPEATS) -> float:
+    """Wall seconds of one ``quietframe`` command in a fresh interpreter (median)."""
+    command = [sys.executable, "-c", "import sys; from agent.cli import main; sys.exit(main())", *args]
+    return _median_s(lambda: subprocess.run(command, check=True, capture_output=True), repeats)
+
+
+def time_stages(config: Config, n: int, folder: Path) -> dict[str, float]:
+    """Seconds per stage at ``n`` trials (see the module docstring)."""
+    from agent import physics_search
+    from agent.campaign import fit_surrogate, training_data, trial_recordings
+    from agent.physics_prior import VibrationPrior, cycle_time_prior_for
+    from agent.polish import polish, tradeoff_curve
+    from agent.surrogate import TwoKernelGPR
+    from benchmarks.bench_proposal import time_proposals
+
+    path = folder / f"S{n}.json"
+    state = simulated_state(config, n, path)
+    recordings = trial_recordings(state, path)
+    X, Y, Yvar = training_data(state)
+    td, seed, kappa = config.objective.cycle_time_max_s, config.campaign.seed, config.campaign.polish_kappa
+    gp = fit_surrogate(state, str(path))
+    state.model_fit = {"completed": n, "loo": gp.loo_summary()}  # as the campaign stores it
+    save_state(path, state)
+    vib = list(Y[:, 1])
+    lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
+    unit = _sobol(N_CANDIDATES, 0)
+
+    def gp_fit() -> None:
+        TwoKernelGPR(config.search.bounds(), seed=seed, cycle_time_prior=cycle_time_prior_for(config),
+                     vibration_prior=gp.vibration_prior).fit(X, Y, Yvar)
+
+    def ga() -> None:
+        for target in TARGETS_S:
+            polish(gp, target, vib, kappa=kappa, seed=seed, cross_check=True)
+        tradeoff_curve(gp, vib, n_points=10, kappa=kappa, seed=seed)
+
+    return {
+        "frame": _median_s(lambda: VibrationPrior.identify(config.cell, recordings, Y[:, 1])),
+        "GP fit": _median_s(gp_fit),
+        "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
+        "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
+        "Ax": statistics.median(time_proposals("fused", n)),
+        "GA": _median_s(ga, HEAVY_REPEATS),
+        "status": _cli_s("status", str(path)),
+        **({"polish CLI": _cli_s("polish", str(path), "--target", *map(str, TARGETS_S),
+                                 repeats=HEAVY_REPEATS)} if n in POLISH_CLI_SIZES else {}),
+    }
+
+
+def time_saves(config: Config, folder: Path) -> dict[int, tuple[float, float]]:
+    """Per ledger size: seconds of the Ax snapshot and of the atomic state write."""
+    from agent.optimizer import Optimizer
+
+    state = simulated_state(config, max(SAVE_SIZES), folder / "big.json")
+    out = {}
+    for n in SAVE_SIZES:
+        optimizer = Optimizer.new(config)  # the campaign's Ax client, holding the first n trials
+        for trial in state.trials[:n]:
+            optimizer.complete(optimizer.attach(trial.params), trial.mean, trial.sem)
+        part = state.model_copy(update={"trials": state.trials[:n]})
+        snapshot_s = _median_s(optimizer.snapshot)
+        part.ax = optimizer.snapshot()
+        out[n] = (snapshot_s, _median_s(lambda p=part: save_state(folder / "save.json", p)))
+    return out
+
+
+def main() -> None:
+    from agent.logs import quiet_libraries
+
+    quiet_libraries(load_ax=True)
+    config = Config()
+    with tempfile.TemporaryDirectory() as tmp:
+        stages = {}
+        for n in SIZES:
+            stages[n] = time_stages(config, n, Path(tmp))
+            print(f"{n:>4} trials: " + ", ".join(f"{k} {v:.2f} s" for k, v in stages[n].items()), flush=True)
+        saves = time_saves(config, Path(tmp))
+    names = list(stages[SIZES[0]])
+    load = os.getloadavg()[0]
+    lines = [
+        "# Where the time goes",
+        "",
+        f"`python -m benchmarks.bench_speed`; Python {platform.python_version()}, {os.cpu_count()} cores, "
+        f"load average {load:.1f} when it finished. Wall seconds, median of {REPEATS} (GA, polish CLI: "
+        f"{HEAVY_REPEATS}); default config "
+        "(physics surrogate, fused acquisition), trials simulated at Sobol points, 4 repeats each.",
+        "",
+        "| trials | " + " | ".join(names) + " |",
+        "| ---: |" + " ---: |" * len(names),
+        *[f"| {n} | " + " | ".join(f"{stages[n][k]:.2f}" if k in stages[n] else "–" for k in names) + " |"
+          for n in SIZES],
+        "",
+        "frame: identify the modal frame from all recordings; GP fit: both GPs with their priors "
+        "(a proposal refits frame and GPs); φ: the vibration prior on one proposal's "
+        f"{N_CANDIDATES} candidates; search: one physics-default proposal; "
+        "Ax: one plain proposal through Ax's BoTorch node (bench_proposal's client); GA: polish of "
+        f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) + the 10-point trade-off "
+        "curve; "
+        "status: the command in a fresh process, on a state holding the campaign's stored "
+        "leave-one-out summary (without one it refits: add frame + GP fit + ≈ 1.5 s of torch import); "
+        "polish CLI: `quietframe polish S.json --target 0.7 0.75 0.8 0.9` in a fresh process.",
+        "",
+        "| trials in the state | Ax snapshot s | state write s |",
+        "| ---: | ---: | ---: |",
+        *[f"| {n} | {snap:.3f} | {write:.3f} |" for n, (snap, write) in saves.items()],
+    ]
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
