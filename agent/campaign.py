@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,7 +31,6 @@ from adapters import Adapter, AdapterError, MotionParams, Recording, load_adapte
 from adapters.envelope import EnvelopeViolation, SafetyEnvelope
 from agent.config import Config, ConfigError, parse_config
 from agent.measure import BadSignal, trial_features
-from agent.optimizer import Optimizer
 from agent.physics_prior import (
     CellEstimate,
     CycleTimePrior,
@@ -39,8 +38,6 @@ from agent.physics_prior import (
     cycle_time_prior_for,
     identify_cell,
 )
-from agent.physics_search import propose as propose_physics
-from agent.polish import Polished, polish, tradeoff_curve
 from agent.state import (
     Attempt,
     CampaignError,
@@ -56,8 +53,12 @@ from agent.state import (
     save_recordings,
     save_state,
 )
-from agent.surrogate import OUTPUTS, TwoKernelGPR
 from objectives.fitness import fused_fitness, vibration_range
+
+if TYPE_CHECKING:  # imported where used: reading a campaign (status) needs neither Ax nor torch
+    from agent.optimizer import Optimizer
+    from agent.polish import Polished
+    from agent.surrogate import TwoKernelGPR
 
 log = logging.getLogger(__name__)
 
@@ -187,14 +188,23 @@ class Campaign:
         self.adapter_factory = adapter_factory
         self.state = open_state(config, self.state_path, mode)
         self.envelope = envelope_for(config)
-        self.optimizer = (
-            Optimizer.restore(config, self.state.ax) if self.state.ax else Optimizer.new(config)
-        )
+        self._optimizer: Optimizer | None = None  # Ax, imported and restored on first use
         self._adapter: Adapter | None = None
         self._surrogate: tuple[int, TwoKernelGPR] | None = None
         self._recordings: dict[int, list[Recording]] = {}  # trial index -> its repeats
         self._proposed_ei: dict[int, float] = {}  # Ax index -> EI of a physics proposal
         self._proposed_by: dict[int, dict[str, dict[str, Any]]] = {}  # Ax index -> surrogate choice
+
+    @property
+    def optimizer(self) -> Optimizer:
+        """The Ax handle, restored from the state's snapshot (or new) when first needed: reading
+        a campaign (polish without confirmation) never imports Ax."""
+        if self._optimizer is None:
+            from agent.optimizer import Optimizer
+
+            self._optimizer = (Optimizer.restore(self.config, self.state.ax) if self.state.ax
+                               else Optimizer.new(self.config))
+        return self._optimizer
 
     # -- state --------------------------------------------------------------------------------
 
@@ -356,6 +366,8 @@ class Campaign:
         campaign = self.config.campaign
         q = min(campaign.batch_size, search_budget - len(self.state.counted()))
         if campaign.surrogate == "physics" and len(self.state.counted()) >= campaign.initial_trials:
+            from agent.physics_search import propose as propose_physics  # imports Ax (via the acquisition)
+
             batch: list[tuple[int, dict[str, float], TrialKind]] = []
             gp = self.surrogate()
             for proposal in propose_physics(gp, self.td_s, q=q, seed=campaign.seed + len(self.state.trials)):
@@ -406,6 +418,8 @@ class Campaign:
 
         ``td_s`` defaults to the config's required cycle time.
         """
+        from agent.polish import polish
+
         campaign = self.config.campaign
         return polish(self.surrogate(), self.td_s if td_s is None else td_s, self._vibrations(),
                       kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=cross_check)
@@ -422,6 +436,7 @@ class Campaign:
             priors = physics_priors(self.state, str(self.state_path), self._recordings)
             self._record_cell(priors)
             self._surrogate = (n, fit_surrogate(self.state, str(self.state_path), priors=priors))
+            self.state.model_fit = {"completed": n, "loo": self._surrogate[1].loo_summary()}
         return self._surrogate[1]
 
     def _record_cell(self, priors: Priors) -> None:
@@ -452,9 +467,17 @@ class Campaign:
             and ``confirm_trial`` when confirmed), ``tradeoff``: the least predicted
             vibration per Td over the data's cycle-time range.
         """
+        from agent.polish import polish_many, tradeoff_curve
+
         rows = []
-        for td in targets or [self.td_s]:
-            polished = self.polish(td, cross_check=True)
+        targets = targets or [self.td_s]
+        campaign = self.config.campaign
+        # Without confirmations every target sees the same surrogate: polish them side by side.
+        side_by_side = None if confirm else iter(polish_many(
+            self.surrogate(), targets, self._vibrations(), kappa=campaign.polish_kappa,
+            seed=campaign.seed, cross_check=True))
+        for td in targets:
+            polished = next(side_by_side) if side_by_side else self.polish(td, cross_check=True)
             row: dict[str, Any] = polished.as_dict()
             if confirm and polished.feasible:
                 trial = self.confirm(polished)
@@ -529,6 +552,8 @@ class Campaign:
 
 def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
     """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``)."""
+    from agent.surrogate import OUTPUTS
+
     out: dict[str, dict[str, Any]] = {}
     for name in OUTPUTS:
         choice = gp.prior_choice_.get(name)
@@ -628,6 +653,7 @@ def fit_surrogate(
     with the :func:`physics_priors` of its config (or ``priors``). The fitted GP keeps each
     prior only where it predicts the trials no worse than the plain GP (:class:`~agent.
     surrogate.TwoKernelGPR`, ``prior_choice_``)."""
+    from agent.surrogate import TwoKernelGPR
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
     priors = priors or physics_priors(state, source, recordings)

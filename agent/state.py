@@ -99,6 +99,9 @@ class CampaignState(_Data):
     # The cell the trials measured against the configured [cell] (agent.physics_prior.
     # CellEstimate.as_record), plus "warned": the mismatch line once shown on stderr.
     cell: dict[str, Any] | None = None
+    # The leave-one-out summary of the newest surrogate fit, {"completed": n, "loo": {...}}
+    # (agent.status shows it without refitting while n is still the number of completed trials).
+    model_fit: dict[str, Any] | None = None
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
