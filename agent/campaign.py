@@ -6,10 +6,18 @@ that was running; that trial is found "running" on resume and re-run, never coun
 
 Rules spelled out (STYLE.md habit 7):
 
-* The budget counts completed trials (they carry data). A candidate whose runs fail is
-  retried ``campaign.max_retries`` times, then recorded as failed; after
-  ``MAX_CONSECUTIVE_FAILED`` failed candidates in a row the campaign stops cleanly — the
-  adapter is broken, more trials would only burn robot time.
+* The budget counts completed trials (they carry data), GA confirmations included — those
+  of ``quietframe polish --confirm`` too. A candidate whose runs fail is retried
+  ``campaign.max_retries`` times, then recorded as failed; after ``MAX_CONSECUTIVE_FAILED``
+  failed candidates in a row the campaign stops cleanly — the adapter is broken, more trials
+  would only burn robot time.
+* Whatever an adapter raises (its factory, ``run_trial``, ``close``) is a failed attempt, its
+  type and message in the ledger; only Ctrl-C (KeyboardInterrupt) ends the campaign. After
+  an exception that is not an :class:`~adapters.AdapterError` (the adapter's own report of a
+  failed trial) the adapter's state is unknown: it is closed and built afresh for the next
+  attempt.
+* A confirmation trial confirms the Td it was polished for: the recommendation and the
+  "already confirmed" check of a run use only confirmations of the run's own Td.
 * A candidate outside the safety envelope is refused before the adapter sees it, recorded as
   failed and never proposed again.
 * The incumbent is the completed trial with the least mean vibration among those whose mean
@@ -30,7 +38,7 @@ import numpy as np
 from adapters import Adapter, AdapterError, MotionParams, Recording, load_adapter
 from adapters.envelope import EnvelopeViolation, SafetyEnvelope
 from agent.config import Config, ConfigError, parse_config
-from agent.measure import BadSignal, trial_features
+from agent.measure import trial_features
 from agent.optimizer import Optimizer
 from agent.physics_prior import VibrationPrior, cycle_time_prior_for
 from agent.physics_search import propose as propose_physics
@@ -63,8 +71,11 @@ MIN_BUDGET_FOR_POLISH = 4
 # combined standard errors of the two vibration means (i.e. beyond repeat-to-repeat noise).
 CONFIRM_NOISE_MARGIN = 2.0
 
-# Errors of one run that make a trial failed (and retried) rather than end the campaign.
-TRIAL_ERRORS = (AdapterError, BadSignal, OSError, TimeoutError, ValueError)
+
+def describe_error(exc: BaseException) -> str:
+    """``"Type: message"`` on one line (ledger entries and error messages stay one line)."""
+    message = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {message}" if message else type(exc).__name__
 
 
 @dataclass(frozen=True)
@@ -206,9 +217,23 @@ class Campaign:
         return self._adapter
 
     def close(self) -> None:
-        if self._adapter is not None:
-            self._adapter.close()
-            self._adapter = None
+        """Close the adapter (if open); a failing ``close`` is logged and noted in the state."""
+        error = self._drop_adapter()
+        if error is not None:
+            log.warning("closing the adapter failed: %s", error)
+            self.state.events.append(f"{now_iso()} closing the adapter failed: {error}")
+            self.save()
+
+    def _drop_adapter(self) -> str | None:
+        """Close and forget the adapter; the close error (one line) if it raised one."""
+        adapter, self._adapter = self._adapter, None
+        if adapter is None:
+            return None
+        try:
+            adapter.close()
+        except Exception as exc:  # a broken adapter's close must not hide what went before
+            return describe_error(exc)
+        return None
 
     def _new_trial(self, ax_index: int | None, params: dict[str, float], kind: TrialKind) -> Trial:
         trial = Trial(index=len(self.state.trials), ax_index=ax_index, kind=kind,
@@ -258,9 +283,12 @@ class Campaign:
                 trial.note = "interrupted by the operator; not counted"
                 self._finish(trial, "abandoned", "interrupted (Ctrl-C)")
                 raise
-            except TRIAL_ERRORS as exc:
-                attempt.finished_at = now_iso()
-                attempt.error = f"{type(exc).__name__}: {exc}"
+            except Exception as exc:  # whatever the adapter raised: a failed attempt (docstring)
+                attempt.finished_at, attempt.error = now_iso(), describe_error(exc)
+                if not isinstance(exc, AdapterError):
+                    close_error = self._drop_adapter()
+                    if close_error is not None:
+                        attempt.error += f"; closing the adapter then failed: {close_error}"
                 self.save()
                 continue
             attempt.finished_at = now_iso()
@@ -307,6 +335,7 @@ class Campaign:
         """
         budget = self.budget(budget)
         polish_at_end = budget >= MIN_BUDGET_FOR_POLISH
+        self.state.budget = budget
         self.save()
         try:
             self._resume_interrupted(notify, budget)
@@ -379,13 +408,23 @@ class Campaign:
                 self._notify(notify, trial, budget)
                 failed_in_a_row = failed_in_a_row + 1 if trial.status == "failed" else 0
             if failed_in_a_row >= MAX_CONSECUTIVE_FAILED:
+                last = " ".join((self.state.trials[-1].error or "").split())
                 raise CampaignError(f"{failed_in_a_row} candidates failed in a row; stopping "
-                                    f"(state saved). Last error: {self.state.trials[-1].error}")
+                                    f"(state saved). Last error: {last}")
+
+    def _confirms_of_this_td(self, trials: list[Trial]) -> list[Trial]:
+        """The confirmation trials among ``trials`` polished for this run's Td.
+
+        A confirmation without a recorded Td is taken to be of the config's Td."""
+        return [t for t in trials if t.kind == "confirm"
+                and (t.predicted or {}).get("td_s", self.td_s) == self.td_s]
 
     def _confirmed(self) -> bool:
-        """Whether the newest finished trial is a confirmation (nothing searched since)."""
+        """Whether a confirmation of this Td ended after the last searched trial."""
         ended = [t for t in self.state.trials if t.status != "running"]
-        return bool(ended) and ended[-1].kind == "confirm"
+        searched = [k for k, t in enumerate(ended) if t.kind != "confirm"]
+        since_search = ended[searched[-1] + 1 :] if searched else ended
+        return bool(self._confirms_of_this_td(since_search))
 
     def polish(self, td_s: float | None = None, *, cross_check: bool = False) -> Polished:
         """The GA's optimum of the fused fitness on the surrogate of all completed trials.
@@ -458,15 +497,16 @@ class Campaign:
     def recommend(self) -> dict[str, Any] | None:
         """The recommendation, by the rule below; ``None`` before any completed trial.
 
-        The newest confirmed GA optimum is recommended when it met Td on the adapter and its
-        measured vibration is no worse than the best observed feasible trial's by more than
-        ``CONFIRM_NOISE_MARGIN`` combined standard errors; otherwise the best observed trial
-        (the incumbent) is, and ``note`` says why.
+        The newest confirmed GA optimum polished for this Td (confirmations of another Td,
+        from ``polish --confirm --target``, answer another question) is recommended when it
+        met Td on the adapter and its measured vibration is no worse than the best observed
+        feasible trial's by more than ``CONFIRM_NOISE_MARGIN`` combined standard errors;
+        otherwise the best observed trial (the incumbent) is, and ``note`` says why.
         """
         best = self.incumbent()
         if best is None:
             return None
-        confirms = [t for t in self.state.counted() if t.kind == "confirm"]
+        confirms = self._confirms_of_this_td(self.state.counted())
         chosen, note = best, "best observed trial"
         if confirms:
             confirm = confirms[-1]

@@ -1,15 +1,19 @@
 """quietframe command line: parse, check, call the library, print (DESIGN.md "Command line").
 
 People get tables and progress bars (on stderr); ``--json`` prints one object on stdout for
-machines. Every error is one line on stderr and exit status 2 (130 after Ctrl-C).
+machines. Every error is one line on stderr and exit status 2 (130 after Ctrl-C); ``--debug``
+adds the traceback. ``run``, ``grid`` and ``polish --confirm`` hold the state file's lock
+(:class:`agent.state.StateLock`) while they run; a second one on the same file is refused.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
+import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -19,7 +23,7 @@ from rich.table import Table
 from adapters import AdapterError
 from agent.config import Config, ConfigError, load_config
 from agent.logs import quiet_libraries
-from agent.state import CampaignError, StateError
+from agent.state import CampaignError, StateError, StateLock
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -184,9 +188,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from agent.campaign import Campaign
 
     config = load_config(args.config)
-    campaign = Campaign(config, args.state)
-    budget = args.budget or config.campaign.budget
-    state = _run_with_progress(campaign, budget, quiet=args.json or not _err.is_terminal)
+    with StateLock(args.state):
+        campaign = Campaign(config, args.state)
+        budget = args.budget or config.campaign.budget
+        state = _run_with_progress(campaign, budget, quiet=args.json or not _err.is_terminal)
     return _report_run(args, config, state)
 
 
@@ -270,10 +275,12 @@ def _cmd_polish(args: argparse.Namespace) -> int:
     from agent.campaign import Campaign, load_campaign_config
     from agent.state import load_state
 
-    state = load_state(args.state)
-    campaign = Campaign(load_campaign_config(state, str(args.state)), args.state, mode=state.mode)
-    with _err.status("GA polish on the final surrogate"):
-        report = campaign.polish_targets(args.target, confirm=args.confirm, curve_points=args.points)
+    # Only --confirm writes (its trials); without it this reads the last saved snapshot.
+    with StateLock(args.state) if args.confirm else contextlib.nullcontext():
+        state = load_state(args.state)
+        campaign = Campaign(load_campaign_config(state, str(args.state)), args.state, mode=state.mode)
+        with _err.status("GA polish on the final surrogate"):
+            report = campaign.polish_targets(args.target, confirm=args.confirm, curve_points=args.points)
     if args.json:
         _emit_json({"state": str(args.state), **report})
         return 0
@@ -314,8 +321,9 @@ def _cmd_grid(args: argparse.Namespace) -> int:
     from agent.campaign import Campaign
 
     config = load_config(args.config)
-    campaign = Campaign(config, args.state, mode="grid")
-    state = _run_with_progress(campaign, campaign.budget(), quiet=args.json or not _err.is_terminal)
+    with StateLock(args.state):
+        campaign = Campaign(config, args.state, mode="grid")
+        state = _run_with_progress(campaign, campaign.budget(), quiet=args.json or not _err.is_terminal)
     return _report_run(args, config, state)
 
 
@@ -432,24 +440,76 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="quietframe", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="print the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in _COMMANDS:
         add(sub)
+    _debug_after_the_verb(parser)
     return parser
+
+
+def _debug_after_the_verb(parser: argparse.ArgumentParser) -> None:
+    """Accept ``--debug`` after every verb too (``quietframe run ... --debug``); SUPPRESS keeps
+    a ``--debug`` given before the verb."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for verb in action.choices.values():
+                verb.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                                  help="print the traceback of an error")
+                _debug_after_the_verb(verb)
+
+
+# Errors whose message is the whole story for the user.
+_USER_ERRORS = (CliError, ConfigError, StateError, CampaignError, AdapterError, ValueError, OSError)
+
+
+def _fitting_errors() -> tuple[type[BaseException], ...]:
+    """Model-fitting and linear-algebra errors of the libraries loaded so far (numpy's is a
+    ValueError already); a command that never imported torch cannot raise torch's."""
+    found: list[type[BaseException]] = []
+    if "torch" in sys.modules:
+        found.append(sys.modules["torch"].linalg.LinAlgError)
+    if "linear_operator" in sys.modules:
+        from linear_operator.utils.errors import NanError, NotPSDError
+
+        found += [NotPSDError, NanError]
+    if "botorch" in sys.modules:
+        from botorch.exceptions.errors import ModelFittingError
+
+        found.append(ModelFittingError)
+    return tuple(found)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The error as the single line people get (``--debug`` adds the traceback)."""
+    text = " ".join(str(exc).split())
+    if isinstance(exc, _USER_ERRORS):
+        return text
+    if isinstance(exc, ImportError):
+        return (f"{exc.name or 'a module'} is not installed ({text}); install the extra that "
+                "brings it, e.g. pip install 'quietframe[report]'")
+    if isinstance(exc, _fitting_errors()):
+        return (f"the surrogate model could not be fitted ({type(exc).__name__}: {text}); more or "
+                "more varied trials usually help")
+    return f"internal error {type(exc).__name__}: {text} (rerun with --debug for the traceback)"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quietframe`` console script."""
+    debug = False
     try:
         args = build_parser().parse_args(argv)
+        debug = args.debug
         quiet_libraries(load_ax=args.command in {"run", "status", "polish", "grid", "report"})
         return int(args.func(args))
-    except (CliError, ConfigError, StateError, CampaignError, AdapterError, ValueError, OSError) as exc:
-        _err.print(f"quietframe: error: {exc}", markup=False, soft_wrap=True)
-        return EXIT_USAGE
     except KeyboardInterrupt:
         _err.print("quietframe: interrupted", markup=False)
         return EXIT_INTERRUPTED
+    except Exception as exc:  # every failure is one line (DESIGN.md); --debug for the traceback
+        if debug:
+            traceback.print_exc(file=sys.stderr)
+        _err.print(f"quietframe: error: {_one_line(exc)}", markup=False, soft_wrap=True)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

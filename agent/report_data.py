@@ -54,6 +54,8 @@ class ReportData:
     ----------
     td_s : float
         Required cycle time Td, s.
+    budget : int
+        Total trials the campaign last ran to.
     completed : list of Trial
         Completed trials in ledger order (the ones that carry data).
     """
@@ -106,6 +108,12 @@ class ReportData:
     @property
     def td_s(self) -> float:
         return self.config.objective.cycle_time_max_s
+
+    @property
+    def budget(self) -> int:
+        """Total trials the campaign last ran to (``--budget`` or the config's; older state
+        files, which did not store it, give the config's)."""
+        return self.state.budget or self.config.campaign.budget
 
     @property
     def completed(self) -> list[Trial]:

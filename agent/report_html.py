@@ -77,7 +77,7 @@ def _summary(data: ReportData) -> str:
               for s in ("completed", "failed", "abandoned", "running")}
     rows = [
         ("required cycle time Td", _num(data.td_s, "g", " s")),
-        ("trials", f"{counts['completed']} completed of a budget of {cfg.campaign.budget}"
+        ("trials", f"{counts['completed']} completed of a budget of {data.budget}"
                    + "".join(f", {n} {s}" for s, n in counts.items() if s != "completed" and n)),
         ("feasible trials (mean T ≤ Td)", str(sum(data.feasible(t) for t in data.completed))),
         ("repeats per trial", f"{cfg.campaign.repeats} (confirmation: {cfg.campaign.confirm_repeats})"),

@@ -4,6 +4,13 @@ It holds the config, the Ax client snapshot and the ledger of trials. Raw record
 ``.npz`` files beside it, named in the ledger with their sha256. State is data: JSON only
 (no pickle), validated on load; a truncated, hand-broken, newer-schema or hash-mismatched file
 is a one-line :class:`StateError` and is never overwritten.
+
+One writer at a time (DESIGN.md "Campaign state"): a process that changes the state holds
+:class:`StateLock`, an exclusive ``flock`` on ``S.json.lock`` that the kernel drops when the
+process ends, however it ends (a ``kill -9`` leaves no stale lock). Who holds it (pid, host,
+since when, command) is written beside it in ``S.json.lock.info``, for the one-line refusal a
+second writer gets. Readers never need the lock: the state is replaced atomically, so they
+read the last complete snapshot.
 """
 
 from __future__ import annotations
@@ -12,12 +19,15 @@ import hashlib
 import io
 import json
 import os
+import socket
+import sys
 import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from filelock import Timeout, UnixFileLock
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from adapters import Recording
@@ -31,6 +41,10 @@ CampaignMode = Literal["active", "grid"]  # Ax chooses the trials, or the paper'
 
 class StateError(ValueError):
     """The state file cannot be used as it is; the message is one line naming the file."""
+
+
+class StateLocked(StateError):
+    """Another process holds the state file's lock; the message names it (pid, host, since)."""
 
 
 class CampaignError(RuntimeError):
@@ -91,6 +105,7 @@ class CampaignState(_Data):
     mode: CampaignMode = "active"
     ax: dict[str, Any] | None = None
     trials: list[Trial] = Field(default_factory=list)
+    budget: int | None = None  # total trials the last run spent up to (None: files before it was kept)
     recommendation: dict[str, Any] | None = None
     events: list[str] = Field(default_factory=list)
 
@@ -246,3 +261,64 @@ def read_recordings(source: str | Path) -> list[Recording]:
 def load_recordings(state_path: str | Path, ref: RecordingsRef) -> list[Recording]:
     """Read a trial's recordings back from beside the state file."""
     return read_recordings(Path(state_path).parent / ref.path)
+
+
+class StateLock:
+    """The exclusive lock of one state file, held by a process that may change it.
+
+    ``flock`` on ``<state>.lock`` (via :class:`filelock.UnixFileLock`): the kernel releases it
+    when the process ends, so a killed writer leaves no stale lock. After acquiring, the holder
+    writes ``<state>.lock.info`` (pid, host, since, command) so that a refused second writer
+    can say who is in the way; the file is removed on release (one left by a killed process
+    is stale and overwritten by the next holder).
+
+    Parameters
+    ----------
+    state_path : path
+        The campaign state file (it need not exist yet).
+
+    Examples
+    --------
+    >>> with StateLock("S.json"):       # doctest: +SKIP
+    ...     Campaign(config, "S.json").run()
+    """
+
+    def __init__(self, state_path: str | Path) -> None:
+        self.state_path = Path(state_path)
+        self.lock_path = self.state_path.with_name(self.state_path.name + ".lock")
+        self.info_path = self.state_path.with_name(self.state_path.name + ".lock.info")
+        self._lock = UnixFileLock(str(self.lock_path), timeout=0)
+
+    def acquire(self) -> StateLock:
+        """Take the lock now or raise :class:`StateLocked` naming the holder (never waits)."""
+        self.lock_path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._lock.acquire(timeout=0)
+        except Timeout:
+            raise StateLocked(f"{self.state_path}: in use by another quietframe ({self.holder()}); "
+                              "wait for it to finish or stop it, then run again") from None
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "since": now_iso(),
+                "command": " ".join(["quietframe", *sys.argv[1:]])}
+        atomic_write_bytes(self.info_path, json.dumps(info).encode("utf-8"))
+        return self
+
+    def release(self) -> None:
+        """Drop the lock and its holder file; safe to call when not held."""
+        if self._lock.is_locked:
+            self.info_path.unlink(missing_ok=True)
+            self._lock.release()
+
+    def holder(self) -> str:
+        """Who holds the lock, from the holder file, as ``pid 123 on host since <UTC time>``."""
+        try:
+            info = json.loads(self.info_path.read_text(encoding="utf-8"))
+            return (f"pid {info['pid']} on {info['host']} since {info['since']}: "
+                    f"{info.get('command', '?')}")
+        except (OSError, ValueError, KeyError, TypeError):  # the holder is just starting
+            return "holder not yet recorded"
+
+    def __enter__(self) -> StateLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()

@@ -34,7 +34,7 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
     report: dict[str, Any] = {
         "state": str(state_path),
         "td_s": td,
-        "budget": config.campaign.budget,
+        "budget": state.budget or config.campaign.budget,  # what the last run spent up to
         "trials": [t.model_dump(mode="json") for t in state.trials],
         "counts": counts,
         "incumbent": None if best is None else {**best.model_dump(mode="json"),

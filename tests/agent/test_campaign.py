@@ -61,33 +61,62 @@ def test_short_campaign_beats_the_median_random_point(write_config, tmp_path):
     _assert_ledger_matches_ax(load_state(tmp_path / "S.json"))
 
 
-def test_kill_minus_9_at_random_moments_then_resume(write_config, tmp_path, cli_env):
+def _wait_for(predicate, what: str, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s  # a hang guard only; nothing is asserted on time
+    while not predicate():
+        assert time.monotonic() < deadline, f"gave up waiting for {what}"
+        time.sleep(0.05)
+
+
+def _running_after_a_completed(state_path: Path, log: Path, call: int) -> bool:
+    """The ledger shows a trial running, a completed one before it, and the adapter is in ``call``."""
+    if len(_calls(log)) < call or not state_path.exists():
+        return False
+    trials = load_state(state_path).trials
+    running = [t for t in trials if t.status == "running"]
+    return bool(running) and any(t.status == "completed" for t in trials[: running[0].index])
+
+
+def test_kill_minus_9_mid_trial_then_resume_reruns_it_and_loses_nothing(write_config, tmp_path, cli_env):
     budget = 7
-    cfg = write_config(budget=budget, initial=5, repeats=1)
-    state_path = tmp_path / "S.json"
+    log = tmp_path / "calls.jsonl"
+    # The adapter stalls on three randomly chosen calls; each stall is where a kill -9 lands.
+    # Calls are numbered across processes, and every kill costs one extra call (the re-run).
     rng = random.Random(4)
-    kills = 0
-    for _ in range(12):
-        proc = subprocess.Popen([*RUN, str(cfg), "--state", str(state_path), "--json"], env=cli_env,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        if kills < 3:
-            try:
-                proc.wait(timeout=rng.uniform(3.0, 8.0))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-                kills += 1
-                if state_path.exists():
-                    load_state(state_path)  # every kill leaves a valid state file
-                continue
-        out, err = proc.communicate(timeout=300)
-        assert proc.returncode == 0, err
-        break
-    assert kills >= 2
+    stalls = sorted(rng.sample(range(2, 7), 3))
+    slow_calls = [call + k for k, call in enumerate(stalls)]
+    cfg = write_config(budget=budget, initial=5, repeats=1,
+                       adapter=_flaky(log, sleep_s=600.0, slow_calls=slow_calls))
+    state_path = tmp_path / "S.json"
+    run = [*RUN, str(cfg), "--state", str(state_path), "--json"]
+    killed: list[tuple[int, dict]] = []  # (ledger index, params) of each trial killed mid-run
+    for call in slow_calls:
+        proc = subprocess.Popen(run, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+        def stalled(proc: subprocess.Popen = proc, call: int = call) -> bool:
+            return proc.poll() is not None or _running_after_a_completed(state_path, log, call)
+
+        _wait_for(stalled, f"call {call} running")
+        assert proc.poll() is None, proc.communicate()[1]
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate()
+        state = load_state(state_path)  # every kill leaves a valid state file
+        (running,) = [t for t in state.trials if t.status == "running"]
+        on_adapter = _calls(log)[-1]
+        assert {k: on_adapter[k] for k in "vaj"} == running.params  # killed mid-run of this trial
+        killed.append((running.index, running.params))
+    done = subprocess.run(run, env=cli_env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
     state = load_state(state_path)
-    assert len(state.counted()) == budget
-    assert json.loads(out)["trials"] == budget
-    _assert_ledger_matches_ax(state)
+    assert len(state.counted()) == budget and json.loads(done.stdout)["trials"] == budget
+    for index, params in killed:  # re-run on resume: the same row, its params, two runs
+        trial = state.trials[index]
+        assert trial.status == "completed" and trial.params == params and len(trial.attempts) == 2
+        assert "interrupted" in trial.note
+    assert [t.status for t in state.trials] == ["completed"] * len(state.trials)  # nothing lost
+    runs = [tuple(c[k] for k in "vaj") for c in _calls(log)]
+    assert len(runs) == sum(len(t.attempts) for t in state.trials)  # every adapter call is in the ledger
+    _assert_ledger_matches_ax(state)  # and Ax has each completed trial exactly once
     assert not list(tmp_path.glob(".*.tmp"))
 
 
@@ -104,6 +133,63 @@ def test_adapter_errors_are_retried_recorded_and_the_campaign_goes_on(write_conf
     assert len(failed[0].attempts) == 3  # max_retries = 2 by default: three runs in all
     assert len(retried) == 1 and retried[0].attempts[0].error
     assert len(_calls(log)) == 7
+
+
+def test_a_plug_in_raising_runtime_error_is_a_failed_attempt_and_the_campaign_goes_on(write_config, tmp_path):
+    log = tmp_path / "calls.jsonl"
+    cfg = write_config(budget=3, initial=3, repeats=1,
+                       adapter=_flaky(log, fail_calls=[2, 3, 4, 6], error="RuntimeError"))
+    state = Campaign(load_config(cfg), tmp_path / "S.json").run()
+    assert len(state.counted()) == 3
+    failed, retried = state.trials[1], state.trials[3]
+    assert failed.status == "failed" and len(failed.attempts) == 3
+    assert failed.attempts[0].error == ("RuntimeError: vendor driver: servo amplifier not ready "
+                                        "(test fault on call 2)")
+    assert "RuntimeError: vendor driver" in failed.error and "\n" not in failed.error
+    assert retried.status == "completed" and retried.attempts[0].error.startswith("RuntimeError")
+    # After each unexpected exception the adapter was closed and built afresh: 1 + 4 adapters.
+    assert len(Path(f"{log}.opened").read_text().splitlines()) == 5
+    assert load_state(tmp_path / "S.json").trials[1].attempts[2].error.startswith("RuntimeError")
+
+
+def test_a_failing_close_is_noted_not_raised(write_config, tmp_path):
+    log = tmp_path / "calls.jsonl"
+    cfg = write_config(budget=2, initial=2, repeats=1, adapter=_flaky(log, close_fails=True))
+    state = Campaign(load_config(cfg), tmp_path / "S.json").run()
+    assert len(state.counted()) == 2 and state.recommendation is not None
+    saved = load_state(tmp_path / "S.json")
+    assert any("closing the adapter failed: RuntimeError: vendor driver: handle already released" in e
+               for e in saved.events)
+
+
+def test_a_factory_that_raises_fails_the_attempts_and_stops_in_one_line(write_config, tmp_path, cli_env):
+    cfg = write_config(budget=3, initial=3, repeats=1,
+                       adapter='kind = "python"\ntarget = "flaky_cell:BrokenFactory"')
+    proc = subprocess.run([*RUN, str(cfg), "--state", str(tmp_path / "S.json")], env=cli_env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+    assert "3 candidates failed in a row" in proc.stderr
+    assert "RuntimeError: vendor driver: no licence" in proc.stderr
+    state = load_state(tmp_path / "S.json")
+    assert [t.status for t in state.trials] == ["failed"] * 3
+    assert all(a.error == "RuntimeError: vendor driver: no licence found" for a in state.trials[0].attempts)
+
+
+def test_a_plug_in_that_always_raises_ends_in_one_line_with_debug_for_the_traceback(write_config, tmp_path,
+                                                                                    cli_env):
+    log = tmp_path / "calls.jsonl"
+    cfg = write_config(budget=3, initial=3, repeats=1,
+                       adapter=_flaky(log, always_fail=True, error="RuntimeError"))
+    run = [*RUN, str(cfg), "--state", str(tmp_path / "S.json")]
+    proc = subprocess.run(run, env=cli_env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr
+    assert "failed in a row" in proc.stderr and "RuntimeError: vendor driver" in proc.stderr
+    debug = subprocess.run([*run, "--debug"], env=cli_env, capture_output=True, text=True, timeout=120)
+    assert debug.returncode == 2 and "Traceback (most recent call last)" in debug.stderr
+    assert debug.stderr.strip().splitlines()[-1].startswith("quietframe: error: 3 candidates failed")
+    assert [t.status for t in load_state(tmp_path / "S.json").trials] == ["failed"] * 6
+    assert not any(t.status == "running" for t in load_state(tmp_path / "S.json").trials)
 
 
 def test_an_adapter_that_always_fails_stops_the_campaign_cleanly(write_config, tmp_path, cli_env):
@@ -237,3 +323,45 @@ def test_early_stop_ends_the_search_and_still_polishes(write_config, tmp_path):
     assert kinds == ["initial"] * 3 + ["model"] * 2 + ["confirm"]
     assert all(t.expected_improvement is not None for t in state.trials if t.kind == "model")
     assert any("early stop" in e for e in state.events)
+
+
+def test_a_confirmation_for_another_td_is_not_this_runs(write_config, tmp_path):
+    state_path = tmp_path / "S.json"
+    config = load_config(write_config(budget=3, initial=3, repeats=1))
+    Campaign(config, state_path).run()  # too small a budget to polish: no confirmation yet
+    assert _confirm(config, state_path, 0.9).status == "completed"  # as polish --confirm --target 0.9
+    # The Td = 0.9 confirmation neither stands in for this run's (Td = 0.8) nor is recommended
+    # as the confirmed optimum; as measured data it may still be the best observed trial.
+    state = Campaign(config, state_path).run(budget=5)
+    confirms = [t for t in state.trials if t.kind == "confirm"]
+    assert [t.predicted["td_s"] for t in confirms] == [0.9, 0.8]
+    _assert_confirmed_only_by(state.recommendation, confirms[1].index)
+    # Confirmations of other Tds after this run's do not undo it: nothing more is run.
+    for td in (0.7, 0.9):
+        _confirm(config, state_path, td)
+    before = len(load_state(state_path).trials)
+    again = Campaign(config, state_path).run(budget=5)
+    assert len(again.trials) == before
+    _assert_confirmed_only_by(again.recommendation, confirms[1].index)
+
+
+def _confirm(config, state_path: Path, td_s: float):
+    campaign = Campaign(config, state_path)
+    return campaign.confirm(campaign.polish(td_s))
+
+
+def _assert_confirmed_only_by(rec: dict, confirm_index: int) -> None:
+    confirmed = rec["note"].startswith("GA optimum")
+    assert confirmed == (rec["trial"] == confirm_index), rec
+
+
+def test_the_state_keeps_the_budget_the_run_spent_to(write_config, tmp_path):
+    from agent.report_data import ReportData
+    from agent.report_html import render_html
+    from agent.status import campaign_status
+
+    state_path = tmp_path / "S.json"
+    Campaign(load_config(write_config(budget=12, initial=3, repeats=1)), state_path).run(budget=4)
+    assert load_state(state_path).budget == 4
+    assert campaign_status(state_path)["budget"] == 4
+    assert "4 completed of a budget of 4" in render_html(ReportData.load(state_path), [])

@@ -1,0 +1,107 @@
+"""One writer per state file: an OS lock that dies with its process; readers go on meanwhile."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from agent.state import StateLock, StateLocked, load_state
+
+CLI = [sys.executable, "-m", "agent.cli"]
+# One line naming the holder: pid, host and since when (UTC, ISO 8601).
+REFUSAL = re.compile(r"^quietframe: error: \S+: in use by another quietframe \(pid (\d+) on (\S+) "
+                     r"since (\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00): quietframe (run|grid|polish) .*\); "
+                     r"wait for it")
+
+
+def _wait_for(predicate, what: str, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s  # a hang guard only; nothing is asserted on time
+    while not predicate():
+        assert time.monotonic() < deadline, f"gave up waiting for {what}"
+        time.sleep(0.05)
+
+
+def _holds_lock_forever(state: Path) -> subprocess.Popen:
+    code = ("import sys, time; from agent.state import StateLock; lock = StateLock(sys.argv[1]).acquire(); "
+            "print('locked', flush=True); time.sleep(600)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(state)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+def test_a_second_lock_is_refused_naming_the_holder(tmp_path):
+    state = tmp_path / "S.json"
+    with StateLock(state):
+        info = json.loads((tmp_path / "S.json.lock.info").read_text())
+        assert info["host"] == socket.gethostname() and isinstance(info["pid"], int)
+        with pytest.raises(StateLocked, match=rf"in use by another quietframe \(pid {info['pid']} on "):
+            StateLock(state).acquire()
+    assert not (tmp_path / "S.json.lock.info").exists()  # released: no holder recorded
+    with StateLock(state):  # and free again
+        pass
+
+
+def test_kill_minus_9_leaves_no_stale_lock(tmp_path):
+    state = tmp_path / "S.json"
+    holder = _holds_lock_forever(state)
+    with pytest.raises(StateLocked, match=rf"pid {holder.pid} on "):
+        StateLock(state).acquire()
+    holder.send_signal(signal.SIGKILL)
+    holder.wait()
+    assert (tmp_path / "S.json.lock.info").exists()  # the dead holder's note is left ...
+    with StateLock(state):  # ... but the kernel dropped its lock
+        assert json.loads((tmp_path / "S.json.lock.info").read_text())["pid"] != holder.pid
+
+
+def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_config, tmp_path, cli_env):
+    log = tmp_path / "calls.jsonl"
+    # The third adapter call stalls, so the first run is mid-trial with two trials completed.
+    options = f'{{ log = "{log}", sleep_s = 600.0, slow_calls = [3] }}'
+    cfg = write_config(budget=4, initial=4, repeats=1,
+                       adapter=f'kind = "python"\ntarget = "flaky_cell:FlakyCell"\noptions = {options}')
+    state = tmp_path / "S.json"
+    run = [*CLI, "run", str(cfg), "--state", str(state), "--json"]
+    first = subprocess.Popen(run, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def stalled() -> bool:
+        if first.poll() is not None:
+            return True
+        calls = log.read_text().splitlines() if log.exists() else []
+        return len(calls) == 3 and state.exists() and load_state(state).trials[-1].status == "running"
+
+    _wait_for(stalled, "the first run to be mid-trial")
+    assert first.poll() is None, first.communicate()[1]
+
+    second = subprocess.run(run, env=cli_env, capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2 and second.stdout == ""
+    assert second.stderr.count("\n") == 1, second.stderr
+    pid, host, _since, verb = REFUSAL.match(second.stderr).groups()
+    assert (int(pid), host, verb) == (first.pid, socket.gethostname(), "run")
+    confirm = subprocess.run([*CLI, "polish", str(state), "--confirm"], env=cli_env, capture_output=True,
+                             text=True, timeout=120)
+    assert confirm.returncode == 2 and REFUSAL.match(confirm.stderr), confirm.stderr
+    assert len(log.read_text().splitlines()) == 3  # neither refused writer reached the adapter
+
+    # Readers need no lock: they read the last complete snapshot.
+    status = subprocess.run([*CLI, "status", str(state), "--json"], env=cli_env, capture_output=True,
+                            text=True, timeout=120)
+    assert status.returncode == 0, status.stderr
+    assert json.loads(status.stdout)["counts"] == {"completed": 2, "failed": 0, "abandoned": 0,
+                                                   "running": 1, "rerun": 0}
+    polish = subprocess.run([*CLI, "polish", str(state), "--points", "2", "--json"], env=cli_env,
+                            capture_output=True, text=True, timeout=300)
+    assert polish.returncode == 0, polish.stderr
+
+    first.send_signal(signal.SIGKILL)
+    first.communicate()
+    resumed = subprocess.run(run, env=cli_env, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr  # no stale lock after kill -9
+    assert json.loads(resumed.stdout)["trials"] == 4
