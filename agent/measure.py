@@ -94,6 +94,12 @@ def trial_features(recordings: Sequence[Recording]) -> TrialFeatures:
             if not math.isfinite(value):
                 raise BadSignal(f"repeat {k + 1}: non-finite {name} ({value})")
             per_repeat[name].append(float(value))
+        # Physics: the n_cycles cycles found must fit in the recording; a cut-short recording
+        # still yields a period, but one fitted to too few cycles (often a multiple of the true one).
+        duration_s = len(rec.robot_acc) / rec.fs
+        if rec.n_cycles * values[0] > duration_s:
+            raise BadSignal(f"repeat {k + 1}: {rec.n_cycles} cycles of {values[0]:.3f} s do not fit "
+                            f"in the {duration_s:.2f} s recording (cut short?)")
         flags |= _saturation_flags(rec)
     summaries = {name: summarize_repeats(values) for name, values in per_repeat.items()}
     return TrialFeatures(
