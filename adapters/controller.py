@@ -5,7 +5,8 @@ The controller runs a small robot program that accepts ``SET v= a= j=``, ``RUN n
 ``ERR <reason>``. This client adds the guarantees the hardware needs: every ``SET`` is checked
 against the :class:`~adapters.envelope.SafetyEnvelope` (once on the parameters, once more on
 the exact line about to be sent), the echo must equal what was sent, every wait has a
-timeout, and a lost link is reconnected once.
+timeout, and a lost link is reconnected once. Deadlines run on an injectable
+:class:`~adapters.clock.Clock` (the host's, or the emulator's paced one).
 """
 
 from __future__ import annotations
@@ -13,11 +14,11 @@ from __future__ import annotations
 import logging
 import math
 import socket
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from adapters.clock import SYSTEM_CLOCK, Clock
 from adapters.contract import AdapterError, MotionParams
 from adapters.envelope import SafetyEnvelope
 
@@ -30,6 +31,9 @@ MAX_CYCLES = 100
 # docs/controller-protocol.md: a KeMotion REAL is IEEE single precision (7 digits); an echo
 # may differ by that much and no more.
 ECHO_RTOL = 1e-6
+# Ours: longest a socket read blocks before the deadline is looked at again (host s); the
+# deadline is on the client's clock, which need not run at the host's pace.
+RECV_POLL_S = 0.05
 
 
 class EchoMismatch(AdapterError):
@@ -86,7 +90,7 @@ class Status:
     params : MotionParams or None
         Stored parameters (None before the first ``SET``).
     host_mid_s : float
-        Host monotonic time halfway through the round trip, s.
+        Client clock halfway through the round trip, s.
     rtt_s : float
         Round-trip time, s.
     """
@@ -116,6 +120,9 @@ class ControllerClient:
         Controller seconds per host second (1 on a real controller; the emulator's speed-up).
     name : str
         Label in messages.
+    clock : Clock
+        Where "host time" comes from: every timeout, the clock mapping and :attr:`Status.host_mid_s`
+        (default the host's monotonic clock; the emulator's :class:`~adapters.clock.TickClock`).
     """
 
     def __init__(
@@ -128,6 +135,7 @@ class ControllerClient:
         reply_timeout_s: float = 2.0,
         time_scale: float = 1.0,
         name: str = "controller",
+        clock: Clock = SYSTEM_CLOCK,
     ) -> None:
         if not isinstance(envelope, SafetyEnvelope):
             raise ValueError(f"envelope must be a SafetyEnvelope, got {type(envelope).__name__}")
@@ -137,6 +145,7 @@ class ControllerClient:
         self.reply_timeout_s = reply_timeout_s
         self.time_scale = time_scale
         self.name = name
+        self.clock = clock
         self.greeting: Greeting | None = None
         self.clock_offset_s: float | None = None  # controller t − time_scale · host t
         self._sock: socket.socket | None = None
@@ -172,7 +181,7 @@ class ControllerClient:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock, self._buf = sock, b""
         try:
-            line = self._readline(time.monotonic() + self.reply_timeout_s)
+            line = self._readline(self.clock.now() + self.reply_timeout_s)
         except _LinkLost as exc:
             self.close()
             raise AdapterError(f"{where}: no greeting within {self.reply_timeout_s:g} s ({exc})") from None
@@ -295,10 +304,10 @@ class ControllerClient:
         if self._run_seq is None:
             raise AdapterError(f"{self.name}: wait_done without a RUN")
         seq = self._run_seq
-        deadline = time.monotonic() + timeout_s
+        deadline = self.clock.now() + timeout_s
         try:
             while self._run_result is None:
-                now = time.monotonic()
+                now = self.clock.now()
                 if now >= deadline:
                     raise _LinkLost(f"no DONE for RUN {seq} within {timeout_s:.2f} s")
                 if poll is not None:
@@ -329,9 +338,9 @@ class ControllerClient:
 
     def status(self) -> Status:
         """``STATUS``: state, controller clock (mapped, with the round trip), stored parameters."""
-        sent = time.monotonic()
+        sent = self.clock.now()
         reply = self._request("STATUS", "", idempotent=True)
-        got = time.monotonic()
+        got = self.clock.now()
         try:
             pairs = _parse_pairs(reply.split())
             values = [float(pairs[k]) for k in "vaj"]
@@ -353,7 +362,7 @@ class ControllerClient:
         return self.clock_offset_s
 
     def to_host_s(self, t_controller_s: float) -> float:
-        """A controller time on the host monotonic clock, s (needs :meth:`sync_clock`)."""
+        """A controller time on the client's clock, s (needs :meth:`sync_clock`)."""
         if self.clock_offset_s is None:
             raise AdapterError(f"{self.name}: clock not synchronised (call sync_clock first)")
         return (t_controller_s - self.clock_offset_s) / self.time_scale
@@ -389,20 +398,23 @@ class ControllerClient:
         self.sent.append(line)
 
     def _readline(self, deadline: float) -> str:
-        """The next line (without its end), before ``deadline`` (host monotonic s)."""
+        """The next line (without its end), before ``deadline`` (client clock, s).
+
+        A reply already waiting in the socket when the deadline comes is still read: it came
+        in time, even if this thread did not run to see it."""
         while b"\n" not in self._buf:
             if len(self._buf) > 4 * MAX_LINE:
                 raise AdapterError(f"{self.name}: line longer than {MAX_LINE} characters from the controller")
-            remaining = deadline - time.monotonic()
             if self._sock is None:
                 raise _LinkLost("not connected")
-            if remaining <= 0:
-                raise _ReplyTimeout("reply timed out")
-            self._sock.settimeout(remaining)
+            remaining = deadline - self.clock.now()
+            self._sock.settimeout(min(remaining, RECV_POLL_S) if remaining > 0 else 0.0)
             try:
                 data = self._sock.recv(4096)
-            except TimeoutError:
-                raise _ReplyTimeout("reply timed out") from None
+            except (TimeoutError, BlockingIOError):
+                if remaining <= 0:
+                    raise _ReplyTimeout("reply timed out") from None
+                continue
             except OSError as exc:
                 raise _LinkLost(f"connection failed: {exc}") from None
             if not data:
@@ -444,7 +456,7 @@ class ControllerClient:
             line = f"{seq} {verb} {args}".rstrip()
             try:
                 self._send_line(line)
-                deadline = time.monotonic() + self.reply_timeout_s
+                deadline = self.clock.now() + self.reply_timeout_s
                 while True:
                     reply = self._dispatch(self._readline(deadline), expect=seq)
                     if reply is not None:

@@ -8,9 +8,16 @@ simulated cell's (:class:`adapters.simulated.SimulatedCell`): a ``RUN`` asks the
 repeat of the commanded parameters and plays its platform and frame signals into the
 streams on the emulator's clock; between runs the sensors rest (bias + noise).
 
-Time runs ``speedup`` times faster than the host clock (1 = real time, 200 Hz per IMU); the
-controller's clock, the DONE times and the IMU sample instants are all on that virtual clock
-(``virtual s = speedup · host s``), so a test sees a 6 s trial in 6/speedup s.
+Time runs ``speedup`` times faster than the emulator's clock (1 = real time, 200 Hz per IMU);
+the controller's clock, the DONE times and the IMU sample instants are all on that virtual
+clock (``virtual s = speedup · clock s``), so a test sees a 6 s trial in 6/speedup s.
+
+The clock is a :class:`~adapters.clock.TickClock` (:attr:`RigEmulator.clock`, which the
+client and the readers are given too): the emulator moves it one tick of ``TICK_S`` at a
+time, at most at the host's pace, and holds it while a command waits to be answered or an
+opened IMU port still holds unread bytes. A starved process therefore sees its rig slow
+down, never a silent IMU or a late reply that the rig did not cause. Given the host's clock
+(``clock=SYSTEM_CLOCK``) the emulator runs in real time instead.
 
 Faults (:class:`EmulatorFaults`) are injected where the real ones happen: garbage bytes,
 truncated frames and bad checksums in the byte stream, an IMU that goes silent or whose pty
@@ -21,13 +28,15 @@ echoes other parameters.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import logging
 import math
 import os
 import select
 import socket
+import struct
+import termios
 import threading
-import time
 import tty
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -36,6 +45,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from adapters.clock import Clock, Pacer, TickClock
 from adapters.contract import MotionParams
 from adapters.controller import MAX_CYCLES, PROTOCOL, PROTOCOL_VERSION, format_number
 from adapters.envelope import SafetyEnvelope
@@ -155,6 +165,12 @@ class PtyImu:
         self.frames_written += frames if n == len(data) else 0
         self.frames_lost += 0 if n == len(data) else frames
 
+    def unread(self) -> int:
+        """Bytes written that the reader has not read yet (0 once the pty is closed)."""
+        if self.closed:
+            return 0
+        return unread_bytes(self.slave)
+
     def poll_received(self) -> None:
         """Collect what the reader wrote (configuration commands)."""
         if self.closed:
@@ -222,6 +238,9 @@ class RigEmulator:
         Seed of the noise and fault streams.
     name : str
         Controller name in the greeting.
+    clock : Clock, optional
+        The time base: default a new :class:`~adapters.clock.TickClock` this emulator paces
+        (module docstring); another clock (e.g. ``SYSTEM_CLOCK``) is only read.
     """
 
     def __init__(
@@ -237,6 +256,7 @@ class RigEmulator:
         limits: SafetyEnvelope | None = None,
         seed: int = 0,
         name: str = "emulator",
+        clock: Clock | None = None,
     ) -> None:
         if not (math.isfinite(speedup) and speedup > 0):
             raise ValueError(f"speedup must be > 0, got {speedup!r}")
@@ -259,6 +279,7 @@ class RigEmulator:
         self.limits = limits or SafetyEnvelope()
         self.seed = seed
         self.name = name
+        self.clock: Clock = clock if clock is not None else TickClock()
         self.host = "127.0.0.1"
         self.port = 0
         self.imus: dict[str, PtyImu] = {}
@@ -269,6 +290,8 @@ class RigEmulator:
         self._paused = threading.Event()
         self._threads: list[threading.Thread] = []
         self._server: socket.socket | None = None
+        self._conns: set[socket.socket] = set()
+        self._busy = False  # a command is being answered: the paced clock holds
         self._epoch = 0.0
         self._next_k = 0
         self._params: MotionParams | None = None
@@ -284,7 +307,7 @@ class RigEmulator:
         """Bind 127.0.0.1:0, open the ptys, start the server and streamer threads."""
         if self._threads:
             return self
-        self._epoch = time.monotonic()
+        self._epoch = self.clock.now()
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         sock.bind((self.host, 0))
         self.port = sock.getsockname()[1]
@@ -298,12 +321,14 @@ class RigEmulator:
         if self.use_imus:
             self.imus = {name: PtyImu(name) for name in IMU_NAMES}
             self._next_k = self._k_now()
-            self._spawn(self._stream, "emulator-imus")
+        self._spawn(self._tick, "emulator-clock")
         return self
 
     def close(self) -> None:
         """Stop and join the threads, close the port and the ptys; safe to call twice."""
         self._stop.set()
+        if isinstance(self.clock, TickClock):
+            self.clock.release()  # nobody drives it any more: let waiters go on in real time
         for thread in self._threads:
             thread.join(timeout=2.0)
         self._threads = []
@@ -331,9 +356,14 @@ class RigEmulator:
         else:
             self._paused.clear()
 
+    @property
+    def threads_alive(self) -> int:
+        """The emulator's own threads still running (0 after :meth:`close`)."""
+        return sum(thread.is_alive() for thread in self._threads)
+
     def virtual_time(self) -> float:
         """The emulator's clock (controller and IMUs), virtual s."""
-        return (time.monotonic() - self._epoch) * self.speedup
+        return (self.clock.now() - self._epoch) * self.speedup
 
     def describe(self) -> dict[str, Any]:
         """Plain facts for ``Recording.meta``."""
@@ -361,11 +391,14 @@ class RigEmulator:
             except OSError:
                 return
             self.connections += 1
+            self._conns.add(conn)
             try:
                 self._handle(conn)
             except OSError as exc:
                 logger.info("emulator: connection ended: %s", exc)
             finally:
+                self._conns.discard(conn)
+                self._busy = False
                 conn.close()
                 with self._lock:
                     if self._play is not None and not self._play.finished:
@@ -385,6 +418,7 @@ class RigEmulator:
             ready, _, _ = select.select([conn], [], [], TICK_S)
             if not ready:
                 continue
+            self._busy = True
             data = conn.recv(4096)
             if not data:
                 return
@@ -399,6 +433,7 @@ class RigEmulator:
                 replies = self._command(words)
                 if not silent:
                     conn.sendall("".join(r + "\n" for r in replies).encode())
+            self._busy = False
 
     def _command(self, words: list[str]) -> list[str]:
         """Replies to one command line (already split)."""
@@ -512,34 +547,48 @@ class RigEmulator:
                 return [f"{play.seq} DONE {play.t_start_s:.6f} {play.t_stop_s:.6f}"]
         return []
 
-    # ---------------------------------------------------------------- IMU streams
+    # ---------------------------------------------------------------- clock and IMU streams
 
-    def _stream(self) -> None:
+    def _tick(self) -> None:
+        """Every ``TICK_S``: move a paced clock on (unless held) and send the samples now due."""
         rngs = {name: np.random.default_rng([self.seed, k + 1]) for k, name in enumerate(IMU_NAMES)}
+        pacer = Pacer(self.clock, TICK_S) if isinstance(self.clock, TickClock) else None
         while not self._stop.wait(TICK_S):
-            k_due = self._k_now()
-            if k_due < self._next_k:
+            if pacer is not None and not pacer.step(self._consumer_behind()):
                 continue
-            ks = np.arange(self._next_k, k_due + 1)
-            self._next_k = k_due + 1
-            with self._lock:
-                play = self._play
-                rest = dict(self._rest_m_s2)
-                faults = self.faults
-            now = self.virtual_time()
-            for name, imu in self.imus.items():
-                imu.poll_received()
-                if (play is not None and play.fault_at_s is not None and now >= play.fault_at_s
-                        and play.fault_target in (name, "both")):
-                    if play.fault_kind == "close":
-                        imu.close_master()
-                    else:
-                        self._silent_from_s.setdefault(name, play.fault_at_s)
-                if imu.closed or name in self._silent_from_s or self._paused.is_set():
-                    continue
-                y = self._world_y(name, ks, play, rest[name], rngs[name])
-                data = self._encode(name, ks, y, rngs[name], faults)
-                imu.write(data, len(ks))
+            if self.use_imus:
+                self._stream(rngs)
+
+    def _consumer_behind(self) -> bool:
+        """A command is unanswered, or an IMU port holds bytes its reader has not read."""
+        return (self._busy or any(unread_bytes(conn.fileno()) for conn in list(self._conns))
+                or any(imu.unread() for imu in self.imus.values()))
+
+    def _stream(self, rngs: dict[str, np.random.Generator]) -> None:
+        """Write every sample due since the last call into the IMU streams."""
+        k_due = self._k_now()
+        if k_due < self._next_k:
+            return
+        ks = np.arange(self._next_k, k_due + 1)
+        self._next_k = k_due + 1
+        with self._lock:
+            play = self._play
+            rest = dict(self._rest_m_s2)
+            faults = self.faults
+        now = self.virtual_time()
+        for name, imu in self.imus.items():
+            imu.poll_received()
+            if (play is not None and play.fault_at_s is not None and now >= play.fault_at_s
+                    and play.fault_target in (name, "both")):
+                if play.fault_kind == "close":
+                    imu.close_master()
+                else:
+                    self._silent_from_s.setdefault(name, play.fault_at_s)
+            if imu.closed or name in self._silent_from_s or self._paused.is_set():
+                continue
+            y = self._world_y(name, ks, play, rest[name], rngs[name])
+            data = self._encode(name, ks, y, rngs[name], faults)
+            imu.write(data, len(ks))
 
     def _world_y(self, name: str, ks: np.ndarray, play: _Playback | None, rest: float,
                  rng: np.random.Generator) -> np.ndarray:
@@ -586,3 +635,11 @@ def _garbage(rng: np.random.Generator, n: int) -> bytes:
     if n >= 2 and rng.random() < 0.05:
         junk[0], junk[1] = HEADER, int(rng.choice(sorted(KNOWN_TYPES)))
     return bytes(junk)
+
+
+def unread_bytes(fd: int) -> int:
+    """Bytes waiting to be read on a tty or socket (``FIONREAD``); 0 when ``fd`` is gone."""
+    try:
+        return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+    except OSError:
+        return 0

@@ -21,7 +21,8 @@ The module is in three layers, so the maths runs without a port:
 * pure functions on timestamps: :func:`fit_clock` (de-jitter host timestamps, find gaps and
   the delivered rate) and :func:`resample`;
 * :class:`ImuReader`, a background thread on a pyserial port that timestamps what it decodes
-  on the host's monotonic clock and hands out :class:`ImuCapture` records.
+  on a :class:`~adapters.clock.Clock` (the host's monotonic clock, or the emulator's paced one)
+  and hands out :class:`ImuCapture` records.
 """
 
 from __future__ import annotations
@@ -30,7 +31,6 @@ import logging
 import math
 import struct
 import threading
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple
@@ -38,6 +38,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from adapters.clock import SYSTEM_CLOCK, Clock
 from adapters.contract import AdapterError
 
 logger = logging.getLogger("quietframe.imu")
@@ -482,7 +483,7 @@ class ImuCapture:
     name : str
         Which IMU (``"frame"``, ``"robot"``, a port name).
     t_host_s : ndarray of shape (n,)
-        Host monotonic arrival time of each sample, s.
+        Arrival time of each sample on the reader's clock (host monotonic on the rig), s.
     acc_g : ndarray of shape (n, 3)
         Sensor-axis accelerations, g.
     rate_expected_hz : float
@@ -627,6 +628,8 @@ class ImuReader:
         Longest a single blocking read waits, s (bounds the thread's reaction time).
     jitter_s : float
         Arrival-latency spread of the USB bridge, s (:func:`fit_clock`).
+    clock : Clock
+        Timestamps and the silence timeout run on it (default the host's monotonic clock).
     """
 
     def __init__(
@@ -641,8 +644,10 @@ class ImuReader:
         name: str = "imu",
         read_timeout_s: float = 0.02,
         jitter_s: float = 0.002,
+        clock: Clock = SYSTEM_CLOCK,
     ) -> None:
         self.port = port
+        self.clock = clock
         self.jitter_s = jitter_s
         self.baud = baud
         self.mode = mode
@@ -678,7 +683,7 @@ class ImuReader:
             self._serial.reset_input_buffer()
         except (serial.SerialException, OSError, ValueError) as exc:
             raise AdapterError(f"IMU {self.name}: cannot open {self.port}: {exc}") from exc
-        self._last_sample = time.monotonic()
+        self._last_sample = self.clock.now()
         self._thread = threading.Thread(target=self._run, name=f"imu-{self.name}", daemon=True)
         self._thread.start()
         return self
@@ -710,7 +715,7 @@ class ImuReader:
         with self._lock:
             self._rows = []
             self._stats_at_start = DecoderStats(**self._decoder.stats.as_dict())
-            self._capture_begin = time.monotonic()
+            self._capture_begin = self.clock.now()
             self._capture_error = None
             self._capturing = True
 
@@ -726,7 +731,7 @@ class ImuReader:
             self._capturing = False
             rows, error = self._rows, self._capture_error or self._fatal
             self._rows = []
-            now = time.monotonic()
+            now = self.clock.now()
             base = self._stats_at_start
             stats = {k: v - getattr(base, k) for k, v in self._decoder.stats.as_dict().items()}
             begin = self._capture_begin
@@ -752,7 +757,7 @@ class ImuReader:
             raise AdapterError(error)
         if self._thread is None:
             raise AdapterError(f"IMU {self.name}: reader is not open")
-        silent = time.monotonic() - last
+        silent = self.clock.now() - last
         if silent > self.silence_timeout_s:
             raise AdapterError(self._silence_message(silent))
 
@@ -787,7 +792,7 @@ class ImuReader:
                     self._fatal = f"IMU {self.name}: port {self.port} failed: {exc}"
                 logger.warning("%s", self._fatal)
                 return
-            now = time.monotonic()
+            now = self.clock.now()
             with self._lock:
                 if data:
                     samples = self._decoder.feed(data)

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from adapters.clock import SYSTEM_CLOCK, Clock
 from adapters.contract import AdapterError
 from adapters.imu import (
     AXIS_INDEX,
@@ -97,6 +98,7 @@ def imu_setup(
     verify_s: float = 1.0,
     gap_s: float = 0.1,
     dry_run: bool = False,
+    clock: Clock = SYSTEM_CLOCK,
 ) -> dict[str, Any]:
     """Configure a WitMotion module for quietframe: 200 Hz output at 115200 baud, saved.
 
@@ -118,6 +120,8 @@ def imu_setup(
         Pause after each command, s (the module needs a few ms per register write).
     dry_run : bool
         Only return the commands.
+    clock : Clock
+        What the verification is timed on (default the host's monotonic clock).
 
     Returns
     -------
@@ -154,7 +158,7 @@ def imu_setup(
     send(baud, commands[:3])
     send(target_baud, commands[3:])
     if verify_s > 0:
-        check = imu_check(port, verify_s, baud=target_baud, rate_hz=rate_hz)
+        check = imu_check(port, verify_s, baud=target_baud, rate_hz=rate_hz, clock=clock)
         result["verified_rate_hz"] = check["rate_hz"]
         result["frames"] = check["samples"]
     return result
@@ -169,6 +173,7 @@ def imu_check(
     range_g: float = DEFAULT_RANGE_G,
     rate_hz: float = DEFAULT_RATE_HZ,
     rate_tolerance: float = 0.1,
+    clock: Clock = SYSTEM_CLOCK,
 ) -> dict[str, Any]:
     """Read a module for ``seconds`` and report rate, noise and the direction of gravity.
 
@@ -185,6 +190,8 @@ def imu_check(
         As :class:`adapters.imu.ImuReader`.
     rate_tolerance : float
         Relative deviation of the delivered rate that still counts as OK.
+    clock : Clock
+        What ``seconds`` and the rate are measured on (default the host's monotonic clock).
 
     Returns
     -------
@@ -203,11 +210,11 @@ def imu_check(
     if not (math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds must be > 0, got {seconds!r}")
     with ImuReader(port, baud=baud, mode=mode, range_g=range_g, rate_hz=rate_hz,
-                   silence_timeout_s=max(1.0, 0.5 * seconds), name=port) as reader:
+                   silence_timeout_s=max(1.0, 0.5 * seconds), name=port, clock=clock) as reader:
         reader.start_capture()
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+        deadline = clock.now() + seconds
+        while clock.now() < deadline:
+            clock.sleep(min(0.05, max(0.0, deadline - clock.now())))
             reader.check_health()
         cap = reader.stop_capture()
     if cap.n_samples < 2:

@@ -9,13 +9,13 @@ the commanded motion, and cut the window ``[t_start − pre_s, …]``.
 
 With ``emulate = true`` :func:`from_config` starts :class:`adapters.emulator.RigEmulator` in
 process (TCP on 127.0.0.1, two ptys) and points the adapter at it, so the same code path runs
-here as on site (``configs/keba-emulated.toml`` vs ``configs/keba.toml``).
+here as on site (``configs/keba-emulated.toml`` vs ``configs/keba.toml``); the link, the
+readers and every wait then run on the emulator's paced clock (:mod:`adapters.clock`).
 """
 
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Mapping
 from typing import Any, Literal
 
@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from adapters.clock import SYSTEM_CLOCK
 from adapters.contract import AdapterError, MotionParams, Recording
 from adapters.controller import ControllerClient
 from adapters.emulator import EmulatorFaults, RigEmulator
@@ -256,11 +257,12 @@ class KebaAdapter:
         self.n_cycles = n_cycles
         self.emulator = emulator
         self.time_scale = emulator.speedup if emulator is not None else 1.0
+        self.clock = emulator.clock if emulator is not None else SYSTEM_CLOCK
         host, port = (emulator.host, emulator.port) if emulator else (options.host or "", options.port)
         self.client = ControllerClient(
             host, port, envelope=envelope, connect_timeout_s=options.connect_timeout_s,
             reply_timeout_s=options.reply_timeout_s, time_scale=self.time_scale,
-            name="emulated controller" if emulator else "controller")
+            name="emulated controller" if emulator else "controller", clock=self.clock)
         self._readers: dict[str, ImuReader] = {}
         self.trials_run = 0
 
@@ -348,11 +350,12 @@ class KebaAdapter:
             self._readers[name] = ImuReader(
                 ports[name], baud=imu.baud, mode=imu.mode, range_g=float(imu.range_g),
                 rate_hz=o.fs_hz * self.time_scale, name=name,
-                silence_timeout_s=max(0.1, o.silence_timeout_s), jitter_s=o.clock_jitter_s).open()
-        deadline = time.monotonic() + max(0.1, 4 * self._host_s(1.0 / o.fs_hz)) + 0.2
+                silence_timeout_s=max(0.1, o.silence_timeout_s), jitter_s=o.clock_jitter_s,
+                clock=self.clock).open()
+        deadline = self.clock.now() + max(0.1, 4 * self._host_s(1.0 / o.fs_hz)) + 0.2
         for reader in self._readers.values():  # the first frames after opening
-            while reader.stats.frames == 0 and time.monotonic() < deadline:
-                time.sleep(0.005)
+            while reader.stats.frames == 0 and self.clock.now() < deadline:
+                self.clock.sleep(0.005)
 
     def _repeat(self, params: MotionParams, trial: int, k: int) -> Recording:
         o = self.options
@@ -370,7 +373,7 @@ class KebaAdapter:
             # plus a margin for the USB/OS latency of the last samples (ours: 30 ms or 4 samples).
             window_end = self.client.to_host_s(t_stop + o.ring_s + 2.0 / o.fs_hz)
             margin = max(0.03, self._host_s(4.0 / o.fs_hz))
-            self._wait_healthy(window_end + margin - time.monotonic())
+            self._wait_healthy(window_end + margin - self.clock.now())
             while min(r.last_sample_s for r in readers.values()) < window_end + margin:
                 self._wait_healthy(0.005)
         finally:
@@ -391,13 +394,13 @@ class KebaAdapter:
 
     def _wait_healthy(self, seconds: float) -> None:
         """Sleep ``seconds`` (host), checking both IMUs every 20 ms."""
-        deadline = time.monotonic() + max(0.0, seconds)
+        deadline = self.clock.now() + max(0.0, seconds)
         while True:
             self._check_readers()
-            left = deadline - time.monotonic()
+            left = deadline - self.clock.now()
             if left <= 0:
                 return
-            time.sleep(min(0.02, left))
+            self.clock.sleep(min(0.02, left))
 
     def _recording(self, caps: dict[str, ImuCapture], params: MotionParams, cycle: PickPlaceCycle,
                    t_start: float, t_stop: float, trial: int, k: int) -> Recording:

@@ -1,4 +1,8 @@
-"""Controller link over real TCP on 127.0.0.1: protocol, envelope, echo, timeouts, reconnect."""
+"""Controller link over real TCP on 127.0.0.1: protocol, envelope, echo, timeouts, reconnect.
+
+The client runs on the emulator's paced clock, so a timeout is a span of that clock: the
+checks are on what was sent and answered, never on how fast (those few are marked ``timing``).
+"""
 
 from __future__ import annotations
 
@@ -9,9 +13,10 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
+from adapters.clock import SYSTEM_CLOCK
 from adapters.contract import AdapterError, MotionParams
 from adapters.controller import ControllerClient, ControllerError, EchoMismatch, format_number
-from adapters.emulator import EmulatorFaults, RigEmulator
+from adapters.emulator import TICK_S, EmulatorFaults, RigEmulator
 from adapters.envelope import EnvelopeViolation, SafetyEnvelope
 
 CASE_B = MotionParams(2000.0, 50000.0, 2.5e6)
@@ -34,8 +39,9 @@ def emulator() -> Iterator[Callable[..., RigEmulator]]:
 
 
 def _client(emu: RigEmulator | ScriptedServer, envelope: SafetyEnvelope | None = None) -> ControllerClient:
+    clock = emu.clock if isinstance(emu, RigEmulator) else SYSTEM_CLOCK
     return ControllerClient(emu.host, emu.port, envelope=envelope or SafetyEnvelope(), connect_timeout_s=1.0,
-                            reply_timeout_s=TIMEOUT_S, time_scale=SPEEDUP)
+                            reply_timeout_s=TIMEOUT_S, time_scale=SPEEDUP, clock=clock)
 
 
 def _verbs(lines: list[str]) -> list[str]:
@@ -49,8 +55,8 @@ def test_a_whole_session(emulator: Callable[..., RigEmulator]) -> None:
         assert (greeting.version, greeting.name) == (1, "emulator")
         status = client.status()
         assert status.state == "IDLE" and status.params is None
-        client.sync_clock()
-        assert abs(client.to_host_s(client.status().t_s) - time.monotonic()) < 0.01
+        client.sync_clock()  # one clock on both ends: the mapping is exact to a tick or two
+        assert abs(client.to_host_s(client.status().t_s) - emu.clock.now()) <= 2 * TICK_S
         assert client.set_params(CASE_B) == CASE_B
         seq = client.run(4)
         assert client.status().state == "RUNNING"
@@ -119,11 +125,11 @@ def test_run_refused(emulator: Callable[..., RigEmulator]) -> None:
 
 def test_silent_controller_is_retried_once_then_fails(emulator: Callable[..., RigEmulator]) -> None:
     emu = emulator(silent_from="SET")
-    t0 = time.monotonic()
+    t0 = emu.clock.now()
     match = r"SET .*reply timed out .* after one reconnection"
     with _client(emu) as client, pytest.raises(AdapterError, match=match):
         client.set_params(CASE_B)
-    assert time.monotonic() - t0 < 4 * TIMEOUT_S + 0.5
+    assert emu.clock.now() - t0 >= 2 * TIMEOUT_S  # it waited its whole timeout, twice
     assert _verbs(emu.received) == ["SET", "SET"] and emu.connections == 2
 
 
@@ -132,11 +138,26 @@ def test_no_done_times_out_and_stops(emulator: Callable[..., RigEmulator]) -> No
     with _client(emu) as client:
         client.set_params(CASE_B)
         client.run(4)
-        t0 = time.monotonic()
+        t0 = emu.clock.now()
         with pytest.raises(AdapterError, match=r"no DONE for RUN 2 within 0\.50 s; sent STOP"):
             client.wait_done(0.5)
-        assert time.monotonic() - t0 < 0.9
+        assert emu.clock.now() - t0 >= 0.5
     assert _verbs(emu.received)[-1] == "STOP"
+
+
+@pytest.mark.timing
+def test_timeouts_fire_in_time_on_the_host_clock() -> None:
+    with RigEmulator(speedup=SPEEDUP, imus=False, clock=SYSTEM_CLOCK,
+                     faults=EmulatorFaults(silent_from="SET")) as emu:
+        t0 = time.monotonic()
+        with _client(emu) as client, pytest.raises(AdapterError, match="after one reconnection"):
+            client.set_params(CASE_B)
+        assert 2 * TIMEOUT_S <= time.monotonic() - t0 < 4 * TIMEOUT_S + 0.5
+    with RigEmulator(imus=False, clock=SYSTEM_CLOCK, faults=EmulatorFaults(refuse_connection=True)) as emu:
+        t0 = time.monotonic()
+        with _client(emu) as client, pytest.raises(AdapterError, match="cannot connect"):
+            client.connect()
+        assert time.monotonic() - t0 < 0.5
 
 
 def test_a_failing_poll_stops_the_motion(emulator: Callable[..., RigEmulator]) -> None:
@@ -167,10 +188,9 @@ def test_stop_during_a_run(emulator: Callable[..., RigEmulator]) -> None:
 
 def test_connection_refused(emulator: Callable[..., RigEmulator]) -> None:
     emu = emulator(refuse_connection=True)
-    t0 = time.monotonic()
     with _client(emu) as client, pytest.raises(AdapterError, match=r"cannot connect: .*[Rr]efused"):
         client.set_params(CASE_B)
-    assert time.monotonic() - t0 < 0.5
+    assert emu.received == []
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,9 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
+from adapters.clock import SYSTEM_CLOCK, Clock, Pacer, TickClock
 from adapters.contract import AdapterError
+from adapters.emulator import unread_bytes
 from adapters.imu import (
     FRAME_LEN,
     G0_M_S2,
@@ -224,13 +226,20 @@ def test_resample_nan_outside() -> None:
 
 
 class PtySource:
-    """A pty whose master side a thread feeds with frames in real time (the device)."""
+    """A pty whose master side a thread feeds with frames (the device), on ``clock``.
 
-    def __init__(self, make_chunk: Callable[[int], bytes], rate_hz: float, tick_s: float = 0.005) -> None:
+    With a :class:`TickClock` (the default) the thread paces it as the emulator does: one tick
+    at a time, once the reader has read everything sent, so what a capture holds does not
+    depend on how busy the machine is. With ``SYSTEM_CLOCK`` it streams in real time.
+    """
+
+    def __init__(self, make_chunk: Callable[[int], bytes], rate_hz: float, tick_s: float = 0.005,
+                 clock: Clock | None = None) -> None:
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
         self.path = os.ttyname(self.slave)
         self.make_chunk, self.rate_hz, self.tick_s = make_chunk, rate_hz, tick_s
+        self.clock = clock if clock is not None else TickClock()
         self.silent = threading.Event()
         self._stop = threading.Event()
         self.sent = 0
@@ -238,9 +247,12 @@ class PtySource:
         self._thread.start()
 
     def _run(self) -> None:
-        t0 = time.monotonic()
+        pacer = Pacer(self.clock, self.tick_s) if isinstance(self.clock, TickClock) else None
+        t0 = self.clock.now()
         while not self._stop.wait(self.tick_s):
-            due = int((time.monotonic() - t0) * self.rate_hz)
+            if pacer is not None and not pacer.step(unread_bytes(self.slave) > 0):
+                continue
+            due = int((self.clock.now() - t0) * self.rate_hz)
             while self.sent < due:
                 data = self.make_chunk(self.sent)
                 self.sent += 1
@@ -253,6 +265,8 @@ class PtySource:
     def close_master(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
+        if isinstance(self.clock, TickClock):
+            self.clock.release()  # the device is gone; time goes on
         if self.master >= 0:
             os.close(self.master)
             self.master = -1
@@ -271,8 +285,9 @@ def _acc(k: int) -> np.ndarray:
 def pty_source() -> Iterator[Callable[..., PtySource]]:
     made: list[PtySource] = []
 
-    def make(make_chunk: Callable[[int], bytes] | None = None, rate_hz: float = 1000.0) -> PtySource:
-        src = PtySource(make_chunk or (lambda k: encode_acc_frame(_acc(k))), rate_hz)
+    def make(make_chunk: Callable[[int], bytes] | None = None, rate_hz: float = 1000.0,
+             clock: Clock | None = None) -> PtySource:
+        src = PtySource(make_chunk or (lambda k: encode_acc_frame(_acc(k))), rate_hz, clock=clock)
         made.append(src)
         return src
 
@@ -281,22 +296,37 @@ def pty_source() -> Iterator[Callable[..., PtySource]]:
         src.close()
 
 
+def _reader(src: PtySource, **kwargs: object) -> ImuReader:
+    return ImuReader(src.path, clock=src.clock, **kwargs)  # type: ignore[arg-type]
+
+
 def test_reader_captures_a_live_stream(pty_source: Callable[..., PtySource]) -> None:
     src = pty_source(rate_hz=1000.0)
-    with ImuReader(src.path, rate_hz=1000.0, name="frame") as reader:
-        time.sleep(0.05)
+    with _reader(src, rate_hz=1000.0, name="frame") as reader:
+        src.clock.sleep(0.05)
         reader.start_capture()
-        time.sleep(0.4)
+        src.clock.sleep(0.4)
         reader.check_health()
         cap = reader.stop_capture()
     assert reader._thread is None
-    assert 300 < cap.n_samples < 500
-    assert cap.check_rate() == pytest.approx(1000.0, rel=0.05)
+    assert abs(cap.n_samples - 400) <= 10  # 0.4 s at 1 kHz, give or take the ticks at either end
+    assert cap.check_rate() == pytest.approx(1000.0, rel=0.01)
     assert cap.stats["corrupt"] == 0 and cap.summary()["dropped"] == 0
     assert np.all(np.abs(cap.acc_g[:, 2] - 1.0) < 1e-3)
     assert cap.temp_c is not None and np.allclose(cap.temp_c, 25.0)
     index = np.round(cap.acc_g[:, 0] / 0.001).astype(int)
     assert np.all(np.diff(index) % 1000 == 1)  # consecutive: nothing lost or repeated
+
+
+@pytest.mark.timing
+def test_reader_on_the_host_clock_sees_the_real_rate(pty_source: Callable[..., PtySource]) -> None:
+    src = pty_source(rate_hz=1000.0, clock=SYSTEM_CLOCK)
+    with _reader(src, rate_hz=1000.0) as reader:
+        reader.start_capture()
+        time.sleep(0.4)
+        cap = reader.stop_capture()
+    assert 300 < cap.n_samples < 500
+    assert cap.check_rate() == pytest.approx(1000.0, rel=0.05)
 
 
 def test_reader_survives_ten_percent_garbage(pty_source: Callable[..., PtySource]) -> None:
@@ -308,9 +338,9 @@ def test_reader_survives_ten_percent_garbage(pty_source: Callable[..., PtySource
         return junk + frame  # about 1 garbage byte per 11-byte frame: 8-10 % of the stream
 
     src = pty_source(chunk, rate_hz=1000.0)
-    with ImuReader(src.path, rate_hz=1000.0) as reader:
+    with _reader(src, rate_hz=1000.0) as reader:
         reader.start_capture()
-        time.sleep(0.3)
+        src.clock.sleep(0.3)
         cap = reader.stop_capture()
     garbage = cap.stats["skipped_bytes"] / cap.stats["bytes"]
     assert 0.05 < garbage < 0.12
@@ -321,21 +351,21 @@ def test_reader_survives_ten_percent_garbage(pty_source: Callable[..., PtySource
 
 def test_text_mode_reader(pty_source: Callable[..., PtySource]) -> None:
     src = pty_source(lambda k: encode_text_line(k / 1000.0, _acc(k)), rate_hz=1000.0)
-    with ImuReader(src.path, mode="text", rate_hz=1000.0) as reader:
+    with _reader(src, mode="text", rate_hz=1000.0) as reader:
         reader.start_capture()
-        time.sleep(0.3)
+        src.clock.sleep(0.3)
         cap = reader.stop_capture()
     assert cap.t_device_s is not None and np.all(np.diff(cap.t_device_s) > 0)
-    assert cap.check_rate() == pytest.approx(1000.0, rel=0.05)
+    assert cap.check_rate() == pytest.approx(1000.0, rel=0.01)
 
 
 def test_silence_is_an_error_not_a_hang(pty_source: Callable[..., PtySource]) -> None:
     src = pty_source(rate_hz=1000.0)
-    with ImuReader(src.path, rate_hz=1000.0, silence_timeout_s=0.15, name="robot") as reader:
+    with _reader(src, rate_hz=1000.0, silence_timeout_s=0.15, name="robot") as reader:
         reader.start_capture()
-        time.sleep(0.1)
+        src.clock.sleep(0.1)
         src.silent.set()
-        time.sleep(0.3)
+        src.clock.sleep(0.3)
         with pytest.raises(AdapterError, match=r"IMU robot .*no valid sample for 0\.\d+ s"):
             reader.check_health()
         with pytest.raises(AdapterError, match="no valid sample"):
@@ -344,20 +374,22 @@ def test_silence_is_an_error_not_a_hang(pty_source: Callable[..., PtySource]) ->
 
 def test_garbage_only_is_silence(pty_source: Callable[..., PtySource]) -> None:
     src = pty_source(lambda k: b"\x55\x51" + bytes(9), rate_hz=1000.0)
-    with ImuReader(src.path, rate_hz=1000.0, silence_timeout_s=0.1) as reader:
+    with _reader(src, rate_hz=1000.0, silence_timeout_s=0.1) as reader:
         reader.start_capture()
-        time.sleep(0.25)
+        src.clock.sleep(0.25)
         with pytest.raises(AdapterError, match=r"no valid sample .* corrupt frames"):
             reader.stop_capture()
 
 
 def test_pty_closed_mid_capture(pty_source: Callable[..., PtySource]) -> None:
     src = pty_source(rate_hz=1000.0)
-    with ImuReader(src.path, rate_hz=1000.0) as reader:
+    with _reader(src, rate_hz=1000.0) as reader:
         reader.start_capture()
-        time.sleep(0.1)
+        src.clock.sleep(0.1)
         src.close_master()
-        time.sleep(0.1)
+        deadline = time.monotonic() + 30.0  # a hang guard: the reader notices the closed port
+        while reader._fatal is None and time.monotonic() < deadline:
+            time.sleep(0.01)
         with pytest.raises(AdapterError, match=r"port .* failed"):
             reader.check_health()
         with pytest.raises(AdapterError, match="failed"):
@@ -389,7 +421,7 @@ def test_setup_dry_run_lists_the_vendor_commands() -> None:
 
 def test_setup_writes_the_commands_and_verifies(pty_source: Callable[..., PtySource]) -> None:
     src = pty_source(rate_hz=200.0)
-    out = imu_setup(src.path, gap_s=0.01, verify_s=0.5)
+    out = imu_setup(src.path, gap_s=0.01, verify_s=0.5, clock=src.clock)
     os.set_blocking(src.master, False)
     written = os.read(src.master, 4096)
     assert written == bytes.fromhex("FFAA6988B5 FFAA030B00 FFAA040600 FFAA6988B5 FFAA000000")
@@ -404,7 +436,7 @@ def test_check_reports_rate_noise_gravity_and_a_push(pty_source: Callable[..., P
         return encode_acc_frame([-push + 0.002 * rng.standard_normal(), 0.0, -1.0])
 
     src = pty_source(chunk, rate_hz=400.0)
-    out = imu_check(src.path, 0.6, rate_hz=400.0)
+    out = imu_check(src.path, 0.6, rate_hz=400.0, clock=src.clock)
     assert out["rate_ok"] and out["rate_hz"] == pytest.approx(400.0, rel=0.1)
     assert out["gravity"]["axis"] == "-z" and out["gravity"]["g"] == pytest.approx(1.0, abs=0.01)
     assert out["gravity"]["tilt_deg"] < 5.0
@@ -414,7 +446,7 @@ def test_check_reports_rate_noise_gravity_and_a_push(pty_source: Callable[..., P
 
 def test_check_warns_on_a_slow_module(pty_source: Callable[..., PtySource]) -> None:
     src = pty_source(rate_hz=100.0)
-    out = imu_check(src.path, 0.5, rate_hz=200.0)
+    out = imu_check(src.path, 0.5, rate_hz=200.0, clock=src.clock)
     assert not out["rate_ok"] and "imu setup" in out["warnings"][0]
 
 

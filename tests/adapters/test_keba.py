@@ -1,14 +1,14 @@
 """The KEBA adapter end to end against the emulator: real TCP on 127.0.0.1, real ptys, pyserial.
 
 Every fault of the issue ends as an AdapterError with a clear reason; afterwards the adapter
-runs the next trial again (the campaign goes on).
+runs the next trial again (the campaign goes on). Link, readers and waits run on the
+emulator's paced clock, so the checks are on what was delivered; the one run on the host's
+clock is marked ``timing``.
 """
 
 from __future__ import annotations
 
 import os
-import threading
-import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -26,7 +26,7 @@ from objectives.features import estimate_cycle_time_s, vibration_index
 from objectives.path import DoorPath
 
 CASE_B = MotionParams(2000.0, 50000.0, 2.5e6)
-SPEEDUP = 10.0  # 2 kHz streams: GIL-starved emulator threads on a busy machine stay on time
+SPEEDUP = 10.0  # 2 kHz streams: a 6.5 s repeat in 0.65 s of the emulator's clock
 
 
 def _config(faults: dict[str, Any] | None = None, **options: Any) -> dict[str, Any]:
@@ -41,7 +41,6 @@ def _config(faults: dict[str, Any] | None = None, **options: Any) -> dict[str, A
 @pytest.fixture
 def rig() -> Iterator[Callable[..., KebaAdapter]]:
     made: list[KebaAdapter] = []
-    threads_before = threading.active_count()
     fds_before = len(os.listdir("/proc/self/fd"))
 
     def make(faults: dict[str, Any] | None = None, **options: Any) -> KebaAdapter:
@@ -51,12 +50,11 @@ def rig() -> Iterator[Callable[..., KebaAdapter]]:
 
     yield make
     for adapter in made:
+        readers = list(adapter._readers.values())
         adapter.close()
         adapter.close()  # twice is fine
-    deadline = time.monotonic() + 2.0
-    while threading.active_count() > threads_before and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert threading.active_count() <= threads_before, threading.enumerate()
+        assert adapter.emulator is not None and adapter.emulator.threads_alive == 0  # joined
+        assert all(reader._thread is None for reader in readers)
     assert len(os.listdir("/proc/self/fd")) <= fds_before  # sockets and ptys closed
 
 
@@ -115,10 +113,8 @@ def test_faults_fail_the_trial_with_a_clear_reason(
     rig: Callable[..., KebaAdapter], faults: dict[str, Any], match: str
 ) -> None:
     adapter = rig(faults)
-    t0 = time.monotonic()
     with pytest.raises(AdapterError, match=match):
         adapter.run_trial(CASE_B, repeats=1)
-    assert time.monotonic() - t0 < 3.0
 
 
 def test_different_echo_aborts_before_run(rig: Callable[..., KebaAdapter]) -> None:
@@ -163,6 +159,18 @@ def test_inverted_mounting_is_detected() -> None:
         options, envelope=SafetyEnvelope(), path=DoorPath(), emulator=emu
     ) as adapter, pytest.raises(AdapterError, match=match):
         adapter.run_trial(CASE_B, repeats=1)
+
+
+@pytest.mark.timing
+def test_a_trial_on_the_host_clock() -> None:
+    from adapters.clock import SYSTEM_CLOCK
+
+    options = parse_options({"emulate": True, "reply_timeout_s": 0.5})
+    with RigEmulator(speedup=2.0, clock=SYSTEM_CLOCK).start() as emu, KebaAdapter(
+        options, envelope=SafetyEnvelope(), path=DoorPath(), emulator=emu
+    ) as adapter:
+        (rec,) = adapter.run_trial(CASE_B, repeats=1)
+    assert rec.meta["platform_corr"] > 0.9 and rec.meta["window_s"] >= 6.0
 
 
 def test_load_adapter_builds_it() -> None:

@@ -75,6 +75,7 @@ def test_a_trial_returns_recordings_at_200_hz_with_meta():
     assert cell.trials_run == 1
 
 
+@pytest.mark.timing
 def test_one_four_repeat_trial_is_well_under_a_second():
     cell = SimulatedCell()
     cell.run_trial(CASE_B, repeats=1)  # warm-up

@@ -6,7 +6,7 @@ import sys
 
 from conftest import ROOT
 
-from agent.state import load_state
+from agent.state import load_recordings, load_state
 
 
 def test_campaign_through_the_emulated_rig(tmp_path, cli_env):
@@ -24,3 +24,5 @@ def test_campaign_through_the_emulated_rig(tmp_path, cli_env):
     state = load_state(state_path)
     assert [t.status for t in state.trials] == ["completed"] * 4
     assert state.trials[-1].kind == "confirm"
+    meta = load_recordings(state_path, state.trials[0].recordings)[0].meta
+    assert meta["imu"]["robot"]["rate_expected_hz"] <= 1000.0  # the emulated IMUs stream at <= 1 kHz
