@@ -58,6 +58,8 @@ CALL_S = 0.2
 _INSTANCES = itertools.count()
 # Ours: how long the driver waits for a run to show progress before calling it hung, s.
 HANG_S = 900.0
+# Ours: how often the driver looks at the ledger, s (a call lasts CALL_S: several looks per call).
+POLL_S = 0.05
 
 
 class FaultyCell:
@@ -134,11 +136,24 @@ seed = {seed}
 """
 
 
-def _ledger(state_path: Path) -> list[dict[str, Any]]:
-    """The trials of the saved state as plain dicts ([] before the first save)."""
-    if not state_path.exists():
-        return []
-    return json.loads(state_path.read_text())["trials"]
+class _Ledger:
+    """The trials of the saved state as plain dicts, re-read only when the file changed (the
+    state of a long campaign is megabytes; parsing it at every poll would starve the run)."""
+
+    def __init__(self, state_path: Path) -> None:
+        self.state_path = state_path
+        self._stamp: tuple[int, int] | None = None
+        self._trials: list[dict[str, Any]] = []
+
+    def trials(self) -> list[dict[str, Any]]:
+        try:
+            stat = self.state_path.stat()
+        except FileNotFoundError:
+            return []
+        if (stat.st_mtime_ns, stat.st_ino) != self._stamp:  # replaced atomically: a new inode
+            self._trials = json.loads(self.state_path.read_text())["trials"]
+            self._stamp = (stat.st_mtime_ns, stat.st_ino)
+        return self._trials
 
 
 def _wait(predicate: Callable[[], bool], proc: subprocess.Popen) -> bool:
@@ -149,7 +164,7 @@ def _wait(predicate: Callable[[], bool], proc: subprocess.Popen) -> bool:
             return True
         if time.monotonic() > deadline:
             raise RuntimeError(f"soak: no progress within {HANG_S:g} s")
-        time.sleep(0.02)
+        time.sleep(POLL_S)
     return False
 
 
@@ -164,26 +179,27 @@ def drive(workdir: Path, trials: int, kills: int, fault_rate: float, seed: int) 
     # Kill after these many completed trials (several kills may fall on one count).
     marks = sorted(rng.randint(1, trials - 1) for _ in range(kills))
     events: list[dict[str, Any]] = []
+    ledger = _Ledger(state_path)
     started = time.monotonic()
     for mark in marks:
         proc = subprocess.Popen(run, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
         def done_enough(mark: int = mark) -> bool:
-            return sum(t["status"] == "completed" for t in _ledger(state_path)) >= mark
+            return sum(t["status"] == "completed" for t in ledger.trials()) >= mark
 
         mid_trial = rng.random() < 0.5
         reached = _wait(done_enough, proc)
         if reached and mid_trial:
-            reached = _wait(lambda: any(t["status"] == "running" for t in _ledger(state_path)), proc)
+            reached = _wait(lambda: any(t["status"] == "running" for t in ledger.trials()), proc)
         elif reached:
             time.sleep(rng.uniform(0.0, 2.0))  # wherever the run is now
         if not reached or proc.poll() is not None:
             raise RuntimeError(f"soak: the run ended before kill {len(events) + 1}: {proc.communicate()[1]}")
         proc.send_signal(signal.SIGKILL)
         proc.communicate()
-        ledger = _ledger(state_path)
-        running = [t["index"] for t in ledger if t["status"] == "running"]
-        events.append({"after_completed": sum(t["status"] == "completed" for t in ledger),
+        trials = ledger.trials()
+        running = [t["index"] for t in trials if t["status"] == "running"]
+        events.append({"after_completed": sum(t["status"] == "completed" for t in trials),
                        "aimed_mid_trial": mid_trial, "running": running})
     final = subprocess.run(run, env=env, capture_output=True, text=True, timeout=HANG_S)
     wall_s = time.monotonic() - started

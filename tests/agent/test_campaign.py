@@ -77,6 +77,7 @@ def _running_after_a_completed(state_path: Path, log: Path, call: int) -> bool:
     return bool(running) and any(t.status == "completed" for t in trials[: running[0].index])
 
 
+@pytest.mark.timeout(600)
 def test_kill_minus_9_mid_trial_then_resume_reruns_it_and_loses_nothing(write_config, tmp_path, cli_env):
     budget = 7
     log = tmp_path / "calls.jsonl"
@@ -176,6 +177,7 @@ def test_a_factory_that_raises_fails_the_attempts_and_stops_in_one_line(write_co
     assert all(a.error == "RuntimeError: vendor driver: no licence found" for a in state.trials[0].attempts)
 
 
+@pytest.mark.timeout(300)
 def test_a_plug_in_that_always_raises_ends_in_one_line_with_debug_for_the_traceback(write_config, tmp_path,
                                                                                     cli_env):
     log = tmp_path / "calls.jsonl"
@@ -271,6 +273,7 @@ def test_raising_the_budget_continues_a_finished_campaign(write_config, tmp_path
 COARSE_GRID = "[grid]\nv = [1000.0, 3000.0, 2000.0]\na = [20000.0, 80000.0, 60000.0]\nj = [5e5, 2.5e6, 2e6]"
 
 
+@pytest.mark.timeout(600)
 def test_grid_baseline_completes_resumes_after_a_kill_and_recommends(write_config, tmp_path, cli_env):
     cfg = write_config(budget=3, initial=3, repeats=1, extra=COARSE_GRID)
     state_path = tmp_path / "G.json"

@@ -6,6 +6,9 @@ import pytest
 
 from agent.cli import main
 
+# Ours: the module's campaign (its first test's set-up) and the polishes run long on a busy machine.
+pytestmark = pytest.mark.timeout(300)
+
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):

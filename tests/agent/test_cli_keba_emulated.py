@@ -4,11 +4,13 @@ import json
 import subprocess
 import sys
 
+import pytest
 from conftest import ROOT
 
 from agent.state import load_recordings, load_state
 
 
+@pytest.mark.timeout(600)
 def test_campaign_through_the_emulated_rig(tmp_path, cli_env):
     text = (ROOT / "configs" / "keba-emulated.toml").read_text()
     text = text.replace("budget = 20", "budget = 4").replace("repeats = 4", "repeats = 1")

@@ -10,7 +10,7 @@ from conftest import ROOT
 
 from adapters.simulated import SimulatedCell
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 
 
 def _run(config, state, env):

@@ -61,6 +61,7 @@ def test_kill_minus_9_leaves_no_stale_lock(tmp_path):
         assert json.loads((tmp_path / "S.json.lock.info").read_text())["pid"] != holder.pid
 
 
+@pytest.mark.timeout(600)
 def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_config, tmp_path, cli_env):
     log = tmp_path / "calls.jsonl"
     # The third adapter call stalls, so the first run is mid-trial with two trials completed.
