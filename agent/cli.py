@@ -486,8 +486,8 @@ def _one_line(exc: BaseException) -> str:
     if isinstance(exc, _USER_ERRORS):
         return text
     if isinstance(exc, ImportError):
-        return (f"{exc.name or 'a module'} is not installed ({text}); install the extra that "
-                "brings it, e.g. pip install 'quietframe[report]'")
+        return (f"Python module {exc.name or '?'} is missing ({text}): install it, or the quietframe "
+                "extra that brings it (e.g. pip install 'quietframe[report]' for matplotlib)")
     if isinstance(exc, _fitting_errors()):
         return (f"the surrogate model could not be fitted ({type(exc).__name__}: {text}); more or "
                 "more varied trials usually help")

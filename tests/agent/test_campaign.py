@@ -368,3 +368,35 @@ def test_the_state_keeps_the_budget_the_run_spent_to(write_config, tmp_path):
     assert load_state(state_path).budget == 4
     assert campaign_status(state_path)["budget"] == 4
     assert "4 completed of a budget of 4" in render_html(ReportData.load(state_path), [])
+
+
+def test_cli_missing_module_is_one_line_and_debug_shows_the_traceback(write_config, tmp_path, cli_env):
+    cfg = write_config(budget=3, adapter='kind = "python"\ntarget = "flaky_cell:BrokenFactory"\n'
+                                         "options = { missing_sdk = true }")
+    trial = [sys.executable, "-m", "agent.cli", "trial", str(cfg), "--v", "2000", "--a", "50000",
+             "--j", "2e6"]
+    proc = subprocess.run(trial, env=cli_env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.startswith("quietframe: error: Python module quietframe_test_vendor_sdk is missing")
+    debug = subprocess.run([*trial, "--debug"], env=cli_env, capture_output=True, text=True, timeout=120)
+    assert debug.returncode == 2 and "ModuleNotFoundError" in debug.stderr and "Traceback" in debug.stderr
+
+
+def test_cli_names_model_fitting_and_linear_algebra_failures_in_one_line():
+    import torch
+    from botorch.exceptions.errors import ModelFittingError
+    from linear_operator.utils.errors import NotPSDError
+
+    from agent.cli import _one_line
+
+    with pytest.raises(torch.linalg.LinAlgError) as torch_error:
+        torch.linalg.cholesky(torch.tensor([[-1.0]]))
+    assert _one_line(torch_error.value).startswith("the surrogate model could not be fitted (_LinAlgError: ")
+    with pytest.raises(np.linalg.LinAlgError) as numpy_error:  # a ValueError: its message says it all
+        np.linalg.cholesky(np.array([[-1.0]]))
+    assert _one_line(numpy_error.value) == "Matrix is not positive definite"
+    for exc in (NotPSDError("Matrix not positive definite\nafter jitter"), ModelFittingError("no fit")):
+        line = _one_line(exc)
+        assert line.startswith(f"the surrogate model could not be fitted ({type(exc).__name__}: ")
+        assert "\n" not in line
+    assert _one_line(KeyError("x")).startswith("internal error KeyError: 'x' (rerun with --debug")

@@ -92,3 +92,11 @@ def test_recordings_are_not_pickles(saved):
     assert isinstance(ref, RecordingsRef)
     with np.load(saved.parent / ref.path, allow_pickle=False) as data:
         assert data["robot_acc"].dtype == float
+
+
+def test_a_state_file_from_before_the_budget_was_kept_still_loads(saved):
+    data = json.loads(saved.read_text())
+    assert "budget" in data
+    del data["budget"]  # as written before this field existed
+    saved.write_text(json.dumps(data))
+    assert load_state(saved).budget is None

@@ -63,9 +63,12 @@ class FlakyCell:
 
 
 class BrokenFactory:
-    """A factory that raises, as a plug-in whose vendor library cannot start."""
+    """A factory that raises, as a plug-in whose vendor library cannot start (``missing_sdk``:
+    whose vendor SDK is not installed, a real ModuleNotFoundError)."""
 
-    def __init__(self, **options: object) -> None:
+    def __init__(self, missing_sdk: bool = False) -> None:
+        if missing_sdk:
+            import quietframe_test_vendor_sdk  # noqa: F401  (not installed anywhere)
         raise RuntimeError("vendor driver: no licence found")
 
 
