@@ -408,9 +408,8 @@ class Campaign:
                 self._notify(notify, trial, budget)
                 failed_in_a_row = failed_in_a_row + 1 if trial.status == "failed" else 0
             if failed_in_a_row >= MAX_CONSECUTIVE_FAILED:
-                last = " ".join((self.state.trials[-1].error or "").split())
                 raise CampaignError(f"{failed_in_a_row} candidates failed in a row; stopping "
-                                    f"(state saved). Last error: {last}")
+                                    f"(state saved). Last error: {self.state.trials[-1].error}")
 
     def _confirms_of_this_td(self, trials: list[Trial]) -> list[Trial]:
         """The confirmation trials among ``trials`` polished for this run's Td.
