@@ -17,9 +17,9 @@ from typing import Protocol
 
 # Ours: longest a TickClock waiter blocks in real time before it looks again, s.
 _WAIT_S = 0.05
-# Ours: longest a Pacer holds one tick for a reader, host s; beyond it nobody reads that port
-# (it is not open yet), and the clock must go on.
-MAX_HOLD_S = 0.25
+# Ours: longest a Pacer holds one tick for a consumer, host s: far beyond any stall of a busy
+# machine, short enough that a consumer that went away costs seconds, not a hang.
+MAX_HOLD_S = 5.0
 
 
 class Clock(Protocol):
@@ -105,8 +105,8 @@ class Pacer:
     """Moves a :class:`TickClock` on one tick per :meth:`step`, unless something still waits.
 
     The driver (an emulator's thread) calls :meth:`step` every ``tick_s`` of host time with
-    whether a consumer is behind (an unanswered command, unread bytes on a port). A hold lasts
-    at most ``max_hold_s`` of host time: a port that nobody has opened never drains.
+    whether a consumer is behind (an unanswered command, unread bytes on a port a reader has
+    read from). A hold lasts at most ``max_hold_s`` of host time, in case that consumer is gone.
 
     Parameters
     ----------

@@ -15,7 +15,7 @@ clock (``virtual s = speedup · clock s``), so a test sees a 6 s trial in 6/spee
 The clock is a :class:`~adapters.clock.TickClock` (:attr:`RigEmulator.clock`, which the
 client and the readers are given too): the emulator moves it one tick of ``TICK_S`` at a
 time, at most at the host's pace, and holds it while a command waits to be answered or an
-opened IMU port still holds unread bytes. A starved process therefore sees its rig slow
+IMU port a reader has opened still holds unread bytes. A starved process therefore sees its rig slow
 down, never a silent IMU or a late reply that the rig did not cause. Given the host's clock
 (``clock=SYSTEM_CLOCK``) the emulator runs in real time instead.
 
@@ -165,11 +165,15 @@ class PtyImu:
         self.frames_written += frames if n == len(data) else 0
         self.frames_lost += 0 if n == len(data) else frames
 
-    def unread(self) -> int:
-        """Bytes written that the reader has not read yet (0 once the pty is closed)."""
+    def reader_behind(self) -> bool:
+        """Whether a reader is attached and has not read everything written yet.
+
+        A reader counts as attached once it took bytes off the port (read or flushed them):
+        before that, the port fills up unread and must not hold the clock."""
         if self.closed:
-            return 0
-        return unread_bytes(self.slave)
+            return False
+        unread = unread_bytes(self.slave)
+        return unread > 0 and self.bytes_written > unread
 
     def poll_received(self) -> None:
         """Collect what the reader wrote (configuration commands)."""
@@ -562,7 +566,7 @@ class RigEmulator:
     def _consumer_behind(self) -> bool:
         """A command is unanswered, or an IMU port holds bytes its reader has not read."""
         return (self._busy or any(unread_bytes(conn.fileno()) for conn in list(self._conns))
-                or any(imu.unread() for imu in self.imus.values()))
+                or any(imu.reader_behind() for imu in self.imus.values()))
 
     def _stream(self, rngs: dict[str, np.random.Generator]) -> None:
         """Write every sample due since the last call into the IMU streams."""

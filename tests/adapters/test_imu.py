@@ -243,6 +243,7 @@ class PtySource:
         self.silent = threading.Event()
         self._stop = threading.Event()
         self.sent = 0
+        self.bytes_written = 0
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
@@ -250,7 +251,8 @@ class PtySource:
         pacer = Pacer(self.clock, self.tick_s) if isinstance(self.clock, TickClock) else None
         t0 = self.clock.now()
         while not self._stop.wait(self.tick_s):
-            if pacer is not None and not pacer.step(unread_bytes(self.slave) > 0):
+            unread = unread_bytes(self.slave)  # as the emulator: a reader that has read is waited for
+            if pacer is not None and not pacer.step(0 < unread < self.bytes_written):
                 continue
             due = int((self.clock.now() - t0) * self.rate_hz)
             while self.sent < due:
@@ -258,7 +260,7 @@ class PtySource:
                 self.sent += 1
                 if not self.silent.is_set() and self.master >= 0:
                     try:
-                        os.write(self.master, data)
+                        self.bytes_written += os.write(self.master, data)
                     except OSError:
                         return
 

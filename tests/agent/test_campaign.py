@@ -61,7 +61,7 @@ def test_short_campaign_beats_the_median_random_point(write_config, tmp_path):
     _assert_ledger_matches_ax(load_state(tmp_path / "S.json"))
 
 
-def _wait_for(predicate, what: str, timeout_s: float = 120.0) -> None:
+def _wait_for(predicate, what: str, timeout_s: float = 300.0) -> None:
     deadline = time.monotonic() + timeout_s  # a hang guard only; nothing is asserted on time
     while not predicate():
         assert time.monotonic() < deadline, f"gave up waiting for {what}"
@@ -225,17 +225,16 @@ def test_a_candidate_outside_the_envelope_never_reaches_the_adapter(write_config
     assert load_state(tmp_path / "S.json").trials[0].status == "failed"
 
 
+@pytest.mark.timeout(600)
 def test_ctrl_c_abandons_the_running_trial_saves_and_exits_130(write_config, tmp_path, cli_env):
     log = tmp_path / "calls.jsonl"
     cfg = write_config(budget=3, initial=3, repeats=1, adapter=_flaky(log, sleep_s=30.0))
     state_path = tmp_path / "S.json"
     proc = subprocess.Popen([*RUN, str(cfg), "--state", str(state_path)], env=cli_env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not _calls(log) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    _wait_for(lambda: bool(_calls(log)) or proc.poll() is not None, "the first adapter call")
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
     state = load_state(state_path)
     assert state.trials[0].status == "abandoned" and "Ctrl-C" in state.trials[0].error
@@ -279,11 +278,8 @@ def test_grid_baseline_completes_resumes_after_a_kill_and_recommends(write_confi
     state_path = tmp_path / "G.json"
     grid = [sys.executable, "-m", "agent.cli", "grid", str(cfg), "--state", str(state_path), "--json"]
     proc = subprocess.Popen(grid, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:  # kill it once some grid points are in
-        if state_path.exists() and len(load_state(state_path).counted()) >= 3:
-            break
-        time.sleep(0.2)
+    _wait_for(lambda: state_path.exists() and len(load_state(state_path).counted()) >= 3,
+              "three grid points")  # kill it once some grid points are in
     proc.kill()
     proc.wait()
     with pytest.raises(StateError, match="resume it with quietframe grid"):

@@ -22,7 +22,7 @@ REFUSAL = re.compile(r"^quietframe: error: \S+: in use by another quietframe \(p
                      r"wait for it")
 
 
-def _wait_for(predicate, what: str, timeout_s: float = 120.0) -> None:
+def _wait_for(predicate, what: str, timeout_s: float = 300.0) -> None:
     deadline = time.monotonic() + timeout_s  # a hang guard only; nothing is asserted on time
     while not predicate():
         assert time.monotonic() < deadline, f"gave up waiting for {what}"
