@@ -1,4 +1,4 @@
-"""The adapter contract (DESIGN.md "Contracts"): what a trial takes and what it returns.
+"""The adapter contract (docs/design.md "Contracts"): what a trial takes and what it returns.
 
 Adapters deliver raw signals only; every feature (cycle time, vibration) is computed by
 :mod:`objectives.features` from these signals, so all adapters are measured the same way.

@@ -5,7 +5,7 @@ Every candidate is checked here before anything reaches a controller (the KEBA c
 campaign loop checks it before a trial starts, so a candidate outside is refused, logged and
 marked failed. Two layers of limits apply, the tighter one wins:
 
-* robot limits ``v_max``, ``a_max``, ``j_max`` (paper's robot: 5 m/s, 100 m/s², METHOD.md §1;
+* robot limits ``v_max``, ``a_max``, ``j_max`` (paper's robot: 5 m/s, 100 m/s², docs/method.md §1;
   the jerk cap is whatever the site configures);
 * optional cell limits ``cell_v_max``, ``cell_a_max``, ``cell_j_max`` (tighter, e.g. a fragile
   gripper or a short stroke) and minimums ``v_min``, ``a_min``, ``j_min``.
@@ -32,10 +32,10 @@ from adapters.contract import AdapterError, MotionParams
 
 logger = logging.getLogger("quietframe.safety")
 
-# Paper (METHOD.md §1): the robot's velocity and acceleration limits, 5 m/s and 100 m/s².
+# Paper (docs/method.md §1): the robot's velocity and acceleration limits, 5 m/s and 100 m/s².
 DEFAULT_V_MAX_MM_S = 5000.0
 DEFAULT_A_MAX_MM_S2 = 100000.0
-# Ours: the paper gives no jerk limit; twice the top of its jerk grid (2.5e6 mm/s³, METHOD.md
+# Ours: the paper gives no jerk limit; twice the top of its jerk grid (2.5e6 mm/s³, docs/method.md
 # §8) until the site configures the controller's real cap.
 DEFAULT_J_MAX_MM_S3 = 5.0e6
 

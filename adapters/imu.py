@@ -1,4 +1,4 @@
-"""Serial IMU reader: WitMotion binary frames or ``t,ax,ay,az`` text lines (METHOD.md §4).
+"""Serial IMU reader: WitMotion binary frames or ``t,ax,ay,az`` text lines (docs/method.md §4).
 
 The paper's rig has two MPU9250-based USB-UART modules at 200 Hz, #1 on the frame and #2 on
 the moving platform. They speak the WitMotion protocol: 11-byte frames
@@ -53,7 +53,7 @@ TYPE_TIME, TYPE_ACC, TYPE_GYRO, TYPE_ANGLE, TYPE_MAG = 0x50, 0x51, 0x52, 0x53, 0
 KNOWN_TYPES = frozenset(range(0x50, 0x5B))
 # Vendor: the accelerometer range of MPU9250 WitMotion modules is ±16 g unless re-configured.
 DEFAULT_RANGE_G = 16.0
-# Paper (METHOD.md §4): 200 Hz modules.
+# Paper (docs/method.md §4): 200 Hz modules.
 DEFAULT_RATE_HZ = 200.0
 # 8N1 UART: 10 bits on the wire per byte.
 BITS_PER_BYTE = 10

@@ -1,6 +1,6 @@
 """The real rig as an :class:`adapters.Adapter`: KEBA controller link plus two serial IMUs.
 
-One trial (METHOD.md §4): check the candidate against the safety envelope, ``SET`` it and
+One trial (docs/method.md §4): check the candidate against the safety envelope, ``SET`` it and
 verify the echo, then per repeat: start both IMU captures, rest ``pre_s``, ``RUN n`` cycles,
 wait for ``DONE`` while watching both IMUs, let the frame ring ``ring_s``, stop the
 captures, put both streams on one uniform clock (the host's, where the controller's DONE
@@ -437,7 +437,7 @@ class KebaAdapter:
         t_motion = grid_virtual - t_start
         commanded = np.where((t_motion >= 0) & (t_motion <= t_stop - t_start),
                              cycle.sample(np.clip(t_motion, 0, None)).acc_mm_s2[:, 1] * 1e-3, 0.0)
-        # The cyclic motion is antisymmetric over half a period (METHOD.md §2): an inverted
+        # The cyclic motion is antisymmetric over half a period (docs/method.md §2): an inverted
         # signal matches the commanded one shifted by T/2, so search lags below T/4 only.
         max_lag = max(1, round(min(0.25 * cycle.period_s, max(0.5, 3 * o.align_tolerance_s)) * fs))
         lag, corr = xcorr_lag(signals["robot"], commanded, max_lag)

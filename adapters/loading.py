@@ -1,4 +1,4 @@
-"""``load_adapter``: build the adapter a campaign config names (DESIGN.md "Contracts")."""
+"""``load_adapter``: build the adapter a campaign config names (docs/design.md "Contracts")."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """An MPU9250-like accelerometer axis, as the simulated cells read their accelerations.
 
-One axis of the chip (METHOD.md §4), on its internal clock (``internal_fs_hz``, 1 kHz on the
+One axis of the chip (docs/method.md §4), on its internal clock (``internal_fs_hz``, 1 kHz on the
 chip): bias and white noise (datasheet density) are added, the ADC clips at the range (before
 the filter, as the chip does: clipping makes the spurious harmonics the paper saw), the digital
 low-pass (a 2nd-order Butterworth at the datasheet's −3 dB bandwidth; its 5 ms group delay

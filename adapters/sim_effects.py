@@ -1,4 +1,4 @@
-"""What a real cell does that the ideal simulated cell does not (issue 13), as small pure functions.
+"""What a real cell does that the ideal simulated cell does not, as small pure functions.
 
 :mod:`adapters.simulated` uses these to build cells *outside* the model class the physics
 prior is derived from (the configured door path, the ideal S-curve, a few linear modes driven
@@ -23,7 +23,7 @@ by the platform's Y acceleration). Every effect is off by default.
    robot carries it to the mount with its moment) drives the mode with
    ``u = φ_Y(r_p)·a_y + (φ_Z(r_p) + c_z)·a_z``, the frame sensor at ``r_s`` reads
    ``φ_Y(r_s)·ẍ`` and the platform sensor ``φ_Y(r_p)·ẍ``. Without a pivot ``φ_Y = 1``,
-   ``φ_Z = 0``: the translational mode of METHOD.md §3.
+   ``φ_Z = 0``: the translational mode of docs/method.md §3.
 3. **Nonlinear modes** (``stiffness_ratio``, ``damping_growth``): bolted joints that stick at
    small amplitude and micro-slip at large amplitude (:func:`nonlinear_mode_acc`)::
 

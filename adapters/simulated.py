@@ -3,11 +3,11 @@
 The chain of one repeat, all on a fine internal clock (``internal_fs_hz``, default 1 kHz, the
 MPU9250's internal accelerometer rate), never a Python loop over time:
 
-1. **Robot** (METHOD.md §1). The platform follows the door path P0–P3 with the jerk-limited
+1. **Robot** (docs/method.md §1). The platform follows the door path P0–P3 with the jerk-limited
    time law of :mod:`objectives.path`, ``n_cycles`` times go/dwell/return/dwell, after a
    random lead-in at rest; afterwards it rests again. Its Cartesian acceleration ``a_p(t)``
    (m/s², shape (n, 3)) is sampled analytically.
-2. **Frame** (METHOD.md §3, eq. 14). A sum of lightly damped modes driven by the reaction
+2. **Frame** (docs/method.md §3, eq. 14). A sum of lightly damped modes driven by the reaction
    force of the moving mass along Y, plus a weaker coupling from Z::
 
        u(t)      = a_p,y(t) + c_z · a_p,z(t)                     (m/s²)
@@ -19,7 +19,7 @@ MPU9250's internal accelerometer rate), never a Python loop over time:
    discretised exactly for a piecewise-linear input (first-order hold,
    :func:`scipy.signal.cont2discrete`; the platform acceleration *is* piecewise linear
    between jerk switches) and run with :func:`scipy.signal.lfilter`.
-3. **IMUs** (METHOD.md §4). The platform sensor reads ``a_p,y + s·a_frame`` (the robot hangs
+3. **IMUs** (docs/method.md §4). The platform sensor reads ``a_p,y + s·a_frame`` (the robot hangs
    from the frame, ``s = platform_sees_frame``), the frame sensor reads ``a_frame``; Y is
    horizontal, so gravity (on Z) does not enter. Each sensor adds its bias and white noise
    (datasheet density), clips at its range in the ADC (before the filter, as the chip does:
@@ -28,7 +28,7 @@ MPU9250's internal accelerometer rate), never a Python loop over time:
    the datasheet's 4.9 ms), is read at ``fs_hz`` (200 Hz) on its own clock, and quantises to
    16 bits (``range/32768`` per LSB).
 
-4. **Beyond the ideal cell** (issue 13; :mod:`adapters.sim_effects`, all off by default): the
+4. **Beyond the ideal cell** (:mod:`adapters.sim_effects`, all off by default): the
    executed path, blend and dwell may differ from ``[cell]`` (``executed``), the executed
    profile may be smoothed and lag behind the S-curve (set-point FIR, servo loop), modes may
    rock about an axis (driven through Z and seen off-centre: ``pivot_mm``, ``frame.sensor_mm``)
@@ -112,7 +112,7 @@ _Strict = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
 class ModeOptions(BaseModel):
-    """One frame mode (METHOD.md §3).
+    """One frame mode (docs/method.md §3).
 
     Attributes
     ----------
@@ -152,7 +152,7 @@ class ModeOptions(BaseModel):
 # Paper: main mode at 7.6 Hz (measured FRF, Fig. 15). Paper + physics: ζ = 0.02 leaves
 # exp(−ζωt) = 15 % of the amplitude 2 s and 6 % 3 s after the stop ("rings ≈ 3 s").
 # Tuned by us: gain 0.01 (a ~3 kg platform on a ~300 kg modal mass) gives 0.6–6 m/s² of frame
-# vibration over the METHOD.md §8 grid and a 3× spread at equal cycle time (paper: up to 2×).
+# vibration over the docs/method.md §8 grid and a 3× spread at equal cycle time (paper: up to 2×).
 # Ours: a weaker second (bending) mode at 21 Hz, ζ = 0.03, 40 % of the gain: 1/3.3 of the
 # main peak in the FRF, above every harmonic that matters for cycles of 0.5–1.2 s.
 DEFAULT_MODES: tuple[dict[str, float], ...] = (
@@ -372,7 +372,7 @@ class SimulatedCell:
     options : SimOptions or mapping, optional
         ``[adapter.options]``; validated by :func:`parse_options`. Default: the paper's cell.
     path_mm : sequence of (x, y, z), mm
-        Door path corners P0…P3 (METHOD.md §1), as configured (``[cell]``).
+        Door path corners P0…P3 (docs/method.md §1), as configured (``[cell]``).
     blend_radius_mm : float
         Corner blend radius, mm.
     dwell_s : float
@@ -436,7 +436,7 @@ class SimulatedCell:
     # ----------------------------------------------------------------- adapter contract
 
     def run_trial(self, params: MotionParams, *, repeats: int) -> list[Recording]:
-        """Simulate ``repeats`` repeats of one trial (METHOD.md §4: 4 cycles, 4 repeats).
+        """Simulate ``repeats`` repeats of one trial (docs/method.md §4: 4 cycles, 4 repeats).
 
         Parameters
         ----------
@@ -470,7 +470,7 @@ class SimulatedCell:
     # ----------------------------------------------------------------- ground truth
 
     def true_features(self, params: MotionParams | Sequence[float]) -> tuple[float, float]:
-        """Noise-free ``(cycle time, vibration)`` of ``params`` (METHOD.md §1, §4).
+        """Noise-free ``(cycle time, vibration)`` of ``params`` (docs/method.md §1, §4).
 
         Same robot and frame as :meth:`run_trial`, with nominal frame frequencies, no noise,
         bias, clipping or quantisation, read on the internal clock after the frame sensor's

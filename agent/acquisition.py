@@ -1,6 +1,6 @@
-"""Choosing the next trials with Ax: Sobol start, then BO on the two-kernel GPs (METHOD.md §5-6).
+"""Choosing the next trials with Ax: Sobol start, then BO on the two-kernel GPs (docs/method.md §5-6).
 
-Reference: METHOD.md §5 (surrogates), §6 (fused fitness) and "What this project changes";
+Reference: docs/method.md §5 (surrogates), §6 (fused fitness) and "What this project changes";
 Ax 1.3.1 ``ax.api.Client``.
 
 This is the campaign's front door to Ax: plain data in and out (dicts of floats, ints,
@@ -31,7 +31,7 @@ The experiment always carries the optimization config "minimise ``vibration`` su
 ``cycle_time <= Td``"; the modes differ only in the acquisition.
 
 Cycle-time prior (``cycle_time_prior``, ``[campaign] surrogate = "cycle_time"``; fused mode
-only; :mod:`agent.physics_prior`, METHOD.md §1): the ``cycle_time`` metric stored in Ax is the
+only; :mod:`agent.physics_prior`, docs/method.md §1): the ``cycle_time`` metric stored in Ax is the
 residual ``T − T_model(x)``. :func:`complete` subtracts ``T_model`` of the trial's
 parameters, :func:`observations` adds it back, the fused objective adds it to every
 posterior sample. The prior (two floats) and the search box live in the experiment's
@@ -110,16 +110,14 @@ from agent.surrogate import INPUTS, search_bounds, torch_threads
 
 MODES = ("fused", "constrained")
 METRICS = (CYCLE_TIME, VIBRATION)  # s, m/s²
-N_SOBOL = 3  # default initial trials, as agent.config's default (chosen by the benchmark, issue 7)
+N_SOBOL = 3  # default initial trials, as agent.config's default (chosen by the benchmark)
 MIN_OBSERVED = 2  # completed trials before the first BO proposal (a GP needs two)
-# Acquisition-optimiser effort, chosen by the trials-to-target benchmark (issue 7; Ax's defaults:
-# 20 restarts from 1024 raw Sobol points, L-BFGS-B up to 2000 iterations with 20 line-search
-# steps). Session 1 used 4 starts from 128 raw points, 25 iterations and 5 line-search steps
-# (0.4 s per proposal); on 10 seeds of the six benchmark problems (plain surrogate, fused mode)
-# raising them to the values below moved the median trials to within 5 % of the optimum from
-# 28.5/26/23/18/>30/>30 to 14/>30/22/15/>30/>30, for 0.7 s per proposal: robot time, not
-# proposal time, is what a campaign spends. F jumps at T = Td, so line searches still end
-# "ABNORMAL" now and then; the best point found is kept (see "retry_on_optimization_warning").
+# Acquisition-optimiser effort, chosen by the trials-to-target benchmark (Ax's defaults: 20
+# restarts from 1024 raw Sobol points, L-BFGS-B up to 2000 iterations with 20 line-search
+# steps): fewer restarts and iterations cost trials to target on the six benchmark problems,
+# and robot time, not proposal time, is what a campaign spends. F jumps at T = Td, so line
+# searches still end "ABNORMAL" now and then; the best point found is kept (see
+# "retry_on_optimization_warning").
 NUM_RESTARTS = 10
 RAW_SAMPLES = 512
 MAXITER = 100
@@ -188,7 +186,7 @@ def _botorch_node(
         name="TwoScaleRBF",
     )
     generator_kwargs: dict[str, Any] = {
-        # One GP per metric (a ModelListGP): METHOD.md §5, and faster to fit than a batched
+        # One GP per metric (a ModelListGP): docs/method.md §5, and faster to fit than a batched
         # multi-output GP, whose per-output L-BFGS-B path costs ~3x more in BoTorch 0.18.
         "surrogate_spec": SurrogateSpec(model_configs=[model_config], allow_batched_models=False),
         "botorch_acqf_class": qLogNoisyExpectedImprovement,

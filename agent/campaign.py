@@ -4,7 +4,7 @@ One loop serves every adapter. After each state change the whole state (config, 
 ledger) is written atomically, so a crash, a kill or a pulled cable loses at most the trial
 that was running; that trial is found "running" on resume and re-run, never counted twice.
 
-Rules spelled out (STYLE.md habit 7):
+Rules spelled out:
 
 * The budget counts completed trials (they carry data), GA confirmations included — those
   of ``quietframe polish --confirm`` too. A candidate whose runs fail is retried
@@ -21,7 +21,7 @@ Rules spelled out (STYLE.md habit 7):
 * A candidate outside the safety envelope is refused before the adapter sees it, recorded as
   failed and never proposed again.
 * The incumbent is the completed trial with the least mean vibration among those whose mean
-  cycle time meets Td; with none feasible, the one of least fused fitness (METHOD.md §6).
+  cycle time meets Td; with none feasible, the one of least fused fitness (docs/method.md §6).
 """
 
 from __future__ import annotations
@@ -382,7 +382,7 @@ class Campaign:
 
     @property
     def grid_points(self) -> list[dict[str, float]]:
-        """The ``[grid]`` points in order (METHOD.md §8), as ``{"v", "a", "j"}`` dicts."""
+        """The ``[grid]`` points in order (docs/method.md §8), as ``{"v", "a", "j"}`` dicts."""
         return [dict(zip(("v", "a", "j"), map(float, p), strict=True))
                 for p in self.config.grid.points()]
 
@@ -688,7 +688,7 @@ def fit_surrogate(
     state: CampaignState, source: str = "<state>", recordings: dict[int, list[Recording]] | None = None,
     priors: Priors | None = None,
 ) -> TwoKernelGPR:
-    """The two-kernel GPR surrogates fitted to a campaign's completed trials (METHOD.md §5),
+    """The two-kernel GPR surrogates fitted to a campaign's completed trials (docs/method.md §5),
     with the :func:`physics_priors` of its config (or ``priors``). The fitted GP keeps each
     prior only where it predicts the trials no worse than the plain GP (:class:`~agent.
     surrogate.TwoKernelGPR`, ``prior_choice_``)."""

@@ -1,4 +1,4 @@
-"""quietframe command line: parse, check, call the library, print (DESIGN.md "Command line").
+"""quietframe command line: parse, check, call the library, print (docs/design.md "Command line").
 
 People get tables and progress bars (on stderr); ``--json`` prints one object on stdout for
 machines. Every error is one line on stderr and exit status 2 (130 after Ctrl-C); ``--debug``
@@ -87,7 +87,7 @@ def _cmd_profile(args: argparse.Namespace) -> int:
         [h["order"], h["freq_hz"], h["amplitude"]] + ([h["proximity"]] if has_lambda else [])
         for h in report["harmonics"]
     ]
-    _out.print(_table("odd harmonics of the platform acceleration (METHOD.md §2)", columns, rows))
+    _out.print(_table("odd harmonics of the platform acceleration (docs/method.md §2)", columns, rows))
     if "safe_cycle_time_windows_s" in report:
         windows = ", ".join(f"{lo:.3f}–{hi:.3f} s" for lo, hi in report["safe_cycle_time_windows_s"])
         band = report["resonance_band_hz"]
@@ -538,7 +538,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         _err.print("quietframe: interrupted", markup=False)
         return EXIT_INTERRUPTED
-    except Exception as exc:  # every failure is one line (DESIGN.md); --debug for the traceback
+    except Exception as exc:  # every failure is one line (docs/design.md "Command line"); --debug: traceback
         if debug:
             traceback.print_exc(file=sys.stderr)
         _err.print(f"quietframe: error: {_one_line(exc)}", markup=False, soft_wrap=True)

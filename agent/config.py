@@ -1,4 +1,4 @@
-"""Campaign configuration: the TOML file of DESIGN.md "Config", validated once at the edge.
+"""Campaign configuration: the TOML file of docs/design.md "Config", validated once at the edge.
 
 The fixed tables are ``[search]``, ``[objective]``, ``[campaign]`` and ``[adapter]``; ours are
 ``[cell]`` (the path and timing the robot program runs), ``[safety]`` (the envelope no
@@ -31,7 +31,7 @@ Range = tuple[float, float]
 
 
 class SearchBox(_Table):
-    """The box of METHOD.md §8 / Table 1, paper units."""
+    """The box of docs/method.md §8 / Table 1, paper units."""
 
     v: Range = (1000.0, 3000.0)  # mm/s
     a: Range = (20000.0, 80000.0)  # mm/s^2
@@ -50,7 +50,7 @@ class SearchBox(_Table):
 
 
 class Objective(_Table):
-    """METHOD.md §6: the required cycle time Td and the fitness' penalty."""
+    """docs/method.md §6: the required cycle time Td and the fitness' penalty."""
 
     cycle_time_max_s: float = Field(0.8, gt=0)
 
@@ -61,9 +61,9 @@ class Campaign(_Table):
     budget: int = Field(20, ge=1)  # total trials, confirmation included
     repeats: int = Field(4, ge=1)
     seed: int = 0
-    # Space-filling (Sobol) trials before the model. 3, chosen by the trials-to-target benchmark
-    # for the physics default (5 seeds x 6 problems: median trials to 5 % 4/5/5/4/4/6 with 3,
-    # against 6/9/7/6/6/11 with 5); the frame identification needs recordings of >= 2 trials.
+    # Space-filling (Sobol) trials before the model. 3: with the physics prior, 3 beat 5 on every
+    # problem of the trials-to-target benchmark (benchmarks/results/trials_to_target.md); the
+    # frame identification needs recordings of >= 2 trials.
     initial_trials: int = Field(3, ge=2)
     acquisition: Literal["fused", "constrained"] = "fused"
     batch_size: int = Field(1, ge=1)  # q: identical cells running in parallel
@@ -78,11 +78,13 @@ class Campaign(_Table):
     # "constrained"). Off by default: the budget is the engineer's to spend.
     early_stop_ei: float | None = Field(None, gt=0)
     early_stop_trials: int = Field(3, ge=1)
-    # Surrogates (issue 9, agent/physics_prior.py): "physics" (default: the analytic cycle time
-    # of METHOD.md §1 as the cycle-time GP's prior mean, and a vibration prior, the response of
-    # the commanded motion through a frame model identified from the recordings so far, refitted
-    # before every proposal; proposals by agent/physics_search.py), "cycle_time" (the cycle-time
-    # prior alone, proposals by Ax) or "plain" (METHOD.md §5 as published, proposals by Ax).
+    # Surrogates (agent/physics_prior.py): "physics" (default: the analytic cycle time of
+    # docs/method.md §1 as the cycle-time GP's prior mean, and a vibration prior, the response of
+    # the commanded motion through a frame model, both on the cell identified from the trials so
+    # far (docs/method.md §9.5) and refitted before every proposal, each kept only while it
+    # predicts the trials no worse than the plain GP (§9.6); proposals by
+    # agent/physics_search.py), "cycle_time" (the cycle-time
+    # prior alone, proposals by Ax) or "plain" (docs/method.md §5 as published, proposals by Ax).
     # The priors need the fused acquisition. Unset: "physics" with the fused acquisition (chosen
     # by the trials-to-target benchmark), "plain" with the constrained one.
     surrogate: Literal["plain", "cycle_time", "physics"] = "physics"
@@ -103,7 +105,7 @@ class Campaign(_Table):
 
 
 class Adapter(_Table):
-    """DESIGN.md "Contracts": ``kind`` and, for ``"python"``, ``target``."""
+    """docs/design.md "Contracts": ``kind`` and, for ``"python"``, ``target``."""
 
     kind: Literal["simulated", "mujoco", "keba", "python"] = "simulated"
     target: str | None = None
@@ -117,7 +119,7 @@ class Adapter(_Table):
 
 
 class Cell(_Table):
-    """The robot program's motion: the door path P0–P3 and its timing (METHOD.md §1)."""
+    """The robot program's motion: the door path P0–P3 and its timing (docs/method.md §1)."""
 
     path_mm: tuple[tuple[float, float, float], ...] = PAPER_PATH_MM
     blend_radius_mm: float = Field(DEFAULT_BLEND_RADIUS_MM, ge=0)
@@ -131,7 +133,7 @@ class Cell(_Table):
 
 
 class Safety(_Table):
-    """The envelope no candidate may leave: robot limits (METHOD.md §1), tighter cell limits
+    """The envelope no candidate may leave: robot limits (docs/method.md §1), tighter cell limits
     and minimums; see :class:`adapters.envelope.SafetyEnvelope`, which checks them."""
 
     v_max: float = Field(5000.0, gt=0)  # mm/s
@@ -146,7 +148,7 @@ class Safety(_Table):
 
 
 class Grid(_Table):
-    """The experiment grid (METHOD.md §8): ``[start, stop, step]`` per parameter."""
+    """The experiment grid (docs/method.md §8): ``[start, stop, step]`` per parameter."""
 
     v: tuple[float, float, float] = (1000.0, 3000.0, 500.0)
     a: tuple[float, float, float] = (20000.0, 80000.0, 10000.0)

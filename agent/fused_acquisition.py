@@ -1,6 +1,6 @@
-"""Noisy expected improvement of the priority-fused fitness, as an Ax ``Acquisition`` (METHOD.md §6).
+"""Noisy expected improvement of the priority-fused fitness, as an Ax ``Acquisition`` (docs/method.md §6).
 
-Reference: METHOD.md §6 (the paper's eqs. 30-35) for the fitness
+Reference: docs/method.md §6 (the paper's eqs. 30-35) for the fitness
 ``F = h(T) + Â`` of :func:`objectives.fitness.fused_fitness`; Ament et al., "Unexpected
 Improvements to Expected Improvement for Bayesian Optimization", NeurIPS 2023, for
 ``qLogNoisyExpectedImprovement``.
@@ -60,7 +60,7 @@ VIB_RANGE_PAD = 0.5
 
 
 class FusedFitnessObjective(MCAcquisitionObjective):
-    r"""MC objective ``−F(T, A)`` to maximise, on raw-unit posterior samples (METHOD.md §6).
+    r"""MC objective ``−F(T, A)`` to maximise, on raw-unit posterior samples (docs/method.md §6).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Real-coded genetic algorithm with the paper's settings (METHOD.md §7, MATLAB ``ga``).
+"""Real-coded genetic algorithm with the paper's settings (docs/method.md §7, MATLAB ``ga``).
 
 Reference: the paper optimises its fused fitness with MATLAB's ``ga``: population 50,
 stochastic-uniform selection, scattered crossover, adaptive-feasible mutation, crossover
@@ -48,7 +48,7 @@ HYBRID_STARTS = 3
 
 @dataclass(frozen=True)
 class GASettings:
-    """GA options; defaults are the paper's (METHOD.md §7) unless marked otherwise."""
+    """GA options; defaults are the paper's (docs/method.md §7) unless marked otherwise."""
 
     population: int = 50  # paper
     crossover_fraction: float = 0.8  # paper
@@ -148,7 +148,7 @@ def minimize_ga(
     seed: int = 0,
     initial: ArrayLike | None = None,
 ) -> GAResult:
-    """Minimise a batched fitness over a box with the paper's GA (METHOD.md §7).
+    """Minimise a batched fitness over a box with the paper's GA (docs/method.md §7).
 
     Parameters
     ----------
@@ -241,7 +241,7 @@ def nelder_mead_polish(
 ) -> tuple[NDArray, float, int]:
     """Bounded Nelder-Mead polish in the unit cube; keeps the start if it does not improve.
 
-    Derivative-free, so it copes with the fused fitness' step at ``T = Td`` (METHOD.md §6).
+    Derivative-free, so it copes with the fused fitness' step at ``T = Td`` (docs/method.md §6).
     ``maxfev`` defaults to 400 calls per input. Returns ``(x, f, calls)``.
     """
     from scipy.optimize import minimize

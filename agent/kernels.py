@@ -1,6 +1,6 @@
-"""The two-scale squared-exponential ARD covariance of the surrogates (METHOD.md §5, eq. 29).
+"""The two-scale squared-exponential ARD covariance of the surrogates (docs/method.md §5, eq. 29).
 
-Reference: METHOD.md §5 (reconstruction of the paper's eq. 29)::
+Reference: docs/method.md §5 (reconstruction of the paper's eq. 29)::
 
     k(x, x') = σ1² exp(−½ Σ_d (x_d − x'_d)²/ℓ1d²) + σ2² exp(−½ Σ_d (x_d − x'_d)²/ℓ2d²)
 
@@ -8,7 +8,7 @@ Two scaled RBF terms with their own automatic-relevance-determination length-sca
 2 × (3 length-scales + 1 amplitude) = 8 hyperparameters per output for the three inputs
 ``(v, a, j)``. The first term (``trend``) is meant to follow the smooth trend of cycle time and
 vibration over the box, the second (``valley``) the narrow harmonic "valleys" where a
-residual-vibration zero of METHOD.md §2 lines up with the frame's mode.
+residual-vibration zero of docs/method.md §2 lines up with the frame's mode.
 
 The kernel works on inputs normalised to the unit cube (the search box of the campaign maps
 to ``[0, 1]^3``, as both :mod:`agent.surrogate` and Ax's ``Normalize`` input transform do),
@@ -47,7 +47,7 @@ TREND_LENGTHSCALE = 1.0
 TREND_LENGTHSCALE_MIN = 0.2
 TREND_OUTPUTSCALE_PRIOR = (2.0, 2.0)  # Gamma(concentration, rate)
 # Valley term: length-scales about a tenth of the box (median 0.12). Over the paper's box the
-# travel time L/v spans ~2.5 natural periods of a 7.6 Hz frame (METHOD.md §2-3), so the
+# travel time L/v spans ~2.5 natural periods of a 7.6 Hz frame (docs/method.md §2-3), so the
 # |sin(kω0 L / 2v)| zeros are ~0.2-0.4 of the box apart and a valley is ~0.1 wide. Kept
 # inside [0.02, 0.5]: below 0.02 it would interpolate noise between neighbouring trials.
 # Smaller amplitude a priori (mode 0.25, mean 0.5).
@@ -85,7 +85,7 @@ def _scaled_rbf(
 class TwoScaleRBFKernel(Kernel):
     r"""Sum of two scaled RBF-ARD kernels, a long-scale trend and a short-scale valley term.
 
-    ``k(x, x') = σ1² k_RBF(x, x'; ℓ1) + σ2² k_RBF(x, x'; ℓ2)`` (METHOD.md §5, eq. 29), with
+    ``k(x, x') = σ1² k_RBF(x, x'; ℓ1) + σ2² k_RBF(x, x'; ℓ2)`` (docs/method.md §5, eq. 29), with
     ``ℓ1, ℓ2 ∈ R^d`` (ARD). Hyperparameters per output: ``2 (d + 1)``, i.e. 8 for
     ``d = 3``.
 

@@ -1,6 +1,6 @@
 """Features of one trial from its recordings: every adapter is measured the same way.
 
-The numbers come from :mod:`objectives.features` (METHOD.md §4); this module only walks the
+The numbers come from :mod:`objectives.features` (docs/method.md §4); this module only walks the
 repeats, summarises them (mean, standard error) and collects flags.
 """
 
@@ -63,7 +63,7 @@ def _per_sensor(value: object, sensor: str) -> object:
 
 def _saturation_flags(rec: Recording) -> set[str]:
     """Sensors that clipped: as the adapter reports it (``meta["saturated"]``) or as the signal
-    shows it at the sensor's full scale (``meta["range_m_s2"]``, METHOD.md §4)."""
+    shows it at the sensor's full scale (``meta["range_m_s2"]``, docs/method.md §4)."""
     flags = set()
     for sensor, signal in (("robot", rec.robot_acc), ("frame", rec.frame_acc)):
         full_scale = _per_sensor(rec.meta.get("range_m_s2"), sensor)
@@ -75,7 +75,7 @@ def _saturation_flags(rec: Recording) -> set[str]:
 
 
 def trial_features(recordings: Sequence[Recording]) -> TrialFeatures:
-    """Cycle time (METHOD.md §4, from the platform) and vibration (max |frame acc|) per repeat.
+    """Cycle time (docs/method.md §4, from the platform) and vibration (max |frame acc|) per repeat.
 
     Raises
     ------

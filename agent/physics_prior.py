@@ -1,10 +1,10 @@
 """Physics-informed surrogates: what the time law and the frame already say, as GP prior means.
 
-Reference: METHOD.md §1 (jerk-limited time law, ``T = 2·(L/v_p + v_p/a_p + a_p/j + dwell)``),
+Reference: docs/method.md §1 (jerk-limited time law, ``T = 2·(L/v_p + v_p/a_p + a_p/j + dwell)``),
 §2-3 (the motion's harmonics through the frame) and §5 (the two-kernel GPR kept on top).
 Selected by ``[campaign] surrogate``: ``"physics"`` (both priors; the default with the fused
 acquisition, chosen by the trials-to-target benchmark), ``"cycle_time"`` (the cycle-time prior
-alone, proposals by Ax) or ``"plain"`` (none: METHOD.md §5 as published).
+alone, proposals by Ax) or ``"plain"`` (none: docs/method.md §5 as published).
 
 The cycle time of a jerk-limited PPM is nearly predictable from ``(v, a, j)``, the path
 length ``L`` and the dwell: :class:`CycleTimePrior` is that prediction ``T_model(x)``. With
@@ -27,7 +27,7 @@ outcome constraint ``cycle_time <= Td`` would apply to the residual, so
 
 Vibration (``surrogate = "physics"`` only): :class:`VibrationPrior` predicts the vibration index
 as the peak of the frame's steady periodic response to the commanded platform acceleration
-(METHOD.md §2-3: the motion's harmonics weighted by the frame's FRF), with the frame a modal
+(docs/method.md §2-3: the motion's harmonics weighted by the frame's FRF), with the frame a modal
 model identified from the recordings of the trials so far (:func:`objectives.frame.identify_frame`)
 and refitted before every proposal. The vibration GP learns ``log A − log φ(x)``; its constant
 mean is the learned scale. Because the identified frame changes as trials arrive and Ax's
@@ -94,7 +94,7 @@ class CellEstimate:
     Attributes
     ----------
     path : DoorPath
-        The effective path (METHOD.md §1): the configured one, or reshaped to the measured
+        The effective path (docs/method.md §1): the configured one, or reshaped to the measured
         stroke and Y span (:func:`objectives.cell_fit.effective_path`).
     dwell_s : float
         Dwell used by the priors, s.
@@ -180,7 +180,7 @@ def identify_cell(
 ) -> CellEstimate:
     """The cell as the trials measured it (:mod:`objectives.cell_fit`), against ``[cell]``.
 
-    The stroke and dwell come from the trials' cycle times (METHOD.md §1), the Y span from the
+    The stroke and dwell come from the trials' cycle times (docs/method.md §1), the Y span from the
     platform IMU's recordings; each replaces its configured value only where they disagree
     (:data:`MISMATCH_SIGMAS`, :data:`MISMATCH_FLOOR`). Too little data (fewer than 2 trials,
     speeds too alike, no motion in the recordings) leaves the configured cell.
@@ -240,7 +240,7 @@ def identify_cell(
 
 @dataclass(frozen=True)
 class CycleTimePrior:
-    """Analytic cycle time ``T_model(v, a, j)`` of the cell's PPM (METHOD.md §1).
+    """Analytic cycle time ``T_model(v, a, j)`` of the cell's PPM (docs/method.md §1).
 
     Parameters
     ----------
@@ -312,7 +312,7 @@ def cycle_time_prior_for(config: Any) -> CycleTimePrior | None:
 
 @dataclass(frozen=True)
 class VibrationPrior:
-    """Predicted vibration index ``φ(v, a, j)``, m/s² (METHOD.md §2-3).
+    """Predicted vibration index ``φ(v, a, j)``, m/s² (docs/method.md §2-3).
 
     The peak frame acceleration of the response to ``n_cycles`` cycles of the commanded platform
     Y acceleration of the cell's door path through the modal ``frame``, seen through the frame

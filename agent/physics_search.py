@@ -1,6 +1,6 @@
-"""Proposals of the physics-informed campaign (``[campaign] surrogate = "physics"``, issue 9).
+"""Proposals of the physics-informed campaign (``[campaign] surrogate = "physics"``).
 
-Reference: METHOD.md §6 for the fused fitness ``F = h(T) + Â``; Jones et al. (1998) for
+Reference: docs/method.md §6 for the fused fitness ``F = h(T) + Â``; Jones et al. (1998) for
 expected improvement.
 
 The next trial maximises the expected improvement of ``−F`` over the best trial so far::

@@ -1,4 +1,4 @@
-"""GA polish on the final surrogate, one required cycle time at a time (METHOD.md §6–7).
+"""GA polish on the final surrogate, one required cycle time at a time (docs/method.md §6–7).
 
 The GA minimises the priority-fused fitness ``F = h(T) + Â`` (the very function of
 :mod:`objectives.fitness`) of the surrogate's posterior mean. With ``kappa > 0`` the cycle
@@ -20,7 +20,7 @@ from agent.surrogate import INPUTS, TwoKernelGPR
 from objectives.fitness import fused_fitness, vibration_range
 
 # Ours: the GA passes the cross-check when L-BFGS-B beats it by no more than this in F,
-# i.e. 0.1 % of the feasible fitness range [0, 1) (METHOD.md §6).
+# i.e. 0.1 % of the feasible fitness range [0, 1) (docs/method.md §6).
 CROSS_CHECK_TOLERANCE = 1e-3
 # Ours: default number of L-BFGS-B starts of the cross-check.
 CROSS_CHECK_STARTS = 8
@@ -171,7 +171,7 @@ def polish(
     seed: int = 0,
     cross_check: bool = True,
 ) -> Polished:
-    """Minimise the fused fitness of the fitted surrogate over its search box (METHOD.md §7).
+    """Minimise the fused fitness of the fitted surrogate over its search box (docs/method.md §7).
 
     Parameters
     ----------
@@ -180,7 +180,7 @@ def polish(
     td_s : float
         Required cycle time Td, s.
     vibration_data : sequence of float
-        Measured vibrations (m/s²) whose range normalises Â (METHOD.md §6).
+        Measured vibrations (m/s²) whose range normalises Â (docs/method.md §6).
     kappa : float
         Safety margin in standard deviations of the predicted cycle time.
     settings, seed

@@ -1,4 +1,4 @@
-"""``quietframe profile``: what the physics alone says about one (v, a, j) (METHOD.md §1–3)."""
+"""``quietframe profile``: what the physics alone says about one (v, a, j) (docs/method.md §1–3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``quietframe report``: the pictures an engineer judges a tuning campaign by (issue 8).
+"""``quietframe report``: the pictures an engineer judges a tuning campaign by.
 
 :func:`write_report` reads a campaign's state file and writes, into one folder, six PNG
 figures (matplotlib, headless) and one self-contained ``index.html`` that shows them with

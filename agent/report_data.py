@@ -1,4 +1,4 @@
-"""What the campaign report draws from: one campaign's ledger, model and recordings (issue 8).
+"""What the campaign report draws from: one campaign's ledger, model and recordings.
 
 :class:`ReportData` loads a state file once and hands the figure functions of
 :mod:`agent.report_figures` plain numbers: the completed trials, the trial the report calls
@@ -124,7 +124,7 @@ class ReportData:
         return is_feasible(trial, self.td_s)
 
     def vibration_range(self) -> tuple[float, float]:
-        """Normalisation range of the fused fitness: measured vibrations, m/s² (METHOD.md §6)."""
+        """Normalisation range of the fused fitness: measured vibrations, m/s² (docs/method.md §6)."""
         return vibration_range([t.mean["vibration"] for t in self.completed])
 
     def trial(self, index: int) -> Trial | None:
@@ -157,7 +157,7 @@ class ReportData:
     # -- the model -------------------------------------------------------------------------------
 
     def gp(self) -> TwoKernelGPR:
-        """The two-kernel surrogate of all completed trials, fitted once (METHOD.md §5).
+        """The two-kernel surrogate of all completed trials, fitted once (docs/method.md §5).
 
         Raises
         ------

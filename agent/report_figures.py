@@ -1,4 +1,4 @@
-"""The six figures of the campaign report, one small function each (issue 8).
+"""The six figures of the campaign report, one small function each.
 
 Each ``fig_*`` function takes a :class:`~agent.report_data.ReportData` and a PNG path, draws
 with matplotlib's object API (``matplotlib.figure.Figure``: no pyplot, no global state, the
@@ -50,7 +50,7 @@ SMALL_MARKER_SCALE = 0.6
 # Ours: the frequency response pools the recordings of at most this many trials (evenly
 # spread over the campaign), which bounds the time a 300-trial report takes.
 MAX_FRF_TRIALS = 40
-# Ours: a single trial's motion spectrum has zeros (METHOD.md §2) where H1 shows false peaks;
+# Ours: a single trial's motion spectrum has zeros (docs/method.md §2) where H1 shows false peaks;
 # recordings of at least this many different parameter sets fill them in.
 MIN_FRF_TRIALS = 2
 # Ours: the frequency axis ends at max(FRF_MIN_SPAN_HZ, FRF_SPAN_FACTOR × resonance), or Nyquist.
@@ -222,7 +222,7 @@ def fig_surrogate(data: ReportData, path: Path) -> str:
     fig.suptitle(f"Surrogate over (a, j) at the {how} v = {v0:.0f} mm/s (cf. paper Fig. 13)")
     _save(fig, path)
     n = len(data.completed)
-    return (f"The two-kernel GPR surrogate (METHOD.md §5) fitted to all {n} completed trials, cut at "
+    return (f"The two-kernel GPR surrogate (docs/method.md §5) fitted to all {n} completed trials, cut at "
             f"v = {v0:.0f} mm/s (the {how} trial {chosen.index}). Left: predicted vibration, with "
             f"the predicted cycle time above Td = {td:g} s hatched (white dashed line: T = Td). "
             "Right: the model's standard deviation; it is small near trials and large far from them.")
@@ -290,7 +290,7 @@ def fig_convergence(data: ReportData, path: Path) -> str:
             f"{done[int(np.nanargmin(best))].index})" if np.any(feasible) else "no trial meets Td yet")
     return (f"Top: measured vibration of each completed trial and the least among those meeting "
             f"Td = {data.td_s:g} s so far. Bottom: the priority-fused fitness F = h(T) + Â "
-            f"(METHOD.md §6, Â over the measured range {lo:.3g}–{hi:.3g} m/s²); below 1 means Td is "
+            f"(docs/method.md §6, Â over the measured range {lo:.3g}–{hi:.3g} m/s²); below 1 means Td is "
             f"met. After {len(done)} trials {tail}.")
 
 
@@ -364,7 +364,7 @@ def _harmonics(data: ReportData, trial: Trial, f_max_hz: float) -> tuple[NDArray
 def _stems(ax: Axes, data: ReportData, trial: Trial, label: str, colour: str, f_max: float,
            f_res: float) -> str:
     """Draw a trial's odd harmonics as stems and ring the one nearest the resonance; its order
-    k and harmonic proximity λ = |k·f0 − fn|/fn (METHOD.md §3, eq. 15) go in the legend."""
+    k and harmonic proximity λ = |k·f0 − fn|/fn (docs/method.md §3, eq. 15) go in the legend."""
     orders, freq, amp, period = _harmonics(data, trial, f_max)
     if not amp.size:
         return f"{label}: no harmonic below {f_max:g} Hz"
@@ -421,7 +421,7 @@ def fig_frequency_response(data: ReportData, path: Path) -> str:
     return (f"Top: H1 estimate of the robot → frame transfer function from {len(recs)} recordings of "
             f"{n_trials} trials (each cut to the shortest, {n / fs:.2f} s at {fs:g} Hz); grey where the "
             f"motion put little power. Shaded: the resonance band, {band[0]:.2f}–{band[1]:.2f} Hz "
-            f"({source}). Bottom: odd harmonics of the motions from the closed form (METHOD.md §2). "
+            f"({source}). Bottom: odd harmonics of the motions from the closed form (docs/method.md §2). "
             + "; ".join(notes) + ".")
 
 
@@ -533,5 +533,5 @@ def fig_tradeoff(data: ReportData, path: Path) -> str:
     _save(fig, path)
     return (f"For {len(curve)} required cycle times across the measured range, the GA's least "
             f"predicted vibration on the final surrogate, subject to predicted T{margin}_T ≤ Td (the "
-            "campaign's polish rule, METHOD.md §7). Grey: the measured trials and the least measured "
+            "campaign's polish rule, docs/method.md §7). Grey: the measured trials and the least measured "
             "vibration among those at least as fast as each Td.")

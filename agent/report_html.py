@@ -1,4 +1,4 @@
-"""The report's single HTML page: the campaign's numbers, the figures and the ledger (issue 8).
+"""The report's single HTML page: the campaign's numbers, the figures and the ledger.
 
 The page is self-contained: inline CSS, the figures as ``<img>`` with paths relative to the
 page (so the folder can be moved or zipped), no network. A small inline script checks, once
@@ -177,7 +177,7 @@ def render_html(data: ReportData, figures: Sequence[dict[str, Any]]) -> str:
 </head><body>
 <h1>quietframe campaign report</h1>
 <p class="sub">{name} — motion parameters (v, a, j) that meet the required cycle time and shake
-the frame least (METHOD.md).</p>
+the frame least (docs/method.md).</p>
 {f'<ul class="warn">{warnings}</ul>' if warnings else ''}
 <h2>Campaign</h2>
 {_summary(data)}

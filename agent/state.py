@@ -1,11 +1,11 @@
-"""The campaign state file (DESIGN.md "Campaign state"): one JSON file, written atomically.
+"""The campaign state file (docs/design.md "Campaign state"): one JSON file, written atomically.
 
 It holds the config, the Ax client snapshot and the ledger of trials. Raw recordings live in
 ``.npz`` files beside it, named in the ledger with their sha256. State is data: JSON only
 (no pickle), validated on load; a truncated, hand-broken, newer-schema or hash-mismatched file
 is a one-line :class:`StateError` and is never overwritten.
 
-One writer at a time (DESIGN.md "Campaign state"): a process that changes the state holds
+One writer at a time (docs/design.md "Campaign state"): a process that changes the state holds
 :class:`StateLock`, an exclusive ``flock`` on ``S.json.lock`` that the kernel drops when the
 process ends, however it ends (a ``kill -9`` leaves no stale lock). Who holds it (pid, host,
 since when, command) is written beside it in ``S.json.lock.info``, for the one-line refusal a

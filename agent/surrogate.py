@@ -1,6 +1,6 @@
-"""Two-kernel GPR surrogates of cycle time and vibration over ``(v, a, j)`` (METHOD.md §5).
+"""Two-kernel GPR surrogates of cycle time and vibration over ``(v, a, j)`` (docs/method.md §5).
 
-Reference: METHOD.md §5 (the paper's §4.2-4.3, eqs. 20-29): one Gaussian-process regression
+Reference: docs/method.md §5 (the paper's §4.2-4.3, eqs. 20-29): one Gaussian-process regression
 per output, inputs and outputs normalised, the two-scale squared-exponential ARD covariance of
 :mod:`agent.kernels`, hyperparameters by maximising the log marginal likelihood.
 
@@ -23,7 +23,7 @@ Column order is :data:`OUTPUTS` = ``("cycle_time", "vibration")`` everywhere; in
 
 With ``cycle_time_prior`` (a :class:`~agent.physics_prior.CycleTimePrior`, ``[campaign]
 surrogate = "cycle_time"`` or ``"physics"``) the cycle-time GP is fitted to ``T − T_model(x)``
-and every prediction adds ``T_model(x)`` back: the analytic cycle time of METHOD.md §1 is its
+and every prediction adds ``T_model(x)`` back: the analytic cycle time of docs/method.md §1 is its
 prior mean. With ``vibration_prior`` (a :class:`~agent.physics_prior.VibrationPrior`,
 ``surrogate = "physics"``) the vibration GP is fitted to ``z = log A − log φ(x)`` and
 predictions are ``A = φ(x)·exp(z)``: log-normal, with mean ``φ·exp(μ + σ²/2)``. Everything
@@ -109,7 +109,7 @@ def build_gp(
     train_yvar: torch.Tensor | None,
     bounds: torch.Tensor,
 ) -> SingleTaskGP:
-    """The surrogate of one output (METHOD.md §5), unfitted.
+    """The surrogate of one output (docs/method.md §5), unfitted.
 
     Parameters
     ----------
@@ -189,7 +189,7 @@ def _loo_one(gp: SingleTaskGP) -> tuple[NDArray[np.float64], NDArray[np.float64]
 
 
 class TwoKernelGPR:
-    """One two-kernel GPR per output, fitted by maximum marginal likelihood (METHOD.md §5).
+    """One two-kernel GPR per output, fitted by maximum marginal likelihood (docs/method.md §5).
 
     ``__init__`` only stores; :meth:`fit` computes; fitted state ends in ``_``.
 
@@ -202,7 +202,7 @@ class TwoKernelGPR:
         Seed of the random restarts that ``fit_gpytorch_mll`` draws if a fit fails.
     cycle_time_prior : CycleTimePrior, optional
         Prior mean of the cycle time, s (``agent.physics_prior``); ``None``: zero-mean GP on
-        the standardised cycle time, as published (METHOD.md §5).
+        the standardised cycle time, as published (docs/method.md §5).
     vibration_prior : VibrationPrior, optional
         Predicted vibration ``φ(x)``, m/s²; the vibration GP then models ``log(A/φ)``.
 

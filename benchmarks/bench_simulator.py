@@ -5,9 +5,9 @@ Run from the repository root::
     .venv/bin/python benchmarks/bench_simulator.py            # -> benchmarks/results/simulator.md
 
 Speed: median wall time of one repeat, of one 4-repeat trial (Case B, the slowest and the
-fastest point of the METHOD.md §8 grid) and of one noise-free evaluation
+fastest point of the docs/method.md §8 grid) and of one noise-free evaluation
 (:meth:`SimulatedCell.true_features`) over the whole 315-point grid. Behaviour: the checks of
-``tests/adapters/test_simulated.py`` as numbers (METHOD.md §2–4, §8).
+``tests/adapters/test_simulated.py`` as numbers (docs/method.md §2–4, §8).
 
 The physics-engine cell (:class:`adapters.mujoco_cell.MujocoCell`, needs the mujoco extra)
 beside it: the same trials with their simulated time and real-time factor (issue 18 asks for
@@ -45,7 +45,7 @@ MUJOCO_RUNS = 5
 
 
 def grid() -> np.ndarray:
-    """The METHOD.md §8 grid, shape (315, 3) of (v mm/s, a mm/s², j mm/s³)."""
+    """The docs/method.md §8 grid, shape (315, 3) of (v mm/s, a mm/s², j mm/s³)."""
     v = np.arange(1000.0, 3001.0, 500.0)
     a = np.arange(20000.0, 80001.0, 10000.0)
     j = np.arange(5e5, 2.5e6 + 1.0, 2.5e5)

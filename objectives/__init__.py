@@ -1,5 +1,5 @@
 """Pure maths on numbers and arrays (numpy/scipy only): jerk-limited profiles, the PPM path,
-spectra and harmonics, features from IMU signals, and the priority-fused fitness (METHOD.md)."""
+spectra and harmonics, features from IMU signals, and the priority-fused fitness (docs/method.md)."""
 
 from objectives.features import (
     FrequencyResponse,

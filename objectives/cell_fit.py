@@ -1,9 +1,9 @@
 """The cell as the trials measured it: stroke, dwell and the platform's Y excursion.
 
-The physics priors (METHOD.md §1, §3) need the path the robot *executes* and its dwell. The
+The physics priors (docs/method.md §1, §3) need the path the robot *executes* and its dwell. The
 config's ``[cell]`` says what the engineer believes; the trials measure the truth anyway:
 
-* **Time law** (METHOD.md §1). Every trial's cycle time obeys ``T = 2·(L/v_p + v_p/a_p +
+* **Time law** (docs/method.md §1). Every trial's cycle time obeys ``T = 2·(L/v_p + v_p/a_p +
   a_p/j + t_dwell)`` with the stroke ``L`` and the dwell unknown. At different ``(v, a, j)``
   they are identifiable: where the peaks are reached, ``T/2 − v/a − a/j = L·(1/v) + t_dwell``
   is linear in ``(L, t_dwell)``. :func:`fit_time_law` solves the weighted least squares of the
@@ -58,7 +58,7 @@ SEGMENT_MARGIN_S = 0.1
 
 @dataclass(frozen=True)
 class TimeLawFit:
-    """Stroke and dwell fitted to measured cycle times (METHOD.md §1).
+    """Stroke and dwell fitted to measured cycle times (docs/method.md §1).
 
     Attributes
     ----------
@@ -96,7 +96,7 @@ def _check_trials(
 
 
 def fit_time_law(X: ArrayLike, cycle_times_s: ArrayLike, sem_s: ArrayLike) -> TimeLawFit:
-    """Stroke ``L`` and dwell from the trials' cycle times (METHOD.md §1).
+    """Stroke ``L`` and dwell from the trials' cycle times (docs/method.md §1).
 
     Parameters
     ----------
@@ -253,7 +253,7 @@ def synthetic_platform_acc(
 ) -> NDArray[np.float64]:
     """The platform Y acceleration a trial of ``params`` would record, noise-free, m/s².
 
-    ``n_cycles`` cycles along ``path`` (METHOD.md §1) between ``SYNTHETIC_REST_S`` of rest,
+    ``n_cycles`` cycles along ``path`` (docs/method.md §1) between ``SYNTHETIC_REST_S`` of rest,
     computed at ``SYNTHETIC_FS_HZ``, through a 2nd-order Butterworth low-pass at
     ``lowpass_hz`` (the IMU's filter) and read every ``1/fs_hz`` s. Shape (n_samples,).
     """

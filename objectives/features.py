@@ -1,10 +1,10 @@
-"""Features of a trial from the two IMU signals: arrays in, numbers out (METHOD.md §4).
+"""Features of a trial from the two IMU signals: arrays in, numbers out (docs/method.md §4).
 
 * cycle time from the moving-platform acceleration (:func:`estimate_cycle_time_s`);
 * vibration index from the frame acceleration (:func:`vibration_index`);
 * mean and standard error over repeats (:func:`summarize_repeats`);
 * sensor saturation (:func:`saturation_fraction`, :func:`is_saturated`);
-* the frame's frequency response robot → frame and its resonance (METHOD.md §3;
+* the frame's frequency response robot → frame and its resonance (docs/method.md §3;
   :func:`frequency_response`, :func:`find_resonance`).
 
 Signals are 1-D arrays of acceleration in m/s² sampled at ``fs_hz`` (200 Hz on the paper's
@@ -13,7 +13,7 @@ hardware), as in :class:`adapters.Recording`.
 The paper's cycle time ``(t_stop − t_start)/n`` is biased low by one dwell: the last dwell is
 rest, so it never shows in the signal. Here the threshold only brackets the motion, and the
 period comes from the autocorrelation of the motion segment, whose peaks sit exactly at the
-half period (acc(t + T/2) = −acc(t), METHOD.md §2) and at the period.
+half period (acc(t + T/2) = −acc(t), docs/method.md §2) and at the period.
 """
 
 from __future__ import annotations
@@ -145,7 +145,7 @@ def _rest_to_rest_velocity(acc: NDArray[np.float64], fs_hz: float) -> NDArray[np
 
 
 def estimate_cycle_time_s(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> float:
-    """PPM cycle time from the moving-platform acceleration (METHOD.md §4, refined).
+    """PPM cycle time from the moving-platform acceleration (docs/method.md §4, refined).
 
     1. Rest level = median of the signal (rest, cruise and dwells all read it, so sensor bias
        and gravity drop out); a threshold on the smoothed ``|acc − rest|`` brackets the motion.
@@ -153,7 +153,7 @@ def estimate_cycle_time_s(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> 
        integrated segment), where every go lobe meets the next, opposite, return lobe. Unlike
        the acceleration, the velocity has no second such lag (accel vs decel pulse of a move).
     3. Fine half period: the most negative lag of the acceleration autocorrelation within
-       ±``REFINE_HALF_WIDTH_S`` of the coarse value (``acc(t + T/2) = −acc(t)``, METHOD.md §2);
+       ±``REFINE_HALF_WIDTH_S`` of the coarse value (``acc(t + T/2) = −acc(t)``, docs/method.md §2);
        for ``n_cycles ≥ 2`` the positive peak near ``T`` likewise. Peaks are located with a
        3-point parabola. Motion that stops early (not ``n_cycles`` full cycles) is not detected.
 
@@ -205,7 +205,7 @@ def estimate_cycle_time_s(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> 
 
 
 def vibration_index(frame_acc: ArrayLike) -> float:
-    """Vibration index: maximum ``|frame acceleration − bias|`` over the window (METHOD.md §4).
+    """Vibration index: maximum ``|frame acceleration − bias|`` over the window (docs/method.md §4).
 
     The bias is the median of the whole signal: the frame oscillates about its rest reading,
     so the median tracks sensor bias and gravity without needing to know where the rest is.
@@ -249,7 +249,7 @@ class RepeatSummary:
 
 
 def summarize_repeats(values: ArrayLike) -> RepeatSummary:
-    """Mean and standard error of one feature over repeats (METHOD.md §4).
+    """Mean and standard error of one feature over repeats (docs/method.md §4).
 
     Parameters
     ----------
@@ -300,7 +300,7 @@ def outlier_repeats(values: ArrayLike) -> NDArray[np.bool_]:
 def saturation_fraction(
     acc: ArrayLike, range_m_s2: float, tolerance_m_s2: float | None = None
 ) -> float:
-    """Fraction of samples at the sensor's full scale (METHOD.md §4: some readings clipped).
+    """Fraction of samples at the sensor's full scale (docs/method.md §4: some readings clipped).
 
     Parameters
     ----------
@@ -343,7 +343,7 @@ def is_saturated(
 
 @dataclass(frozen=True, eq=False)
 class FrequencyResponse:
-    """H1 estimate of the robot → frame transfer function (METHOD.md §3, eq. 14).
+    """H1 estimate of the robot → frame transfer function (docs/method.md §3, eq. 14).
 
     Attributes
     ----------
@@ -376,7 +376,7 @@ class FrequencyResponse:
 
 @dataclass(frozen=True)
 class Resonance:
-    """A resonance peak of ``|H1|`` and its half-power band (METHOD.md §3).
+    """A resonance peak of ``|H1|`` and its half-power band (docs/method.md §3).
 
     Attributes
     ----------
@@ -418,7 +418,7 @@ def frequency_response(
     """Frame frequency response from robot (input) and frame (output) accelerations.
 
     ``H1 = Pxy/Pxx`` and the coherence, with the cross and auto spectra Welch-averaged over the
-    segments of every recording and then over the recordings (METHOD.md §3). The default
+    segments of every recording and then over the recordings (docs/method.md §3). The default
     segment is the whole (shortest) recording with no taper, zero-padded ×4: a trial is a
     finite motion burst that starts and ends at rest, whose spectrum is continuous, and a taper
     would weight input and output unequally. Give ``nperseg`` (default window Hann) for long
@@ -488,7 +488,7 @@ def find_resonance(
     band_hz: tuple[float, float] | None = None,
     min_input_fraction: float = MIN_INPUT_FRACTION,
 ) -> Resonance:
-    """Highest peak of ``|H1|`` in ``band_hz`` and its half-power band (METHOD.md §3).
+    """Highest peak of ``|H1|`` in ``band_hz`` and its half-power band (docs/method.md §3).
 
     Only frequencies whose input PSD reaches ``min_input_fraction`` of its maximum in the band
     are considered (the others are skipped, also when walking out to the half-power points).

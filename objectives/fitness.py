@@ -1,6 +1,6 @@
 """Priority-fused fitness of a candidate: cycle-time constraint first, vibration second.
 
-Reconstruction of the paper's eqs. 33–34 (METHOD.md §6)::
+Reconstruction of the paper's eqs. 33–34 (docs/method.md §6)::
 
     F(x) = h(T(x)) + Â(x)
     Â    = clip((A − A_lo) / (A_hi − A_lo), 0, 1 − ε)
@@ -52,7 +52,7 @@ def _check_scalar(name: str, value: Any) -> float:
 
 
 def normalised_vibration(vibration: Any, vib_lo: float, vib_hi: float) -> Any:
-    """Vibration mapped into ``[0, 1)`` over the range ``[vib_lo, vib_hi]`` (METHOD.md §6).
+    """Vibration mapped into ``[0, 1)`` over the range ``[vib_lo, vib_hi]`` (docs/method.md §6).
 
     Parameters
     ----------
@@ -74,7 +74,7 @@ def normalised_vibration(vibration: Any, vib_lo: float, vib_hi: float) -> Any:
 
 
 def cycle_time_penalty(cycle_time_s: Any, td_s: float) -> Any:
-    """Constraint term ``h(T)``: 0 if ``T ≤ Td`` else ``1 + (T − Td)/Td`` (METHOD.md §6).
+    """Constraint term ``h(T)``: 0 if ``T ≤ Td`` else ``1 + (T − Td)/Td`` (docs/method.md §6).
 
     Parameters
     ----------
@@ -97,7 +97,7 @@ def cycle_time_penalty(cycle_time_s: Any, td_s: float) -> Any:
 def fused_fitness(
     cycle_time_s: Any, vibration: Any, td_s: float, vib_lo: float, vib_hi: float
 ) -> Any:
-    """Priority-fused fitness ``F = h(T) + Â`` to minimise (METHOD.md §6, eqs. 33–34).
+    """Priority-fused fitness ``F = h(T) + Â`` to minimise (docs/method.md §6, eqs. 33–34).
 
     Parameters
     ----------
@@ -126,7 +126,7 @@ def fused_fitness(
 
 
 def vibration_range(vibration: ArrayLike) -> tuple[float, float]:
-    """Normalisation range ``(lo, hi)`` of the vibration index from observed data (METHOD.md §6).
+    """Normalisation range ``(lo, hi)`` of the vibration index from observed data (docs/method.md §6).
 
     Parameters
     ----------

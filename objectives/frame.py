@@ -1,6 +1,6 @@
 """A modal model of the frame, identified from the trials' recordings, and the vibration it predicts.
 
-METHOD.md §3 (eq. 14) treats the robot–frame union as a black box ``X = G·U``. Here ``G`` is a
+docs/method.md §3 (eq. 14) treats the robot–frame union as a black box ``X = G·U``. Here ``G`` is a
 sum of lightly damped modes, frame acceleration per commanded platform acceleration::
 
     G(f) = Σ_m −g_m (iω)² / ((iω)² + 2 ζ_m ω_m iω + ω_m²),    ω = 2πf,  ω_m = 2π f_m
@@ -13,8 +13,8 @@ sum of lightly damped modes, frame acceleration per commanded platform accelerat
   of the band than repeats of one trial do).
 * :func:`steady_state_peaks` predicts the vibration of candidate limits ``(v, a, j)``: the peak
   ``|frame acceleration|`` of the steady periodic response of ``G`` to one period of the
-  commanded platform Y acceleration along the door path (METHOD.md §1). Unlike the closed-form
-  1-D harmonics of METHOD.md §2 times ``|G|``, this keeps the corner blends and the phases of
+  commanded platform Y acceleration along the door path (docs/method.md §1). Unlike the closed-form
+  1-D harmonics of docs/method.md §2 times ``|G|``, this keeps the corner blends and the phases of
   all harmonics. Opt-in, it drives ``G`` with the trial's finite burst of cycles and applies
   the frame IMU's low-pass, which is what a trial measures. Spearman rank correlation with the
   simulator's true vibration over the feasible part of the benchmark boxes, frame identified
@@ -63,7 +63,7 @@ START_DAMPINGS = (0.01, 0.04)
 START_MAX_NFEV = 50
 # Ours: rows per batched FFT in steady_state_peaks (bounds memory: 256 × 8k samples ≈ 16 MB).
 CHUNK_ROWS = 256
-# Paper: a trial records ≈ 3 s of ringing after the stop (METHOD.md §4). In the burst mode of
+# Paper: a trial records ≈ 3 s of ringing after the stop (docs/method.md §4). In the burst mode of
 # steady_state_peaks this rest also keeps the circular FFT's wrap-around small: the ringing
 # left after 3 s is exp(−2π ζ f · 3 s) ≤ 10 % of its start for ζ·f ≥ 0.12 Hz. Each row gets its
 # own rest (≥ 3 s at its own period): a common one would make a row's φ depend, by up to a few
@@ -75,7 +75,7 @@ _TINY = 1e-12
 
 @dataclass(frozen=True)
 class FrameMode:
-    """One frame mode (METHOD.md §3).
+    """One frame mode (docs/method.md §3).
 
     Attributes
     ----------
@@ -119,7 +119,7 @@ class ModalFrame:
         object.__setattr__(self, "modes", modes)
 
     def frf(self, freq_hz: ArrayLike) -> NDArray[np.complex128]:
-        """Frame acceleration per platform acceleration at ``freq_hz`` (METHOD.md §3, eq. 14).
+        """Frame acceleration per platform acceleration at ``freq_hz`` (docs/method.md §3, eq. 14).
 
         Parameters
         ----------
@@ -262,7 +262,7 @@ def identify_frame(
     n_modes: int = 2,
     band_hz: tuple[float, float] = (1.0, 40.0),
 ) -> ModalFrame:
-    """Fit a modal frame model (METHOD.md §3, eq. 14) to the recordings (one or many repeats/trials).
+    """Fit a modal frame model (docs/method.md §3, eq. 14) to the recordings (one or many repeats/trials).
 
     1. Measured ``|H(f)|`` robot IMU → frame IMU pooled over all recordings, and its magnitude
        coherence (:func:`_pooled_gain`; constant biases and the common low-pass drop out).
@@ -355,7 +355,7 @@ def _as_rows(X: ArrayLike) -> NDArray[np.float64]:
 def _one_period(
     path: DoorPath, rows: NDArray[np.float64], dwell_s: float, n_samples: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Commanded platform Y acceleration over one period of each row's PPM (METHOD.md §1).
+    """Commanded platform Y acceleration over one period of each row's PPM (docs/method.md §1).
 
     Returns ``acc`` of shape (n, n_samples), m/s², at ``t = k·T/n_samples``, and ``T`` (n,), s.
     """
@@ -422,9 +422,9 @@ def steady_state_peaks(
     """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
     platform Y acceleration, for rows X (n, 3) of (v, a, j). Shape (n,).
 
-    For each row, one period ``T`` of the PPM (METHOD.md §1) is sampled at ``n_samples`` evenly
+    For each row, one period ``T`` of the PPM (docs/method.md §1) is sampled at ``n_samples`` evenly
     spaced times; its Y acceleration ``u`` (m/s²) is transformed (batched rfft over rows),
-    multiplied by ``G`` (METHOD.md §3, eq. 14: every harmonic ``k/T`` of the cycle through the
+    multiplied by ``G`` (docs/method.md §3, eq. 14: every harmonic ``k/T`` of the cycle through the
     frame, phases kept), transformed back, and ``max_t |G·u|`` is returned.
 
     Two opt-in refinements bring φ closer to what a trial measures (max over the window of the

@@ -1,4 +1,4 @@
-"""The door-shaped pick-and-place path and the cyclic motion along it (METHOD.md §1).
+"""The door-shaped pick-and-place path and the cyclic motion along it (docs/method.md §1).
 
 The path P0 → P1 → P2 → P3 (lift, horizontal move, lower) is a polyline whose inner corners
 are rounded with circular blends of radius ``blend_radius_mm``. It is parameterised by arc
@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from objectives.profiles import JerkLimitedMove, MoveSamples, jerk_limited_move, move_segments_s, sample_moves
 
-# The paper's cell (METHOD.md §1), mm in the robot base frame: 100 mm lift, 300 mm along Y,
+# The paper's cell (docs/method.md §1), mm in the robot base frame: 100 mm lift, 300 mm along Y,
 # 100 mm lower.
 PAPER_PATH_MM: tuple[tuple[float, float, float], ...] = (
     (0.0, -150.0, -960.0),
@@ -31,7 +31,7 @@ PAPER_PATH_MM: tuple[tuple[float, float, float], ...] = (
 # stays near the robot's 100 m/s² at the paper's speeds (v²/r = 80 m/s² at 2 m/s); 10 mm gives 40 g.
 DEFAULT_BLEND_RADIUS_MM = 50.0
 # Ours: settle time at each end; with the 50 mm blend it reproduces the paper's cycle times
-# (Case B 0.68 s vs 0.65 s, slowest grid point 1.19 s vs 1.2 s; METHOD.md §1 checks).
+# (Case B 0.68 s vs 0.65 s, slowest grid point 1.19 s vs 1.2 s; docs/method.md §1 checks).
 DEFAULT_DWELL_S = 0.05
 
 
@@ -152,7 +152,7 @@ class DoorPath:
 
 @dataclass(frozen=True)
 class PickPlaceCycle:
-    """The cyclic PPM: go, dwell, return, dwell, repeating from ``t = 0`` (METHOD.md §1).
+    """The cyclic PPM: go, dwell, return, dwell, repeating from ``t = 0`` (docs/method.md §1).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Jerk-limited point-to-point time law: the symmetric 7-segment "S-curve" (METHOD.md §1).
+"""Jerk-limited point-to-point time law: the symmetric 7-segment "S-curve" (docs/method.md §1).
 
 Jerk is piecewise constant (+j, 0, −j, 0, −j, 0, +j), acceleration trapezoidal. For a stroke
 ``L`` and limits ``(v, a, j)`` the reached peaks are
@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-# Physics: the jerk of the 7 segments in units of j (METHOD.md §1).
+# Physics: the jerk of the 7 segments in units of j (docs/method.md §1).
 _JERK_SIGNS = np.array([1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0])
 
 
@@ -42,7 +42,7 @@ def _check_positive(**values: ArrayLike) -> None:
 def reached_peaks(
     stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Peak velocity and acceleration a move actually reaches (METHOD.md §1).
+    """Peak velocity and acceleration a move actually reaches (docs/method.md §1).
 
     Parameters
     ----------
@@ -70,7 +70,7 @@ def reached_peaks(
 
 
 def move_duration_s(stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLike) -> NDArray:
-    """Duration of one move, ``T_p2p = L/v_p + v_p/a_p + a_p/j`` (s; METHOD.md §1)."""
+    """Duration of one move, ``T_p2p = L/v_p + v_p/a_p + a_p/j`` (s; docs/method.md §1)."""
     v_peak, a_peak = reached_peaks(stroke_mm, v, a, j)
     return np.asarray(stroke_mm, dtype=float) / v_peak + v_peak / a_peak + a_peak / np.asarray(j)
 
@@ -78,7 +78,7 @@ def move_duration_s(stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLi
 def cycle_time_s(
     stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLike, dwell_s: ArrayLike
 ) -> NDArray:
-    """PPM cycle time ``T = 2·(T_p2p + t_dwell)``: go, dwell, return, dwell (s; METHOD.md §1)."""
+    """PPM cycle time ``T = 2·(T_p2p + t_dwell)``: go, dwell, return, dwell (s; docs/method.md §1)."""
     dwell = np.asarray(dwell_s, dtype=float)
     if not np.all(np.isfinite(dwell)) or np.any(dwell < 0):
         raise ValueError(f"dwell_s must be finite and >= 0, got {dwell_s!r}")
@@ -87,7 +87,7 @@ def cycle_time_s(
 
 @dataclass(frozen=True)
 class JerkLimitedMove:
-    """One symmetric 7-segment move from 0 to ``stroke_mm`` (METHOD.md §1).
+    """One symmetric 7-segment move from 0 to ``stroke_mm`` (docs/method.md §1).
 
     Attributes
     ----------
@@ -129,7 +129,7 @@ class JerkLimitedMove:
 
 
 def jerk_limited_move(stroke_mm: float, v: float, a: float, j: float) -> JerkLimitedMove:
-    """Plan the jerk-limited move of ``stroke_mm`` under limits ``(v, a, j)`` (METHOD.md §1).
+    """Plan the jerk-limited move of ``stroke_mm`` under limits ``(v, a, j)`` (docs/method.md §1).
 
     Parameters
     ----------
@@ -158,7 +158,7 @@ def jerk_limited_move(stroke_mm: float, v: float, a: float, j: float) -> JerkLim
 
 
 def move_segments_s(stroke_mm: ArrayLike, v: ArrayLike, a: ArrayLike, j: ArrayLike) -> NDArray[np.float64]:
-    """Durations of the 7 segments (jerk +j, 0, −j, 0, −j, 0, +j) of each move (METHOD.md §1).
+    """Durations of the 7 segments (jerk +j, 0, −j, 0, −j, 0, +j) of each move (docs/method.md §1).
 
     Parameters
     ----------
@@ -263,7 +263,7 @@ def reached_peaks_ops(stroke_mm: Any, v: Any, a: Any, j: Any) -> tuple[Any, Any]
     Returns
     -------
     v_peak, a_peak : same type, broadcast shape
-        Reached velocity (mm/s) and acceleration (mm/s²) (METHOD.md §1).
+        Reached velocity (mm/s) and acceleration (mm/s²) (docs/method.md §1).
     """
     a_full = _min_ops(a, (v * j) ** 0.5)
     cruise = v * (v / a_full + a_full / j) <= stroke_mm

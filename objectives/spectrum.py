@@ -1,6 +1,6 @@
 """Harmonic content of the cyclic PPM and its proximity to the frame's resonance.
 
-METHOD.md §2 (paper §3.1–3.2, eqs. 2–13) and §3 (eqs. 14–15). The cyclic acceleration obeys
+docs/method.md §2 (paper §3.1–3.2, eqs. 2–13) and §3 (eqs. 14–15). The cyclic acceleration obeys
 ``acc(t + T/2) = −acc(t)``, so only odd harmonics ``k = 1, 3, 5, …`` of ``f0 = 1/T`` exist.
 Through the piecewise-constant jerk, the complex Fourier coefficient of order ``k`` is
 (reconstruction of eq. 13)::
@@ -85,7 +85,7 @@ def harmonic_amplitudes(
     dwell_s: ArrayLike,
     max_order: int = 7,
 ) -> HarmonicSpectrum:
-    """Closed-form harmonic amplitudes of the cyclic jerk-limited PPM (METHOD.md §2, eq. 13).
+    """Closed-form harmonic amplitudes of the cyclic jerk-limited PPM (docs/method.md §2, eq. 13).
 
     Parameters
     ----------
@@ -155,7 +155,7 @@ def amplitude_spectrum(samples: ArrayLike, fs_hz: float) -> AmplitudeSpectrum:
 def harmonic_proximity(
     base_freq_hz: ArrayLike, natural_freq_hz: float, orders: ArrayLike = DEFAULT_ORDERS
 ) -> NDArray[np.float64]:
-    """Harmonic proximity ``λ_k = |k·f0 − fn| / fn`` (METHOD.md §3, eq. 15).
+    """Harmonic proximity ``λ_k = |k·f0 − fn| / fn`` (docs/method.md §3, eq. 15).
 
     ``λ_k = 0`` is resonance; larger is better.
 
@@ -194,7 +194,7 @@ def _check_interval(name: str, interval: tuple[float, float]) -> tuple[float, fl
 def resonant_cycle_times(
     band_hz: tuple[float, float], max_order: int
 ) -> list[tuple[float, float]]:
-    """Cycle-time intervals that put an odd harmonic ``k ≤ max_order`` in the band (METHOD.md §3).
+    """Cycle-time intervals that put an odd harmonic ``k ≤ max_order`` in the band (docs/method.md §3).
 
     Harmonic ``k`` lies in ``[lo, hi]`` Hz exactly when ``T ∈ [k/hi, k/lo]``.
 
@@ -224,7 +224,7 @@ def resonant_cycle_times(
 def safe_cycle_time_windows(
     band_hz: tuple[float, float], max_order: int, t_range_s: tuple[float, float]
 ) -> list[tuple[float, float]]:
-    """Cycle-time windows where no odd harmonic ``k ≤ max_order`` falls in the band (METHOD.md §3).
+    """Cycle-time windows where no odd harmonic ``k ≤ max_order`` falls in the band (docs/method.md §3).
 
     The complement, within ``t_range_s``, of :func:`resonant_cycle_times`. For the paper's
     band 6.76–9.2 Hz and ``max_order = 7`` one window is ≈ 0.7396–0.7609 s: the 5th harmonic

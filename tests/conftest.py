@@ -15,7 +15,7 @@ sys.path.insert(0, str(PLUGINS))
 
 def campaign_toml(*, budget: int, repeats: int = 2, initial: int = 4, seed: int = 0,
                   td: float = 0.8, adapter: str = 'kind = "simulated"', extra: str = "") -> str:
-    """A small campaign file on the default box of METHOD.md §8."""
+    """A small campaign file on the default box of docs/method.md §8."""
     return f"""
 [search]
 v = [1000.0, 3000.0]

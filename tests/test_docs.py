@@ -18,9 +18,9 @@ RESULTS = ROOT / "benchmarks" / "results" / "trials_to_target.md"
 TEXT_SUFFIXES = (".py", ".md", ".toml")
 # Places outside the repository that a clone does not have.
 OUTSIDE = ("../shared", "../seed", "shared/docs")
-# "METHOD.md §3", "docs/method.md §2-3", "METHOD.md §1, §3, §8": every number must be a section.
+# "docs/method.md §3", "docs/method.md §2-3", "docs/method.md §1, §3, §8": every number must be a section.
 METHOD_REF = re.compile(r"(?:docs/method\.md|METHOD\.md)((?:\s*(?:,|and)?\s*§\s?\d+(?:\s*[-–]\s*\d+)?)+)")
-# 'DESIGN.md "Contracts"' or 'docs/design.md "Contracts"': the name must start a heading.
+# 'docs/design.md "Contracts"' or 'docs/design.md "Contracts"': the name must start a heading.
 DESIGN_REF = re.compile(r"(?:docs/design\.md|DESIGN\.md)\s+\"([^\"]+)\"")
 
 
@@ -54,7 +54,7 @@ def test_no_tracked_file_points_outside_the_repository():
 
 
 def test_method_sections_are_numbered_one_to_nine_at_least():
-    # Code cites METHOD.md §1–§8 of the restated method; §9 holds the physics priors.
+    # Code cites docs/method.md §1–§8 of the restated method; §9 holds the physics priors.
     assert set(range(1, 10)) <= _method_sections()
 
 
@@ -71,7 +71,7 @@ def test_every_method_reference_names_a_section_of_docs_method():
                 numbers = {int(x) for x in re.findall(r"\d+", match.group(1))}
                 if not numbers <= sections:
                     bad.append(f"{path.relative_to(ROOT)}:{n}: {match.group(0)}")
-    assert refs > 0, "no 'METHOD.md §N' or 'docs/method.md §N' reference found: the pattern is stale"
+    assert refs > 0, "no 'docs/method.md §N' or 'docs/method.md §N' reference found: the pattern is stale"
     assert not bad, f"sections of docs/method.md are {sorted(sections)}:\n" + "\n".join(bad)
 
 

@@ -376,7 +376,7 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
 
 # ------------------------------------------------------------------ the registry
 
-# The published surrogate (METHOD.md §5) with session 1's 5 Sobol trials: the quietframe
+# The published surrogate (docs/method.md §5) with session 1's 5 Sobol trials: the quietframe
 # baselines and the paper's grid pin both, since the default is "physics" with 3.
 PLAIN = {"campaign": {"surrogate": "plain", "initial_trials": 5}}
 

@@ -20,7 +20,7 @@ Each is benchmarked at two required cycle times
 * ``loose``: the median cycle time over the box (half the box meets Td).
 
 Both quantiles come from :data:`TD_SAMPLES` scrambled-Sobol points (seed 0) of the analytic
-cycle time (METHOD.md §1) of the *executed* cell (:meth:`SimulatedCell.true_cycle_time_s`: the
+cycle time (docs/method.md §1) of the *executed* cell (:meth:`SimulatedCell.true_cycle_time_s`: the
 executed path and dwell; the profile filters are LTI and keep the period), rounded to the
 millisecond.
 
@@ -236,7 +236,7 @@ def all_problems() -> dict[str, Problem]:
 
 
 def cycle_time_s(cell: SimulatedCell, X: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Analytic cycle time (METHOD.md §1) of the executed cell at rows ``X`` (n, 3) of (v, a, j),
+    """Analytic cycle time (docs/method.md §1) of the executed cell at rows ``X`` (n, 3) of (v, a, j),
     s, shape (n,)."""
     return np.array([cell.true_cycle_time_s(row) for row in X])
 

@@ -1,4 +1,4 @@
-"""The simulated robot–frame–IMU cell behaves like the paper's rig (issue 3; METHOD.md §1–4, §8)."""
+"""The simulated robot–frame–IMU cell behaves like the paper's rig (issue 3; docs/method.md §1–4, §8)."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from adapters import MotionParams, load_adapter
 from adapters.simulated import STANDARD_GRAVITY, SimOptions, SimulatedCell, from_config, parse_options
 from objectives import features
 
-CASE_B = MotionParams(2000.0, 50000.0, 2.5e6)  # the paper's Case B (METHOD.md §1)
-FASTEST = MotionParams(3000.0, 80000.0, 2.5e6)  # fastest point of the METHOD.md §8 grid
+CASE_B = MotionParams(2000.0, 50000.0, 2.5e6)  # the paper's Case B (docs/method.md §1)
+FASTEST = MotionParams(3000.0, 80000.0, 2.5e6)  # fastest point of the docs/method.md §8 grid
 SLOWEST = MotionParams(1000.0, 20000.0, 5e5)
 SIM_TOML = Path(__file__).resolve().parents[2] / "configs" / "sim.toml"
 # Noise, bias, drift, jitter, lead-in and clock offset all off: the recording is the truth.
@@ -27,7 +27,7 @@ QUIET = {"lead_in_s": [0.0, 0.0], "clock_offset_ms": 0.0, "frame": {"frequency_j
 
 
 def _grid() -> np.ndarray:
-    """The METHOD.md §8 grid, shape (315, 3) of (v, a, j)."""
+    """The docs/method.md §8 grid, shape (315, 3) of (v, a, j)."""
     v = np.arange(1000.0, 3001.0, 500.0)
     a = np.arange(20000.0, 80001.0, 10000.0)
     j = np.arange(5e5, 2.5e6 + 1.0, 2.5e5)
@@ -69,7 +69,7 @@ def test_a_trial_returns_recordings_at_200_hz_with_meta():
         assert meta["saturated"] == {"robot": False, "frame": False}
         assert (meta["sim_seed"], meta["trial_index"], meta["repeat_index"]) == (1, 0, k)
         json.dumps(meta)  # plain data, storable in the campaign state
-        # Features come from objectives, as for every adapter (DESIGN.md "Contracts").
+        # Features come from objectives, as for every adapter (docs/design.md "Contracts").
         cycle = features.estimate_cycle_time_s(rec.robot_acc, rec.fs, rec.n_cycles)
         assert cycle == pytest.approx(meta["cycle_time_true_s"], rel=5e-3)
     assert cell.trials_run == 1
@@ -88,7 +88,7 @@ def test_one_four_repeat_trial_is_well_under_a_second():
 
 
 def test_platform_signal_has_only_odd_harmonics():
-    # Half-period antisymmetry of the Y motion (METHOD.md §2): even harmonics vanish.
+    # Half-period antisymmetry of the Y motion (docs/method.md §2): even harmonics vanish.
     for params in (CASE_B, SLOWEST, FASTEST):
         rec = SimulatedCell(seed=3).run_trial(params, repeats=1)[0]
         period, lead = rec.meta["cycle_time_true_s"], rec.meta["lead_in_s"]
@@ -120,7 +120,7 @@ def test_frf_from_simulated_trials_finds_the_configured_resonance(resonance_hz):
              {"freq_hz": 21.0, "damping": 0.03, "gain": 0.004}]
     cell = SimulatedCell({"frame": {"modes": modes}}, seed=5)
     recs = []
-    # Several parameter sets, as on the rig: one motion alone has spectral zeros (METHOD.md §2).
+    # Several parameter sets, as on the rig: one motion alone has spectral zeros (docs/method.md §2).
     for params in (CASE_B, FASTEST, MotionParams(1500.0, 40000.0, 5e5),
                    MotionParams(2500.0, 60000.0, 1e6), MotionParams(1000.0, 30000.0, 1.5e6)):
         recs += cell.run_trial(params, repeats=2)

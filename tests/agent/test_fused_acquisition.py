@@ -1,4 +1,4 @@
-"""qLogNEI on the fused fitness inside Ax: the objective sees raw units (METHOD.md §6)."""
+"""qLogNEI on the fused fitness inside Ax: the objective sees raw units (docs/method.md §6)."""
 
 from __future__ import annotations
 

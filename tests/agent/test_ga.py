@@ -1,4 +1,4 @@
-"""The paper's GA (METHOD.md §7) on standard bounded test functions, and its operators."""
+"""The paper's GA (docs/method.md §7) on standard bounded test functions, and its operators."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""TwoScaleRBFKernel: METHOD.md §5 eq. 29, 8 hyperparameters per output."""
+"""TwoScaleRBFKernel: docs/method.md §5 eq. 29, 8 hyperparameters per output."""
 
 from __future__ import annotations
 

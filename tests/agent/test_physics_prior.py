@@ -1,4 +1,4 @@
-"""Physics-informed cycle-time surrogate (issue 9): T_model as the GP's prior mean (METHOD.md §1, §5)."""
+"""Physics-informed cycle-time surrogate (issue 9): T_model as the GP's prior mean (docs/method.md §1, §5)."""
 
 from __future__ import annotations
 

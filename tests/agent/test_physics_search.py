@@ -1,4 +1,4 @@
-"""The physics-informed surrogate's vibration prior and its proposals (issue 9; METHOD.md §2-3, §6)."""
+"""The physics-informed surrogate's vibration prior and its proposals (issue 9; docs/method.md §2-3, §6)."""
 
 from __future__ import annotations
 

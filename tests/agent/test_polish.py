@@ -1,4 +1,4 @@
-"""GA polish on a fitted surrogate (METHOD.md §7): cross-check, infeasible targets, margins."""
+"""GA polish on a fitted surrogate (docs/method.md §7): cross-check, infeasible targets, margins."""
 
 import numpy as np
 import pytest

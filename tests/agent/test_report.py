@@ -19,7 +19,7 @@ from agent.state import StateError, Trial, load_state, new_state, save_state
 
 CHROMIUM = Path("/usr/bin/chromium")
 FIGURES = ("cycle_vibration", "surrogate", "convergence", "frequency_response", "waveforms", "tradeoff")
-# The paper's frame band (METHOD.md §3), so the report shades the configured band.
+# The paper's frame band (docs/method.md §3), so the report shades the configured band.
 CELL = "[cell]\nresonance_hz = 7.6\nresonance_band_hz = [6.76, 9.2]\n"
 
 

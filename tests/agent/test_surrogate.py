@@ -1,4 +1,4 @@
-"""TwoKernelGPR: one two-kernel GP per output, raw units in and out (METHOD.md §5)."""
+"""TwoKernelGPR: one two-kernel GP per output, raw units in and out (docs/method.md §5)."""
 
 from __future__ import annotations
 

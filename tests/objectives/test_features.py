@@ -1,4 +1,4 @@
-"""Features from IMU signals (METHOD.md §3–4) on synthetic 200 Hz recordings."""
+"""Features from IMU signals (docs/method.md §3–4) on synthetic 200 Hz recordings."""
 
 import math
 
@@ -22,7 +22,7 @@ from objectives.path import DoorPath, pick_place_cycle
 
 FS_HZ = 200.0
 GRAVITY = 9.81
-FN_HZ, ZETA = 7.6, 0.02  # the paper's frame (METHOD.md §3)
+FN_HZ, ZETA = 7.6, 0.02  # the paper's frame (docs/method.md §3)
 
 
 def _platform_acc(v, a, j, dwell_s, n_cycles, *, path=None, axis=None, lead_s=0.5,

@@ -1,4 +1,4 @@
-"""Priority-fused fitness (METHOD.md §6): floats, numpy arrays and torch tensors alike."""
+"""Priority-fused fitness (docs/method.md §6): floats, numpy arrays and torch tensors alike."""
 
 import numpy as np
 import pytest

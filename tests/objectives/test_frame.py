@@ -1,4 +1,4 @@
-"""Modal frame model, its identification from recordings and the vibration it predicts (METHOD.md §3).
+"""Modal frame model, its identification from recordings and the vibration it predicts (docs/method.md §3).
 
 Identification and prediction run against the real simulated cell (adapters.simulated): its
 recordings carry the IMUs' noise, biases, low-pass, clock offset and the frame's frequency jitter.

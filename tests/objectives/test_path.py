@@ -1,4 +1,4 @@
-"""Door-shaped path and the cyclic PPM along it (METHOD.md §1)."""
+"""Door-shaped path and the cyclic PPM along it (docs/method.md §1)."""
 
 import numpy as np
 import pytest
@@ -66,7 +66,7 @@ def test_cartesian_velocity_and_acceleration_are_derivatives_of_position():
 
 
 def test_paper_checks_on_the_default_cell():
-    # METHOD.md §1: Case B ≈ 0.65 s; the slowest grid point ≈ 1.2 s.
+    # docs/method.md §1: Case B ≈ 0.65 s; the slowest grid point ≈ 1.2 s.
     path = DoorPath()
     assert 0.60 <= pick_place_cycle(path, 2000.0, 50000.0, 2.5e6, 0.05).period_s <= 0.70
     assert pick_place_cycle(path, 1000.0, 20000.0, 5e5, 0.05).period_s == pytest.approx(1.2, rel=0.02)

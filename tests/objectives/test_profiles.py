@@ -1,4 +1,4 @@
-"""Jerk-limited profile (METHOD.md §1): properties over random strokes and limits."""
+"""Jerk-limited profile (docs/method.md §1): properties over random strokes and limits."""
 
 import numpy as np
 import pytest
@@ -91,7 +91,7 @@ def test_vectorised_peaks_match_scalar_moves():
 
 
 def test_case_b_cycle_time_on_the_method_stroke():
-    # METHOD.md §1: L = 500 mm, 20 ms dwell -> T ≈ 0.66 s; slowest grid point ≈ 1.2 s.
+    # docs/method.md §1: L = 500 mm, 20 ms dwell -> T ≈ 0.66 s; slowest grid point ≈ 1.2 s.
     assert cycle_time_s(500.0, 2000.0, 50000.0, 2.5e6, 0.02) == pytest.approx(0.66, abs=0.005)
     assert cycle_time_s(500.0, 1000.0, 20000.0, 5e5, 0.02) == pytest.approx(1.22, abs=0.01)
 

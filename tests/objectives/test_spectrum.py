@@ -1,4 +1,4 @@
-"""Spectrum of the cyclic PPM (METHOD.md §2–3): closed form vs FFT, proximity, safe windows."""
+"""Spectrum of the cyclic PPM (docs/method.md §2–3): closed form vs FFT, proximity, safe windows."""
 
 import numpy as np
 import pytest
@@ -23,7 +23,7 @@ ODD = np.array([1, 3, 5, 7])
 
 
 def _line(length_mm):
-    """A straight path of the given length: the arc law is then the stroke law of METHOD.md §2."""
+    """A straight path of the given length: the arc law is then the stroke law of docs/method.md §2."""
     return DoorPath(((0.0, 0.0, 0.0), (0.0, length_mm, 0.0)), blend_radius_mm=0.0)
 
 
