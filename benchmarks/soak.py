@@ -9,7 +9,8 @@ The campaign is ``quietframe run`` (real processes) on :class:`FaultyCell`, a pl
 (``kind = "python"``) that wraps the simulated cell and spoils a share of its calls at random:
 an exception (RuntimeError, AdapterError or TimeoutError, as vendor drivers raise), NaN samples
 in a repeat, or a repeat cut short. The driver kills the run with SIGKILL at random moments —
-half of them while the ledger shows a trial running, half wherever the run happens to be — and
+half of them while the ledger shows a trial's attempt under way, half wherever the run happens
+to be — and
 resumes it with the same command, until the campaign finishes. It then checks:
 
 * the run ends with exit 0 and a recommendation; no trial is left "running";
@@ -190,7 +191,8 @@ def drive(workdir: Path, trials: int, kills: int, fault_rate: float, seed: int) 
         mid_trial = rng.random() < 0.5
         reached = _wait(done_enough, proc)
         if reached and mid_trial:
-            reached = _wait(lambda: any(t["status"] == "running" for t in ledger.trials()), proc)
+            reached = _wait(lambda: any(t["status"] == "running" and t["attempts"]  # on the adapter
+                                        for t in ledger.trials()), proc)
         elif reached:
             time.sleep(rng.uniform(0.0, 2.0))  # wherever the run is now
         if not reached or proc.poll() is not None:
