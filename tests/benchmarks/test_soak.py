@@ -1,5 +1,5 @@
 """The soak benchmark: its faulty adapter, its checks (they must catch a lost or doubled trial),
-and (``-m slow``) a small soak of real processes killed with SIGKILL."""
+and a small soak (12 trials, 3 kills) of real processes killed with SIGKILL."""
 
 from __future__ import annotations
 
@@ -63,8 +63,7 @@ def test_the_checks_pass_a_sound_campaign_and_catch_a_lost_or_doubled_trial(smal
     assert any("adapter calls" in p for p in soak.check(small_campaign, trials=3)["problems"])
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(1800)
+@pytest.mark.timeout(900)  # ~40 s alone on 2 cores; minutes on a loaded machine
 def test_a_small_soak_of_killed_and_resumed_processes(tmp_path: Path) -> None:
     out = tmp_path / "soak.md"
     assert soak.main(["--trials", "12", "--kills", "3", "--out", str(out), "--workdir",
