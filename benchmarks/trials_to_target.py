@@ -111,7 +111,8 @@ def ensure_ground_truth(args: argparse.Namespace, problems: dict[str, Problem],
     todo = [(p, label) for p in args.problems for label in args.tds
             if not truth_is_current(truth.get(p, {}).get(label), problems[p], tds[p][label])]
     if todo and not args.report_only:
-        console.print(f"ground truth: {len(todo)} (problem, Td) by differential evolution ...")
+        procedures = sorted({problems[p].truth_procedure for p, _ in todo})
+        console.print(f"ground truth: {len(todo)} (problem, Td) by {', '.join(procedures)} ...")
         with executor(args.workers, args.dask_scheduler) as pool:
             futures = {(p, label): pool.submit(run_ground_truth, problems[p], tds[p][label])
                        for p, label in todo}
@@ -120,8 +121,9 @@ def ensure_ground_truth(args: argparse.Namespace, problems: dict[str, Problem],
                 truth.setdefault(p, {})[label] = entry
                 console.print(f"  {p} / {label}: Td = {entry['td_s']} s, A* = {entry['vibration']:.4f} "
                               f"m/s² at T = {entry['cycle_time_s']:.4f} s ({entry['wall_s']:.0f} s)")
-        for p in truth:
-            if p in problems:
+        # tds covers only this run's problems; entries of the others stay as they are.
+        for p in tds:
+            if p in truth:
                 truth[p]["landscape"] = tds[p]
         write_json(path, truth, indent=1)
     return truth
@@ -294,8 +296,8 @@ def _markdown(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any]
         f"* Seeds 0..{args.seeds - 1} per (problem, Td) for every method"
         + (f"; the 316-trial grid: seeds 0..{grid_seeds - 1}" if "grid" in args.methods else "")
         + f". Budget {args.budget} trials (quietframe: the last is the GA-polished "
-        "confirmation). Every trial: the problem's SimulatedCell with the seed, 4 repeats, "
-        "agent.measure.trial_features.",
+        "confirmation). Every trial: the problem's cell (SimulatedCell or MujocoCell) with the seed, "
+        "4 repeats, agent.measure.trial_features.",
         f"* Tasks: {done} of {meta['tasks_planned']} done"
         + (f"; missing: {', '.join(f'{m} {n}' for m, n in missing.items())}" if missing else "")
         + (f"; {len(errors)} failed in this invocation (see JSON)" if errors else ""),
@@ -315,11 +317,12 @@ def _markdown(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any]
         "the budget its confirmed GA-polished recommendation; the others: best observed feasible by "
         "measured means; grid: only after trial 316), re-evaluated on the noise-free simulator. It counts "
         "only if its true cycle time meets Td; then excess = (A − A*)/A* against the ground truth A* "
-        "(differential evolution + polish, `ground_truth.json`). *Trials to 5 %*: first n with excess "
-        "<= 5 % (*first*), or from which it stays <= 5 % to the budget (*stays*); never → counted as "
-        "budget + 1, shown `>budget`. Cells: median [25 %–75 %] over seeds; *reached*: seeds that got "
-        "there; *infeas.*: no feasible recommendation. s/proposal: wall time of one proposal (median "
-        "over seeds of the per-run mean); GA s: GA polish on the final surrogate (fit excluded).",
+        "(differential evolution + polish; MuJoCo cells: Sobol + Nelder-Mead; `ground_truth.json`). "
+        "*Trials to 5 %*: first n with excess <= 5 % (*first*), or from which it stays <= 5 % to the "
+        "budget (*stays*); never → counted as budget + 1, shown `>budget`. Cells: median [25 %–75 %] "
+        "over seeds; *reached*: seeds that got there; *infeas.*: no feasible recommendation. "
+        "s/proposal: wall time of one proposal (median over seeds of the per-run mean); GA s: GA "
+        "polish on the final surrogate (fit excluded).",
         "",
         "## Overview: median trials to within 5 % (first), (seeds)",
         "",
@@ -334,14 +337,17 @@ def _markdown(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any]
         x = gt["params"]
         binding = "binding" if gt["binding"] else "not binding"
         best_dense = gt.get("dense_best")
-        dense = f"; best of 4096 Sobol points {best_dense['vibration']:.4f}" if best_dense else ""
+        dense = (f"; best of {gt.get('dense_points', 4096)} Sobol points {best_dense['vibration']:.4f}"
+                 if best_dense else "")
+        runs = ("DE seeds", gt["de_runs"]) if "de_runs" in gt else \
+            ("Nelder-Mead from the best Sobol points", gt["polish_runs"])
         lines += [
             f"## {p} / {td}: Td = {gt['td_s']} s — {problems[p].description}",
             "",
             f"Ground truth A* = {gt['vibration']:.4f} m/s² at v = {x['v']:.0f}, a = {x['a']:.0f}, "
             f"j = {x['j']:.4g} (T = {gt['cycle_time_s']:.4f} s, {binding}; "
-            f"{100 * gt['feasible_fraction']:.0f} % of the box meets Td; DE seeds "
-            + ", ".join(f"{r['vibration']:.4f}" for r in gt["de_runs"])
+            f"{100 * gt['feasible_fraction']:.0f} % of the box meets Td; {runs[0]} "
+            + ", ".join(f"{r['vibration']:.4f}" for r in runs[1])
             + dense + ").",
             "",
             *metrics.method_table((m, by[m]) for m in args.methods if m in by),

@@ -1,9 +1,10 @@
 """The methods compared, as a registry: one :class:`Method` per entry of :data:`METHODS`.
 
 Every method spends its budget on the same simulated cell (the problem's
-:class:`~adapters.simulated.SimulatedCell` with the task's seed, 4 repeats per trial) and is
-measured the same way (:func:`agent.measure.trial_features`). What differs is who picks the
-next ``(v, a, j)`` and what the method recommends after ``n`` trials:
+:meth:`~benchmarks.ttt.problems.Problem.simulator` with the task's seed, a
+:class:`~adapters.simulated.SimulatedCell` or :class:`~adapters.mujoco_cell.MujocoCell`, 4
+repeats per trial) and is measured the same way (:func:`agent.measure.trial_features`). What
+differs is who picks the next ``(v, a, j)`` and what the method recommends after ``n`` trials:
 
 * quietframe (``qf-*``): the campaign's own rule — the incumbent after each trial
   (:func:`agent.campaign.incumbent`) and, at the budget, the GA-polished, confirmed
@@ -127,19 +128,14 @@ def finish_trace(task: Task, measured: list[list[float]], recs: list[Params | No
     ``propose_s`` (wall time of each proposal, s), ``wall_s`` and any ``extra`` (``ga_s``,
     ``fit_s``, ``note``, ``kinds``).
     """
-    cell = task.problem.simulator(task.seed)
+    rec_rows = [None if rec is None else [float(rec[k]) for k in INPUTS] for rec in recs]
+    # Each distinct recommendation once, in one batch (a MuJoCo evaluation costs ~80 ms).
+    distinct = list(dict.fromkeys(tuple(x) for x in rec_rows if x is not None))
     truth: dict[tuple[float, ...], list[float]] = {}
-    rec_rows, rec_truth = [], []
-    for rec in recs:
-        if rec is None:
-            rec_rows.append(None)
-            rec_truth.append(None)
-            continue
-        x = tuple(float(rec[k]) for k in INPUTS)
-        if x not in truth:
-            truth[x] = [float(t) for t in cell.true_features(x)]
-        rec_rows.append(list(x))
-        rec_truth.append(truth[x])
+    if distinct:
+        cycle, vib = task.problem.simulator(task.seed).true_features_many(np.array(distinct))
+        truth = {x: [float(t), float(a)] for x, t, a in zip(distinct, cycle, vib, strict=True)}
+    rec_truth = [None if x is None else truth[tuple(x)] for x in rec_rows]
     return {
         "trials": [[_round(x) for x in row] for row in measured],
         "recs": rec_rows,
@@ -169,12 +165,13 @@ class Sampler(Protocol):
 def ask_tell(factory: Callable[[Task], Sampler]) -> Callable[[Task], Trace]:
     """A :attr:`Method.run` from a sampler factory: ask, simulate 4 repeats, measure, tell.
 
-    A trial whose signals give no features (:class:`agent.measure.BadSignal`) still costs its
-    trial; the sampler is told ``mean=None``.
+    A trial whose signals give no features (:class:`agent.measure.BadSignal`) or that the cell
+    refuses (:class:`adapters.AdapterError`: the MuJoCo cell's drives cannot follow) still
+    costs its trial; the sampler is told ``mean=None``.
     """
 
     def run(task: Task) -> Trace:
-        from adapters import MotionParams
+        from adapters import AdapterError, MotionParams
         from agent.measure import BadSignal, trial_features
 
         started = time.perf_counter()
@@ -189,7 +186,7 @@ def ask_tell(factory: Callable[[Task], Sampler]) -> Callable[[Task], Trace]:
             try:
                 features = trial_features(cell.run_trial(MotionParams(**params), repeats=REPEATS))
                 mean, sem = features.mean, features.sem
-            except BadSignal:
+            except (BadSignal, AdapterError):
                 mean = sem = None
             sampler.tell(params, mean, sem)
             cycle_time, vib = (mean["cycle_time_s"], mean["vibration"]) if mean else (np.nan, np.nan)

@@ -1,16 +1,20 @@
-"""Benchmark problems: nine simulated cells, two required cycle times each, and ground truth.
+"""Benchmark problems: eleven simulated cells, two required cycle times each, and ground truth.
 
-A *problem* is a simulated robot–frame–IMU cell (:class:`adapters.simulated.SimulatedCell`):
-its door path (stroke), dwell and frame modes. Three are inside the physics prior's model
-class (the robot runs the configured ``[cell]`` with the ideal S-curve; a few linear modes
-driven by the platform's Y acceleration): ``paper``, ``soft_long``, ``stiff_short``. Six are
-outside it (issue 13), each with one thing a real cell does that the prior does not know
-(:mod:`adapters.sim_effects`): the campaign's ``[cell]`` is the default door path as the
-engineer wrote it, while ``[adapter.options]`` tells the simulator what really happens —
-another executed stroke (``mismatch_stroke``), dwell and blend (``mismatch_dwell_blend``), a
-rocking mode seen off-centre (``coupled_rocking``), bolted-joint nonlinearity
-(``nonlinear_frame``), servo lag and set-point smoothing (``servo_lag_filter``), or heavy
-noise and outlier repeats (``noisy_outliers``).
+A *problem* is a simulated robot–frame–IMU cell: its door path (stroke), dwell and frame
+modes. Nine are the project's modal cell (:class:`adapters.simulated.SimulatedCell`, ``kind =
+"simulated"``), two the physics-engine cell (:class:`adapters.mujoco_cell.MujocoCell`, ``kind
+= "mujoco"``, issue 18: the frame's excitation computed by MuJoCo from the Delta robot's
+dynamics, the path timed by Ruckig): ``mujoco_stiff`` and ``mujoco_soft``, the paper's door
+path on the cell's two :data:`~adapters.mujoco_cell.FRAME_PRESETS`. Of the modal cells, three
+are inside the physics prior's model class (the robot runs the configured ``[cell]`` with the
+ideal S-curve; a few linear modes driven by the platform's Y acceleration): ``paper``,
+``soft_long``, ``stiff_short``. Six are outside it (issue 13), each with one thing a real cell
+does that the prior does not know (:mod:`adapters.sim_effects`): the campaign's ``[cell]`` is
+the default door path as the engineer wrote it, while ``[adapter.options]`` tells the
+simulator what really happens — another executed stroke (``mismatch_stroke``), dwell and blend
+(``mismatch_dwell_blend``), a rocking mode seen off-centre (``coupled_rocking``), bolted-joint
+nonlinearity (``nonlinear_frame``), servo lag and set-point smoothing (``servo_lag_filter``),
+or heavy noise and outlier repeats (``noisy_outliers``).
 
 Each is benchmarked at two required cycle times
 ``Td`` read off its own noise-free landscape (:func:`targets`):
@@ -20,9 +24,9 @@ Each is benchmarked at two required cycle times
 * ``loose``: the median cycle time over the box (half the box meets Td).
 
 Both quantiles come from :data:`TD_SAMPLES` scrambled-Sobol points (seed 0) of the analytic
-cycle time (METHOD.md §1) of the *executed* cell (:meth:`SimulatedCell.true_cycle_time_s`: the
-executed path and dwell; the profile filters are LTI and keep the period), rounded to the
-millisecond.
+cycle time (METHOD.md §1) of the *executed* cell (:func:`cycle_time_s`: the executed path and
+dwell; the profile filters are LTI and keep the period; Ruckig's time-optimal rest-to-rest
+profile of the MuJoCo cell is the same S-curve), rounded to the millisecond.
 
 The ground truth of a (problem, Td) is the constrained optimum of the noise-free simulator
 (:meth:`SimulatedCell.true_features`): ``min A(x)`` subject to ``T(x) <= Td`` over the box, by
@@ -32,6 +36,17 @@ feasible point of a dense Sobol sample; the best of all is the optimum (:func:`g
 The simulator is the executed cell, so the truth is what the robot really does, not what the
 config says. ``nonlinear_frame`` integrates its main mode in time (≈ 15 ms per evaluation
 against ≈ 2 ms), so its ground truth takes a few minutes per Td with the same DE settings.
+
+An *expensive* problem (:attr:`Problem.expensive`: the MuJoCo cells, ≈ 80 ms of CPU per
+noise-free evaluation, so the ≈ 27 000 evaluations of DE would take ≈ 35 min per Td) gets a
+cheaper procedure, ``"sobol-nm"`` (:data:`TRUTH_PROCEDURES`): the :data:`SOBOL_NM_SAMPLES`
+scrambled-Sobol points (seed 0) of the box, their cycle times analytic, the vibration of the
+feasible ones (``T <= Td``) by one batched ``true_features_many``; then a bounded Nelder-Mead
+on the barrier function from each of the :data:`SOBOL_NM_STARTS` best feasible points, at most
+:data:`SOBOL_NM_MAXFEV` simulations each (infeasible points cost none: the barrier rejects
+them on the analytic cycle time). The best point of all is the optimum: a few hundred
+simulations, a few minutes per Td. Its entries in ``ground_truth.json`` say ``"procedure":
+"sobol-nm"`` and keep the polished runs under ``polish_runs``.
 """
 
 from __future__ import annotations
@@ -44,12 +59,13 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, cast
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from adapters.simulated import SimulatedCell
+from adapters.contract import MotionParams, Recording
+from objectives.path import DoorPath, pick_place_cycle
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_TOML = ROOT / "configs" / "sim.toml"
@@ -62,10 +78,18 @@ TD_QUANTILES = {"hard": 0.10, "loose": 0.50}
 DE_SEEDS = (0, 1, 2)
 DE_POPSIZE = 15
 DE_MAXITER = 200
+DE_POLISH_MAXFEV = 800
 # Ours: the optimum "binds" when it lies within this of Td, s.
 BINDING_TOL_S = 2e-3
 # Ours: bump when the ground-truth procedure changes, so cached optima are recomputed.
 GROUND_TRUTH_VERSION = 1
+# The ground-truth procedures: DE for the cheap cells, Sobol + Nelder-Mead for expensive ones.
+TRUTH_PROCEDURES = ("de", "sobol-nm")
+# Ours: "sobol-nm" settings: 1024 Sobol points (about 100 feasible at the hard Td, 500 at the
+# loose one) locate the basins; 3 polished starts of <= 200 simulations each refine them.
+SOBOL_NM_SAMPLES = 1024
+SOBOL_NM_STARTS = 3
+SOBOL_NM_MAXFEV = 200
 
 
 def _door(half_stroke_mm: float) -> list[list[float]]:
@@ -88,6 +112,26 @@ def _merged(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any
     return out
 
 
+class Cell(Protocol):
+    """What the benchmark needs of a problem's simulator (both cells have it).
+
+    ``path`` and ``dwell_s`` are the *executed* door path and dwell (the analytic cycle time);
+    ``true_features`` and ``true_features_many`` give the noise-free ``(cycle time, vibration)``,
+    s and m/s², of one point or of rows ``(n, 3)`` of ``(v, a, j)``.
+    """
+
+    path: DoorPath
+    dwell_s: float
+
+    def run_trial(self, params: MotionParams, *, repeats: int) -> list[Recording]: ...
+
+    def true_features(self, params: MotionParams | Any) -> tuple[float, float]: ...
+
+    def true_features_many(self, params: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
+
+    def close(self) -> None: ...
+
+
 @dataclass(frozen=True)
 class Problem:
     """One simulated cell of the benchmark.
@@ -104,9 +148,13 @@ class Problem:
         ``[cell]``: path, blend radius, dwell, cycles, resonance (plain TOML data) — what the
         campaign is told.
     options : dict
-        ``[adapter.options]`` of the simulated cell (validated by
-        :func:`adapters.simulated.parse_options`); its ``executed`` table, when present, is
-        what the robot really runs instead of ``cell`` (the campaign never reads it).
+        ``[adapter.options]`` of the cell (validated by the kind's ``parse_options``); for
+        ``kind = "simulated"`` its ``executed`` table, when present, is what the robot really
+        runs instead of ``cell`` (the campaign never reads it).
+    kind : str
+        ``[adapter] kind``: ``"simulated"`` or ``"mujoco"`` (needs the mujoco extra).
+    expensive : bool
+        Ground truth by the cheaper ``"sobol-nm"`` procedure instead of DE (module docstring).
     """
 
     name: str
@@ -114,6 +162,13 @@ class Problem:
     search: dict[str, list[float]]
     cell: dict[str, Any]
     options: dict[str, Any] = field(default_factory=dict)
+    kind: str = "simulated"
+    expensive: bool = False
+
+    @property
+    def truth_procedure(self) -> str:
+        """The ground-truth procedure of this problem, one of :data:`TRUTH_PROCEDURES`."""
+        return "sobol-nm" if self.expensive else "de"
 
     def config(self, td_s: float, *, seed: int, budget: int, repeats: int = 4,
                overrides: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:
@@ -126,18 +181,18 @@ class Problem:
             "objective": {"cycle_time_max_s": float(td_s)},
             "campaign": {"budget": int(budget), "repeats": int(repeats), "seed": int(seed),
                          "confirm_repeats": int(repeats)},
-            "adapter": {"kind": "simulated", "options": json.loads(json.dumps(self.options))},
+            "adapter": {"kind": self.kind, "options": json.loads(json.dumps(self.options))},
             "cell": json.loads(json.dumps(self.cell)),
         }
         for table, values in (overrides or {}).items():
             config[table] = {**config.get(table, {}), **values}
         return config
 
-    def simulator(self, seed: int = 0) -> SimulatedCell:
-        """The cell as :mod:`adapters.simulated` builds it for a campaign of this ``seed``."""
-        from adapters.simulated import from_config
+    def simulator(self, seed: int = 0) -> Cell:
+        """The cell as a campaign of this ``seed`` builds it (:func:`adapters.loading.load_adapter`)."""
+        from adapters.loading import load_adapter
 
-        return from_config(self.config(1.0, seed=seed, budget=1))
+        return cast(Cell, load_adapter(self.config(1.0, seed=seed, budget=1)))
 
     def bounds(self) -> NDArray[np.float64]:
         """The search box, shape (2, 3): ``[[lo_v, lo_a, lo_j], [hi_v, hi_a, hi_j]]``."""
@@ -145,8 +200,10 @@ class Problem:
 
     def spec_hash(self) -> str:
         """Short hash of everything that defines the problem (cache keys)."""
-        text = json.dumps({"search": self.search, "cell": self.cell, "options": self.options},
-                          sort_keys=True)
+        spec: dict[str, Any] = {"search": self.search, "cell": self.cell, "options": self.options}
+        if self.kind != "simulated":  # the modal cells keep the hashes of their cached results
+            spec["kind"] = self.kind
+        text = json.dumps(spec, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -205,9 +262,22 @@ _NOISY = {
 }
 
 
+def _mujoco(frame: str, description: str) -> Problem:
+    """The MuJoCo cell on one of its :data:`~adapters.mujoco_cell.FRAME_PRESETS`, running the
+    paper's door path (the default config's box and ``[cell]``, told the frame's lowest mode)."""
+    from adapters.mujoco_cell import FRAME_PRESETS
+
+    base = _default_problem()
+    options = json.loads(json.dumps(FRAME_PRESETS[frame]))
+    cell = {**base.cell, "resonance_hz": float(options["frame"]["modes"][0]["freq_hz"])}
+    cell.pop("resonance_band_hz", None)
+    return Problem(f"mujoco_{frame}", description, base.search, cell, options, kind="mujoco", expensive=True)
+
+
 def all_problems() -> dict[str, Problem]:
     """The benchmark's problems by name (ours: the two variants bracket the paper's cell; the
-    six of issue 13 leave the prior's model class one way each)."""
+    six of issue 13 leave the prior's model class one way each; the two of issue 18 leave the
+    modal model for a multibody engine)."""
     problems = [
         _default_problem(),
         # A softer, better-damped frame with a strong low second mode and a longer stroke.
@@ -228,6 +298,9 @@ def all_problems() -> dict[str, Problem]:
                  {"executed": {"smoothing_ms": 30.0, "servo_bandwidth_hz": 15.0}}),
         _outside("noisy_outliers", "360 mm stroke, 8.4 Hz; 2500 µg/√Hz noise, 8 % of repeats knocked",
                  _NOISY, {"path_mm": _door(180.0), "resonance_hz": 8.4}),
+        # Issue 18: the physics-engine cell, its frame's excitation from the robot's dynamics.
+        _mujoco("stiff", "MuJoCo Delta, paper's door path; stiff frame 14 Hz ζ=0.03 + 19, 26 Hz"),
+        _mujoco("soft", "MuJoCo Delta, paper's door path; soft frame 6.5 Hz ζ=0.015 + 9, 13 Hz"),
     ]
     return {p.name: p for p in problems}
 
@@ -235,10 +308,10 @@ def all_problems() -> dict[str, Problem]:
 # ------------------------------------------------------------------ noise-free landscape
 
 
-def cycle_time_s(cell: SimulatedCell, X: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Analytic cycle time (METHOD.md §1) of the executed cell at rows ``X`` (n, 3) of (v, a, j),
-    s, shape (n,)."""
-    return np.array([cell.true_cycle_time_s(row) for row in X])
+def cycle_time_s(cell: Cell, X: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Analytic cycle time (METHOD.md §1) of the executed cell (its ``path`` and ``dwell_s``) at
+    rows ``X`` (n, 3) of (v, a, j), s, shape (n,)."""
+    return np.array([pick_place_cycle(cell.path, *map(float, row), cell.dwell_s).period_s for row in X])
 
 
 def _sobol_box(problem: Problem, n: int, seed: int = 0) -> NDArray[np.float64]:
@@ -266,8 +339,62 @@ def targets(problem: Problem) -> dict[str, Any]:
     return out
 
 
+class _Landscape:
+    """The noise-free landscape of one (problem, Td) in the unit cube, counting simulations."""
+
+    def __init__(self, problem: Problem, td_s: float) -> None:
+        self.problem, self.td_s = problem, float(td_s)
+        self.cell = problem.simulator()
+        box = problem.bounds()
+        self.lo, self.width = box[0], box[1] - box[0]
+        self.evaluations = 0
+
+    def to_x(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Box point (v, a, j) of a unit-cube point, clipped to the box."""
+        return self.lo + np.clip(u, 0.0, 1.0) * self.width
+
+    def period(self, u: NDArray[np.float64]) -> float:
+        """Analytic cycle time, s (no simulation)."""
+        return float(cycle_time_s(self.cell, self.to_x(u)[None, :])[0])
+
+    def vibration(self, u: NDArray[np.float64]) -> float:
+        """Noise-free vibration, m/s² (one simulation)."""
+        self.evaluations += 1
+        return float(self.cell.true_features(self.to_x(u))[1])
+
+    def barrier(self, u: NDArray[np.float64]) -> float:
+        """Vibration where ``T <= Td``, else ``1e6·(1 + violation)`` (no simulation there)."""
+        violation = self.period(u) - self.td_s
+        return self.vibration(u) if violation <= 0 else 1e6 * (1.0 + violation)
+
+    def polish(self, start: NDArray[np.float64], maxfev: int) -> dict[str, Any]:
+        """Bounded Nelder-Mead on :meth:`barrier` from ``start`` (unit cube, shape (3,)), its
+        simplex 1 % of the box wide; the better of start and result as :func:`_point`."""
+        from scipy.optimize import minimize
+
+        start = np.clip(start, 0.0, 1.0)
+        steps = [0.01 * np.eye(3)[d] * (1 if start[d] < 0.99 else -1) for d in range(3)]
+        simplex = np.vstack([start] + [np.clip(start + step, 0, 1) for step in steps])
+        pol = minimize(self.barrier, start, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 3,
+                       options={"initial_simplex": simplex, "xatol": 1e-7, "fatol": 1e-9, "maxfev": maxfev})
+        best_u = pol.x if pol.fun < self.barrier(start) else start
+        return _point(self.to_x(best_u), self.period(best_u), self.vibration(best_u))
+
+    def dense(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``n`` Sobol points (seed 0) of the box: the feasible ones (k, 3), their cycle times (k,)
+        and vibrations (k,) by one batched ``true_features_many``, and the feasible fraction."""
+        X = _sobol_box(self.problem, n)
+        periods = cycle_time_s(self.cell, X)
+        feasible = periods <= self.td_s
+        vib = self.cell.true_features_many(X[feasible])[1] if feasible.any() else np.empty(0)
+        self.evaluations += int(feasible.sum())
+        return X[feasible], periods[feasible], np.asarray(vib, dtype=float)
+
+
 def ground_truth(problem: Problem, td_s: float) -> dict[str, Any]:
     """The constrained optimum ``min A s.t. T <= Td`` of the noise-free simulator.
+
+    By the problem's :attr:`Problem.truth_procedure` (module docstring).
 
     Parameters
     ----------
@@ -279,59 +406,27 @@ def ground_truth(problem: Problem, td_s: float) -> dict[str, Any]:
     -------
     dict
         ``params`` ({"v", "a", "j"}), ``cycle_time_s``, ``vibration`` (m/s²), ``binding``
-        (T* within :data:`BINDING_TOL_S` of Td), ``de_runs`` (each seed's polished result),
-        ``dense_best`` (best feasible of :data:`TD_SAMPLES` Sobol points), ``feasible_fraction``,
-        ``evaluations`` and ``wall_s``.
+        (T* within :data:`BINDING_TOL_S` of Td), ``procedure``, ``de_runs`` (``"de"``: each
+        seed's polished result) or ``polish_runs`` (``"sobol-nm"``: each start's), ``dense_best``
+        (best feasible of the ``dense_points`` Sobol points), ``feasible_fraction``,
+        ``evaluations`` (simulations) and ``wall_s``.
     """
-    from scipy.optimize import NonlinearConstraint, differential_evolution, minimize
-
     started = time.perf_counter()
-    cell = problem.simulator()
-    box = problem.bounds()
-    lo, width = box[0], box[1] - box[0]
-    evaluations = 0
-
-    def to_x(u: NDArray[np.float64]) -> NDArray[np.float64]:
-        return lo + np.clip(u, 0.0, 1.0) * width
-
-    def period(u: NDArray[np.float64]) -> float:
-        return cell.true_cycle_time_s(to_x(u))
-
-    def vibration(u: NDArray[np.float64]) -> float:
-        nonlocal evaluations
-        evaluations += 1
-        return cell.true_features(to_x(u))[1]
-
-    def barrier(u: NDArray[np.float64]) -> float:
-        violation = period(u) - td_s
-        return vibration(u) if violation <= 0 else 1e6 * (1.0 + violation)
-
-    candidates: list[dict[str, Any]] = []
-    runs = []
-    for seed in DE_SEEDS:
-        res = differential_evolution(
-            vibration, [(0.0, 1.0)] * 3, constraints=NonlinearConstraint(period, -np.inf, td_s),
-            seed=seed, popsize=DE_POPSIZE, maxiter=DE_MAXITER, tol=1e-8, init="sobol", polish=False)
-        start = np.clip(res.x, 0.0, 1.0)
-        simplex = np.vstack([start] + [np.clip(start + 0.01 * np.eye(3)[d] * (1 if start[d] < 0.99 else -1),
-                                               0, 1) for d in range(3)])
-        pol = minimize(barrier, start, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 3,
-                       options={"initial_simplex": simplex, "xatol": 1e-7, "fatol": 1e-9, "maxfev": 800})
-        best_u = pol.x if pol.fun < barrier(start) else start
-        run = _point(to_x(best_u), period(best_u), vibration(best_u))
-        run.update(seed=seed, de_vibration=float(res.fun), de_nit=int(res.nit))
-        runs.append(run)
-        candidates.append(run)
-    X = _sobol_box(problem, TD_SAMPLES)
-    periods = cycle_time_s(cell, X)
-    feasible = np.flatnonzero(periods <= td_s)
-    dense = None
-    if feasible.size:
-        A = np.array([cell.true_features(X[i])[1] for i in feasible])
-        evaluations += feasible.size
-        k = feasible[int(np.argmin(A))]
-        dense = _point(X[k], float(periods[k]), float(A.min()))
-        candidates.append(dense)
+    land = _Landscape(problem, td_s)
+    n_dense = SOBOL_NM_SAMPLES if problem.expensive else TD_SAMPLES
+    X, periods, vib = land.dense(n_dense)
+    order = np.argsort(vib)
+    dense = _point(X[order[0]], float(periods[order[0]]), float(vib[order[0]])) if vib.size else None
+    if problem.expensive:
+        runs_key = "polish_runs"
+        runs = []
+        for rank, k in enumerate(order[:SOBOL_NM_STARTS]):
+            run = land.polish((X[k] - land.lo) / land.width, SOBOL_NM_MAXFEV)
+            run.update(start_rank=rank, start_vibration=float(vib[k]))
+            runs.append(run)
+    else:
+        runs_key, runs = "de_runs", _de_runs(land)
+    candidates = [*runs, *([dense] if dense else [])]
     ok = [c for c in candidates if c["cycle_time_s"] <= td_s]
     if not ok:
         raise ValueError(f"{problem.name}: no point of the box meets Td = {td_s} s")
@@ -340,14 +435,32 @@ def ground_truth(problem: Problem, td_s: float) -> dict[str, Any]:
         **best,
         "td_s": float(td_s),
         "binding": bool(td_s - best["cycle_time_s"] < BINDING_TOL_S),
-        "de_runs": runs,
+        "procedure": problem.truth_procedure,
+        runs_key: runs,
         "dense_best": dense,
-        "feasible_fraction": float(feasible.size / X.shape[0]),
-        "evaluations": int(evaluations),
+        "dense_points": n_dense,
+        "feasible_fraction": float(X.shape[0] / n_dense),
+        "evaluations": int(land.evaluations),
         "wall_s": time.perf_counter() - started,
         "version": GROUND_TRUTH_VERSION,
         "problem_hash": problem.spec_hash(),
     }
+
+
+def _de_runs(land: _Landscape) -> list[dict[str, Any]]:
+    """Differential evolution with the constraint, one run per :data:`DE_SEEDS`, each polished."""
+    from scipy.optimize import NonlinearConstraint, differential_evolution
+
+    runs = []
+    for seed in DE_SEEDS:
+        constraint = NonlinearConstraint(land.period, -np.inf, land.td_s)
+        res = differential_evolution(
+            land.vibration, [(0.0, 1.0)] * 3, constraints=constraint, seed=seed, popsize=DE_POPSIZE,
+            maxiter=DE_MAXITER, tol=1e-8, init="sobol", polish=False)
+        run = land.polish(res.x, DE_POLISH_MAXFEV)
+        run.update(seed=seed, de_vibration=float(res.fun), de_nit=int(res.nit))
+        runs.append(run)
+    return runs
 
 
 def _point(x: NDArray[np.float64], cycle_time: float, vib: float) -> dict[str, Any]:
@@ -356,7 +469,9 @@ def _point(x: NDArray[np.float64], cycle_time: float, vib: float) -> dict[str, A
 
 
 def truth_is_current(entry: Mapping[str, Any] | None, problem: Problem, td_s: float) -> bool:
-    """Whether a cached ground-truth entry belongs to this problem, Td and procedure."""
+    """Whether a cached ground-truth entry belongs to this problem, Td and procedure (entries
+    without ``procedure`` predate it and were computed by ``"de"``)."""
     return bool(entry) and entry.get("version") == GROUND_TRUTH_VERSION \
         and entry.get("problem_hash") == problem.spec_hash() \
+        and entry.get("procedure", "de") == problem.truth_procedure \
         and math.isclose(entry.get("td_s", -1.0), td_s)

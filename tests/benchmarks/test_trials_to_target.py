@@ -6,17 +6,20 @@ the recorded cache, worker process, cache files, resume, Markdown and JSON) and 
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 import math
 import shutil
 from pathlib import Path
 
 import pytest
+from rich.console import Console
 
 from benchmarks import trials_to_target
 from benchmarks.ttt import metrics
 from benchmarks.ttt.methods import METHODS, Task, best_feasible_prefix
-from benchmarks.ttt.problems import all_problems, targets
+from benchmarks.ttt.problems import all_problems, targets, truth_is_current
 
 RECORDED_TRUTH = Path(trials_to_target.__file__).parent / "results" / "ground_truth.json"
 
@@ -90,3 +93,22 @@ def test_quietframe_default_method_runs_a_short_physics_campaign() -> None:
     assert len(trace["propose_s"]) == 5 and trace["ga_s"] is not None
     final_cycle_time, _ = trace["rec_truth"][-1]
     assert final_cycle_time <= td + 0.005  # the confirmed recommendation meets Td on the truth
+
+
+def test_ground_truth_for_a_subset_keeps_the_other_problems_entries(tmp_path: Path) -> None:
+    # ground_truth.json holds another problem; the run computes one new entry (the paper's cell
+    # with the cheap Sobol + Nelder-Mead procedure, ~1 s) and must leave the other as it was.
+    other = {"hard": {"td_s": 1.0, "vibration": 1.0}, "landscape": {"hard": 1.0}}
+    (tmp_path / "ground_truth.json").write_text(json.dumps({"noisy_outliers": other}))
+    problem = dataclasses.replace(all_problems()["paper"], expensive=True)
+    args = argparse.Namespace(out=tmp_path, problems=["paper"], tds=["hard"], report_only=False,
+                              workers=1, dask_scheduler=None)
+    tds = {"paper": targets(problem)}
+    problems = {**all_problems(), "paper": problem}  # as main() passes them: every problem
+    truth = trials_to_target.ensure_ground_truth(args, problems, tds, Console(quiet=True))
+    stored = json.loads((tmp_path / "ground_truth.json").read_text())
+    assert stored == truth and stored["noisy_outliers"] == other
+    entry = stored["paper"]["hard"]
+    assert truth_is_current(entry, problem, tds["paper"]["hard"]) and entry["procedure"] == "sobol-nm"
+    assert entry["cycle_time_s"] <= entry["td_s"] and stored["paper"]["landscape"] == tds["paper"]
+    assert len(entry["polish_runs"]) == 3 and entry["evaluations"] < 1000
