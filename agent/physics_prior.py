@@ -69,11 +69,12 @@ VIBRATION_FLOOR_FRACTION = 0.05
 
 # Ours: the measured cell replaces a configured quantity only where the two disagree by more
 # than this many standard errors of the measurement AND by more than the quantity's floor
-# below (what the estimators resolve on the simulated cells: stroke and dwell from 3 trials
-# to < 0.1 %, the Y span to 1-3 %). Inside that, the config stands: a right config keeps
-# exactly the prior it had.
+# below (what the estimators resolve: stroke and dwell from 3 trials to < 0.1 % on the
+# simulated cells; the Y span to 1-3 % there, and 6 % short on the physics-engine cell, which
+# runs the configured path exactly but whose platform signal carries the servos' lag and the
+# frame's motion). Inside that, the config stands: a right config keeps the prior it had.
 MISMATCH_SIGMAS = 3.0
-MISMATCH_FLOOR = {"stroke_mm": 0.01, "dwell_s": 0.002, "y_span_mm": 0.05}  # relative, s, relative
+MISMATCH_FLOOR = {"stroke_mm": 0.01, "dwell_s": 0.002, "y_span_mm": 0.08}  # relative, s, relative
 # Ours: an executed profile's low-pass is modelled only below this bandwidth, Hz: at 50 Hz it
 # takes 4 % off a 10 Hz harmonic; above, the fit sees the estimator's own bias, not a filter.
 PROFILE_FILTER_MAX_HZ = 50.0
