@@ -5,7 +5,8 @@ of the default config directly (no optimiser: trials at scrambled Sobol points, 
 cheap as the simulator is), writes the campaign state and its recordings to a temporary
 folder, and times, on the default physics surrogate:
 
-* **frame** — identifying the modal frame from every recording (``VibrationPrior.identify``);
+* **frame** — identifying the modal frame from every recording and the executed profile's
+  low-pass (``VibrationPrior.identify``);
 * **GP fit** — fitting both GPs with their physics priors (``TwoKernelGPR.fit``);
 * **φ** — the vibration prior on one proposal's candidate set (Sobol + local points);
 * **search** — one physics-default proposal (``agent.physics_search.propose``), against
@@ -102,7 +103,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, float]:
     """Seconds per stage at ``n`` trials (see the module docstring)."""
     from agent import physics_search
     from agent.campaign import fit_surrogate, training_data, trial_recordings
-    from agent.physics_prior import VibrationPrior, cycle_time_prior_for
+    from agent.physics_prior import CellEstimate, VibrationPrior, cycle_time_prior_for
     from agent.polish import polish, tradeoff_curve
     from agent.surrogate import TwoKernelGPR
     from benchmarks.bench_proposal import time_proposals
@@ -110,6 +111,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, float]:
     path = folder / f"S{n}.json"
     state = simulated_state(config, n, path)
     recordings = trial_recordings(state, path)
+    cell = CellEstimate.from_config(config.cell)
     X, Y, Yvar = training_data(state)
     td, seed, kappa = config.objective.cycle_time_max_s, config.campaign.seed, config.campaign.polish_kappa
     gp = fit_surrogate(state, str(path))
@@ -129,7 +131,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, float]:
         tradeoff_curve(gp, vib, n_points=10, kappa=kappa, seed=seed)
 
     return {
-        "frame": _median_s(lambda: VibrationPrior.identify(config.cell, recordings, Y[:, 1])),
+        "frame": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1])),
         "GP fit": _median_s(gp_fit),
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),

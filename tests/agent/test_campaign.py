@@ -230,8 +230,11 @@ def test_ctrl_c_abandons_the_running_trial_saves_and_exits_130(write_config, tmp
     log = tmp_path / "calls.jsonl"
     cfg = write_config(budget=3, initial=3, repeats=1, adapter=_flaky(log, sleep_s=30.0))
     state_path = tmp_path / "S.json"
+    # A shell that starts a job in the background ignores SIGINT for it, and Python then installs
+    # no KeyboardInterrupt handler: give the child the default, as a terminal would.
     proc = subprocess.Popen([*RUN, str(cfg), "--state", str(state_path)], env=cli_env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_for(lambda: bool(_calls(log)) or proc.poll() is not None, "the first adapter call")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)

@@ -16,5 +16,5 @@ def test_simulated_state_is_a_loadable_campaign_with_recordings(tmp_path):
     X, Y, Yvar = training_data(loaded)
     assert X.shape == (3, 3) and Y.shape == (3, 2) and (Y > 0).all() and (Yvar > 0).all()
     recordings = trial_recordings(loaded, path)
-    assert len(recordings) == 3 * config.campaign.repeats
+    assert len(recordings) == 3 and all(len(r) == config.campaign.repeats for r in recordings)
     assert state.trials[0].params == loaded.trials[0].params
