@@ -109,9 +109,9 @@ def _readme_headline() -> dict[tuple[str, str], str]:
     return {(row[0], m): row[k + 1].replace("*", "") for row in rows[1:] for k, m in enumerate(methods)}
 
 
-def _results_overview() -> tuple[dict[tuple[str, str], str], dict[str, set[int]]]:
-    """The results file's overview table: medians and, per method, the seed counts."""
-    text = RESULTS.read_text(encoding="utf-8")
+def _results_overview(path: Path = RESULTS) -> tuple[dict[tuple[str, str], str], dict[str, set[int]]]:
+    """A results file's overview table: medians and, per method, the seed counts."""
+    text = path.read_text(encoding="utf-8")
     rows = _markdown_table(text[text.index("## Overview"):], "| problem / Td |")
     methods = rows[0][1:]
     medians, seeds = {}, {}
@@ -140,3 +140,14 @@ def test_readme_seed_counts_match_the_results_file():
     _, seeds = _results_overview()
     assert seeds.pop(method) == {fewer}
     assert all(counts == {per_cell} for counts in seeds.values()), seeds
+
+
+def test_readme_table_of_the_cells_outside_the_prior_matches_its_results_files():
+    rows = _markdown_table(README.read_text(encoding="utf-8"), "| problem (Td) |")
+    results: dict[tuple[str, str], str] = {}
+    for name in ("trials_to_target_outside.md", "trials_to_target_mujoco.md"):
+        results.update(_results_overview(RESULTS.parent / name)[0])
+    assert len(rows) > 2, "README has no '| problem (Td) |' table"
+    for row in rows[1:]:
+        for method, cell in (("qf-physics", row[1]), ("qf-fused", row[2])):
+            assert results[row[0], method] == cell.replace("*", ""), (row[0], method)
