@@ -54,12 +54,12 @@ from scipy import signal as sps
 from adapters.contract import AdapterError, MotionParams, Recording
 from adapters.delta_kinematics import inverse_kinematics
 from adapters.delta_motion import Reference, plan_reference
-from adapters.mpu9250 import STANDARD_GRAVITY, ImuOptions, read_axis
+from adapters.mpu9250 import ImuOptions, read_axis
 from adapters.mujoco_model import FRAME_JOINTS, FrameOptions, RobotOptions, ServoOptions, build_model
-from adapters.simulated import RIG_STREAM, _as_params, _describe, _Draw, _params_words
+from adapters.simulated import _as_params, _describe, _params_words, draw_repeat, rig_biases_m_s2
 from objectives.path import DEFAULT_BLEND_RADIUS_MM, DEFAULT_DWELL_S, PAPER_PATH_MM, DoorPath
 
-# The simulated cell's seeding (RIG_STREAM, _params_words), repeat draws (_Draw) and option
+# The simulated cell's seeding (_params_words, rig_biases_m_s2), repeat draws (draw_repeat) and option
 # messages (_describe) are reused, so both cells behave alike.
 MISSING_EXTRA = 'kind = "mujoco" needs the mujoco extra: pip install -e ".[mujoco]"'
 _PREFIX = "adapter.options"
@@ -299,11 +299,8 @@ class MujocoCell:
                        for name in ("platform_acc", "frame_acc")]
         self._frame_dofs = [self.model.jnt_dofadr[self.model.joint(n).id] for n in FRAME_JOINTS]
         self._rest_state, self._rest_acc = self._settle()
-        rig = np.random.default_rng(np.random.SeedSequence([self.seed, RIG_STREAM]))
         imus = (o.platform_imu, o.frame_imu)
-        self._rig_bias_m_s2 = tuple(
-            float(rig.uniform(-1.0, 1.0) * imu.bias_mg * 1e-3 * STANDARD_GRAVITY) for imu in imus
-        )
+        self._rig_bias_m_s2 = rig_biases_m_s2(self.seed, imus)
         self._dlpf = tuple(imu.dlpf(o.internal_fs_hz) for imu in imus)
 
     # ----------------------------------------------------------------- adapter contract
@@ -489,17 +486,6 @@ class MujocoCell:
         state, sensors = self._run(state[0, -1], hold)
         return state[0, -1].copy(), sensors[0, -1, self._acc_y].copy()
 
-    def _draw(self, rng: np.random.Generator) -> _Draw:
-        o = self.options
-        lead = float(rng.uniform(*o.lead_in_s))
-        offset = float(rng.uniform(-1.0, 1.0) * o.clock_offset_ms * 1e-3)
-        scale = 1.0 + float(rng.uniform(-1.0, 1.0) * o.frame.frequency_jitter)
-        drift = rng.standard_normal(2) * 1e-3 * STANDARD_GRAVITY
-        imus = (o.platform_imu, o.frame_imu)
-        bias_p, bias_f = (float(b + d * imu.bias_drift_mg)
-                          for b, d, imu in zip(self._rig_bias_m_s2, drift, imus, strict=True))
-        return _Draw(lead, offset, scale, (bias_p, bias_f))
-
     def drive_commands(self, ref: Reference, n_steps: int) -> NDArray[np.float64]:
         """Drive commands per physics step, shape (n_steps, 3): the PD set-point with rate and
         inertia feed-forward (``c = θ − θ_home + (kv/kp)·ω + (J/kp)·α``), interpolated linearly
@@ -566,7 +552,7 @@ class MujocoCell:
 
     def _repeat(self, ref: Reference, rng: np.random.Generator, trial: int, k: int) -> Recording:
         o = self.options
-        draw = self._draw(rng)
+        draw = draw_repeat(self.options, self._rig_bias_m_s2, rng)
         window = self.window_s(ref.period_s)
         dt = o.timestep_s
         span_s = window - draw.lead_in_s + _PAD_S

@@ -336,12 +336,34 @@ class _Motion(NamedTuple):
 
 @dataclass(frozen=True)
 class _Draw:
-    """The random quantities of one repeat, drawn by :meth:`SimulatedCell._draw`."""
+    """The random quantities of one repeat, drawn by :func:`draw_repeat`."""
 
     lead_in_s: float
     clock_offset_s: float
     freq_scale: float
     bias_m_s2: tuple[float, float]  # platform, frame
+
+
+def rig_biases_m_s2(seed: int, imus: Sequence[ImuOptions]) -> tuple[float, ...]:
+    """The sensors' initial biases, m/s², uniform in ±``bias_mg``: properties of the rig, drawn
+    once from ``(seed, RIG_STREAM)``."""
+    rig = np.random.default_rng(np.random.SeedSequence([seed, RIG_STREAM]))
+    return tuple(float(rig.uniform(-1.0, 1.0) * imu.bias_mg * 1e-3 * STANDARD_GRAVITY) for imu in imus)
+
+
+def draw_repeat(options: Any, rig_bias_m_s2: Sequence[float], rng: np.random.Generator) -> _Draw:
+    """One repeat's lead-in (s), sensor clock offset (s), frame frequency scale and sensor biases
+    (m/s², the rig's plus a drift), in this order from ``rng``; ``options`` has ``lead_in_s``,
+    ``clock_offset_ms``, ``frame.frequency_jitter``, ``platform_imu`` and ``frame_imu`` (the
+    simulated and the MuJoCo cell's options alike)."""
+    lead = float(rng.uniform(*options.lead_in_s))
+    offset = float(rng.uniform(-1.0, 1.0) * options.clock_offset_ms * 1e-3)
+    scale = 1.0 + float(rng.uniform(-1.0, 1.0) * options.frame.frequency_jitter)
+    drift = rng.standard_normal(2) * 1e-3 * STANDARD_GRAVITY
+    imus = (options.platform_imu, options.frame_imu)
+    bias_p, bias_f = (float(b + d * imu.bias_drift_mg)
+                      for b, d, imu in zip(rig_bias_m_s2, drift, imus, strict=True))
+    return _Draw(lead, offset, scale, (bias_p, bias_f))
 
 
 def _mode_filter(freq_hz: float, damping: float, gain: float, fs_hz: float) -> tuple[NDArray, NDArray]:
@@ -423,11 +445,8 @@ class SimulatedCell:
             raise ValueError(f"campaign.seed must be an integer >= 0, got {seed!r}")
         self.seed = int(seed)
         self.trials_run = 0
-        rig = np.random.default_rng(np.random.SeedSequence([self.seed, RIG_STREAM]))
         imus = (self.options.platform_imu, self.options.frame_imu)
-        self._rig_bias_m_s2 = tuple(
-            float(rig.uniform(-1.0, 1.0) * imu.bias_mg * 1e-3 * STANDARD_GRAVITY) for imu in imus
-        )
+        self._rig_bias_m_s2 = rig_biases_m_s2(self.seed, imus)
         fs_in = self.options.internal_fs_hz
         self._dlpf = tuple(imu.dlpf(fs_in) for imu in imus)
         self._nominal_modes = self._mode_filters(1.0)
@@ -616,17 +635,6 @@ class SimulatedCell:
         o = self.options
         return max(o.min_window_s, o.lead_in_s[1] + self.n_cycles * cycle_time_s + o.ringing_s)
 
-    def _draw(self, rng: np.random.Generator) -> _Draw:
-        o = self.options
-        lead = float(rng.uniform(*o.lead_in_s))
-        offset = float(rng.uniform(-1.0, 1.0) * o.clock_offset_ms * 1e-3)
-        scale = 1.0 + float(rng.uniform(-1.0, 1.0) * o.frame.frequency_jitter)
-        drift = rng.standard_normal(2) * 1e-3 * STANDARD_GRAVITY
-        imus = (o.platform_imu, o.frame_imu)
-        bias_p, bias_f = (float(b + d * imu.bias_drift_mg)
-                          for b, d, imu in zip(self._rig_bias_m_s2, drift, imus, strict=True))
-        return _Draw(lead, offset, scale, (bias_p, bias_f))
-
     def _sensor(
         self, which: int, true_acc: NDArray, t_fine: NDArray, t_read: NDArray, bias: float,
         rng: np.random.Generator,
@@ -653,7 +661,7 @@ class SimulatedCell:
     def _repeat(self, cycle: PickPlaceCycle, seq: np.random.SeedSequence, trial: int, k: int) -> Recording:
         o = self.options
         rng = np.random.default_rng(seq)
-        draw = self._draw(rng)
+        draw = draw_repeat(self.options, self._rig_bias_m_s2, rng)
         window = self.window_s(cycle.period_s)
         n_out = math.ceil(window * o.fs_hz)
         fs_in = o.internal_fs_hz
