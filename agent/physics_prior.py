@@ -212,7 +212,7 @@ def identify_cell(
     use = {name: (m["value"] if _disagrees(name, configured[name], m["value"], m["sd"]) else configured[name])
            for name, m in measured.items()}
     try:
-        spans = [float(np.median([y_excursion_mm(r.robot_acc, r.fs, r.n_cycles) for r in recs]))
+        spans = [float(np.median([y_excursion_mm(r.robot_acc, r.fs) for r in recs]))
                  for recs in recordings[:MAX_SPAN_TRIALS]]
         fs = float(recordings[0][0].fs)
         span_X = np.asarray(X, dtype=float)[:MAX_SPAN_TRIALS]

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize
 from scipy import signal as sps
 
-from objectives.features import as_signal, check_fs, estimate_cycle_time_s
+from objectives.features import SEGMENT_MARGIN_S, as_signal, check_fs, motion_bounds, rest_to_rest_velocity
 from objectives.path import DoorPath, pick_place_cycle
 from objectives.profiles import cycle_time_s
 
@@ -51,9 +51,6 @@ SPAN_PASSES = 3
 PROFILE_BAND_HZ = (2.0, 40.0)
 PROFILE_MIN_FRACTION = 0.05
 PROFILE_BANDWIDTH_BOUNDS_HZ = (2.0, 500.0)
-# Ours: the motion segment is taken from this long (s) before the first to this long after the
-# last sample above the noise, so the integration starts and ends at rest.
-SEGMENT_MARGIN_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -143,8 +140,8 @@ def fit_time_law(X: ArrayLike, cycle_times_s: ArrayLike, sem_s: ArrayLike) -> Ti
                       float(np.sqrt(np.mean(resid_s**2))), int(rows.shape[0]))
 
 
-def y_excursion_mm(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> float:
-    """Peak-to-peak Y displacement of the platform over a recording, mm.
+def y_excursion_mm(robot_acc: ArrayLike, fs_hz: float) -> float:
+    """Peak-to-peak Y displacement of the platform over a recording, mm (docs/method.md §9.5).
 
     The signal minus its median (the rest level: bias) is cut to the motion with
     ``SEGMENT_MARGIN_S`` of rest at each end, integrated to a velocity that ends at rest (a
@@ -158,8 +155,6 @@ def y_excursion_mm(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> float:
         Platform Y acceleration, m/s².
     fs_hz : float
         Sampling rate, Hz.
-    n_cycles : int
-        PPM cycles in the recording (checked through :func:`estimate_cycle_time_s`).
 
     Returns
     -------
@@ -168,18 +163,12 @@ def y_excursion_mm(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> float:
     """
     x = as_signal("robot_acc", robot_acc)
     fs = check_fs(fs_hz)
-    estimate_cycle_time_s(x, fs, n_cycles)  # raises a clear error when no motion is found
     x = x - np.median(x)
-    width = max(1, round(0.05 * fs))
-    envelope = np.convolve(np.abs(x), np.ones(width) / width, mode="same")
-    above = np.flatnonzero(envelope > 0.1 * envelope.max())
+    start, stop = motion_bounds(x, fs)  # raises a clear error when no motion is found
     margin = round(SEGMENT_MARGIN_S * fs)
-    seg = x[max(0, above[0] - margin) : above[-1] + margin + 1]
-    ramp = np.arange(1, seg.size + 1) / seg.size
-    vel = np.cumsum(seg) / fs
-    vel = vel - vel[-1] * ramp
-    disp = np.cumsum(vel) / fs
-    disp = disp - disp[-1] * ramp
+    seg = x[max(0, start - margin) : stop + margin + 1]
+    disp = np.cumsum(rest_to_rest_velocity(seg, fs)) / fs
+    disp = disp - disp[-1] * np.arange(1, disp.size + 1) / disp.size
     return float(1000.0 * (disp.max() - disp.min()))
 
 
@@ -188,7 +177,7 @@ def _y_span(points: NDArray) -> float:
 
 
 def effective_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> DoorPath:
-    """The configured path reshaped to the measured stroke and Y span.
+    """The configured path reshaped to the measured stroke and Y span, mm (docs/method.md §9.5).
 
     Y coordinates (about the path's first point) are scaled to ``y_span_mm``, then the Z
     coordinates (the lift) are scaled until the arc length is ``stroke_mm``, with the blend
@@ -280,7 +269,8 @@ def identify_y_span(
     fs_hz: float,
     lowpass_hz: float,
 ) -> tuple[float, DoorPath]:
-    """The executed path's Y span, with the bias of :func:`y_excursion_mm` taken out.
+    """The executed path's Y span, mm, with the bias of :func:`y_excursion_mm` taken out
+    (docs/method.md §9.5).
 
     Double integration of a sampled, filtered acceleration with steps (the blends) misreads
     the span by a few percent, differently for each path shape. So the same estimator is run
@@ -321,14 +311,15 @@ def identify_y_span(
     for _ in range(SPAN_PASSES):
         synthetic = np.array([
             y_excursion_mm(synthetic_platform_acc(path, x, dwell_s, n_cycles, fs_hz, lowpass_hz),
-                           fs_hz, n_cycles) for x in rows])
+                           fs_hz) for x in rows])
         span = _y_span(np.asarray(path.points_mm, dtype=float)) * float(np.median(measured / synthetic))
         path = effective_path(configured, stroke_mm, span)
     return span, path
 
 
 def servo_lowpass(freq_hz: ArrayLike, bandwidth_hz: float) -> NDArray[np.complex128]:
-    """``H(f) = 1/(1 + i f/f_b)²``: a critically damped position loop of bandwidth ``f_b``, Hz.
+    """``H(f) = 1/(1 + i f/f_b)²`` at ``freq_hz`` (Hz), dimensionless: a critically damped position
+    loop of bandwidth ``f_b`` (Hz; docs/method.md §9.5).
 
     The executed platform motion is the commanded one through this filter (a servo's following
     lag, or a controller's set-point smoothing, which has the same low-pass magnitude).
@@ -378,7 +369,8 @@ def profile_mismatch(
 def blended_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> DoorPath | None:
     """The configured corners, Y scaled to ``y_span_mm``, with the blend radius that makes the
     arc length ``stroke_mm`` (the other way than :func:`effective_path` to explain a stroke
-    that differs: another blend, not another lift); None when no radius does."""
+    that differs: another blend, not another lift; all in mm, docs/method.md §9.5); None when
+    no radius does."""
     points = np.asarray(configured.points_mm, dtype=float).copy()
     span = _y_span(points)
     if span > 0:
@@ -415,7 +407,8 @@ def fit_profile_bandwidth(
     fs_hz: float,
     frame_frf: Callable[[NDArray[np.float64]], NDArray[np.complex128]] | None = None,
 ) -> float:
-    """Bandwidth ``f_b`` of the low-pass between the commanded and the executed profile, Hz.
+    """Bandwidth ``f_b`` of the low-pass between the commanded and the executed profile, Hz
+    (docs/method.md §9.5).
 
     Each measured platform recording and the synthetic one of its trial
     (:func:`synthetic_platform_acc`, the ideal S-curve through the sensor's filter) are both

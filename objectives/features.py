@@ -100,7 +100,7 @@ def _noise_sigma(x: NDArray[np.float64]) -> float:
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
 
 
-def _motion_bounds(x: NDArray[np.float64], fs_hz: float) -> tuple[int, int]:
+def motion_bounds(x: NDArray[np.float64], fs_hz: float) -> tuple[int, int]:
     """First and last sample where the smoothed ``|x|`` (rest removed) exceeds the threshold."""
     width = max(1, round(SMOOTH_WINDOW_S * fs_hz))
     envelope = np.convolve(np.abs(x), np.ones(width) / width, mode="same")
@@ -138,7 +138,7 @@ def _autocorrelation(x: NDArray[np.float64], upsample: int = 1) -> NDArray[np.fl
     return r[: upsample * x.size]
 
 
-def _rest_to_rest_velocity(acc: NDArray[np.float64], fs_hz: float) -> NDArray[np.float64]:
+def rest_to_rest_velocity(acc: NDArray[np.float64], fs_hz: float) -> NDArray[np.float64]:
     """Velocity by integration, with the linear drift removed so that it ends at rest."""
     vel = np.cumsum(acc) / fs_hz
     return vel - vel[-1] * np.arange(1, vel.size + 1) / vel.size
@@ -186,10 +186,10 @@ def estimate_cycle_time_s(robot_acc: ArrayLike, fs_hz: float, n_cycles: int) -> 
     if isinstance(n_cycles, bool) or not isinstance(n_cycles, int | np.integer) or n_cycles < 1:
         raise ValueError(f"n_cycles must be an integer >= 1, got {n_cycles!r}")
     x = x - np.median(x)
-    start, stop = _motion_bounds(x, fs)
+    start, stop = motion_bounds(x, fs)
     margin = round(SEGMENT_MARGIN_S * fs)
     seg = x[max(0, start - margin) : stop + margin + 1]
-    r_vel = _autocorrelation(_rest_to_rest_velocity(seg, fs))
+    r_vel = _autocorrelation(rest_to_rest_velocity(seg, fs))
     coarse = _parabolic_peak(-r_vel, 1, r_vel.size - 2)  # half period, samples
     up = LAG_UPSAMPLE
     r_acc = _autocorrelation(seg, up)  # lag index / up = lag in samples
