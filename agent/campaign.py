@@ -20,8 +20,13 @@ Rules spelled out:
   "already confirmed" check of a run use only confirmations of the run's own Td.
 * A candidate outside the safety envelope is refused before the adapter sees it, recorded as
   failed and never proposed again.
-* The incumbent is the completed trial with the least mean vibration among those whose mean
+* The incumbent is the completed trial with the least vibration among those whose mean
   cycle time meets Td; with none feasible, the one of least fused fitness (docs/method.md §6).
+  "Least vibration" is by the surrogate's posterior mean at the trials once the model phase
+  has begun (the surrogate is refitted after every completed trial, and the fit kept in the
+  state), by the measured means before: with a few percent of repeat noise, the least
+  measured mean is as often a lucky draw as a better trial (the winner's curse), while the
+  posterior mean pools each trial with its neighbours.
 """
 
 from __future__ import annotations
@@ -162,9 +167,20 @@ def incumbent(state: CampaignState, td_s: float) -> Trial | None:
         return None
     feasible = [t for t in done if is_feasible(t, td_s)]
     if feasible:
-        return min(feasible, key=lambda t: t.mean["vibration"])
+        believed = believed_vibration(state)
+        return min(feasible, key=lambda t: believed.get(t.index, t.mean["vibration"]))
     lo, hi = vibration_range([t.mean["vibration"] for t in done])
     return min(done, key=lambda t: fused_fitness(t.mean["cycle_time_s"], t.mean["vibration"], td_s, lo, hi))
+
+
+def believed_vibration(state: CampaignState) -> dict[int, float]:
+    """Trial index -> the surrogate's posterior-mean vibration there (m/s²), from the fit kept
+    in ``state.model_fit``; empty unless that fit covers exactly the completed trials."""
+    fit = state.model_fit or {}
+    indices, means = fit.get("trials"), fit.get("vibration_mean")
+    if indices is None or means is None or indices != [t.index for t in state.counted()]:
+        return {}
+    return dict(zip(indices, means, strict=True))
 
 
 class Campaign:
@@ -331,6 +347,7 @@ class Campaign:
                 trial.note = "interrupted (process ended mid-trial); re-run on resume"
                 self.state.events.append(f"{now_iso()} trial {trial.index} re-run after interruption")
                 self.execute(trial, self._repeats(trial))
+                self._refit()
                 self._notify(notify, trial, budget)
 
     def _repeats(self, trial: Trial) -> int:
@@ -431,6 +448,7 @@ class Campaign:
             self.save()
             for trial in batch:
                 self.execute(trial, self._repeats(trial))
+                self._refit()
                 self._notify(notify, trial, budget)
                 failed_in_a_row = failed_in_a_row + 1 if trial.status == "failed" else 0
             if failed_in_a_row >= MAX_CONSECUTIVE_FAILED:
@@ -473,9 +491,21 @@ class Campaign:
         if self._surrogate is None or self._surrogate[0] != n:
             priors = physics_priors(self.state, str(self.state_path), self._recordings)
             self._record_cell(priors)
-            self._surrogate = (n, fit_surrogate(self.state, str(self.state_path), priors=priors))
-            self.state.model_fit = {"completed": n, "loo": self._surrogate[1].loo_summary()}
+            gp = fit_surrogate(self.state, str(self.state_path), priors=priors)
+            self._surrogate = (n, gp)
+            mean, _ = gp.predict(gp.X_train_)
+            self.state.model_fit = {"completed": n, "loo": gp.loo_summary(),
+                                    "trials": [t.index for t in self.state.counted()],
+                                    "vibration_mean": [float(m) for m in mean[:, 1]]}
         return self._surrogate[1]
+
+    def _refit(self) -> None:
+        """Refit the surrogate once the model phase has begun, so that the incumbent is the
+        model's (module docstring); the grid baseline fits only after its last point."""
+        model_phase = max(2, self.config.campaign.initial_trials)
+        if self.state.mode != "grid" and len(self.state.counted()) >= model_phase:
+            self.surrogate()
+            self.save()
 
     def _record_cell(self, priors: Priors) -> None:
         """Keep the measured cell in the state; say once per campaign when it is not ``[cell]``."""
@@ -536,6 +566,7 @@ class Campaign:
                                "cross_check": polished.cross_check, "message": polished.message}
             self.save()
             self.execute(trial, self._repeats(trial))
+            self._refit()
         finally:
             self.close()
         return trial

@@ -329,7 +329,7 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
     """
 
     def run(task: Task) -> Trace:
-        from agent.campaign import Campaign, incumbent
+        from agent.campaign import Campaign, TrialEvent
         from agent.config import parse_config
 
         started = time.perf_counter()
@@ -347,19 +347,22 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
             campaign._candidates = propose.wrap(campaign._candidates)  # type: ignore[method-assign]
             campaign.surrogate = fit.wrap(campaign.surrogate)  # type: ignore[method-assign]
             campaign.polish = polish.wrap(campaign.polish)  # type: ignore[method-assign]
-            state = campaign.run(None if mode == "grid" else task.budget)
+            # The incumbent after each completed trial, as the campaign saw it then (its rule
+            # uses the surrogate refitted after that trial).
+            seen: list[Params | None] = []
+
+            def record(event: TrialEvent) -> None:
+                if event.trial.status == "completed":
+                    seen.append(None if event.incumbent is None else dict(event.incumbent.params))
+
+            state = campaign.run(None if mode == "grid" else task.budget, notify=record)
         done = state.counted()
         measured = [[t.params["v"], t.params["a"], t.params["j"], t.mean["cycle_time_s"],
                      t.mean["vibration"]] for t in done]
-        recs: list[Params | None] = []
-        for n in range(1, len(done) + 1):
-            if n == len(done) and state.recommendation:
-                recs.append({k: state.recommendation[k] for k in INPUTS})
-            elif mode == "grid":
-                recs.append(None)  # the paper's pipeline recommends only after GPR + GA
-            else:
-                best = incumbent(state.model_copy(update={"trials": done[:n]}), task.td_s)
-                recs.append(None if best is None else dict(best.params))
+        if mode == "grid":  # the paper's pipeline recommends only after GPR + GA
+            seen = [None] * len(done)
+        final = {k: state.recommendation[k] for k in INPUTS} if state.recommendation else seen[-1]
+        recs = [*seen[: len(done) - 1], final]
         fit_s = max(fit.calls, default=0.0)  # the first call fits; later ones are cached
         polish_s = sum(polish.calls)
         rec = state.recommendation or {}

@@ -15,9 +15,9 @@ import pytest
 
 from adapters.simulated import SimulatedCell
 from agent import acquisition
-from agent.campaign import Campaign
+from agent.campaign import Campaign, incumbent
 from agent.config import ConfigError, load_config
-from agent.state import StateError, load_state
+from agent.state import StateError, Trial, load_state, new_state
 
 RUN = [sys.executable, "-m", "agent.cli", "run"]
 
@@ -58,7 +58,28 @@ def test_short_campaign_beats_the_median_random_point(write_config, tmp_path):
     assert t_rec <= 0.8 + 0.005
     assert a_rec < np.median(A[T <= 0.8])
     assert state.trials[-1].kind == "confirm" and state.trials[-1].predicted is not None
+    # the model phase refits after every trial and keeps the fit: the incumbent is the model's
+    assert state.model_fit["trials"] == [t.index for t in state.counted()]
     _assert_ledger_matches_ax(load_state(tmp_path / "S.json"))
+
+
+def _measured(index: int, cycle_time_s: float, vibration: float) -> Trial:
+    return Trial(index=index, kind="model", params={"v": 2000.0, "a": 5e4, "j": 1e6}, status="completed",
+                 mean={"cycle_time_s": cycle_time_s, "vibration": vibration},
+                 sem={"cycle_time_s": 1e-4, "vibration": 0.05})
+
+
+def test_the_incumbent_is_the_feasible_trial_the_model_believes_best_not_the_luckiest_draw():
+    state = new_state({})
+    state.trials = [_measured(0, 0.70, 1.00), _measured(1, 0.70, 1.10), _measured(2, 0.90, 0.50)]
+    assert incumbent(state, 0.8).index == 0  # no model fit yet: the measured means decide
+    # the model pools trial 0's lucky low draw with its neighbours and believes trial 1 better;
+    # trial 2 is lowest of all but misses Td
+    state.model_fit = {"completed": 3, "trials": [0, 1, 2], "vibration_mean": [1.2, 1.05, 0.4]}
+    assert incumbent(state, 0.8).index == 1
+    # a fit that does not cover the completed trials (one more has completed since) is not used
+    state.trials.append(_measured(3, 0.75, 1.5))
+    assert incumbent(state, 0.8).index == 0
 
 
 def _wait_for(predicate, what: str, timeout_s: float = 300.0) -> None:
