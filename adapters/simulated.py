@@ -512,7 +512,7 @@ class SimulatedCell:
         --------
         >>> cell = SimulatedCell()
         >>> [round(x, 2) for x in cell.true_features((2000.0, 50000.0, 2.5e6))]   # Case B
-        [0.68, 1.71]
+        [0.68, 1.72]
         """
         cycle, truth = self._truth(params)
         return cycle.period_s, float(np.max(np.abs(truth.frame_acc)))
@@ -598,9 +598,8 @@ class SimulatedCell:
         home = self.path.geometry(0.0)[0][0]
         acc = np.zeros((t_motion_s.size, 3))
         pos = np.tile(home, (t_motion_s.size, 1))
-        ideal = cycle.sample(t_motion_s[moving])
-        acc[moving] = ideal.acc_mm_s2 * 1e-3
-        pos[moving] = ideal.pos_mm
+        acc[moving] = cycle.mean_acc_mm_s2(t_motion_s[moving], 1.0 / self.options.internal_fs_hz) * 1e-3
+        pos[moving] = cycle.sample(t_motion_s[moving]).pos_mm
         if self._profile:
             acc = apply_profile(acc, self._profile)
             pos = apply_profile(pos - home, self._profile) + home

@@ -252,7 +252,7 @@ def synthetic_platform_acc(
     t = np.arange(-SYNTHETIC_REST_S, span_s + 2 * SYNTHETIC_REST_S, 1.0 / SYNTHETIC_FS_HZ)
     acc = np.zeros_like(t)
     moving = (t >= 0.0) & (t < span_s)
-    acc[moving] = cycle.sample(t[moving]).acc_mm_s2[:, 1] * 1e-3
+    acc[moving] = cycle.mean_acc_mm_s2(t[moving], 1.0 / SYNTHETIC_FS_HZ)[:, 1] * 1e-3
     b, a_coef = sps.butter(2, min(lowpass_hz, 0.45 * SYNTHETIC_FS_HZ), fs=SYNTHETIC_FS_HZ)
     filtered = sps.lfilter(b, a_coef, acc)
     return np.interp(np.arange(0.0, t[-1] - t[0], 1.0 / fs_hz) + t[0], t, filtered)

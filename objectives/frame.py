@@ -38,7 +38,7 @@ from scipy import signal as sps
 
 from objectives.cell_fit import servo_lowpass
 from objectives.features import as_signal, check_band, check_fs, frequency_response
-from objectives.path import DoorPath, sample_cycles
+from objectives.path import DoorPath, interval_mean_acc, sample_cycles
 
 # Physics: the robot hangs from the frame, so the platform IMU reads the commanded acceleration
 # plus the frame's own: robot = u + G·u, frame = G·u, and the measured ratio is G/(1 + G).
@@ -357,11 +357,14 @@ def _one_period(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Commanded platform Y acceleration over one period of each row's PPM (docs/method.md §1).
 
-    Returns ``acc`` of shape (n, n_samples), m/s², at ``t = k·T/n_samples``, and ``T`` (n,), s.
+    Returns ``acc`` of shape (n, n_samples), m/s², the mean over ``t = (k ± 1/2)·T/n_samples``
+    (:func:`objectives.path.interval_mean_acc`: point samples would make ``φ`` jump where a
+    blend's centripetal step crosses a sample), and ``T`` (n,), s.
     """
-    samples, period = sample_cycles(path, rows[:, 0], rows[:, 1], rows[:, 2], dwell_s,
-                                    np.arange(n_samples) / n_samples)
-    return samples.acc_mm_s2[..., 1] * 1e-3, period
+    edges, period = sample_cycles(path, rows[:, 0], rows[:, 1], rows[:, 2], dwell_s,
+                                  (np.arange(n_samples + 1) - 0.5) / n_samples)
+    dt_s = (period / n_samples)[:, None, None]
+    return interval_mean_acc(edges.vel_mm_s, dt_s)[..., 1] * 1e-3, period
 
 
 def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:

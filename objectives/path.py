@@ -188,6 +188,18 @@ class PickPlaceCycle:
         """
         return _cartesian(self.path, self.arc_motion(np.atleast_1d(t_s)))
 
+    def mean_acc_mm_s2(self, t_s: ArrayLike, dt_s: float) -> NDArray[np.float64]:
+        """Mean platform acceleration over ``[t − dt/2, t + dt/2]`` at times ``t_s`` (n,), mm/s².
+
+        Shape (n, 3): ``(ṗ(t + dt/2) − ṗ(t − dt/2)) / dt``, what a system that runs every
+        ``dt_s`` sees of the motion (why: :func:`interval_mean_acc`).
+        """
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        edges = self.sample(np.concatenate([t - dt_s / 2, t + dt_s / 2])).vel_mm_s.reshape(2, t.size, 3)
+        return interval_mean_acc(edges.swapaxes(0, 1), dt_s)[:, 0, :]
+
 
 def _arc_motions(
     durations_s: NDArray, jerk_mm_s3: NDArray, stroke_mm: NDArray, period_s: NDArray, t_s: NDArray
@@ -218,6 +230,23 @@ def _cartesian(path: DoorPath, arc: MoveSamples) -> CartesianSamples:
     pos, d1, d2 = (part.reshape(shape) for part in path.geometry(arc.pos_mm.reshape(-1)))
     sdot, sddot = arc.vel_mm_s[..., None], arc.acc_mm_s2[..., None]
     return CartesianSamples(pos, d1 * sdot, d2 * sdot**2 + d1 * sddot)
+
+
+def interval_mean_acc(vel_edges_mm_s: NDArray[np.float64], dt_s: float | NDArray[np.float64]
+                      ) -> NDArray[np.float64]:
+    """Mean acceleration of each interval between consecutive velocity samples, mm/s².
+
+    ``vel_edges_mm_s`` (..., m + 1, 3) are velocities at the ``m + 1`` edges of ``m`` intervals
+    of ``dt_s`` (s; a float or an array that broadcasts against the result); the result
+    (..., m, 3) is ``Δv/dt`` per interval. Why not point samples of
+    the acceleration: where a blend starts or ends, the curvature of the line–arc path jumps
+    and the centripetal acceleration ``v²/r`` steps (190 m/s² at 2.4 m/s on a 30 mm blend). A
+    point sample puts that step on the nearest sample instant, so a simulated frame's response
+    to it (and every optimum of it) jumps by a few percent with a 1e-5 change of ``(v, a, j)``;
+    the interval mean weighs the step by the part of the interval after it, which keeps the
+    response continuous in the limits.
+    """
+    return np.diff(vel_edges_mm_s, axis=-2) / dt_s
 
 
 def _check_dwell(dwell_s: float) -> None:

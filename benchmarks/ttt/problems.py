@@ -82,7 +82,7 @@ DE_POLISH_MAXFEV = 800
 # Ours: the optimum "binds" when it lies within this of Td, s.
 BINDING_TOL_S = 2e-3
 # Ours: bump when the ground-truth procedure changes, so cached optima are recomputed.
-GROUND_TRUTH_VERSION = 1
+GROUND_TRUTH_VERSION = 2
 # The ground-truth procedures: DE for the cheap cells, Sobol + Nelder-Mead for expensive ones.
 TRUTH_PROCEDURES = ("de", "sobol-nm")
 # Ours: "sobol-nm" settings: 1024 Sobol points (about 100 feasible at the hard Td, 500 at the

@@ -141,6 +141,16 @@ def test_vibration_falls_with_cycle_time_but_varies_at_equal_cycle_time():
     assert max(spread) >= 1.5  # paper, Fig. 12: up to 2×
 
 
+def test_true_vibration_is_continuous_in_the_limits():
+    """A 1e-7 relative change of v moves the vibration by a matching tiny amount: the blends'
+    centripetal steps are not rounded to the simulation clock (objectives.path.interval_mean_acc);
+    with point samples this point jumped by 4.8 % between 2.3416 and 2.4538 m/s²."""
+    cell = SimulatedCell({"executed": {"dwell_s": 0.1, "blend_radius_mm": 30.0}})
+    v, a, j = 2381.9488123432147, 63757.03736004604, 2343479.3470537197
+    values = [cell.true_features((v * (1 + dv), a, j))[1] for dv in (0.0, 1e-7, 1e-6, -1e-6)]
+    assert max(values) / min(values) - 1 < 1e-4
+
+
 def test_true_features_are_the_recordings_without_noise():
     cell = SimulatedCell(QUIET)
     for params in (CASE_B, SLOWEST):

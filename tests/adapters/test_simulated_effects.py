@@ -16,7 +16,8 @@ from objectives.path import DoorPath, pick_place_cycle
 
 CASE_B = MotionParams(2000.0, 50000.0, 2.5e6)
 GENTLE = MotionParams(1000.0, 20000.0, 5e5)
-# Recorded with main's simulator (commit e7e5294) before these options existed.
+# Recorded with the default options (commit after the blends' centripetal steps were sampled as
+# interval means, objectives.path.interval_mean_acc): the options must not change the defaults.
 MAIN_RECORDING = Path(__file__).resolve().parent / "data" / "simulated_main.npz"
 QUIET_IMU = {"noise_ug_rthz": 0.0, "bias_mg": 0.0, "bias_drift_mg": 0.0}
 QUIET = {"lead_in_s": [0.0, 0.0], "clock_offset_ms": 0.0, "frame": {"frequency_jitter": 0.0},
@@ -99,7 +100,7 @@ def test_profile_filters_keep_the_period_but_lower_and_delay_the_acceleration(ex
     lag = np.argmax(np.correlate(a_exec, a_ideal, "full")) - (a_ideal.size - 1)
     assert lag > 0  # the executed motion follows the set-point
     # Unit DC gain: the same velocity change as the set-point (back to rest).
-    assert np.sum(a_exec) == pytest.approx(np.sum(a_ideal), rel=1e-9)
+    assert np.sum(a_exec) == pytest.approx(np.sum(a_ideal), abs=1e-9 * np.abs(a_ideal).sum())
 
 
 # --------------------------------------------------------------------------- frame

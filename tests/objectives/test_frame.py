@@ -224,7 +224,7 @@ def test_batched_peaks_match_a_row_by_row_reference(burst):
         period = cycle.period_s
         rest = math.ceil(BURST_RINGING_S * n_samples / period)  # ≥ 3 s of ringing at its own period
         n_fft = n_samples if not burst else sp_fft.next_fast_len(n_cycles * n_samples + rest, real=True)
-        acc = cycle.sample(np.arange(n_samples) / n_samples * period).acc_mm_s2[:, 1] * 1e-3
+        acc = cycle.mean_acc_mm_s2(np.arange(n_samples) / n_samples * period, period / n_samples)[:, 1] * 1e-3
         u = acc if not burst else np.r_[np.tile(acc, n_cycles), np.zeros(n_fft - n_cycles * n_samples)]
         f = np.fft.rfftfreq(n_fft, d=period / n_samples)
         s = 2j * np.pi * f

@@ -105,3 +105,20 @@ def test_batched_cycles_refuse_bad_limits_and_dwell():
         sample_cycles(DoorPath(), [2000.0], [5e4], [1e6], -0.1, [0.0])
     with pytest.raises(ValueError, match="a must be positive"):
         sample_cycles(DoorPath(), [2000.0], [-5e4], [1e6], 0.05, [0.0])
+
+
+def test_interval_mean_acceleration_is_the_velocity_change_and_smooths_only_the_blend_steps():
+    cycle = pick_place_cycle(DoorPath(PAPER_PATH_MM, 30.0), 2382.0, 63757.0, 2.34e6, 0.1)
+    dt = 1e-3
+    t = np.arange(0.0, 2 * cycle.period_s, dt)
+    mean = cycle.mean_acc_mm_s2(t, dt)
+    point = cycle.sample(t).acc_mm_s2
+    # Δv over each interval, summed, is the velocity change over the whole span
+    edges = cycle.sample(np.r_[t - dt / 2, t[-1] + dt / 2]).vel_mm_s
+    np.testing.assert_allclose(mean.sum(axis=0) * dt, edges[-1] - edges[0], atol=1e-6)
+    # equal to the point samples except near the instants where v²/r steps (entering or
+    # leaving a blend: 4 per move, 2 moves per cycle)
+    differs = np.any(np.abs(mean - point) > 1e-3 * np.abs(point).max(), axis=1)
+    assert 2 * 2 * 4 <= differs.sum() <= 0.02 * t.size
+    with pytest.raises(ValueError, match="dt_s"):
+        cycle.mean_acc_mm_s2(t, 0.0)
