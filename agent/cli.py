@@ -466,29 +466,25 @@ _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 
 class _Parser(argparse.ArgumentParser):
+    """Every parser, the top one and each verb's, takes ``--debug`` (``quietframe --debug run
+    ...`` and ``quietframe run ... --debug``); SUPPRESS keeps a ``--debug`` given before the
+    verb from being reset by the verb's parser."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                          help="print the traceback of an error")
+
     def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
         raise CliError(message)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="quietframe", description=__doc__.splitlines()[0])
-    parser.add_argument("--debug", action="store_true", help="print the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in _COMMANDS:
         add(sub)
-    _debug_after_the_verb(parser)
     return parser
-
-
-def _debug_after_the_verb(parser: argparse.ArgumentParser) -> None:
-    """Accept ``--debug`` after every verb too (``quietframe run ... --debug``); SUPPRESS keeps
-    a ``--debug`` given before the verb."""
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for verb in action.choices.values():
-                verb.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                                  help="print the traceback of an error")
-                _debug_after_the_verb(verb)
 
 
 # Errors whose message is the whole story for the user.
@@ -531,7 +527,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = False
     try:
         args = build_parser().parse_args(argv)
-        debug = args.debug
+        debug = getattr(args, "debug", False)
         # Only the verbs that run trials need Ax; reading a campaign must not pay its import.
         quiet_libraries(load_ax=args.command in {"run", "grid"} or getattr(args, "confirm", False))
         return int(args.func(args))
