@@ -4,16 +4,24 @@ Reference: docs/method.md §5 (surrogates), §6 (fused fitness) and "What this p
 Ax 1.3.1 ``ax.api.Client``.
 
 This is the campaign's front door to Ax: plain data in and out (dicts of floats, ints,
-strings), the ``Client`` kept as an opaque handle. A campaign loop reads::
+strings), the :class:`AxCampaign` kept as an opaque handle. Ax is used through its public API
+only (``Client`` to configure, generate, attach, complete and mark trials; the
+``GenerationStrategy`` and ``Experiment`` objects' public attributes to read them). A campaign
+loop reads::
 
-    client = make_client(config["search"], td_s=0.8, mode="fused", n_sobol=5, seed=0)
+    ax = make_client(config["search"], td_s=0.8, mode="fused", n_sobol=5, seed=0)
     while ...:
-        for index, params in propose(client, q=1).items():   # {"v": mm/s, "a": ..., "j": ...}
+        for index, params in propose(ax, q=1).items():        # {"v": mm/s, "a": ..., "j": ...}
             ...run the trial...
-            complete(client, index, mean={"cycle_time": T, "vibration": A},
+            complete(ax, index, mean={"cycle_time": T, "vibration": A},
                      sem={"cycle_time": sT, "vibration": sA})
-        state["ax"] = snapshot(client)                         # JSON-safe dict
-    client = restore(state["ax"])                              # on resume, any process
+
+Nothing of Ax is saved: the campaign's ledger is the record, and on resume the experiment is
+rebuilt from it (:meth:`agent.optimizer.Optimizer.rebuild`): a fresh client whose Sobol node
+starts at the position the ledger's Sobol trials reached (``sobol_drawn``), every ledger
+trial attached under its old index and given its old outcome. Ax's BoTorch node keeps no
+state between proposals (it refits at each), so the rebuilt experiment proposes what the
+uninterrupted one would have.
 
 Generation strategy: ``n_sobol`` scrambled-Sobol trials (seeded), then a BoTorch node whose
 surrogate is one ``SingleTaskGP`` per metric with :class:`~agent.kernels.TwoScaleRBFKernel`,
@@ -34,31 +42,27 @@ Cycle-time prior (``cycle_time_prior``, ``[campaign] surrogate = "cycle_time"``;
 only; :mod:`agent.physics_prior`, docs/method.md §1): the ``cycle_time`` metric stored in Ax is the
 residual ``T − T_model(x)``. :func:`complete` subtracts ``T_model`` of the trial's
 parameters, :func:`observations` adds it back, the fused objective adds it to every
-posterior sample. The prior (two floats) and the search box live in the experiment's
-properties and the node's ``acquisition_options``, so the snapshot round-trips. Ax's own
-best-point logic (unused by quietframe) would see residuals.
+posterior sample (the prior's two floats and the search box reach it through the node's
+``acquisition_options``). Ax's own best-point logic (unused by quietframe) would see residuals.
 
 Ax pitfalls (1.3.1, read in its source and checked in ``tests/agent``):
 
-* :func:`register_with_ax` must run in every process before a snapshot is written or read
-  (Ax's registries are keyed by class ``__name__`` and live in memory). Every function here
-  calls it; call it yourself before using ``Client.save_to_json_file`` /
-  ``load_from_json_file`` directly.
-* ``Client.load_from_json_file`` does not restore the random seed. The seed is stored in the
-  experiment's properties and :func:`restore` / :func:`load_client` / :func:`propose` re-apply
-  it, so the same state proposes the same candidate after a reload.
-* ``save_to_json_file`` writes in place; :func:`save_client` writes atomically instead.
-* Ax's snapshot decoder pops keys from the dict it is given: :func:`restore` decodes a copy.
-* After a reload the next candidate agrees to ~1e-9 relative, not bit for bit (the reloaded
-  data reach the GP fit in a different floating-point order); compare with a tolerance.
+* :func:`register_with_ax` must run in every process before the BoTorch node builds its
+  kernel (Ax looks the kernel's argument parser up in a registry that lives in memory);
+  :func:`make_client` calls it.
+* The random seed of each generation call is ``seed + number of trials so far``
+  (:func:`propose` sets it around ``get_next_trials``; the ``Client`` itself gets none), so
+  a rebuilt experiment proposes what the live one would have.
+* After a rebuild the next BoTorch candidate agrees to ~1e-9 relative, not bit for bit;
+  compare with a tolerance.
 * Ax's BoTorch defaults do not fit this problem: its ``MBM_X_trans`` leaves the inputs in
   raw units (1e3..2.5e6) for the acquisition optimiser, which then crawls, so the node uses
   ``Cont_X_trans`` (``UnitX``); its ``Y_trans`` would hand the objective standardised,
   winsorised outcomes and Ax passes ``outcome_transform=None`` to the model unless told
   otherwise, so the node drops ``Y_trans`` and gives each GP a ``Standardize``.
-* Trials left RUNNING count as pending after a load (a BoTorch proposal treats them as
-  ``X_pending``; the Sobol node counts them against its budget). A trial interrupted by a
-  crash can simply be re-run with the same parameters and completed under the same index.
+* Trials left RUNNING count as pending (a BoTorch proposal treats them as ``X_pending``; the
+  Sobol node counts them against its budget). A trial interrupted by a crash can simply be
+  re-run with the same parameters and completed under the same index.
 * ABANDONED trials also stay pending for ever and are never proposed again
   (:func:`mark_abandoned`); FAILED trials are not pending and their point may be proposed
   again (:func:`mark_failed`). Neither counts toward the Sobol budget.
@@ -73,15 +77,14 @@ Ax pitfalls (1.3.1, read in its source and checked in ``tests/agent``):
 
 from __future__ import annotations
 
-import json
-import os
+import math
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import torch
 from ax.adapter.registry import Cont_X_trans, Generators
 from ax.api import Client, RangeParameterConfig
+from ax.core.experiment import Experiment
 from ax.core.trial_status import TrialStatus
 from ax.exceptions.core import DataRequiredError
 from ax.exceptions.generation_strategy import MaxParallelismReachedException
@@ -96,6 +99,7 @@ from ax.generators.torch.botorch_modular.input_constructors.covar_modules import
 from ax.generators.torch.botorch_modular.surrogate import SurrogateSpec
 from ax.generators.torch.botorch_modular.utils import ModelConfig
 from ax.storage.botorch_modular_registry import register_acquisition, register_kernel
+from ax.utils.common.random import with_rng_seed
 from botorch.acquisition.logei import qLogNoisyExpectedImprovement
 from botorch.models import SingleTaskGP
 from botorch.models.model import Model
@@ -105,7 +109,6 @@ from botorch.utils.datasets import SupervisedDataset
 from agent.fused_acquisition import CYCLE_TIME, VIBRATION, FusedFitnessAcquisition
 from agent.kernels import TwoScaleRBFKernel
 from agent.physics_prior import CycleTimePrior
-from agent.state import atomic_write_bytes
 from agent.surrogate import INPUTS, search_bounds, torch_threads
 
 MODES = ("fused", "constrained")
@@ -122,7 +125,6 @@ NUM_RESTARTS = 10
 RAW_SAMPLES = 512
 MAXITER = 100
 MAXLS = 10
-_PROPERTIES_KEY = "quietframe"  # experiment property holding the seed, mode and Td
 _REGISTERED = False
 
 
@@ -148,8 +150,9 @@ def register_with_ax() -> None:
     Adds :class:`~agent.kernels.TwoScaleRBFKernel` and
     :class:`~agent.fused_acquisition.FusedFitnessAcquisition` to
     ``ax.storage.botorch_modular_registry`` (JSON encoding/decoding by class name) and an
-    argument parser for the kernel to Ax's ``covar_module_argparse``. Must run in every
-    process before a ``Client`` snapshot is saved or loaded.
+    argument parser for the kernel to Ax's ``covar_module_argparse``. The parser is needed
+    to build the BoTorch node's kernel; the registries let ``Client.save_to_json_file`` write
+    a client out (quietframe itself never does: the ledger is its record).
     """
     global _REGISTERED
     if _REGISTERED:
@@ -237,13 +240,17 @@ def _botorch_node(
     )
 
 
-def _sobol_node(n_sobol: int, seed: int) -> GenerationNode:
-    """``n_sobol`` seeded Sobol trials; FAILED/ABANDONED ones are replaced."""
+def _sobol_node(n_sobol: int, seed: int, drawn: int = 0) -> GenerationNode:
+    """``n_sobol`` seeded Sobol trials; FAILED/ABANDONED ones are replaced.
+
+    ``drawn`` points of the sequence are skipped (Ax's ``init_position``): those the ledger's
+    Sobol trials already took, so a rebuilt experiment goes on where the sequence stopped."""
     skipped = [TrialStatus.FAILED, TrialStatus.ABANDONED]
     return GenerationNode(
         name="Sobol",
         generator_specs=[
-            GeneratorSpec(generator_enum=Generators.SOBOL, generator_kwargs={"seed": seed})
+            GeneratorSpec(generator_enum=Generators.SOBOL,
+                          generator_kwargs={"seed": seed, "init_position": drawn})
         ],
         transition_criteria=[
             MinTrials(
@@ -269,6 +276,31 @@ def _sobol_node(n_sobol: int, seed: int) -> GenerationNode:
     )
 
 
+class AxCampaign:
+    """One campaign's Ax ``Client``, its generation strategy and the plain settings
+    :func:`make_client` built them from (an opaque handle: pass it to this module's functions).
+
+    Attributes
+    ----------
+    client : ax.api.Client
+    strategy : ax.generation_strategy.generation_strategy.GenerationStrategy
+        The Sobol -> BoTorch strategy set on ``client``.
+    settings : dict
+        ``{"seed", "mode", "td_s", "n_sobol", "cycle_time_prior"}``, the last ``None`` or
+        ``{"stroke_mm", "dwell_s"}``.
+    """
+
+    def __init__(self, client: Client, strategy: GenerationStrategy, settings: dict[str, Any]) -> None:
+        self.client = client
+        self.strategy = strategy
+        self.settings = settings
+
+    @property
+    def experiment(self) -> Experiment:
+        """The Ax experiment (the strategy's, i.e. the client's), read-only use."""
+        return self.strategy.experiment
+
+
 def make_client(
     search: Mapping[str, Sequence[float]],
     td_s: float,
@@ -278,7 +310,8 @@ def make_client(
     seed: int = 0,
     vib_range: Sequence[float] | None = None,
     cycle_time_prior: CycleTimePrior | None = None,
-) -> Client:
+    sobol_drawn: int = 0,
+) -> AxCampaign:
     """A configured Ax ``Client`` for one campaign.
 
     Parameters
@@ -294,7 +327,7 @@ def make_client(
     n_sobol : int, default :data:`N_SOBOL`
         Space-filling initial trials (>= 2).
     seed : int, default 0
-        Seeds the Sobol sequence and every BoTorch proposal (stored in the snapshot).
+        Seeds the Sobol sequence and every BoTorch proposal.
     vib_range : (float, float), optional
         Fixed vibration normalisation range of ``F``, m/s² (fused mode). Default: the
         observed range at each proposal, widened (see
@@ -302,17 +335,22 @@ def make_client(
     cycle_time_prior : CycleTimePrior, optional
         Analytic cycle time used as the cycle-time GP's prior mean (fused mode only; Ax then
         stores the residual ``T − T_model``). Default: none, the published surrogate.
+    sobol_drawn : int, default 0
+        Points of the Sobol sequence already used by earlier trials (a rebuild from a ledger
+        passes the number of its Sobol trials); the next Sobol trial is the one after them.
 
     Returns
     -------
-    ax.api.Client
+    AxCampaign
     """
     register_with_ax()
     _check_options(mode, td_s, n_sobol)
     if cycle_time_prior is not None and mode != "fused":
         raise ValueError(f"a cycle-time prior needs mode 'fused', got mode {mode!r}")
+    if not (isinstance(sobol_drawn, int) and sobol_drawn >= 0):
+        raise ValueError(f"sobol_drawn must be an integer >= 0, got {sobol_drawn!r}")
     box = search_bounds(search)
-    client = Client(random_seed=seed)
+    client = Client()  # no seed of its own: propose() seeds every generation call
     client.configure_experiment(
         parameters=[
             RangeParameterConfig(
@@ -325,54 +363,50 @@ def make_client(
     client.configure_optimization(
         objective=f"-{VIBRATION}", outcome_constraints=[f"{CYCLE_TIME} <= {float(td_s)!r}"]
     )
-    client.set_generation_strategy(
-        GenerationStrategy(
-            name=f"Sobol+BoTorch:{mode}",
-            nodes=[
-                _sobol_node(n_sobol, seed),
-                _botorch_node(mode, td_s, vib_range, cycle_time_prior, box.tolist()),
-            ],
-        )
+    strategy = GenerationStrategy(
+        name=f"Sobol+BoTorch:{mode}",
+        nodes=[
+            _sobol_node(n_sobol, seed, sobol_drawn),
+            _botorch_node(mode, td_s, vib_range, cycle_time_prior, box.tolist()),
+        ],
     )
-    client._experiment._properties[_PROPERTIES_KEY] = {
+    client.set_generation_strategy(strategy)
+    settings = {
         "seed": int(seed),
         "mode": mode,
         "td_s": float(td_s),
         "n_sobol": int(n_sobol),
         "cycle_time_prior": None if cycle_time_prior is None else cycle_time_prior.as_options(),
     }
-    return client
+    return AxCampaign(client, strategy, settings)
 
 
-def campaign_settings(client: Client) -> dict[str, Any]:
-    """The plain settings :func:`make_client` stored: ``{"seed", "mode", "td_s", "n_sobol",
-    "cycle_time_prior"}`` (the last ``None`` or ``{"stroke_mm", "dwell_s"}``; ``None`` for
-    snapshots written before it existed)."""
-    settings = client._experiment._properties.get(_PROPERTIES_KEY)
-    if settings is None:
-        raise ValueError("this Ax client was not made by agent.acquisition.make_client")
-    return {"cycle_time_prior": None, **settings}
+def campaign_settings(ax: AxCampaign) -> dict[str, Any]:
+    """The plain settings :func:`make_client` was given: ``{"seed", "mode", "td_s", "n_sobol",
+    "cycle_time_prior"}`` (the last ``None`` or ``{"stroke_mm", "dwell_s"}``)."""
+    return dict(ax.settings)
 
 
-def _prior_of(client: Client) -> CycleTimePrior | None:
-    options = campaign_settings(client)["cycle_time_prior"]
+def _prior_of(ax: AxCampaign) -> CycleTimePrior | None:
+    options = ax.settings["cycle_time_prior"]
     return None if options is None else CycleTimePrior.from_options(options)
 
 
-def _prior_at(client: Client, prior: CycleTimePrior, trial_index: int) -> float:
+def _prior_at(ax: AxCampaign, prior: CycleTimePrior, trial_index: int) -> float:
     """``T_model`` (s) at the parameters of one trial."""
-    params = client._experiment.trials[trial_index].arm.parameters  # type: ignore[attr-defined]
-    return float(prior([[float(params[name]) for name in INPUTS]])[0])
+    params = parameters(ax, trial_index)
+    return float(prior([[params[name] for name in INPUTS]])[0])
 
 
 # ---------------------------------------------------------------- conduct
-def propose(client: Client, q: int = 1) -> dict[int, dict[str, float]]:
+def propose(ax: AxCampaign, q: int = 1) -> dict[int, dict[str, float]]:
     """Ask Ax for up to ``q`` new trials (marked RUNNING in the client).
 
-    The random seed of each generation call is ``seed + number of trials so far``, so a state
-    and its reloaded snapshot propose the same candidates. Ax stops a multi-trial call at a
-    Sobol -> BoTorch transition; this function asks again until it has ``q`` trials or Ax
-    cannot generate more before data arrive (pending trials count as ``X_pending``).
+    The random seed of each generation call is ``seed + number of trials so far``, so a live
+    experiment and one rebuilt from the ledger propose the same candidates. Ax stops a
+    multi-trial call at a Sobol -> BoTorch transition; this function asks again until it has
+    ``q`` trials or Ax cannot generate more before data arrive (pending trials count as
+    ``X_pending``).
 
     Returns
     -------
@@ -384,13 +418,13 @@ def propose(client: Client, q: int = 1) -> dict[int, dict[str, float]]:
     register_with_ax()
     if not (isinstance(q, int) and q >= 1):
         raise ValueError(f"q must be a positive integer, got {q!r}")
-    seed = campaign_settings(client)["seed"]
+    seed = ax.settings["seed"]
     trials: dict[int, dict[str, float]] = {}
     while len(trials) < q:
-        client._random_seed = seed + len(client._experiment.trials)
         try:
-            with torch_threads():  # see agent.surrogate.TORCH_THREADS
-                new = client.get_next_trials(max_trials=q - len(trials))
+            # see agent.surrogate.TORCH_THREADS
+            with torch_threads(), with_rng_seed(seed=seed + len(ax.experiment.trials)):
+                new = ax.client.get_next_trials(max_trials=q - len(trials))
         except (DataRequiredError, MaxParallelismReachedException):
             break
         if not new:
@@ -400,8 +434,13 @@ def propose(client: Client, q: int = 1) -> dict[int, dict[str, float]]:
     return trials
 
 
+def attach(ax: AxCampaign, params: Mapping[str, float]) -> int:
+    """Add a trial chosen outside Ax (RUNNING); returns its index."""
+    return int(ax.client.attach_trial(parameters={name: float(params[name]) for name in INPUTS}))
+
+
 def complete(
-    client: Client,
+    ax: AxCampaign,
     trial_index: int,
     mean: Mapping[str, float],
     sem: Mapping[str, float] | None = None,
@@ -418,12 +457,12 @@ def complete(
 
     With a cycle-time prior the client stores ``cycle_time − T_model(params)`` (same SEM).
     """
-    prior = _prior_of(client)
+    prior = _prior_of(ax)
     raw: dict[str, float | tuple[float, float]] = {}
     for name in METRICS:
         value = _finite(mean, name, "mean")
         if name == CYCLE_TIME and prior is not None:
-            value -= _prior_at(client, prior, trial_index)
+            value -= _prior_at(ax, prior, trial_index)
         if sem is None:
             raw[name] = value
         else:
@@ -431,75 +470,71 @@ def complete(
             if error < 0:
                 raise ValueError(f"sem[{name!r}] must be >= 0, got {error!r}")
             raw[name] = (value, error)
-    client.complete_trial(trial_index=trial_index, raw_data=raw)
+    ax.client.complete_trial(trial_index=trial_index, raw_data=raw)
 
 
 def _finite(values: Mapping[str, float], name: str, what: str) -> float:
     if name not in values:
         raise ValueError(f"{what} must have the keys {METRICS}, got {sorted(values)}")
     value = float(values[name])
-    if value != value or value in (float("inf"), float("-inf")):
+    if not math.isfinite(value):
         raise ValueError(f"{what}[{name!r}] must be finite, got {values[name]!r}")
     return value
 
 
-def mark_failed(client: Client, trial_index: int, reason: str) -> None:
+def mark_failed(ax: AxCampaign, trial_index: int, reason: str) -> None:
     """Mark a trial FAILED: not pending, its point may be proposed again."""
-    client.mark_trial_failed(trial_index=trial_index, failed_reason=reason)
+    ax.client.mark_trial_failed(trial_index=trial_index, failed_reason=reason)
 
 
-def mark_abandoned(client: Client, trial_index: int) -> None:
+def mark_abandoned(ax: AxCampaign, trial_index: int) -> None:
     """Mark a trial ABANDONED: it stays pending in Ax and its point is never proposed again."""
-    client.mark_trial_abandoned(trial_index=trial_index)
+    ax.client.mark_trial_abandoned(trial_index=trial_index)
 
 
-def trial_statuses(client: Client) -> dict[int, str]:
+# ---------------------------------------------------------------- read
+def parameters(ax: AxCampaign, trial_index: int) -> dict[str, float]:
+    """``{"v": mm/s, "a": mm/s², "j": mm/s³}`` of one trial."""
+    arm = ax.experiment.trials[trial_index].arms[0]
+    return {name: float(arm.parameters[name]) for name in INPUTS}
+
+
+def generation_node(ax: AxCampaign, trial_index: int) -> str | None:
+    """The name of the node that generated a trial (``"Sobol"`` or ``"BoTorch"``); ``None``
+    for a trial attached from outside Ax."""
+    summary = ax.client.summarize(trial_indices=[trial_index])
+    if "generation_node" not in summary.columns:
+        return None
+    node = summary["generation_node"].iloc[0]
+    return None if node is None or node != node else str(node)  # NaN: no node
+
+
+def acquisition_value(ax: AxCampaign, trial_index: int) -> float | None:
+    """The acquisition value Ax reported when it generated a trial (log-EI for qLogNEI), or
+    ``None`` (a Sobol or attached trial). For a batch (``q > 1``) it is the joint value of the
+    batch's points."""
+    runs = ax.experiment.trials[trial_index].generator_runs
+    value = (runs[0].gen_metadata or {}).get("expected_acquisition_value") if runs else None
+    if isinstance(value, list):  # one value per batch in some Ax paths
+        value = value[0] if value else None
+    return None if value is None else float(value)
+
+
+def trial_statuses(ax: AxCampaign) -> dict[int, str]:
     """``{trial_index: status}`` with status one of "running", "completed", "failed",
-    "abandoned" (lower-case Ax names; e.g. to check the ledger against the snapshot)."""
-    return {int(i): t.status.name.lower() for i, t in client._experiment.trials.items()}
+    "abandoned" (lower-case Ax names; e.g. to check the ledger against Ax)."""
+    return {int(i): t.status.name.lower() for i, t in ax.experiment.trials.items()}
 
 
-def observations(client: Client) -> dict[int, dict[str, tuple[float, float]]]:
+def observations(ax: AxCampaign) -> dict[int, dict[str, tuple[float, float]]]:
     """Completed data ``{trial_index: {metric: (mean, sem)}}`` (sem NaN when not given),
     raw units (a cycle-time prior's ``T_model`` added back)."""
-    prior = _prior_of(client)
-    df = client._experiment.lookup_data().df
+    prior = _prior_of(ax)
+    df = ax.experiment.lookup_data().df
     out: dict[int, dict[str, tuple[float, float]]] = {}
     for row in df.itertuples():
         index, name, mean = int(row.trial_index), str(row.metric_name), float(row.mean)
         if name == CYCLE_TIME and prior is not None:
-            mean += _prior_at(client, prior, index)
+            mean += _prior_at(ax, prior, index)
         out.setdefault(index, {})[name] = (mean, float(row.sem))
     return out
-
-
-# ---------------------------------------------------------------- save / load
-def snapshot(client: Client) -> dict[str, Any]:
-    """The client as a JSON-safe dict (Ax's own snapshot format; what
-    ``Client.save_to_json_file`` writes)."""
-    register_with_ax()
-    return json.loads(json.dumps(client._to_json_snapshot()))
-
-
-def restore(data: Mapping[str, Any]) -> Client:
-    """A client from :func:`snapshot` output, with its random seed re-applied.
-
-    ``data`` is not modified (Ax's decoder pops keys from what it is given, so it gets a copy).
-    """
-    register_with_ax()
-    client = Client._from_json_snapshot(snapshot=json.loads(json.dumps(data)))
-    client._random_seed = campaign_settings(client)["seed"]
-    return client
-
-
-def save_client(client: Client, path: str | os.PathLike[str]) -> None:
-    """Write the snapshot to ``path`` atomically (temporary file, fsync, rename)."""
-    atomic_write_bytes(Path(path), json.dumps(snapshot(client)).encode("utf-8"))
-
-
-def load_client(path: str | os.PathLike[str]) -> Client:
-    """Read a snapshot written by :func:`save_client` or ``Client.save_to_json_file``."""
-    register_with_ax()
-    client = Client.load_from_json_file(filepath=str(path))
-    client._random_seed = campaign_settings(client)["seed"]
-    return client

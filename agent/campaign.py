@@ -1,8 +1,9 @@
 """The active-learning campaign: propose, check, run, measure, record, save — and resume.
 
-One loop serves every adapter. After each state change the whole state (config, Ax snapshot,
-ledger) is written atomically, so a crash, a kill or a pulled cable loses at most the trial
-that was running; that trial is found "running" on resume and re-run, never counted twice.
+One loop serves every adapter. After each state change the whole state (config and ledger)
+is written atomically, so a crash, a kill or a pulled cable loses at most the trial that was
+running; that trial is found "running" on resume and re-run, never counted twice. The ledger
+is the one record: Ax's experiment is rebuilt from it when a process first needs Ax.
 
 Rules spelled out:
 
@@ -199,7 +200,7 @@ class Campaign:
         self.adapter_factory = adapter_factory
         self.state = open_state(config, self.state_path, mode)
         self.envelope = envelope_for(config)
-        self._optimizer: Optimizer | None = None  # Ax, imported and restored on first use
+        self._optimizer: Optimizer | None = None  # Ax, imported and rebuilt on first use
         self._adapter: Adapter | None = None
         self._surrogate: tuple[int, TwoKernelGPR] | None = None
         self._recordings: dict[int, list[Recording]] = {}  # trial index -> its repeats
@@ -208,20 +209,18 @@ class Campaign:
 
     @property
     def optimizer(self) -> Optimizer:
-        """The Ax handle, restored from the state's snapshot (or new) when first needed: reading
-        a campaign (polish without confirmation) never imports Ax."""
+        """The Ax handle, rebuilt from the ledger when first needed (so before the ledger next
+        changes): reading a campaign (polish without confirmation) never imports Ax."""
         if self._optimizer is None:
             from agent.optimizer import Optimizer
 
-            self._optimizer = (Optimizer.restore(self.config, self.state.ax) if self.state.ax
-                               else Optimizer.new(self.config))
+            self._optimizer = Optimizer.rebuild(self.config, self.state.trials)
         return self._optimizer
 
     # -- state --------------------------------------------------------------------------------
 
     def save(self) -> None:
-        """Snapshot the optimiser into the state and write it atomically."""
-        self.state.ax = self.optimizer.snapshot()
+        """Write the state atomically (the ledger; Ax is rebuilt from it, nothing of Ax is saved)."""
         save_state(self.state_path, self.state)
 
     @property
@@ -273,15 +272,17 @@ class Campaign:
         A trial abandoned by Ctrl-C is marked FAILED in Ax, not ABANDONED: Ax would keep an
         abandoned point pending for the rest of the campaign and bias every later proposal.
         """
+        # Ax is rebuilt from the ledger (as the trial still runs) before the ledger row changes.
+        optimizer = self.optimizer if trial.ax_index is not None else None
         trial.status = status  # type: ignore[assignment]
         trial.error = error
-        if trial.ax_index is not None:
+        if optimizer is not None and trial.ax_index is not None:
             if status == "completed":
-                self.optimizer.complete(trial.ax_index, trial.mean, trial.sem)
+                optimizer.complete(trial.ax_index, trial.mean, trial.sem)
             elif retire:  # Ax keeps it pending and never proposes it again
-                self.optimizer.abandon(trial.ax_index)
+                optimizer.abandon(trial.ax_index)
             else:  # failed or interrupted: not pending; Ax may propose the point again
-                self.optimizer.fail(trial.ax_index, error or status)
+                optimizer.fail(trial.ax_index, error or status)
         self.save()
 
     def execute(self, trial: Trial, repeats: int) -> None:

@@ -16,7 +16,7 @@ observed points (both GPs, raw units). :class:`FusedFitnessObjective` is the MC 
 Why a custom Ax ``Acquisition`` (and not ``botorch_acqf_options={"objective": ...}``): Ax
 JSON-encodes a generation node's ``generator_kwargs`` and has no encoder for MC objectives or
 callables, so the objective must be *built* at generation time from plain options. This
-class reads them from ``acquisition_options`` (floats and lists only, so the Ax snapshot
+class reads them from ``acquisition_options`` (floats and lists only, so a saved Ax client
 round-trips) and overrides ``get_botorch_objective_and_transform``. It is registered by
 :func:`agent.acquisition.register_with_ax`.
 

@@ -16,9 +16,10 @@ and on z-scored outputs; every default below is stated in those units.
 
 Why one class with plain arguments (not ``ScaleKernel(RBFKernel()) + ScaleKernel(...)``):
 Ax (1.3.1) stores a model configuration as ``covar_module_class`` + ``covar_module_options``
-in its JSON snapshot; the class is encoded by name from a registry that has no
-``ScaleKernel``, and kernel *instances* inside the options have no encoder. A single
-``Kernel`` subclass whose constructor takes only ints/floats round-trips.
+in its JSON snapshot (``Client.save_to_json_file``; quietframe rebuilds Ax from its ledger
+instead, but a client stays savable for inspection); the class is encoded by name from a
+registry that has no ``ScaleKernel``, and kernel *instances* inside the options have no
+encoder. A single ``Kernel`` subclass whose constructor takes only ints/floats round-trips.
 :func:`agent.acquisition.register_with_ax` registers it.
 """
 

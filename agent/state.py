@@ -1,7 +1,9 @@
 """The campaign state file (docs/design.md "Campaign state"): one JSON file, written atomically.
 
-It holds the config, the Ax client snapshot and the ledger of trials. Raw recordings live in
-``.npz`` files beside it, named in the ledger with their sha256. State is data: JSON only
+It holds the config and the ledger of trials; the ledger is enough to rebuild the Ax
+experiment (:meth:`agent.optimizer.Optimizer.rebuild`), so nothing of Ax is stored and a save
+costs the same at trial 300 as at trial 3 but for the ledger's own rows. Raw recordings live
+in ``.npz`` files beside it, named in the ledger with their sha256. State is data: JSON only
 (no pickle), validated on load; a truncated, hand-broken, newer-schema or hash-mismatched file
 is a one-line :class:`StateError` and is never overwritten.
 
@@ -32,7 +34,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from adapters import Recording
 
-SCHEMA = 1
+# Schema 2 dropped schema 1's Ax snapshot ("ax"): schema 1 files are read (the snapshot is
+# ignored, the experiment is rebuilt from the ledger); a schema 1 reader must refuse schema 2
+# files, since it would take the missing snapshot for a campaign that has not started in Ax.
+SCHEMA = 2
 
 TrialStatus = Literal["running", "completed", "failed", "abandoned"]
 TrialKind = Literal["initial", "model", "grid", "confirm"]
@@ -106,7 +111,6 @@ class CampaignState(_Data):
     updated_at: str
     config: dict[str, Any]
     mode: CampaignMode = "active"
-    ax: dict[str, Any] | None = None
     trials: list[Trial] = Field(default_factory=list)
     budget: int | None = None  # total trials the last run spent up to (None: files before it was kept)
     recommendation: dict[str, Any] | None = None
@@ -191,6 +195,8 @@ def load_state(path: str | Path, *, verify_recordings: bool = True) -> CampaignS
     if data["schema"] > SCHEMA:
         raise StateError(f"{path}: written by a newer quietframe (schema {data['schema']}, this "
                          f"version reads {SCHEMA}); upgrade quietframe")
+    if data["schema"] == 1:  # its Ax snapshot is not needed: Ax is rebuilt from the ledger
+        data = {**{k: v for k, v in data.items() if k != "ax"}, "schema": SCHEMA}
     try:
         state = CampaignState.model_validate(data)
     except ValidationError as exc:

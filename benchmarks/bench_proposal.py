@@ -25,7 +25,7 @@ REPEATS = 5  # proposals timed per size and mode (median reported)
 RESULTS = Path(__file__).parent / "results" / "proposal.md"
 
 
-def _filled_client(mode: str, n: int, seed: int = 0) -> object:
+def _filled_client(mode: str, n: int, seed: int = 0) -> acquisition.AxCampaign:
     config = Config()
     client = acquisition.make_client(config.search.bounds(), config.objective.cycle_time_max_s,
                                      mode=mode, n_sobol=5, seed=seed)
@@ -34,7 +34,7 @@ def _filled_client(mode: str, n: int, seed: int = 0) -> object:
     box = np.array([config.search.v, config.search.a, config.search.j]).T
     for _ in range(n):
         x = box[0] + rng.random(3) * (box[1] - box[0])
-        index = client.attach_trial(parameters=dict(zip(("v", "a", "j"), map(float, x), strict=True)))
+        index = acquisition.attach(client, dict(zip(("v", "a", "j"), map(float, x), strict=True)))
         t, a = cell.true_features(x)
         acquisition.complete(client, index, {"cycle_time": t, "vibration": a},
                              {"cycle_time": 5e-4, "vibration": 0.01})
@@ -43,12 +43,10 @@ def _filled_client(mode: str, n: int, seed: int = 0) -> object:
 
 def time_proposals(mode: str, n: int) -> list[float]:
     """Wall seconds of ``REPEATS`` proposals at ``n`` completed trials (first one warms up)."""
-    client = _filled_client(mode, n)
-    acquisition.propose(client, 1)  # warm-up: first BoTorch proposal in the process
+    acquisition.propose(_filled_client(mode, n), 1)  # warm-up: first BoTorch proposal in the process
     times = []
     for _ in range(REPEATS):
-        snapshot = acquisition.snapshot(client)
-        fresh = acquisition.restore(snapshot)
+        fresh = _filled_client(mode, n)  # as a resumed campaign rebuilds its own from the ledger
         start = time.perf_counter()
         acquisition.propose(fresh, 1)
         times.append(time.perf_counter() - start)
@@ -71,7 +69,7 @@ def main() -> None:
         "",
         f"`python -m benchmarks.bench_proposal`; {platform.python_version()}, {os.cpu_count()} cores, "
         f"load average {load:.1f} when it ran. Median (min–max) of {REPEATS} proposals, seconds, "
-        "each on a client restored from its JSON snapshot (as a resumed campaign is).",
+        "each on a client freshly filled with the trials (as a resumed campaign rebuilds its own).",
         "",
         "| completed trials | fused (qLogNEI on −F) | constrained (qLogNEI, T ≤ Td) |",
         "| ---: | ---: | ---: |",

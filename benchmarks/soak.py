@@ -14,8 +14,9 @@ to be — and
 resumes it with the same command, until the campaign finishes. It then checks:
 
 * the run ends with exit 0 and a recommendation; no trial is left "running";
-* every completed trial is in the ledger once and in Ax once, with the same measured means, and
-  Ax holds no trial the ledger does not (and the other way round);
+* the ledger rebuilds into the Ax experiment a resume would propose from (its Ax indices
+  0, 1, 2, ... in ledger order, so no Ax trial is lost or counted twice); Ax keeps nothing
+  else, so there is no second record to compare with;
 * nothing is lost: every call that reached the adapter is an attempt in the ledger (a kill
   between saving an attempt and the adapter logging the call may leave an attempt without a
   call, never the reverse), and every trial killed mid-run was re-run on resume;
@@ -212,8 +213,9 @@ def drive(workdir: Path, trials: int, kills: int, fault_rate: float, seed: int) 
 
 def check(result: dict[str, Any], trials: int) -> dict[str, Any]:
     """The soak's verdicts (see the module docstring) and the numbers behind them."""
-    from agent import acquisition
-    from agent.state import load_state
+    from agent.campaign import load_campaign_config
+    from agent.optimizer import Optimizer
+    from agent.state import StateError, load_state
 
     problems: list[str] = []
     if result["returncode"] != 0:
@@ -227,21 +229,10 @@ def check(result: dict[str, Any], trials: int) -> dict[str, Any]:
         problems.append(f"{len(completed)} completed trials, budget {trials}")
     if any(t.status == "running" for t in state.trials):
         problems.append("a trial is left running")
-    client = acquisition.restore(state.ax)
-    ax_status, observed = acquisition.trial_statuses(client), acquisition.observations(client)
-    ledger_ax = [t.ax_index for t in state.trials]
-    if len(set(ledger_ax)) != len(ledger_ax) or set(ledger_ax) != set(ax_status):
-        problems.append(f"ledger and Ax hold different trials ({len(ledger_ax)} rows, "
-                        f"{len(ax_status)} in Ax)")
-    for trial in state.trials:
-        expected = "failed" if trial.status == "abandoned" else trial.status
-        if ax_status.get(trial.ax_index) != expected:
-            problems.append(f"trial {trial.index}: {trial.status} in the ledger, "
-                            f"{ax_status.get(trial.ax_index)} in Ax")
-        elif trial.status == "completed":
-            mean = observed.get(trial.ax_index, {}).get("vibration", (float("nan"),))[0]
-            if not np.isclose(mean, trial.mean["vibration"]):
-                problems.append(f"trial {trial.index}: Ax holds vibration {mean}, the ledger {trial.mean}")
+    try:
+        Optimizer.rebuild(load_campaign_config(state, str(result["state_path"])), state.trials)
+    except StateError as exc:
+        problems.append(f"ledger and Ax hold different trials: {exc}")
     attempts = sum(len(t.attempts) for t in state.trials)
     calls = result["calls"]
     if not 0 <= attempts - len(calls) <= len(result["kills"]):

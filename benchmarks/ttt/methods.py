@@ -323,9 +323,9 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                mode: str = "active") -> Callable[[Task], Trace]:
     """A :attr:`Method.run` for a quietframe campaign with config ``overrides``.
 
-    The campaign runs in a temporary directory (state and recordings are not kept; the state
-    is not saved after each change, which only costs time); the proposal, the final surrogate
-    fit and the GA polish are timed by wrapping the campaign's own methods on the instance.
+    The campaign runs in a temporary directory (state and recordings are not kept); the
+    proposal, the final surrogate fit and the GA polish are timed by wrapping the campaign's
+    own methods on the instance.
     """
 
     def run(task: Task) -> Trace:
@@ -339,9 +339,6 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
         propose, fit, polish = _Timer(), _Timer(), _Timer()
         with tempfile.TemporaryDirectory(prefix="qf-bench-") as tmp:
             campaign = Campaign(config, Path(tmp) / "state.json", mode=mode)  # type: ignore[arg-type]
-            # The state file is thrown away, and its save after every state change (an Ax
-            # snapshot each time) grows with the trials: 316 grid trials took > 5 min of saving.
-            campaign.save = lambda: None  # type: ignore[method-assign]
             # The proposal: Ax's (its model fit included) or, for surrogate = "physics", the frame
             # identification, the surrogate fit and agent.physics_search's search.
             campaign._candidates = propose.wrap(campaign._candidates)  # type: ignore[method-assign]

@@ -1,14 +1,10 @@
-"""The Ax campaign front door: Sobol then BoTorch, two modes, snapshots that resume exactly."""
+"""The Ax campaign front door: Sobol then BoTorch, two modes, rebuilt copies that propose alike."""
 
 from __future__ import annotations
-
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from ax.api import Client
 from ax.core.utils import extract_pending_observations
 from ax.generators.torch.botorch_modular.input_constructors.covar_modules import (
     covar_module_argparse,
@@ -51,7 +47,7 @@ def in_box(params: dict[str, float]) -> bool:
     return all(BOX[k][0] <= params[k] <= BOX[k][1] for k in BOX)
 
 
-def run(client: Client, n_trials: int) -> list[dict[str, float]]:
+def run(client: acquisition.AxCampaign, n_trials: int) -> list[dict[str, float]]:
     """Propose, run on :func:`cell`, complete; the proposed parameters in order."""
     proposed = []
     for _ in range(n_trials):
@@ -62,13 +58,35 @@ def run(client: Client, n_trials: int) -> list[dict[str, float]]:
 
 
 @pytest.fixture(scope="module", params=["fused", "constrained"])
-def campaign(request: pytest.FixtureRequest) -> tuple[str, Client, list[dict[str, float]]]:
+def campaign(request: pytest.FixtureRequest) -> tuple[str, acquisition.AxCampaign, list[dict[str, float]]]:
     client = acquisition.make_client(BOX, TD_S, mode=request.param, n_sobol=N_SOBOL, seed=0)
     return request.param, client, run(client, N_SOBOL + N_BO)
 
 
-def _node_of(client: Client, index: int) -> str:
-    return client._experiment.trials[index].generator_runs[0]._generation_node_name
+def _node_of(client: acquisition.AxCampaign, index: int) -> str | None:
+    return acquisition.generation_node(client, index)
+
+
+def _rebuilt(client: acquisition.AxCampaign) -> acquisition.AxCampaign:
+    """A fresh client given what ``client`` holds, as a campaign rebuilds its own from the
+    ledger (agent.optimizer.Optimizer.rebuild): every trial attached under its index with its
+    outcome, the Sobol sequence going on after the Sobol trials."""
+    settings = acquisition.campaign_settings(client)
+    statuses = acquisition.trial_statuses(client)
+    copy = acquisition.make_client(
+        BOX, settings["td_s"], mode=settings["mode"], n_sobol=settings["n_sobol"], seed=settings["seed"],
+        sobol_drawn=sum(_node_of(client, i) == "Sobol" for i in statuses))
+    observed = acquisition.observations(client)
+    for index, status in statuses.items():
+        assert acquisition.attach(copy, acquisition.parameters(client, index)) == index
+        if status == "completed":
+            data = observed[index]
+            acquisition.complete(copy, index, {m: data[m][0] for m in data}, {m: data[m][1] for m in data})
+        elif status == "failed":
+            acquisition.mark_failed(copy, index, "copied")
+        elif status == "abandoned":
+            acquisition.mark_abandoned(copy, index)
+    return copy
 
 
 def _close(a: dict[int, dict[str, float]], b: dict[int, dict[str, float]]) -> bool:
@@ -80,13 +98,13 @@ def _close(a: dict[int, dict[str, float]], b: dict[int, dict[str, float]]) -> bo
 # ---------------------------------------------------------------- configure
 def test_make_client_configures_box_metrics_and_strategy() -> None:
     client = acquisition.make_client(BOX, TD_S, seed=7)
-    params = client._experiment.search_space.parameters
+    params = client.experiment.search_space.parameters
     assert {k: (p.lower, p.upper) for k, p in params.items()} == BOX
-    config = client._experiment.optimization_config
+    config = client.experiment.optimization_config
     assert config.objective.metric_names == ["vibration"] and config.objective.minimize
     (constraint,) = config.outcome_constraints
     assert constraint.metric_names == ["cycle_time"] and constraint.bound == TD_S
-    assert [n.name for n in client._generation_strategy._nodes] == ["Sobol", "BoTorch"]
+    assert list(client.strategy.nodes_by_name) == ["Sobol", "BoTorch"]
     assert acquisition.campaign_settings(client) == {
         "seed": 7, "mode": "fused", "td_s": TD_S, "n_sobol": acquisition.N_SOBOL,
         "cycle_time_prior": None,
@@ -158,29 +176,31 @@ def test_short_loop_improves_on_sobol(campaign) -> None:
     assert best_bo < 0.3  # feasible, A < 3.05 m/s² (Sobol's best: 3.35; optimum ≈ 2.09)
 
 
-def test_snapshot_round_trip_proposes_the_same_candidate(campaign, tmp_path: Path) -> None:
+def test_a_rebuilt_copy_proposes_the_same_candidate(campaign) -> None:
     mode, client, _ = campaign
-    data = acquisition.snapshot(client)
-    text = json.dumps(data)
-    acquisition.save_client(client, tmp_path / "atomic.json")
-    acquisition.register_with_ax()
-    client.save_to_json_file(str(tmp_path / "ax.json"))
-
-    expected = acquisition.propose(acquisition.restore(data))
-    assert json.dumps(data) == text  # restore left its input alone
+    copy = _rebuilt(client)
+    expected = acquisition.propose(copy)
     assert _node_of(client, N_SOBOL + N_BO - 1) == "BoTorch"
-    # Ax's own file route, reloaded with the seed re-applied from the experiment's properties
-    assert _close(acquisition.propose(acquisition.load_client(tmp_path / "ax.json")), expected)
-    assert _close(acquisition.propose(acquisition.load_client(tmp_path / "atomic.json")), expected)
-    # and so does the live client (the failure mark keeps the shared fixture free of pending)
+    assert _node_of(copy, N_SOBOL + N_BO - 1) is None  # attached, and yet BoTorch goes on
+    assert [_node_of(copy, i) for i in expected] == ["BoTorch"]
+    # the live client proposes the same (the failure mark keeps the shared fixture free of pending)
     live = acquisition.propose(client)
     acquisition.mark_failed(client, next(iter(live)), "test only")
     assert _close(live, expected), mode
 
 
+def test_the_sobol_sequence_goes_on_after_the_points_drawn() -> None:
+    whole = acquisition.propose(acquisition.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=3), q=N_SOBOL)
+    rest = acquisition.propose(acquisition.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=3, sobol_drawn=2),
+                               q=N_SOBOL)
+    assert list(rest.values())[: N_SOBOL - 2] == list(whole.values())[2:]
+    with pytest.raises(ValueError, match="sobol_drawn"):
+        acquisition.make_client(BOX, TD_S, sobol_drawn=-1)
+
+
 def test_batch_of_distinct_candidates(campaign) -> None:
     _, client, _ = campaign
-    copy = acquisition.restore(acquisition.snapshot(client))
+    copy = _rebuilt(client)
     batch = acquisition.propose(copy, q=3)
     assert len(batch) == 3 and all(in_box(p) for p in batch.values())
     points = np.array([[p[k] for k in BOX] for p in batch.values()])
@@ -192,25 +212,24 @@ def test_batch_straddling_the_transition_and_waiting_for_data() -> None:
     client = acquisition.make_client(BOX, TD_S, n_sobol=3, seed=1)
     assert len(acquisition.propose(client, q=5)) == 3  # the Sobol budget, then no data yet
     assert acquisition.propose(client) == {}
-    for index, trial in list(client._experiment.trials.items())[:2]:
-        acquisition.complete(client, index, cell(trial.arm.parameters), SEM)
+    for index in (0, 1):
+        acquisition.complete(client, index, cell(acquisition.parameters(client, index)), SEM)
     batch = acquisition.propose(client, q=2)  # BoTorch, with trial 2 still pending
     assert [_node_of(client, i) for i in batch] == ["BoTorch", "BoTorch"]
 
 
 def test_failed_is_not_pending_abandoned_is(campaign) -> None:
     _, client, _ = campaign
-    copy = acquisition.restore(acquisition.snapshot(client))
+    copy = _rebuilt(client)
     batch = acquisition.propose(copy, q=2)
     failed, abandoned = sorted(batch)
     acquisition.mark_failed(copy, failed, "IMU disconnected")
     acquisition.mark_abandoned(copy, abandoned)
     statuses = acquisition.trial_statuses(copy)
     assert (statuses[failed], statuses[abandoned]) == ("failed", "abandoned")
-    pending = extract_pending_observations(copy._experiment)
+    pending = extract_pending_observations(copy.experiment)
     pending_trials = {obs.trial_index for obs in pending["vibration"]}
     assert abandoned in pending_trials and failed not in pending_trials
-    # and a reload keeps it that way
-    reloaded = acquisition.restore(acquisition.snapshot(copy))
-    pending = extract_pending_observations(reloaded._experiment)
+    # and a rebuild keeps it that way
+    pending = extract_pending_observations(_rebuilt(copy).experiment)
     assert {obs.trial_index for obs in pending["vibration"]} == pending_trials

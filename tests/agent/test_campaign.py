@@ -15,8 +15,9 @@ import pytest
 
 from adapters.simulated import SimulatedCell
 from agent import acquisition
-from agent.campaign import Campaign
+from agent.campaign import Campaign, load_campaign_config
 from agent.config import ConfigError, load_config
+from agent.optimizer import Optimizer
 from agent.state import StateError, load_state
 
 RUN = [sys.executable, "-m", "agent.cli", "run"]
@@ -32,12 +33,15 @@ def _calls(log: Path) -> list[dict]:
 
 
 def _assert_ledger_matches_ax(state) -> None:
-    client = acquisition.restore(state.ax)
+    """The ledger rebuilds into an Ax experiment holding each trial once, as it ended."""
+    client = Optimizer.rebuild(load_campaign_config(state, "<state>"), state.trials).ax
     ax_status = acquisition.trial_statuses(client)
     completed = [t.ax_index for t in state.trials if t.status == "completed"]
     assert len(completed) == len(set(completed)), "a completed trial appears twice"
-    for trial in state.trials:  # a trial abandoned by Ctrl-C is FAILED (not pending) in Ax
-        expected = "failed" if trial.status == "abandoned" else trial.status
+    for trial in state.trials:  # a trial abandoned by Ctrl-C is FAILED (not pending) in Ax, one
+        expected = "failed" if trial.status == "abandoned" else trial.status  # refused: ABANDONED
+        if trial.status == "failed" and not trial.attempts:
+            expected = "abandoned"
         assert ax_status[trial.ax_index] == expected, f"trial {trial.index}"
     observed = acquisition.observations(client)
     for trial in state.trials:
@@ -221,7 +225,7 @@ def test_a_candidate_outside_the_envelope_never_reaches_the_adapter(write_config
     campaign.execute(trial, repeats=1)
     assert trial.status == "failed" and "safety.v_max = 5000" in trial.error and not trial.attempts
     assert _calls(log) == []
-    assert acquisition.trial_statuses(campaign.optimizer.client)[ax_index] == "abandoned"
+    assert acquisition.trial_statuses(campaign.optimizer.ax)[ax_index] == "abandoned"
     assert load_state(tmp_path / "S.json").trials[0].status == "failed"
 
 

@@ -73,7 +73,7 @@ def _campaign_after_one_bo_step(**kwargs: object) -> tuple[object, np.ndarray]:
 
 
 def _fitted_acquisition(client: object) -> FusedFitnessAcquisition:
-    spec = client._generation_strategy._curr.generator_specs[0]
+    spec = client.strategy._curr.generator_specs[0]
     return spec._fitted_adapter.generator._acquisition
 
 

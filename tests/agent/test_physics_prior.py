@@ -134,11 +134,11 @@ def test_ax_stores_residuals_and_the_fused_objective_adds_the_prior_back() -> No
     client, X, Y = _client_after_bo_step()
     observed = acquisition.observations(client)
     np.testing.assert_allclose([observed[i]["cycle_time"][0] for i in range(6)], Y[:, 0], rtol=1e-12)
-    stored = client._experiment.lookup_data().df
+    stored = client.experiment.lookup_data().df
     residual = stored[stored.metric_name == "cycle_time"]["mean"].to_numpy()
     assert np.max(np.abs(residual)) < 1e-9  # the simulated controller follows the time law
     acquisition.propose(client)  # fits the GPs on the 6 and builds the acquisition
-    acq = client._generation_strategy._curr.generator_specs[0]._fitted_adapter.generator._acquisition
+    acq = client.strategy._curr.generator_specs[0]._fitted_adapter.generator._acquisition
     assert isinstance(acq, FusedFitnessAcquisition)
     obj = acq.acqf.objective
     assert isinstance(obj, FusedFitnessObjective) and obj.cycle_time_prior == PRIOR
@@ -154,13 +154,18 @@ def test_ax_stores_residuals_and_the_fused_objective_adds_the_prior_back() -> No
         obj(mean)
 
 
-def test_snapshot_round_trip_proposes_the_same_candidate_with_the_prior() -> None:
-    client, _, _ = _client_after_bo_step(seed=4)
-    data = acquisition.snapshot(client)
-    restored = acquisition.restore(data)
-    assert acquisition.campaign_settings(restored)["cycle_time_prior"] == PRIOR.as_options()
-    expected = acquisition.propose(restored)
-    again = acquisition.propose(acquisition.restore(data))
+def test_a_rebuild_from_the_raw_data_proposes_the_same_candidate_with_the_prior() -> None:
+    # As a campaign rebuilds Ax from its ledger: the raw cycle times go in, the residuals
+    # T - T_model are stored again.
+    client, X, Y = _client_after_bo_step(seed=4)
+    copy = acquisition.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=4, cycle_time_prior=PRIOR,
+                                   sobol_drawn=5)
+    assert acquisition.campaign_settings(copy)["cycle_time_prior"] == PRIOR.as_options()
+    for x, (T, A) in zip(X, Y, strict=True):
+        index = acquisition.attach(copy, dict(zip("vaj", x, strict=True)))
+        acquisition.complete(copy, index, {"cycle_time": T, "vibration": A}, SEM)
+    expected = acquisition.propose(client)
+    again = acquisition.propose(copy)
     (i, p), (k, q) = next(iter(expected.items())), next(iter(again.items()))
     assert i == k and all(p[n] == pytest.approx(q[n], rel=1e-6) for n in p)
 
