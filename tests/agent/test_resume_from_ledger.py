@@ -1,8 +1,12 @@
-"""Resuming rebuilds Ax from the ledger: the same proposals as an uninterrupted campaign."""
+"""Resuming rebuilds Ax from the ledger: the same proposals as an uninterrupted campaign, and
+state files of schema 1 (with the Ax snapshot they used to carry) still open and resume."""
 
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +14,11 @@ import pytest
 
 from agent.campaign import Campaign
 from agent.config import Config, load_config
-from agent.state import load_state
+from agent.state import SCHEMA, StateError, load_state
+
+ROOT = Path(__file__).resolve().parents[2]
+SCHEMA_1 = Path(__file__).parent / "data" / "schema1"
+CLI = [sys.executable, "-m", "agent.cli"]
 
 
 def _config(write_config, campaign: str, **options) -> Config:
@@ -64,3 +72,56 @@ def test_the_sobol_sequence_goes_on_after_a_failed_initial_trial(write_config, t
     assert np.array_equal(_params(resumed), _params(live))
     assert len({tuple(p) for p in _params(resumed)}) == 3
 
+
+# ---------------------------------------------------------------- schema 1 files
+# tests/agent/data/schema1: `quietframe run campaign.toml --state schema1.json --budget 2` by
+# quietframe at commit a569c3f (schema 1, with its Ax snapshot under "ax"), and the third Sobol
+# point that version proposed on resuming it to budget 5.
+SCHEMA_1_NEXT_SOBOL = {"v": 2739.5448964089155, "a": 48121.05229124427, "j": 2367638.8636231422}
+
+
+@pytest.fixture
+def schema_1(tmp_path: Path) -> Path:
+    """A copy of the schema 1 campaign (its state, recordings and config) in ``tmp_path``."""
+    shutil.copytree(SCHEMA_1, tmp_path / "old")
+    return tmp_path / "old"
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=300, cwd=ROOT)
+
+
+def test_a_schema_1_file_opens_and_shows_its_status(schema_1):
+    assert "ax" in json.loads((schema_1 / "schema1.json").read_text())
+    state = load_state(schema_1 / "schema1.json")
+    assert state.schema_ == SCHEMA and [t.status for t in state.trials] == ["completed"] * 2
+    shown = _cli("status", str(schema_1 / "schema1.json"), "--json")
+    assert shown.returncode == 0, shown.stderr
+    assert json.loads(shown.stdout)["counts"]["completed"] == 2
+
+
+@pytest.mark.timeout(600)
+def test_a_schema_1_file_resumes_where_it_stopped_and_is_written_back_as_the_current_schema(schema_1):
+    state_path = schema_1 / "schema1.json"
+    done = _cli("run", str(schema_1 / "campaign.toml"), "--state", str(state_path), "--budget", "5", "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["trials"] == 5
+    state = load_state(state_path)
+    assert [t.kind for t in state.trials] == ["initial"] * 3 + ["model", "confirm"]
+    assert [t.status for t in state.trials] == ["completed"] * 5
+    assert state.trials[2].params == SCHEMA_1_NEXT_SOBOL  # the Sobol sequence went on, as before
+    written = json.loads(state_path.read_text())
+    assert written["schema"] == SCHEMA and "ax" not in written  # the snapshot is gone, not carried
+
+
+def test_a_file_of_a_newer_schema_is_refused_in_one_line_and_left_untouched(schema_1):
+    state_path = schema_1 / "schema1.json"
+    data = json.loads(state_path.read_text())
+    state_path.write_text(json.dumps({**data, "schema": SCHEMA + 1}))
+    before = state_path.read_bytes()
+    with pytest.raises(StateError, match=rf"newer quietframe \(schema {SCHEMA + 1}"):
+        load_state(state_path)
+    refused = _cli("run", str(schema_1 / "campaign.toml"), "--state", str(state_path))
+    assert refused.returncode == 2 and refused.stderr.strip().count("\n") == 0
+    assert f"schema {SCHEMA + 1}, this version reads {SCHEMA}" in refused.stderr
+    assert state_path.read_bytes() == before
