@@ -16,16 +16,18 @@ folder, and times, on the default physics surrogate:
 * **status** / **polish CLI** — ``quietframe status`` (on a state holding the stored model
   fit, as a campaign leaves it) and ``quietframe polish --target …`` (at 10 trials) as a user
   runs them (a fresh process: imports, state load, fits included);
-* **save** — the Ax snapshot and the atomic JSON write of the state at 10, 100 and 300
-  trials (what the campaign does after every state change).
+* **save** — the atomic JSON write of the state at 10, 100 and 300 trials (what the
+  campaign does after every state change: the ledger only, no Ax snapshot), the file's size,
+  and the rebuild of the Ax experiment from the ledger that a resuming process does once.
 
-Prints the tables and writes ``benchmarks/results/speed.md``. Wall seconds, median of
-``REPEATS`` runs (one for the GA and the polish command); the machine and its load are
-recorded with the numbers.
+Prints the tables and writes ``benchmarks/results/speed.md``; ``--saves`` measures the saves
+only and replaces just their table there. Wall seconds, median of ``REPEATS`` runs (one for the
+GA and the polish command); the machine and its load are recorded with the numbers.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import statistics
@@ -44,7 +46,7 @@ from scipy.stats import qmc
 from adapters import MotionParams, load_adapter
 from agent.config import Config
 from agent.measure import trial_features
-from agent.state import CampaignState, Trial, new_state, save_recordings, save_state
+from agent.state import Attempt, CampaignState, Trial, new_state, now_iso, save_recordings, save_state
 
 SIZES = (10, 30, 100)
 SAVE_SIZES = (10, 100, 300)
@@ -66,7 +68,8 @@ def _sobol(n: int, seed: int) -> np.ndarray:
 
 def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> CampaignState:
     """A completed-looking campaign of ``n`` simulated trials at Sobol points, saved to
-    ``state_path`` with its recordings beside it (ledger only: no Ax snapshot)."""
+    ``state_path`` with its recordings beside it (each row with one attempt and its duration,
+    as a campaign's are)."""
     adapter = load_adapter(config.as_plain())
     box = np.array([config.search.v, config.search.a, config.search.j]).T
     unit = _sobol(n, seed)
@@ -75,8 +78,10 @@ def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> 
         params = dict(zip(("v", "a", "j"), map(float, x), strict=True))
         recordings = adapter.run_trial(MotionParams(**params), repeats=config.campaign.repeats)
         features = trial_features(recordings)
+        stamp = now_iso()
         state.trials.append(Trial(
-            index=index, kind="initial", params=params, status="completed",
+            index=index, ax_index=index, kind="initial", params=params, status="completed",
+            attempts=[Attempt(started_at=stamp, finished_at=stamp)], duration_s=1.0,
             per_repeat=features.per_repeat, mean=features.mean, sem=features.sem,
             recordings=save_recordings(state_path, f"trial-{index:04d}", recordings)))
     save_state(state_path, state)
@@ -143,28 +148,64 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, float]:
     }
 
 
-def time_saves(config: Config, folder: Path) -> dict[int, tuple[float, float]]:
-    """Per ledger size: seconds of the Ax snapshot and of the atomic state write."""
+def time_saves(config: Config, folder: Path) -> dict[int, dict[str, float]]:
+    """Per ledger size: the state file's kB, seconds of its atomic write and of rebuilding the
+    Ax experiment from its ledger."""
     from agent.optimizer import Optimizer
 
     state = simulated_state(config, max(SAVE_SIZES), folder / "big.json")
     out = {}
     for n in SAVE_SIZES:
-        optimizer = Optimizer.new(config)  # the campaign's Ax client, holding the first n trials
-        for trial in state.trials[:n]:
-            optimizer.complete(optimizer.attach(trial.params), trial.mean, trial.sem)
         part = state.model_copy(update={"trials": state.trials[:n]})
-        snapshot_s = _median_s(optimizer.snapshot)
-        part.ax = optimizer.snapshot()
-        out[n] = (snapshot_s, _median_s(lambda p=part: save_state(folder / "save.json", p)))
+        path = folder / f"save{n}.json"
+        write_s = _median_s(lambda p=part, path=path: save_state(path, p))
+        rebuild_s = _median_s(lambda p=part: Optimizer.rebuild(config, p.trials))
+        out[n] = {"kB": path.stat().st_size / 1e3, "write": write_s, "rebuild": rebuild_s}
     return out
 
 
-def main() -> None:
+SAVES_HEADER = "| trials in the state | state kB | state write s | Ax rebuild s (once, on resume) |"
+
+
+def _save_lines(saves: dict[int, dict[str, float]], load: float) -> list[str]:
+    per_trial_kb = (saves[max(SAVE_SIZES)]["kB"] - saves[min(SAVE_SIZES)]["kB"]) / (
+        max(SAVE_SIZES) - min(SAVE_SIZES))
+    return [
+        SAVES_HEADER,
+        "| ---: | ---: | ---: | ---: |",
+        *[f"| {n} | {s['kB']:.0f} | {s['write']:.3f} | {s['rebuild']:.2f} |" for n, s in saves.items()],
+        "",
+        "The state holds the config and the ledger only (schema 2). A write is one JSON dump of the "
+        f"whole ledger, so it is still linear in the trials, at ≈ {per_trial_kb:.1f} kB per trial: "
+        "tens of milliseconds at 300 trials, three writes per trial. Schema 1 (a569c3f) added Ax's "
+        "snapshot to every write: 0.127 / 1.131 / 3.379 s of snapshot + 0.016 / 0.044 / 0.104 s of "
+        "write at 10 / 100 / 300 trials (same machine, load 7.6). The Ax work moved to the resume, "
+        "once per process: the rebuild goes through Ax's `Client.complete_trial`, which re-sorts "
+        "Ax's whole data table at every call, so it grows with the square of the trials. "
+        f"Median of {REPEATS}; load average {load:.1f} when the saves were measured.",
+    ]
+
+
+def _replace_saves(text: str, lines: list[str]) -> str:
+    """``speed.md`` with its save table (from its header to the end) replaced by ``lines``."""
+    return text.split("| trials in the state")[0] + "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
     from agent.logs import quiet_libraries
 
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--saves", action="store_true", help="measure the saves only")
+    args = parser.parse_args(argv)
     quiet_libraries(load_ax=True)
     config = Config()
+    if args.saves:
+        with tempfile.TemporaryDirectory() as tmp:
+            saves = time_saves(config, Path(tmp))
+        lines = _save_lines(saves, os.getloadavg()[0])
+        RESULTS.write_text(_replace_saves(RESULTS.read_text(), lines))
+        print("\n".join(lines))
+        return
     with tempfile.TemporaryDirectory() as tmp:
         stages = {}
         for n in SIZES:
@@ -196,9 +237,7 @@ def main() -> None:
         "leave-one-out summary (without one it refits: add frame + GP fit + ≈ 1.5 s of torch import); "
         "polish CLI: `quietframe polish S.json --target 0.7 0.75 0.8 0.9` in a fresh process.",
         "",
-        "| trials in the state | Ax snapshot s | state write s |",
-        "| ---: | ---: | ---: |",
-        *[f"| {n} | {snap:.3f} | {write:.3f} |" for n, (snap, write) in saves.items()],
+        *_save_lines(saves, load),
     ]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines) + "\n")
