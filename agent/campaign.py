@@ -47,6 +47,7 @@ from agent.physics_prior import (
     cycle_time_prior_for,
     identify_cell,
 )
+from agent.proposers import Proposal, confirmation, proposer_for
 from agent.state import (
     Attempt,
     CampaignError,
@@ -54,7 +55,6 @@ from agent.state import (
     CampaignState,
     StateError,
     Trial,
-    TrialKind,
     load_recordings,
     load_state,
     new_state,
@@ -199,13 +199,12 @@ class Campaign:
         self.state_path = Path(state_path)
         self.adapter_factory = adapter_factory
         self.state = open_state(config, self.state_path, mode)
+        self.proposer = proposer_for(config, self.state.mode)
         self.envelope = envelope_for(config)
         self._optimizer: Optimizer | None = None  # Ax, imported and rebuilt on first use
         self._adapter: Adapter | None = None
         self._surrogate: tuple[int, TwoKernelGPR] | None = None
         self._recordings: dict[int, list[Recording]] = {}  # trial index -> its repeats
-        self._proposed_ei: dict[int, float] = {}  # Ax index -> EI of a physics proposal
-        self._proposed_by: dict[int, dict[str, dict[str, Any]]] = {}  # Ax index -> surrogate choice
 
     @property
     def optimizer(self) -> Optimizer:
@@ -256,13 +255,10 @@ class Campaign:
             return describe_error(exc)
         return None
 
-    def _new_trial(self, ax_index: int | None, params: dict[str, float], kind: TrialKind) -> Trial:
-        trial = Trial(index=len(self.state.trials), ax_index=ax_index, kind=kind,
-                      params={k: float(v) for k, v in params.items()}, status="running")
-        if kind == "model" and ax_index is not None:
-            trial.expected_improvement = (self._proposed_ei.pop(ax_index) if ax_index in self._proposed_ei
-                                          else self.optimizer.expected_improvement(ax_index))
-            trial.surrogate = self._proposed_by.pop(ax_index, None)
+    def _new_trial(self, proposal: Proposal) -> Trial:
+        trial = Trial(index=len(self.state.trials), ax_index=proposal.ax_index, kind=proposal.kind,
+                      params={k: float(v) for k, v in proposal.params.items()}, status="running",
+                      expected_improvement=proposal.expected_improvement, surrogate=proposal.surrogate)
         self.state.trials.append(trial)
         return trial
 
@@ -387,31 +383,9 @@ class Campaign:
         return [dict(zip(("v", "a", "j"), map(float, p), strict=True))
                 for p in self.config.grid.points()]
 
-    def _candidates(self, search_budget: int) -> list[tuple[int, dict[str, float], TrialKind]]:
-        """The next batch: Ax's proposals, or the next grid points (attached to Ax as data)."""
-        if self.state.mode == "grid":
-            done = sum(t.kind == "grid" for t in self.state.trials)
-            points = self.grid_points[done : done + self.config.campaign.batch_size]
-            return [(self.optimizer.attach(p), p, "grid") for p in points]
-        campaign = self.config.campaign
-        q = min(campaign.batch_size, search_budget - len(self.state.counted()))
-        if campaign.surrogate == "physics" and len(self.state.counted()) >= campaign.initial_trials:
-            from agent.physics_search import propose as propose_physics  # imports Ax (via the acquisition)
-
-            batch: list[tuple[int, dict[str, float], TrialKind]] = []
-            gp = self.surrogate()
-            for proposal in propose_physics(gp, self.td_s, q=q, seed=campaign.seed + len(self.state.trials)):
-                index = self.optimizer.attach(proposal.params)
-                self._proposed_ei[index] = proposal.expected_improvement
-                self._proposed_by[index] = surrogate_choice(gp)
-                batch.append((index, proposal.params, "model"))
-            return batch
-        return [(i, p, self.optimizer.kind_of(i)) for i, p in self.optimizer.propose(q)]  # type: ignore[misc]
-
-    def _search_done(self, search_budget: int) -> bool:
-        if self.state.mode == "grid":
-            return sum(t.kind == "grid" for t in self.state.trials) >= len(self.grid_points)
-        return len(self.state.counted()) >= search_budget or self.stopped_early()
+    def _candidates(self, search_budget: int) -> list[Proposal]:
+        """The next batch, from the campaign's proposer (:mod:`agent.proposers`)."""
+        return self.proposer.propose(self, search_budget)
 
     def stopped_early(self) -> bool:
         """The optional early stop (``campaign.early_stop_ei``): the last
@@ -427,8 +401,8 @@ class Campaign:
 
     def _search(self, search_budget: int, budget: int, notify: ProgressCallback | None) -> None:
         failed_in_a_row = 0
-        while not self._search_done(search_budget):
-            batch = [self._new_trial(i, params, kind) for i, params, kind in self._candidates(search_budget)]
+        while not self.proposer.done(self, search_budget):
+            batch = [self._new_trial(proposal) for proposal in self._candidates(search_budget)]
             self.save()
             for trial in batch:
                 self.execute(trial, self._repeats(trial))
@@ -531,7 +505,7 @@ class Campaign:
     def confirm(self, polished: Polished) -> Trial:
         """Run a polished optimum on the adapter as a confirmation trial (recorded and saved)."""
         try:
-            trial = self._new_trial(self.optimizer.attach(polished.params), polished.params, "confirm")
+            trial = self._new_trial(confirmation(self, polished))
             trial.predicted = {**polished.predicted, "td_s": polished.td_s, "fitness": polished.fitness,
                                "feasible": polished.feasible, "ga": polished.ga,
                                "cross_check": polished.cross_check, "message": polished.message}
@@ -588,20 +562,6 @@ class Campaign:
             return {"cycle_time": None, "vibration": None}
         mean, _ = self.surrogate().predict([[params["v"], params["a"], params["j"]]])
         return {"cycle_time": float(mean[0, 0]), "vibration": float(mean[0, 1])}
-
-
-def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
-    """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``)."""
-    from agent.surrogate import OUTPUTS
-
-    out: dict[str, dict[str, Any]] = {}
-    for name in OUTPUTS:
-        choice = gp.prior_choice_.get(name)
-        has_prior = (gp.cycle_time_prior_ if name == "cycle_time" else gp.vibration_prior_) is not None
-        out[name] = {"used": "physics" if has_prior else "plain"}
-        if choice is not None:
-            out[name].update(lpd_physics=choice["lpd_prior"], lpd_plain=choice["lpd_plain"])
-    return out
 
 
 def load_campaign_config(state: CampaignState, source: str) -> Config:

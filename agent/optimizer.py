@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 from agent import acquisition
 from agent.config import Config
 from agent.physics_prior import cycle_time_prior_for
-from agent.state import StateError, Trial
+from agent.state import StateError, Trial, TrialKind
 
 # Ledger feature name -> Ax metric name.
 METRIC_OF_FEATURE = {"cycle_time_s": "cycle_time", "vibration": "vibration"}
@@ -68,7 +68,7 @@ class Optimizer:
     def propose(self, q: int) -> list[tuple[int, dict[str, float]]]:
         return sorted(acquisition.propose(self.ax, q).items())
 
-    def kind_of(self, ax_index: int) -> str:
+    def kind_of(self, ax_index: int) -> TrialKind:
         """``"initial"`` for a space-filling (Sobol) trial, ``"model"`` for a BoTorch one."""
         node = acquisition.generation_node(self.ax, ax_index) or ""
         return "initial" if node.lower().startswith("sobol") else "model"

@@ -18,6 +18,7 @@ from agent import acquisition
 from agent.campaign import Campaign, load_campaign_config
 from agent.config import ConfigError, load_config
 from agent.optimizer import Optimizer
+from agent.proposers import Proposal
 from agent.state import StateError, load_state
 
 RUN = [sys.executable, "-m", "agent.cli", "run"]
@@ -221,7 +222,7 @@ def test_a_candidate_outside_the_envelope_never_reaches_the_adapter(write_config
     campaign = Campaign(load_config(write_config(budget=3, initial=3, repeats=1, adapter=_flaky(log))),
                         tmp_path / "S.json")
     (ax_index, params), = campaign.optimizer.propose(1)
-    trial = campaign._new_trial(ax_index, {**params, "v": 6000.0}, "model")  # e.g. a hand-edit
+    trial = campaign._new_trial(Proposal(ax_index, {**params, "v": 6000.0}, "model"))  # e.g. a hand-edit
     campaign.execute(trial, repeats=1)
     assert trial.status == "failed" and "safety.v_max = 5000" in trial.error and not trial.attempts
     assert _calls(log) == []

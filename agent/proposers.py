@@ -1,0 +1,148 @@
+"""Where a campaign's next trials come from: one small interface for every way of choosing them.
+
+A :class:`Proposer` turns the campaign as it stands into the next batch of candidates, each
+already a trial of the campaign's Ax experiment (Ax's own proposals, or points chosen here and
+attached), so that the ledger and Ax never disagree. The campaign's mode and ``[campaign]
+surrogate`` pick the proposer, in one place (:func:`proposer_for`):
+
+* grid mode: :class:`GridProposer`, the ``[grid]`` points in order (docs/method.md §8);
+* ``surrogate = "plain"`` or ``"cycle_time"``: :class:`AxProposer`, Ax's Sobol start, then its
+  BoTorch node (:mod:`agent.acquisition`);
+* ``surrogate = "physics"``: :class:`PhysicsProposer`, Ax's Sobol start, then
+  :func:`agent.physics_search.propose` on the campaign's surrogate.
+
+The GA optimum's confirmation trial is :func:`confirmation`, whatever the proposer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+from agent.config import Config
+from agent.state import CampaignMode, TrialKind
+
+if TYPE_CHECKING:  # the campaign hands itself to the proposers; they need Ax only when asked
+    from agent.campaign import Campaign
+    from agent.polish import Polished
+    from agent.surrogate import TwoKernelGPR
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """One candidate, already a trial of the campaign's Ax experiment.
+
+    ``params`` is ``{"v": mm/s, "a": mm/s², "j": mm/s³}``; ``expected_improvement`` the
+    acquisition's value for a model trial (``None`` otherwise); ``surrogate`` which surrogate
+    chose it (:func:`surrogate_choice`; physics proposals only).
+    """
+
+    ax_index: int
+    params: dict[str, float]
+    kind: TrialKind
+    expected_improvement: float | None = None
+    surrogate: dict[str, dict[str, Any]] | None = None
+
+
+class Proposer(Protocol):
+    """Chooses the next trials of a campaign."""
+
+    def propose(self, campaign: Campaign, search_budget: int) -> list[Proposal]:
+        """The next batch: at most ``[campaign] batch_size`` candidates (fewer, or none, when
+        nothing can be proposed until running trials complete). ``search_budget``: the
+        completed trials the search may spend."""
+        ...
+
+    def done(self, campaign: Campaign, search_budget: int) -> bool:
+        """Whether the search is over."""
+        ...
+
+
+class GridProposer:
+    """The campaign's ``[grid]`` points in order, each attached to Ax (the paper's baseline);
+    the grid, not the budget, sizes this search."""
+
+    def propose(self, campaign: Campaign, search_budget: int) -> list[Proposal]:
+        done = _grid_trials(campaign)
+        points = campaign.grid_points[done : done + campaign.config.campaign.batch_size]
+        return [Proposal(campaign.optimizer.attach(p), p, "grid") for p in points]
+
+    def done(self, campaign: Campaign, search_budget: int) -> bool:
+        """Every grid point has been tried."""
+        return _grid_trials(campaign) >= len(campaign.grid_points)
+
+
+def _grid_trials(campaign: Campaign) -> int:
+    """Grid points already in the ledger (however they ended)."""
+    return sum(t.kind == "grid" for t in campaign.state.trials)
+
+
+class AxProposer:
+    """Ax's generation strategy: Sobol trials (``"initial"``), then its BoTorch node (``"model"``,
+    with Ax's acquisition value as the expected improvement)."""
+
+    def propose(self, campaign: Campaign, search_budget: int) -> list[Proposal]:
+        optimizer = campaign.optimizer
+        out = []
+        for index, params in optimizer.propose(_batch_size(campaign, search_budget)):
+            kind = optimizer.kind_of(index)
+            value = optimizer.expected_improvement(index) if kind == "model" else None
+            out.append(Proposal(index, params, kind, value))
+        return out
+
+    def done(self, campaign: Campaign, search_budget: int) -> bool:
+        """The search budget is spent, or the optional early stop says the model expects no
+        more improvement."""
+        return len(campaign.state.counted()) >= search_budget or campaign.stopped_early()
+
+
+class PhysicsProposer(AxProposer):
+    """Ax's Sobol start until ``initial_trials`` trials are completed, then
+    :func:`agent.physics_search.propose` on the campaign's surrogate (refitted to every completed
+    trial), its points attached to Ax. Done as :class:`AxProposer` is."""
+
+    def propose(self, campaign: Campaign, search_budget: int) -> list[Proposal]:
+        settings = campaign.config.campaign
+        if len(campaign.state.counted()) < settings.initial_trials:
+            return super().propose(campaign, search_budget)
+        from agent.physics_search import propose
+
+        gp = campaign.surrogate()
+        choice = surrogate_choice(gp)
+        found = propose(gp, campaign.td_s, q=_batch_size(campaign, search_budget),
+                        seed=settings.seed + len(campaign.state.trials))
+        return [Proposal(campaign.optimizer.attach(p.params), p.params, "model",
+                         p.expected_improvement, choice) for p in found]
+
+
+def _batch_size(campaign: Campaign, search_budget: int) -> int:
+    """``q``: the batch size, or fewer when fewer trials are left in the search budget."""
+    return min(campaign.config.campaign.batch_size, search_budget - len(campaign.state.counted()))
+
+
+def proposer_for(config: Config, mode: CampaignMode) -> Proposer:
+    """The proposer of a campaign in ``mode`` with ``config`` (see the module docstring)."""
+    if mode == "grid":
+        return GridProposer()
+    if config.campaign.surrogate == "physics":
+        return PhysicsProposer()
+    return AxProposer()
+
+
+def confirmation(campaign: Campaign, polished: Polished) -> Proposal:
+    """The GA optimum ``polished`` as a confirmation trial, attached to Ax."""
+    return Proposal(campaign.optimizer.attach(polished.params), polished.params, "confirm")
+
+
+def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
+    """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``)."""
+    from agent.surrogate import OUTPUTS
+
+    out: dict[str, dict[str, Any]] = {}
+    for name in OUTPUTS:
+        choice = gp.prior_choice_.get(name)
+        has_prior = (gp.cycle_time_prior_ if name == "cycle_time" else gp.vibration_prior_) is not None
+        out[name] = {"used": "physics" if has_prior else "plain"}
+        if choice is not None:
+            out[name].update(lpd_physics=choice["lpd_prior"], lpd_plain=choice["lpd_plain"])
+    return out
