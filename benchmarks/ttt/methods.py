@@ -307,6 +307,7 @@ class _Timer:
     """Wall times of the calls of one wrapped function, s."""
 
     calls: list[float] = field(default_factory=list)
+    spans: list[tuple[float, float]] = field(default_factory=list)  # (start, end), perf_counter s
 
     def wrap(self, func: Callable[..., Any]) -> Callable[..., Any]:
         def timed(*args: Any, **kwargs: Any) -> Any:
@@ -314,18 +315,24 @@ class _Timer:
             try:
                 return func(*args, **kwargs)
             finally:
-                self.calls.append(time.perf_counter() - t0)
+                t1 = time.perf_counter()
+                self.calls.append(t1 - t0)
+                self.spans.append((t0, t1))
 
         return timed
+
+    def within(self, outer: _Timer) -> list[float]:
+        """The wall times of this timer's calls made during one of ``outer``'s, s."""
+        return [t1 - t0 for t0, t1 in self.spans if any(a <= t0 and t1 <= b for a, b in outer.spans)]
 
 
 def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                mode: str = "active") -> Callable[[Task], Trace]:
     """A :attr:`Method.run` for a quietframe campaign with config ``overrides``.
 
-    The campaign runs in a temporary directory (state and recordings are not kept; the state
-    is not saved after each change, which only costs time); the proposal, the final surrogate
-    fit and the GA polish are timed by wrapping the campaign's own methods on the instance.
+    The campaign runs in a temporary directory (state and recordings are not kept); the
+    proposal, the final surrogate fit and the GA polish are timed by wrapping the campaign's
+    own methods on the instance.
     """
 
     def run(task: Task) -> Trace:
@@ -339,9 +346,6 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
         propose, fit, polish = _Timer(), _Timer(), _Timer()
         with tempfile.TemporaryDirectory(prefix="qf-bench-") as tmp:
             campaign = Campaign(config, Path(tmp) / "state.json", mode=mode)  # type: ignore[arg-type]
-            # The state file is thrown away, and its save after every state change (an Ax
-            # snapshot each time) grows with the trials: 316 grid trials took > 5 min of saving.
-            campaign.save = lambda: None  # type: ignore[method-assign]
             # The proposal: Ax's (its model fit included) or, for surrogate = "physics", the frame
             # identification, the surrogate fit and agent.physics_search's search.
             campaign._candidates = propose.wrap(campaign._candidates)  # type: ignore[method-assign]
@@ -363,12 +367,12 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
             seen = [None] * len(done)
         final = {k: state.recommendation[k] for k in INPUTS} if state.recommendation else seen[-1]
         recs = [*seen[: len(done) - 1], final]
-        fit_s = max(fit.calls, default=0.0)  # the first call fits; later ones are cached
-        polish_s = sum(polish.calls)
+        fit_s = max(fit.calls, default=0.0)  # a fit takes seconds, a cached call microseconds
+        ga_s = sum(polish.calls) - sum(fit.within(polish))  # polish refits only if nothing did before
         rec = state.recommendation or {}
         return finish_trace(task, measured, recs, propose_s=propose.calls, started=started,
                             kinds=[t.kind for t in done], fit_s=round(fit_s, 3),
-                            ga_s=round(max(polish_s - fit_s, 0.0), 3) if polish.calls else None,
+                            ga_s=round(ga_s, 3) if polish.calls else None,
                             note=rec.get("note"))
 
     return run

@@ -15,8 +15,10 @@ import pytest
 
 from adapters.simulated import SimulatedCell
 from agent import acquisition
-from agent.campaign import Campaign, incumbent
+from agent.campaign import Campaign, incumbent, load_campaign_config
 from agent.config import ConfigError, load_config
+from agent.optimizer import Optimizer
+from agent.proposers import Proposal
 from agent.state import StateError, Trial, load_state, new_state
 
 RUN = [sys.executable, "-m", "agent.cli", "run"]
@@ -32,12 +34,15 @@ def _calls(log: Path) -> list[dict]:
 
 
 def _assert_ledger_matches_ax(state) -> None:
-    client = acquisition.restore(state.ax)
+    """The ledger rebuilds into an Ax experiment holding each trial once, as it ended."""
+    client = Optimizer.rebuild(load_campaign_config(state, "<state>"), state.trials).ax
     ax_status = acquisition.trial_statuses(client)
     completed = [t.ax_index for t in state.trials if t.status == "completed"]
     assert len(completed) == len(set(completed)), "a completed trial appears twice"
-    for trial in state.trials:  # a trial abandoned by Ctrl-C is FAILED (not pending) in Ax
-        expected = "failed" if trial.status == "abandoned" else trial.status
+    for trial in state.trials:  # a trial abandoned by Ctrl-C is FAILED (not pending) in Ax, one
+        expected = "failed" if trial.status == "abandoned" else trial.status  # refused: ABANDONED
+        if trial.status == "failed" and not trial.attempts:
+            expected = "abandoned"
         assert ax_status[trial.ax_index] == expected, f"trial {trial.index}"
     observed = acquisition.observations(client)
     for trial in state.trials:
@@ -238,11 +243,11 @@ def test_a_candidate_outside_the_envelope_never_reaches_the_adapter(write_config
     campaign = Campaign(load_config(write_config(budget=3, initial=3, repeats=1, adapter=_flaky(log))),
                         tmp_path / "S.json")
     (ax_index, params), = campaign.optimizer.propose(1)
-    trial = campaign._new_trial(ax_index, {**params, "v": 6000.0}, "model")  # e.g. a hand-edit
+    trial = campaign._new_trial(Proposal(ax_index, {**params, "v": 6000.0}, "model"))  # e.g. a hand-edit
     campaign.execute(trial, repeats=1)
     assert trial.status == "failed" and "safety.v_max = 5000" in trial.error and not trial.attempts
     assert _calls(log) == []
-    assert acquisition.trial_statuses(campaign.optimizer.client)[ax_index] == "abandoned"
+    assert acquisition.trial_statuses(campaign.optimizer.ax)[ax_index] == "abandoned"
     assert load_state(tmp_path / "S.json").trials[0].status == "failed"
 
 
