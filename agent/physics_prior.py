@@ -20,8 +20,8 @@ added back wherever a cycle time is predicted:
   ``posterior`` / ``predict`` / ``sample`` add back.
 
 This is a GP with the deterministic prior mean ``T_model`` (no learned parameters), written
-as a transformed output so it survives Ax's JSON snapshot: only two floats (``stroke_mm``,
-``dwell_s``) are stored. Only the fused acquisition supports it: the constrained mode's Ax
+as a transformed output whose only parameters are two floats (``stroke_mm``, ``dwell_s``:
+:meth:`CycleTimePrior.as_options`), which the Ax generator's options carry. Only the fused acquisition supports it: the constrained mode's Ax
 outcome constraint ``cycle_time <= Td`` would apply to the residual, so
 ``acquisition = "constrained"`` with either prior is a config error.
 
