@@ -313,8 +313,10 @@ def _markdown(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any]
         lines.append(f"* Note: {args.note}")
     lines += [
         "",
-        "Metric: each method's own recommendation after n trials (quietframe: its incumbent, and at "
-        "the budget its confirmed GA-polished recommendation; the others: best observed feasible by "
+        "Metric: each method's own recommendation after n trials (quietframe: its incumbent as the "
+        "campaign saw it after trial n — from code of 2026-12-16 on, by the surrogate's posterior mean "
+        "once the model phase begins — and at the budget its confirmed GA-polished recommendation; "
+        "the others: best observed feasible by "
         "measured means; grid: only after trial 316), re-evaluated on the noise-free simulator. It counts "
         "only if its true cycle time meets Td; then excess = (A − A*)/A* against the ground truth A* "
         "(differential evolution + polish; MuJoCo cells: Sobol + Nelder-Mead; `ground_truth.json`). "
