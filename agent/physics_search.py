@@ -18,12 +18,14 @@ every proposal, while the data Ax stores for a trial are fixed; and ``φ`` is nu
 door path's commanded acceleration and an FFT), so the acquisition has no gradient in ``x``
 for L-BFGS-B. The search is therefore gradient-free: a scrambled Sobol set of the box plus
 Gaussian perturbations around the best trials, then Nelder-Mead from the best distinct
-candidates, all on the unit cube. The campaign attaches the point to Ax (``attach_trial``), so
-the ledger and the Ax snapshot hold it like any other trial.
+candidates, all on the unit cube (the Nelder-Mead runs side by side, one posterior call per
+step for all of them: :func:`agent.ga.run_in_lockstep`). The campaign attaches the point to Ax
+(``attach_trial``), so the ledger and the Ax snapshot hold it like any other trial.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,8 +34,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.stats import qmc
 
 from agent.fused_acquisition import padded_vibration_range
-from agent.ga import distinct_starts, nelder_mead_polish
-from agent.surrogate import DTYPE, INPUTS, TwoKernelGPR, torch_threads
+from agent.ga import BatchFitness, distinct_starts, nelder_mead_polish, run_in_lockstep
+from agent.surrogate import DTYPE, INPUTS, OUTPUTS, TwoKernelGPR, torch_threads
 from objectives.fitness import fused_fitness
 
 # Ours, measured on the benchmark problems (a few seconds per proposal on 2 cores, most of it
@@ -63,18 +65,25 @@ class Proposal:
 
 def fused_expected_improvement(
     gp: TwoKernelGPR, X: ArrayLike, td_s: float, vib_range: tuple[float, float], best_f: float,
-    *, n_samples: int = N_SAMPLES, seed: int = 0,
+    *, n_samples: int = N_SAMPLES, seed: int = 0, shared_draws: bool = False,
 ) -> NDArray[np.float64]:
     """Monte-Carlo ``EI`` of ``−F`` at rows ``X`` (m, 3), raw units -> (m,), dimensionless.
 
-    Each point's marginal posterior is sampled (``q = 1``); the same ``seed`` gives the same
-    draws for the same number of points, so a local search sees a deterministic function.
+    Each point's marginal posterior is sampled (``q = 1``) from standard-normal base samples
+    drawn after seeding torch with ``seed``: one independent set per row (``shared_draws =
+    False``; the same ``seed`` gives the same draws for the same number of points), or the one
+    set a lone point gets, for every row (``shared_draws``: a point's value then does not
+    depend on the batch it comes in, so local searches can pool their points).
     """
     X = np.asarray(X, dtype=float).reshape(-1, 3)
     with torch.no_grad(), torch_threads(), torch.random.fork_rng():
         torch.manual_seed(seed)
+        # What the posterior's own ``rsample`` draws: (points, outputs, samples) ...
+        base = torch.randn(1 if shared_draws else len(X), len(OUTPUTS), n_samples, dtype=DTYPE)
         post = gp.posterior(torch.as_tensor(X[:, None, :], dtype=DTYPE))
-        draws = post.rsample(torch.Size([n_samples])).numpy()[..., 0, :]  # (S, m, 2)
+        # ... in the layout ``rsample_from_base_samples`` takes: (samples, points, q = 1, outputs).
+        base = base.expand(len(X), -1, -1).permute(2, 0, 1).unsqueeze(2)
+        draws = post.rsample_from_base_samples(torch.Size([n_samples]), base).numpy()[..., 0, :]  # (S, m, 2)
     fitness = fused_fitness(draws[..., 0], draws[..., 1], td_s, *vib_range)
     return np.maximum(best_f - fitness, 0.0).mean(axis=0)
 
@@ -111,19 +120,26 @@ def propose(gp: TwoKernelGPR, td_s: float, *, q: int = 1, seed: int = 0) -> list
                     + LOCAL_STEP * rng.standard_normal((len(centres) * N_LOCAL, 3)), 0.0, 1.0)
     unit = np.vstack([sobol, local])
 
-    def ei_of_unit(u: NDArray[np.float64]) -> NDArray[np.float64]:
+    def ei_of_unit(u: NDArray[np.float64], shared_draws: bool = False) -> NDArray[np.float64]:
         return fused_expected_improvement(gp, lo + np.clip(u, 0.0, 1.0) * span, td_s, vib_range,
-                                          best_f, seed=seed)
+                                          best_f, seed=seed, shared_draws=shared_draws)
 
     ei = ei_of_unit(unit)
     if not np.any(ei > 0):  # nothing improves in any draw: rank by the posterior-mean fitness
         ei = -np.asarray(fused_fitness(*gp.predict(lo + unit * span)[0].T, td_s, *vib_range))
     order = np.argsort(-ei)
-    found: list[tuple[float, NDArray[np.float64]]] = []
-    for i in distinct_starts(unit, order, max(NM_STARTS, q), BATCH_MIN_DISTANCE):
-        u, neg_ei, _ = nelder_mead_polish(lambda u: -float(ei_of_unit(u[None, :])[0]), unit[i],
-                                          -float(ei[i]), maxfev=NM_MAXFEV)
-        found.append((-neg_ei, u))
+
+    def refine(i: int) -> Callable[[BatchFitness], tuple[float, NDArray[np.float64]]]:
+        def task(request: BatchFitness) -> tuple[float, NDArray[np.float64]]:
+            u, neg_ei, _ = nelder_mead_polish(lambda u: -float(request(u[None, :])[0]), unit[i],
+                                              -float(ei[i]), maxfev=NM_MAXFEV)
+            return -neg_ei, u
+        return task
+
+    # The searches run side by side, one pooled posterior call per step; each sees the values it
+    # would see alone (shared draws), so the result is that of running them one after another.
+    starts = distinct_starts(unit, order, max(NM_STARTS, q), BATCH_MIN_DISTANCE)
+    found = run_in_lockstep(lambda u: ei_of_unit(u, shared_draws=True), [refine(i) for i in starts])
     found += [(float(ei[i]), unit[i]) for i in order]  # fall-backs if the refined ones merge
     found.sort(key=lambda item: -item[0])
     chosen: list[tuple[float, NDArray[np.float64]]] = []

@@ -102,6 +102,19 @@ def test_expected_improvement_is_deterministic_non_negative_and_maximised_by_pro
         _best_f(physics), seed=1).max() - 1e-12
 
 
+def test_shared_draws_make_a_points_ei_independent_of_its_batch(trials) -> None:
+    _, physics = _models(trials)
+    X = _sobol(5, seed=2)
+    vib_range = (float(trials["Y"][:, 1].min()), float(trials["Y"][:, 1].max()))
+    best_f = 1.2  # above the F >= 1 of points slightly too slow: most points improve on it
+    alone = [fused_expected_improvement(physics, x[None, :], TD_S, vib_range, best_f, seed=4)[0] for x in X]
+    pooled = fused_expected_improvement(physics, X, TD_S, vib_range, best_f, seed=4, shared_draws=True)
+    assert np.count_nonzero(alone) >= 3
+    np.testing.assert_allclose(pooled, alone, rtol=1e-12)
+    # Without sharing, each row has draws of its own: the batch's values are not the lone ones.
+    assert not np.allclose(fused_expected_improvement(physics, X, TD_S, vib_range, best_f, seed=4), alone)
+
+
 def test_a_batch_is_distinct_and_led_by_the_single_proposal(trials) -> None:
     _, physics = _models(trials)
     batch = propose(physics, TD_S, q=3, seed=1)
