@@ -58,6 +58,7 @@ class GASettings:
     max_generations: int = 300  # MATLAB default: 100 · number of variables
     initial_step: float = 0.25  # ours: mutation step as a fraction of the box edge
     hybrid: bool = True  # ours, like MATLAB's HybridFcn: bounded Nelder-Mead from the GA's best
+    hybrid_xtol: float = 1e-4  # MATLAB fminsearch's TolX, on the unit cube (0.2 mm/s of a 2000 mm/s edge)
 
     def __post_init__(self) -> None:
         if self.population < 4:
@@ -68,6 +69,8 @@ class GASettings:
             raise ValueError(f"elite_count must be in [0, population), got {self.elite_count}")
         if self.stall_generations < 1 or self.max_generations < 1:
             raise ValueError("stall_generations and max_generations must be >= 1")
+        if not self.hybrid_xtol > 0:
+            raise ValueError(f"hybrid_xtol must be > 0, got {self.hybrid_xtol}")
 
 
 @dataclass(frozen=True)
@@ -214,8 +217,12 @@ def minimize_ga(
     best_u, best_f = pop[order[0]], float(scores[order[0]])
     if settings.hybrid:
         def hybrid(k: int) -> Callable[[BatchFitness], tuple[NDArray, float, int]]:
+            # It stops when the simplex is within hybrid_xtol and its values within the GA's own
+            # function tolerance: tighter, it crawls along the fitness' step at T = Td for
+            # hundreds of calls that improve F by < 1e-5.
             return lambda request: nelder_mead_polish(lambda u: float(request(u[None, :])[0]), pop[k],
-                                                      float(scores[k]))
+                                                      float(scores[k]), xatol=settings.hybrid_xtol,
+                                                      fatol=settings.function_tolerance)
 
         polished = run_in_lockstep(evaluate, [hybrid(k) for k in distinct_starts(pop, order, HYBRID_STARTS)])
         for u, f, used in polished:
@@ -237,17 +244,20 @@ def distinct_starts(pop: NDArray, order: NDArray, n: int, min_distance: float = 
 
 
 def nelder_mead_polish(
-    scalar: Callable[[NDArray], float], start: NDArray, start_f: float, maxfev: int | None = None
+    scalar: Callable[[NDArray], float], start: NDArray, start_f: float, maxfev: int | None = None,
+    *, xatol: float = 1e-7, fatol: float = 1e-9,
 ) -> tuple[NDArray, float, int]:
     """Bounded Nelder-Mead polish in the unit cube; keeps the start if it does not improve.
 
     Derivative-free, so it copes with the fused fitness' step at ``T = Td`` (docs/method.md §6).
-    ``maxfev`` defaults to 400 calls per input. Returns ``(x, f, calls)``.
+    ``maxfev`` defaults to 400 calls per input; it stops earlier when the simplex spans less
+    than ``xatol`` (unit cube) and its values less than ``fatol`` (scipy's criteria). Returns
+    ``(x, f, calls)``.
     """
     from scipy.optimize import minimize
 
     res = minimize(scalar, start, method="Nelder-Mead", bounds=[(0.0, 1.0)] * start.size,
-                   options={"xatol": 1e-7, "fatol": 1e-9, "maxfev": maxfev or 400 * start.size,
+                   options={"xatol": xatol, "fatol": fatol, "maxfev": maxfev or 400 * start.size,
                             "initial_simplex": _simplex(start)})
     if res.fun < start_f:
         return np.clip(res.x, 0.0, 1.0), float(res.fun), int(res.nfev)

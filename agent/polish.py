@@ -12,10 +12,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import gpytorch
+import linear_operator
 import numpy as np
 from numpy.typing import NDArray
 
-from agent.ga import BatchFitness, GASettings, minimize_ga, multistart_lbfgsb, run_in_lockstep
+from agent.ga import BatchFitness, GAResult, GASettings, minimize_ga, multistart_lbfgsb, run_in_lockstep
 from agent.surrogate import INPUTS, TwoKernelGPR
 from objectives.fitness import fused_fitness, vibration_range
 
@@ -86,6 +88,34 @@ def surrogate_fitness(
     return _fitness_of(gp.predict, td_s, vib_lo, vib_hi, kappa)
 
 
+def _remembering(predict: Predict) -> Predict:
+    """``predict`` that computes each distinct row of ``X`` (n, 3) once and remembers it.
+
+    The GA asks again for points it has seen (a converged population repeats its members; the
+    targets of :func:`polish_many` start from the same random population, the trade-off curve's
+    ten runs from nearly the same): the vibration prior ``φ`` costs per point, so these are
+    answered from memory. (A row's value can differ from a fresh batch's in the last digits:
+    batched matrix products round differently.)
+    """
+    memo: dict[bytes, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+
+    def cached(X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        rows = np.ascontiguousarray(X, dtype=float).reshape(-1, len(INPUTS))
+        if not len(rows):
+            return predict(rows)
+        keys = [row.tobytes() for row in rows]
+        missing = list({key: i for i, key in enumerate(keys) if key not in memo}.values())
+        if missing:
+            # gpytorch's and linear_operator's argument checks off: the same numbers, a
+            # millisecond less per call (the GA makes hundreds of small calls).
+            with gpytorch.settings.debug(False), linear_operator.settings.debug(False):
+                mean, std = predict(rows[missing])
+            memo.update((keys[i], (m, sd)) for i, m, sd in zip(missing, mean, std, strict=True))
+        return np.array([memo[key][0] for key in keys]), np.array([memo[key][1] for key in keys])
+
+    return cached
+
+
 def _infeasible_message(predict: Predict, bounds: NDArray, td_s: float, kappa: float, seed: int) -> str:
     def cycle_time(X: NDArray[np.float64]) -> NDArray[np.float64]:
         mean, std = predict(X)
@@ -105,13 +135,20 @@ def _polish_one(
     """:func:`polish` with every surrogate call through ``predict``."""
     fitness = _fitness_of(predict, td_s, vib_lo, vib_hi, kappa)
     seeds = gp.X_train_[np.argsort(fitness(gp.X_train_))[:5]]  # the best trials join the start
-    result = minimize_ga(fitness, gp.bounds_, settings, seed=seed, initial=seeds)
+
+    def ga(request: BatchFitness) -> GAResult:
+        return minimize_ga(request, gp.bounds_, settings, seed=seed, initial=seeds)
+
+    def lbfgsb(request: BatchFitness) -> float:
+        return multistart_lbfgsb(request, gp.bounds_, n_starts=CROSS_CHECK_STARTS, seed=seed)[1]
+
+    # The cross-check runs beside the GA (one surrogate call per round for both), not after it.
+    result, *checked = run_in_lockstep(fitness, [ga, lbfgsb] if cross_check else [ga])
     mean, std = predict(result.x[None, :])
     check = None
     if cross_check:
-        _, lbfgsb = multistart_lbfgsb(fitness, gp.bounds_, n_starts=CROSS_CHECK_STARTS, seed=seed)
-        check = {"lbfgsb_fitness": lbfgsb,
-                 "ga_not_beaten": bool(result.fitness <= lbfgsb + CROSS_CHECK_TOLERANCE)}
+        check = {"lbfgsb_fitness": checked[0],
+                 "ga_not_beaten": bool(result.fitness <= checked[0] + CROSS_CHECK_TOLERANCE)}
     feasible = result.fitness < 1.0
     return Polished(
         td_s=td_s,
@@ -144,9 +181,10 @@ def polish_many(
     :func:`polish` for its target alone.
     """
     lo, hi = vibration_range(vibration_data)
+    predict = _remembering(gp.predict)
 
     def pooled(X: NDArray[np.float64]) -> NDArray[np.float64]:
-        mean, std = gp.predict(X)
+        mean, std = predict(X)
         return np.hstack([mean, std])  # (n, 4): the columns each target splits back
 
     def task(td: float) -> Callable[[BatchFitness], Polished]:
@@ -189,7 +227,7 @@ def polish(
         Also run :func:`agent.ga.multistart_lbfgsb` on the same function.
     """
     lo, hi = vibration_range(vibration_data)
-    return _polish_one(gp.predict, gp, td_s, lo, hi, kappa, settings, seed, cross_check)
+    return _polish_one(_remembering(gp.predict), gp, td_s, lo, hi, kappa, settings, seed, cross_check)
 
 
 def tradeoff_curve(

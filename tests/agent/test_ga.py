@@ -96,7 +96,7 @@ def test_operators():
 @pytest.mark.parametrize(
     ("kwargs", "needle"),
     [({"population": 2}, "population"), ({"crossover_fraction": 1.5}, "crossover_fraction"),
-     ({"elite_count": 60}, "elite_count")],
+     ({"elite_count": 60}, "elite_count"), ({"hybrid_xtol": 0.0}, "hybrid_xtol")],
 )
 def test_bad_settings(kwargs, needle):
     with pytest.raises(ValueError, match=needle):
