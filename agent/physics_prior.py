@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
+from agent.memo import remembered
 from objectives.cell_fit import (
     blended_path,
     effective_path,
@@ -175,6 +176,11 @@ def _likeliest_path(
     return min(candidates, key=mismatch)
 
 
+# The span's synthetic recordings are made again only when its inputs change: once the first
+# MAX_SPAN_TRIALS are in and the stroke and dwell stand, every proposal asks the same question.
+_identify_y_span = remembered(identify_y_span)
+
+
 def identify_cell(
     cell: Any, X: ArrayLike, cycle_time_s: ArrayLike, cycle_time_sem_s: ArrayLike,
     recordings: list[list[Recording]],
@@ -216,8 +222,8 @@ def identify_cell(
                  for recs in recordings[:MAX_SPAN_TRIALS]]
         fs = float(recordings[0][0].fs)
         span_X = np.asarray(X, dtype=float)[:MAX_SPAN_TRIALS]
-        span, _ = identify_y_span(estimate.path, use["stroke_mm"], span_X, spans, dwell_s=use["dwell_s"],
-                                  n_cycles=estimate.n_cycles, fs_hz=fs, lowpass_hz=estimate.lowpass_hz)
+        span, _ = _identify_y_span(estimate.path, use["stroke_mm"], span_X, spans, dwell_s=use["dwell_s"],
+                                   n_cycles=estimate.n_cycles, fs_hz=fs, lowpass_hz=estimate.lowpass_hz)
         ratios = np.asarray(spans) / np.median(spans)
         scatter = float(np.std(ratios, ddof=1) / math.sqrt(len(spans))) if len(spans) > 1 else 1.0
         sd = span * max(scatter, SPAN_ACCURACY)
