@@ -1,5 +1,5 @@
 """The soak benchmark: its faulty adapter, its checks (they must catch a lost or doubled trial),
-and a small soak (12 trials, 3 kills) of real processes killed with SIGKILL."""
+and a small soak (8 trials, 2 kills; 12 and 3 with -m slow) of real processes killed with SIGKILL."""
 
 from __future__ import annotations
 
@@ -63,13 +63,14 @@ def test_the_checks_pass_a_sound_campaign_and_catch_a_lost_or_doubled_trial(smal
     assert any("adapter calls" in p for p in soak.check(small_campaign, trials=3)["problems"])
 
 
-@pytest.mark.timeout(900)  # ~40 s alone on 2 cores; minutes on a loaded machine
-def test_a_small_soak_of_killed_and_resumed_processes(tmp_path: Path) -> None:
+@pytest.mark.timeout(900)  # ~25 s alone on 2 cores (the slow one ~40 s); minutes on a loaded machine
+@pytest.mark.parametrize(("trials", "kills"), [(8, 2), pytest.param(12, 3, marks=pytest.mark.slow)])
+def test_a_small_soak_of_killed_and_resumed_processes(tmp_path: Path, trials: int, kills: int) -> None:
     out = tmp_path / "soak.md"
-    assert soak.main(["--trials", "12", "--kills", "3", "--out", str(out), "--workdir",
+    assert soak.main(["--trials", str(trials), "--kills", str(kills), "--out", str(out), "--workdir",
                       str(tmp_path / "run")]) == 0
     page = out.read_text()
-    assert "**all checks passed**" in page and "| kill -9 (mid-trial) | 3 (" in page
+    assert "**all checks passed**" in page and f"| kill -9 (mid-trial) | {kills} (" in page
     state = load_state(tmp_path / "run" / "S.json")
-    assert len(state.counted()) == 12 and state.recommendation is not None
+    assert len(state.counted()) == trials and state.recommendation is not None
     assert np.all([t.status == "completed" or t.error for t in state.trials])
