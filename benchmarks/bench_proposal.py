@@ -25,7 +25,9 @@ REPEATS = 5  # proposals timed per size and mode (median reported)
 RESULTS = Path(__file__).parent / "results" / "proposal.md"
 
 
-def _filled_client(mode: str, n: int, seed: int = 0) -> object:
+def filled_client(mode: str, n: int, seed: int = 0) -> object:
+    """An Ax client of the default config, made as the campaign makes it, holding ``n``
+    noise-free simulated trials at seeded uniform random points."""
     config = Config()
     client = acquisition.make_client(config.search.bounds(), config.objective.cycle_time_max_s,
                                      mode=mode, n_sobol=5, seed=seed)
@@ -43,7 +45,7 @@ def _filled_client(mode: str, n: int, seed: int = 0) -> object:
 
 def time_proposals(mode: str, n: int) -> list[float]:
     """Wall seconds of ``REPEATS`` proposals at ``n`` completed trials (first one warms up)."""
-    client = _filled_client(mode, n)
+    client = filled_client(mode, n)
     acquisition.propose(client, 1)  # warm-up: first BoTorch proposal in the process
     times = []
     for _ in range(REPEATS):

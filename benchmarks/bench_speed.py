@@ -5,14 +5,20 @@ of the default config directly (no optimiser: trials at scrambled Sobol points, 
 cheap as the simulator is), writes the campaign state and its recordings to a temporary
 folder, and times, on the default physics surrogate:
 
+* **cell** — identifying the cell (stroke, dwell, Y span) from the trials (``identify_cell``;
+  its Y-span fit is remembered between proposals once its inputs stop changing);
 * **frame** — identifying the modal frame from every recording and the executed profile's
   low-pass (``VibrationPrior.identify``);
 * **GP fit** — fitting both GPs with their physics priors (``TwoKernelGPR.fit``);
 * **φ** — the vibration prior on one proposal's candidate set (Sobol + local points);
-* **search** — one physics-default proposal (``agent.physics_search.propose``), against
-  **Ax** — one plain proposal through Ax's BoTorch node (:mod:`benchmarks.bench_proposal`);
-* **GA** — polish of four targets (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B cross-check)
-  plus the 10-point trade-off curve, on the fitted surrogate;
+* **search** — the physics-default search on the fitted GP (``agent.physics_search.propose``);
+* **proposal** — all of one physics-default proposal as the campaign makes it: cell, frame,
+  GP fit and search (``fit_surrogate`` on the recordings held in memory, then ``propose``),
+  against **Ax** — one plain proposal through Ax's BoTorch node, its GP fit included
+  (:mod:`benchmarks.bench_proposal`);
+* **GA** — polish of four targets side by side (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B
+  cross-check; ``polish_many``, as ``quietframe polish --target …``) plus the 10-point
+  trade-off curve, on the fitted surrogate;
 * **status** / **polish CLI** — ``quietframe status`` (on a state holding the stored model
   fit, as a campaign leaves it) and ``quietframe polish --target …`` (at 10 trials) as a user
   runs them (a fresh process: imports, state load, fits included);
@@ -28,6 +34,7 @@ from __future__ import annotations
 
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -36,7 +43,7 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.stats import qmc
@@ -83,34 +90,64 @@ def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> 
     return state
 
 
-def _median_s(run: Callable[[], Any], repeats: int = REPEATS) -> float:
-    """Median wall seconds of ``repeats`` calls of ``run``."""
-    times = []
+class Timing(NamedTuple):
+    """Median seconds of a stage: on the wall clock, and of CPU (this process's threads, or the
+    command's process) — on a machine shared with other jobs the CPU seconds are close to what
+    the wall would show on an idle one."""
+
+    wall_s: float
+    cpu_s: float
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _median_s(run: Callable[[], Any], repeats: int = REPEATS, cpu: Callable[[], float] = time.process_time,
+              ) -> Timing:
+    """Median wall and CPU seconds of ``repeats`` calls of ``run``."""
+    walls, cpus = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), cpu()
         run()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        walls.append(time.perf_counter() - start)
+        cpus.append(cpu() - start_cpu)
+    return Timing(statistics.median(walls), statistics.median(cpus))
 
 
-def _cli_s(*args: str, repeats: int = REPEATS) -> float:
-    """Wall seconds of one ``quietframe`` command in a fresh interpreter (median)."""
+def _cli_s(*args: str, repeats: int = REPEATS) -> Timing:
+    """Seconds of one ``quietframe`` command in a fresh interpreter (median)."""
     command = [sys.executable, "-c", "import sys; from agent.cli import main; sys.exit(main())", *args]
-    return _median_s(lambda: subprocess.run(command, check=True, capture_output=True), repeats)
+    return _median_s(lambda: subprocess.run(command, check=True, capture_output=True), repeats,
+                     cpu=_children_cpu_s)
 
 
-def time_stages(config: Config, n: int, folder: Path) -> dict[str, float]:
+def _ax_proposal_s(n: int) -> Timing:
+    """One plain proposal through Ax's BoTorch node at ``n`` trials, each on a client restored
+    from the snapshot (as a resumed campaign is; :func:`benchmarks.bench_proposal.time_proposals`)."""
+    from agent import acquisition
+    from benchmarks.bench_proposal import filled_client
+
+    client = filled_client("fused", n)
+    acquisition.propose(client, 1)  # warm-up: first BoTorch proposal in the process
+    snapshot = acquisition.snapshot(client)
+    fresh = iter([acquisition.restore(snapshot) for _ in range(REPEATS)])
+    return _median_s(lambda: acquisition.propose(next(fresh), 1))
+
+
+def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     """Seconds per stage at ``n`` trials (see the module docstring)."""
     from agent import physics_search
     from agent.campaign import fit_surrogate, training_data, trial_recordings
-    from agent.physics_prior import CellEstimate, VibrationPrior, cycle_time_prior_for
-    from agent.polish import polish, tradeoff_curve
+    from agent.physics_prior import CellEstimate, VibrationPrior, cycle_time_prior_for, identify_cell
+    from agent.polish import polish_many, tradeoff_curve
     from agent.surrogate import TwoKernelGPR
-    from benchmarks.bench_proposal import time_proposals
 
     path = folder / f"S{n}.json"
     state = simulated_state(config, n, path)
-    recordings = trial_recordings(state, path)
+    held: dict = {}  # trial index -> its recordings, as the campaign keeps them in memory
+    recordings = trial_recordings(state, path, held)
     cell = CellEstimate.from_config(config.cell)
     X, Y, Yvar = training_data(state)
     td, seed, kappa = config.objective.cycle_time_max_s, config.campaign.seed, config.campaign.polish_kappa
@@ -125,17 +162,21 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, float]:
         TwoKernelGPR(config.search.bounds(), seed=seed, cycle_time_prior=cycle_time_prior_for(config),
                      vibration_prior=gp.vibration_prior).fit(X, Y, Yvar)
 
-    def ga() -> None:
-        for target in TARGETS_S:
-            polish(gp, target, vib, kappa=kappa, seed=seed, cross_check=True)
+    def ga() -> None:  # as `quietframe polish --target ...` does it
+        polish_many(gp, TARGETS_S, vib, kappa=kappa, seed=seed, cross_check=True)
         tradeoff_curve(gp, vib, n_points=10, kappa=kappa, seed=seed)
 
+    def proposal() -> None:
+        physics_search.propose(fit_surrogate(state, str(path), held), td, seed=seed)
+
     return {
+        "cell": _median_s(lambda: identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), recordings)),
         "frame": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1])),
         "GP fit": _median_s(gp_fit),
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
-        "Ax": statistics.median(time_proposals("fused", n)),
+        "proposal": _median_s(proposal),
+        "Ax": _ax_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),
         "status": _cli_s("status", str(path)),
         **({"polish CLI": _cli_s("polish", str(path), "--target", *map(str, TARGETS_S),
@@ -154,9 +195,9 @@ def time_saves(config: Config, folder: Path) -> dict[int, tuple[float, float]]:
         for trial in state.trials[:n]:
             optimizer.complete(optimizer.attach(trial.params), trial.mean, trial.sem)
         part = state.model_copy(update={"trials": state.trials[:n]})
-        snapshot_s = _median_s(optimizer.snapshot)
+        snapshot_s = _median_s(optimizer.snapshot).wall_s
         part.ax = optimizer.snapshot()
-        out[n] = (snapshot_s, _median_s(lambda p=part: save_state(folder / "save.json", p)))
+        out[n] = (snapshot_s, _median_s(lambda p=part: save_state(folder / "save.json", p)).wall_s)
     return out
 
 
@@ -165,11 +206,13 @@ def main() -> None:
 
     quiet_libraries(load_ax=True)
     config = Config()
+    load_at_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         stages = {}
         for n in SIZES:
             stages[n] = time_stages(config, n, Path(tmp))
-            print(f"{n:>4} trials: " + ", ".join(f"{k} {v:.2f} s" for k, v in stages[n].items()), flush=True)
+            times = ", ".join(f"{k} {v.wall_s:.2f} ({v.cpu_s:.2f} CPU) s" for k, v in stages[n].items())
+            print(f"{n:>4} trials: {times}", flush=True)
         saves = time_saves(config, Path(tmp))
     names = list(stages[SIZES[0]])
     load = os.getloadavg()[0]
@@ -177,19 +220,25 @@ def main() -> None:
         "# Where the time goes",
         "",
         f"`python -m benchmarks.bench_speed`; Python {platform.python_version()}, {os.cpu_count()} cores, "
-        f"load average {load:.1f} when it finished. Wall seconds, median of {REPEATS} (GA, polish CLI: "
-        f"{HEAVY_REPEATS}); default config "
-        "(physics surrogate, fused acquisition), trials simulated at Sobol points, 4 repeats each.",
+        f"load average {load_at_start:.1f} when it started and {load:.1f} when it finished (other "
+        "jobs shared the machine; an idle one reads 0). Seconds, wall / CPU (the CPU seconds are "
+        f"close to an idle machine's wall), median of {REPEATS} (GA, polish CLI: {HEAVY_REPEATS}); "
+        "default config (physics surrogate, fused acquisition), trials simulated at Sobol points, "
+        "4 repeats each.",
         "",
         "| trials | " + " | ".join(names) + " |",
         "| ---: |" + " ---: |" * len(names),
-        *[f"| {n} | " + " | ".join(f"{stages[n][k]:.2f}" if k in stages[n] else "–" for k in names) + " |"
+        *[f"| {n} | " + " | ".join(f"{stages[n][k].wall_s:.2f} / {stages[n][k].cpu_s:.2f}" if k in stages[n]
+                                   else "–" for k in names) + " |"
           for n in SIZES],
         "",
-        "frame: identify the modal frame from all recordings; GP fit: both GPs with their priors "
-        "(a proposal refits frame and GPs); φ: the vibration prior on one proposal's "
-        f"{N_CANDIDATES} candidates; search: one physics-default proposal; "
-        "Ax: one plain proposal through Ax's BoTorch node (bench_proposal's client); GA: polish of "
+        "cell: identify stroke, dwell and Y span from the trials; frame: identify the modal frame "
+        "from all recordings; GP fit: both GPs with their priors (and the plain GPs they are "
+        f"compared with); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates; "
+        "search: the physics-default search on the fitted GP; proposal: all of one physics-default "
+        "proposal (cell + frame + GP fit + search, recordings in memory as in a campaign); "
+        "Ax: one plain proposal through Ax's BoTorch node, GP fit included (bench_proposal's "
+        "client): the column to compare with proposal; GA: polish of "
         f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) + the 10-point trade-off "
         "curve; "
         "status: the command in a fresh process, on a state holding the campaign's stored "
