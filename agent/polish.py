@@ -177,8 +177,9 @@ def polish_many(
     """:func:`polish` for several required cycle times at once, one result per target.
 
     The targets' searches run side by side (:func:`agent.ga.run_in_lockstep`): each round, the
-    points all of them ask for are predicted in one surrogate call. Each result equals that of
-    :func:`polish` for its target alone.
+    points all of them ask for are predicted in one surrogate call, each distinct point once.
+    Each result is that of :func:`polish` for its target alone, up to the last digits of the
+    predictions (batched products round differently), which a GA's ranking can amplify.
     """
     lo, hi = vibration_range(vibration_data)
     predict = _remembering(gp.predict)
