@@ -25,7 +25,9 @@ REPEATS = 5  # proposals timed per size and mode (median reported)
 RESULTS = Path(__file__).parent / "results" / "proposal.md"
 
 
-def _filled_client(mode: str, n: int, seed: int = 0) -> acquisition.AxCampaign:
+def filled_client(mode: str, n: int, seed: int = 0) -> acquisition.AxCampaign:
+    """An Ax client of the default config, made as the campaign makes it, holding ``n``
+    noise-free simulated trials at seeded uniform random points."""
     config = Config()
     client = acquisition.make_client(config.search.bounds(), config.objective.cycle_time_max_s,
                                      mode=mode, n_sobol=5, seed=seed)
@@ -43,10 +45,10 @@ def _filled_client(mode: str, n: int, seed: int = 0) -> acquisition.AxCampaign:
 
 def time_proposals(mode: str, n: int) -> list[float]:
     """Wall seconds of ``REPEATS`` proposals at ``n`` completed trials (first one warms up)."""
-    acquisition.propose(_filled_client(mode, n), 1)  # warm-up: first BoTorch proposal in the process
+    acquisition.propose(filled_client(mode, n), 1)  # warm-up: first BoTorch proposal in the process
     times = []
     for _ in range(REPEATS):
-        fresh = _filled_client(mode, n)  # as a resumed campaign rebuilds its own from the ledger
+        fresh = filled_client(mode, n)  # as a resumed campaign rebuilds its own from the ledger
         start = time.perf_counter()
         acquisition.propose(fresh, 1)
         times.append(time.perf_counter() - start)
