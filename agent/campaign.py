@@ -327,7 +327,9 @@ class Campaign:
 
     def _resume_interrupted(self, notify: ProgressCallback | None, budget: int) -> None:
         for trial in self.state.trials:
-            if trial.status == "running":
+            if trial.status == "running" and trial.kind == "check":  # its verdict is gone with it
+                trial.status, trial.note = "abandoned", "check interrupted; not judged"
+            elif trial.status == "running":
                 trial.note = "interrupted (process ended mid-trial); re-run on resume"
                 self.state.events.append(f"{now_iso()} trial {trial.index} re-run after interruption")
                 self.execute(trial, self._repeats(trial))
@@ -446,7 +448,7 @@ class Campaign:
 
     def _confirmed(self) -> bool:
         """Whether a confirmation of this Td ended after the last searched trial."""
-        ended = [t for t in self.state.trials if t.status != "running"]
+        ended = [t for t in self.state.trials if t.status != "running" and t.kind != "check"]
         searched = [k for k, t in enumerate(ended) if t.kind != "confirm"]
         since_search = ended[searched[-1] + 1 :] if searched else ended
         return bool(self._confirms_of_this_td(since_search))
@@ -538,6 +540,14 @@ class Campaign:
             self.execute(trial, self._repeats(trial))
         finally:
             self.close()
+        return trial
+
+    def run_outside_search(self, params: dict[str, float], kind: TrialKind, note: str) -> Trial:
+        """Run one trial that Ax never sees (``quietframe check``): in the ledger, saved."""
+        trial = self._new_trial(None, params, kind)
+        trial.note = note
+        self.save()
+        self.execute(trial, self._repeats(trial))
         return trial
 
     def _polish_and_confirm(self, budget: int, notify: ProgressCallback | None) -> None:

@@ -260,6 +260,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
     cell = report.get("cell")
     if cell:
         _out.print(_cell_line(cell))
+    if report.get("checks"):
+        _out.print(escape(f"last {report['checks'][-1]['line']} ({report['checks'][-1]['at']})"))
     model = report.get("model")
     if model:
         loo = ", ".join(f"{name}: RMSE {m['rmse']:.4g}, {100 * m['relative']:.1f} % of spread"
@@ -367,6 +369,43 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_grid)
 
 
+# --- check -----------------------------------------------------------------------------------
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from adapters import load_adapter
+    from agent.campaign import Campaign, load_campaign_config
+    from agent.check import adapter_elsewhere, run_check
+    from agent.state import load_state
+
+    if args.points < 0:
+        raise CliError(f"--points must be >= 0, got {args.points}")
+    # The cell to check is the campaign's, unless --config names another adapter to reach it.
+    adapter_config = load_config(args.config).as_plain() if args.config else None
+    with StateLock(args.state):
+        state = load_state(args.state)
+        campaign = Campaign(load_campaign_config(state, str(args.state)), args.state, mode=state.mode,
+                            adapter_factory=adapter_elsewhere(adapter_config["adapter"]) if adapter_config
+                            else load_adapter)
+        with _err.status("re-measuring the recommendation"):
+            result = run_check(campaign, extra_points=args.points)
+    if args.json:
+        _emit_json({"state": str(args.state), **result.as_record()})
+        return 0
+    _out.print(escape(result.line()), soft_wrap=True)
+    return 0
+
+
+def _add_check(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check", help="re-measure the recommendation: does the cell still match the model?")
+    p.add_argument("state", help="campaign state JSON (a finished campaign)")
+    p.add_argument("--points", type=int, default=1,
+                   help="informative points near the recommendation, besides it (default 1)")
+    p.add_argument("--config", help="campaign TOML whose [adapter] reaches the cell (default: the state's)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=_cmd_check)
+
+
 # --- report ----------------------------------------------------------------------------------
 
 
@@ -461,7 +500,8 @@ def _add_imu(sub: argparse._SubParsersAction) -> None:
 # --- main ------------------------------------------------------------------------------------
 
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_profile, _add_trial, _add_run, _add_status, _add_polish, _add_grid, _add_report, _add_imu,
+    _add_profile, _add_trial, _add_run, _add_status, _add_polish, _add_grid, _add_check, _add_report,
+    _add_imu,
 ]
 
 
@@ -533,7 +573,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         debug = args.debug
         # Only the verbs that run trials need Ax; reading a campaign must not pay its import.
-        quiet_libraries(load_ax=args.command in {"run", "grid"} or getattr(args, "confirm", False))
+        quiet_libraries(load_ax=args.command in {"run", "grid", "check"} or getattr(args, "confirm", False))
         return int(args.func(args))
     except KeyboardInterrupt:
         _err.print("quietframe: interrupted", markup=False)

@@ -111,6 +111,16 @@ def _recommendation(data: ReportData) -> str:
             + _table(["", "predicted", "measured", "measured − predicted"], rows))
 
 
+def _checks(data: ReportData) -> str:
+    """``quietframe check`` verdicts, newest last (empty when the cell was never checked)."""
+    checks = data.state.checks
+    if not checks:
+        return ""
+    rows = [(escape(c["at"]), {True: "pass", False: "<strong>FLAG</strong>", None: "—"}[c["passed"]],
+             escape(c["line"])) for c in checks]
+    return "<h2>Checks of the cell</h2>" + _table(["when", "verdict", "what was measured"], rows, left=3)
+
+
 def _figure_block(entry: dict[str, Any]) -> str:
     title = escape(entry["title"])
     if entry["status"] != "ok":
@@ -183,6 +193,7 @@ the frame least (docs/method.md).</p>
 {_summary(data)}
 <h2>Recommendation</h2>
 {_recommendation(data)}
+{_checks(data)}
 <h2>Figures</h2>
 {note}
 {''.join(_figure_block(f) for f in figures)}

@@ -35,7 +35,9 @@ from adapters import Recording
 SCHEMA = 1
 
 TrialStatus = Literal["running", "completed", "failed", "abandoned"]
-TrialKind = Literal["initial", "model", "grid", "confirm"]
+# "transfer": proposed from earlier campaigns (agent.transfer); "check": a re-measurement by
+# ``quietframe check`` (agent.check), in the ledger but not in the model's data nor the budget.
+TrialKind = Literal["initial", "model", "grid", "confirm", "transfer", "check"]
 CampaignMode = Literal["active", "grid"]  # Ax chooses the trials, or the paper's full grid
 
 
@@ -117,12 +119,15 @@ class CampaignState(_Data):
     # The leave-one-out summary of the newest surrogate fit, {"completed": n, "loo": {...}}
     # (agent.status shows it without refitting while n is still the number of completed trials).
     model_fit: dict[str, Any] | None = None
+    # The verdicts of ``quietframe check`` (agent.check.CheckResult.as_record), oldest first.
+    checks: list[dict[str, Any]] = Field(default_factory=list)
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
     def counted(self) -> list[Trial]:
-        """Trials that delivered data (they count against the budget)."""
-        return [t for t in self.trials if t.status == "completed"]
+        """Trials that delivered data (they count against the budget); ``check`` trials measure
+        whether the cell still is the one the model learned, and are neither."""
+        return [t for t in self.trials if t.status == "completed" and t.kind != "check"]
 
 
 def now_iso() -> str:

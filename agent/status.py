@@ -24,7 +24,7 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
         leave-one-out ``rmse`` and ``relative`` (RMSE over the data's standard deviation)
         per output, when there are at least :data:`MIN_TRIALS_FOR_MODEL` completed trials, and
         ``cell``: the cell the trials measured against ``[cell]`` (physics surrogate; None
-        before it is identified).
+        before it is identified), ``checks``: the verdicts of ``quietframe check``.
     """
     state = load_state(state_path)
     config = load_campaign_config(state, str(state_path))
@@ -43,6 +43,7 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
                                                 "feasible": is_feasible(best, td)},
         "recommendation": state.recommendation,
         "cell": state.cell,
+        "checks": state.checks,
     }
     if counts["completed"] < MIN_TRIALS_FOR_MODEL:
         report["model_note"] = (f"{counts['completed']} completed trial(s); the model is scored "

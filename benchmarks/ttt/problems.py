@@ -262,6 +262,27 @@ _NOISY = {
 }
 
 
+def sister(base: Problem, name: str, description: str, *, freq_scale: tuple[float, ...] = (),
+           damping_scale: tuple[float, ...] = (), gain_scale: float = 1.0) -> Problem:
+    """``base`` with its frame changed mode by mode (issue 19: a sister cell, a moved mode).
+
+    Mode ``m``'s frequency is multiplied by ``freq_scale[m]`` and its damping ratio by
+    ``damping_scale[m]`` (missing entries: 1); every gain by ``gain_scale``. Physics: a mode's
+    gain is about moving mass over modal mass, so a payload 50 % heavier is ``gain_scale =
+    1.5`` (the platform is most of the moving mass; its own frequency shift is left out).
+    The campaign's ``[cell]`` and box stay the base's.
+    """
+    from adapters.simulated import parse_options
+
+    modes = []
+    for m, mode in enumerate(parse_options(base.options).frame.modes):
+        f = freq_scale[m] if m < len(freq_scale) else 1.0
+        z = damping_scale[m] if m < len(damping_scale) else 1.0
+        modes.append((mode.freq_hz * f, mode.damping * z, mode.gain * gain_scale))
+    options = _merged(base.options, {"frame": _modes(*modes)})
+    return Problem(name, description, base.search, dict(base.cell), options)
+
+
 def _mujoco(frame: str, description: str) -> Problem:
     """The MuJoCo cell on one of its :data:`~adapters.mujoco_cell.FRAME_PRESETS`, running the
     paper's door path (the default config's box and ``[cell]``, told the frame's lowest mode)."""

@@ -1,0 +1,228 @@
+"""``quietframe check``: does the cell still behave as the campaign's model predicts?
+
+After maintenance, a loosened bolt or a new payload the frame may no longer be the one the
+campaign learned. The check re-measures the recommendation, plus ``extra_points`` informative
+points near it, and compares every measured mean with the surrogate's predictive interval
+there (docs/method.md §11):
+
+    interval = μ(x) ± z·√(σ²(x) + SEM²)          cycle time (normal posterior)
+    interval = exp(m(x) ± z·√(s²(x) + (SEM/A)²))  vibration with the physics prior (log-normal)
+
+``σ``, ``s`` the surrogate's posterior spread at ``x`` (latent), ``SEM`` the check trial's own
+standard error (the noise of this one measurement), ``z`` the two-sided normal quantile of
+:data:`CHECK_LEVEL`. The cell passes when every measured value lies inside its interval; the
+verdict names the quantity that left it and by how much.
+
+The informative points are the ones where the model knows least nearby: among
+:data:`CANDIDATES` points drawn around the recommendation (σ = :data:`CANDIDATE_SPREAD` of the
+box), those with the largest predicted relative spread of the vibration, at least
+:data:`MIN_SEPARATION` apart. Check trials go into the ledger (kind ``"check"``) but not into
+the model's data nor the budget: the model stays the one being checked.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy.stats import norm
+
+from agent.state import CampaignError, now_iso
+
+if TYPE_CHECKING:
+    from adapters import Adapter
+    from agent.campaign import Campaign
+    from agent.surrogate import TwoKernelGPR
+
+# Ours: a 95 % interval per measured value; with 2-3 trials × 2 quantities an unchanged cell
+# still fails about one check in five by chance alone at 95 % if the model were exactly
+# calibrated, which the benchmark (benchmarks/results/check_drift.md) measures instead.
+CHECK_LEVEL = 0.95
+# Ours: candidates for the informative points, and their spread around the recommendation in
+# the unit cube of the search box: near enough to test the model where it is used.
+CANDIDATES = 64
+CANDIDATE_SPREAD = 0.05
+# Ours: informative points (and the recommendation) at least this far apart in the unit cube.
+MIN_SEPARATION = 0.03
+OUTPUT_KEYS = {"cycle_time": "cycle_time_s", "vibration": "vibration"}
+UNITS = {"cycle_time": "s", "vibration": "m/s²"}
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One measured quantity of one check trial against the model's predictive interval.
+
+    ``predicted`` is the posterior mean; ``low``/``high`` the interval (same unit as the
+    quantity: s or m/s²); ``outside`` how far the measured value lies beyond the interval's
+    nearer end (0 inside, signed: positive above).
+    """
+
+    trial: int
+    role: str
+    quantity: str
+    measured: float
+    predicted: float
+    low: float
+    high: float
+
+    @property
+    def outside(self) -> float:
+        return self.measured - self.high if self.measured > self.high else min(self.measured - self.low, 0.0)
+
+    @property
+    def inside(self) -> bool:
+        return self.outside == 0.0
+
+    def phrase(self) -> str:
+        """``vibration at the recommendation (trial 21): 1.42 m/s², 0.38 m/s² (+36 %) above its
+        95 % interval 0.96–1.04``."""
+        unit = UNITS[self.quantity]
+        side = "above" if self.outside > 0 else "below"
+        relative = 100.0 * self.outside / self.predicted
+        return (f"{self.quantity.replace('_', ' ')} at the {self.role} (trial {self.trial}): "
+                f"{self.measured:.4g} {unit}, {abs(self.outside):.3g} {unit} ({relative:+.0f} %) {side} its "
+                f"{100 * CHECK_LEVEL:.0f} % interval {self.low:.4g}–{self.high:.4g}")
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """The verdict of one check: every comparison, and the one line people read."""
+
+    at: str
+    comparisons: tuple[Comparison, ...]
+    errors: tuple[str, ...]
+
+    @property
+    def passed(self) -> bool | None:
+        """True: every value inside; False: one left its interval; None: nothing measured."""
+        if not self.comparisons:
+            return None
+        return all(c.inside for c in self.comparisons)
+
+    def line(self) -> str:
+        """The verdict in one line."""
+        if self.passed is None:
+            return f"check: nothing measured ({'; '.join(self.errors) or 'no trial completed'})"
+        trials = sorted({c.trial for c in self.comparisons})
+        if self.passed:
+            return (f"check: the cell behaves as the model predicts: {len(trials)} trial(s), every "
+                    f"cycle time and vibration inside its {100 * CHECK_LEVEL:.0f} % predictive interval")
+        worst = max((c for c in self.comparisons if not c.inside),
+                    key=lambda c: abs(c.outside) / max(c.high - c.low, 1e-12))
+        others = sum(not c.inside for c in self.comparisons) - 1
+        more = f" (and {others} more outside)" if others else ""
+        return f"check: the cell no longer behaves as the model predicts: {worst.phrase()}{more}"
+
+    def as_record(self) -> dict[str, Any]:
+        """Plain JSON data for the state file (``checks``) and ``--json``."""
+        return {"at": self.at, "passed": self.passed, "line": self.line(), "level": CHECK_LEVEL,
+                "comparisons": [{**asdict(c), "inside": c.inside, "outside": c.outside}
+                                for c in self.comparisons],
+                "errors": list(self.errors)}
+
+
+def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
+    """The ``n_points`` candidates near ``centre`` where the predicted vibration is least sure.
+
+    Parameters
+    ----------
+    gp : TwoKernelGPR
+        The fitted surrogate.
+    centre : ndarray of shape (3,)
+        The recommendation ``(v, a, j)``, mm/s, mm/s², mm/s³.
+    n_points : int
+        How many points (0 gives an empty array).
+    seed : int
+        Seed of the candidates.
+
+    Returns
+    -------
+    ndarray of shape (n_points, 3)
+        In the search box, by decreasing relative spread ``σ_A/μ_A``, each at least
+        :data:`MIN_SEPARATION` (unit cube) from the centre and from each other.
+    """
+    lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
+    unit_centre = (np.asarray(centre, dtype=float) - lo) / span
+    rng = np.random.default_rng(seed)
+    unit = np.clip(unit_centre + CANDIDATE_SPREAD * rng.standard_normal((CANDIDATES, 3)), 0.0, 1.0)
+    mean, std = gp.predict(lo + unit * span)
+    order = np.argsort(-(std[:, 1] / np.maximum(mean[:, 1], 1e-12)))
+    chosen: list[np.ndarray] = [unit_centre]
+    for k in order:
+        if len(chosen) > n_points:
+            break
+        if min(np.linalg.norm(unit[k] - c) for c in chosen) >= MIN_SEPARATION:
+            chosen.append(unit[k])
+    return lo + np.array(chosen[1:]).reshape(-1, 3) * span
+
+
+def predictive_interval(
+    gp: TwoKernelGPR, x: np.ndarray, measured_sem: dict[str, float]
+) -> dict[str, tuple[float, float, float]]:
+    """The model's mean and :data:`CHECK_LEVEL` interval of each quantity at ``x`` (3,),
+    widened by the check trial's own standard errors: ``{quantity: (mean, low, high)}``."""
+    z = float(norm.ppf(0.5 + CHECK_LEVEL / 2))
+    mean, std = gp.predict(np.asarray(x, dtype=float)[None, :])
+    out = {}
+    m_t, s_t = float(mean[0, 0]), math.hypot(float(std[0, 0]), measured_sem["cycle_time_s"])
+    out["cycle_time"] = (m_t, m_t - z * s_t, m_t + z * s_t)
+    m_a, s_a, sem_a = float(mean[0, 1]), float(std[0, 1]), measured_sem["vibration"]
+    if gp.vibration_prior_ is not None:  # log-normal: its log's moments from mean and spread
+        var_log = math.log1p((s_a / m_a) ** 2)
+        mu_log = math.log(m_a) - var_log / 2
+        s_log = math.sqrt(var_log + (sem_a / m_a) ** 2)
+        out["vibration"] = (m_a, math.exp(mu_log - z * s_log), math.exp(mu_log + z * s_log))
+    else:
+        s = math.hypot(s_a, sem_a)
+        out["vibration"] = (m_a, m_a - z * s, m_a + z * s)
+    return out
+
+
+def adapter_elsewhere(adapter: Mapping[str, Any]) -> Callable[[dict[str, Any]], Adapter]:
+    """An adapter factory for :class:`~agent.campaign.Campaign` that reaches the cell through
+    another ``[adapter]`` table (``check --config``: the campaign's own may not reach it now)."""
+    from adapters import load_adapter
+
+    return lambda config: load_adapter({**config, "adapter": dict(adapter)})
+
+
+def run_check(campaign: Campaign, extra_points: int = 1) -> CheckResult:
+    """Re-measure the recommendation and ``extra_points`` informative points; judge; save.
+
+    The trials run on ``campaign``'s adapter (recorded as kind ``"check"``), the verdict is
+    appended to ``state.checks`` and the state saved.
+
+    Raises
+    ------
+    CampaignError
+        The campaign has no recommendation yet (run it to its end first).
+    """
+    state = campaign.state
+    rec = state.recommendation
+    if rec is None:
+        raise CampaignError(f"{campaign.state_path}: no recommendation yet; run the campaign to its "
+                            "end before checking it")
+    gp = campaign.surrogate()
+    centre = np.array([rec["v"], rec["a"], rec["j"]], dtype=float)
+    seed = campaign.config.campaign.seed + len(state.trials)
+    points = [("recommendation", centre)] + [
+        ("informative point", x) for x in informative_points(gp, centre, extra_points, seed=seed)]
+    comparisons, errors = [], []
+    for role, x in points:
+        params = dict(zip(("v", "a", "j"), map(float, x), strict=True))
+        trial = campaign.run_outside_search(params, "check", f"check: {role}")
+        if trial.status != "completed":
+            errors.append(f"trial {trial.index}: {trial.error}")
+            continue
+        for quantity, (mean, low, high) in predictive_interval(gp, x, trial.sem).items():
+            comparisons.append(Comparison(trial.index, role, quantity, trial.mean[OUTPUT_KEYS[quantity]],
+                                          mean, low, high))
+    result = CheckResult(now_iso(), tuple(comparisons), tuple(errors))
+    state.checks.append(result.as_record())
+    state.events.append(f"{result.at} {result.line()}")
+    campaign.save()
+    campaign.close()
+    return result
