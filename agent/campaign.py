@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -67,6 +67,7 @@ if TYPE_CHECKING:  # imported where used: reading a campaign (status) needs neit
     from agent.optimizer import Optimizer
     from agent.polish import Polished
     from agent.surrogate import TwoKernelGPR
+    from agent.transfer import Transfer
 
 log = logging.getLogger(__name__)
 
@@ -183,6 +184,9 @@ class Campaign:
     warn : callable, optional
         Gets the one line that says the trials measure another cell than ``[cell]`` (once per
         campaign; default: a logged warning).
+    sources : sequence of path, optional
+        Earlier campaigns' state files to start from (``run --from``, :mod:`agent.transfer`);
+        a resumed campaign re-reads the ones it started from.
     """
 
     def __init__(
@@ -192,6 +196,7 @@ class Campaign:
         adapter_factory: Callable[[dict[str, Any]], Adapter] = load_adapter,
         mode: CampaignMode = "active",
         warn: Callable[[str], None] | None = None,
+        sources: Sequence[str | Path] = (),
     ) -> None:
         self.config = config
         self.warn = warn or log.warning
@@ -205,6 +210,11 @@ class Campaign:
         self._recordings: dict[int, list[Recording]] = {}  # trial index -> its repeats
         self._proposed_ei: dict[int, float] = {}  # Ax index -> EI of a physics proposal
         self._proposed_by: dict[int, dict[str, dict[str, Any]]] = {}  # Ax index -> surrogate choice
+        self.transfer: Transfer | None = None  # earlier campaigns it starts from (run --from)
+        if sources or self.state.provenance:
+            from agent.transfer import Transfer
+
+            self.transfer = Transfer.open(self.state, sources, config, self.state_path)
 
     @property
     def optimizer(self) -> Optimizer:
@@ -395,8 +405,15 @@ class Campaign:
             points = self.grid_points[done : done + self.config.campaign.batch_size]
             return [(self.optimizer.attach(p), p, "grid") for p in points]
         campaign = self.config.campaign
-        q = min(campaign.batch_size, search_budget - len(self.state.counted()))
-        if campaign.surrogate == "physics" and len(self.state.counted()) >= campaign.initial_trials:
+        n = len(self.state.counted())
+        q = min(campaign.batch_size, search_budget - n)
+        if self.transfer is not None and n < self.transfer.model_from:  # one trial at a time
+            X, Y, _ = training_data(self.state)
+            params = self.transfer.first_proposal(X, Y, trial_recordings(self.state, self.state_path,
+                                                                         self._recordings))
+            return [(self.optimizer.attach(params), params, "transfer")]
+        model_from = campaign.initial_trials if self.transfer is None else self.transfer.model_from
+        if campaign.surrogate == "physics" and n >= model_from:
             from agent.physics_search import propose as propose_physics  # imports Ax (via the acquisition)
 
             batch: list[tuple[int, dict[str, float], TrialKind]] = []
@@ -475,7 +492,10 @@ class Campaign:
         if self._surrogate is None or self._surrogate[0] != n:
             priors = physics_priors(self.state, str(self.state_path), self._recordings)
             self._record_cell(priors)
-            self._surrogate = (n, fit_surrogate(self.state, str(self.state_path), priors=priors))
+            gp = fit_surrogate(self.state, str(self.state_path), priors=priors)
+            if self.transfer is not None:  # an earlier campaign's prior, where it predicts better
+                gp = self.transfer.better_of(gp, *training_data(self.state), priors)
+            self._surrogate = (n, gp)
             self.state.model_fit = {"completed": n, "loo": self._surrogate[1].loo_summary()}
         return self._surrogate[1]
 
@@ -606,8 +626,8 @@ def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for name in OUTPUTS:
         choice = gp.prior_choice_.get(name)
-        has_prior = (gp.cycle_time_prior_ if name == "cycle_time" else gp.vibration_prior_) is not None
-        out[name] = {"used": "physics" if has_prior else "plain"}
+        prior = gp.cycle_time_prior_ if name == "cycle_time" else gp.vibration_prior_
+        out[name] = {"used": "plain" if prior is None else getattr(prior, "label", "physics")}
         if choice is not None:
             out[name].update(lpd_physics=choice["lpd_prior"], lpd_plain=choice["lpd_plain"])
     return out

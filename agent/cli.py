@@ -195,7 +195,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     with StateLock(args.state):
-        campaign = Campaign(config, args.state, warn=_warn)
+        campaign = Campaign(config, args.state, warn=_warn, sources=args.sources or ())
         budget = args.budget or config.campaign.budget
         state = _run_with_progress(campaign, budget, quiet=args.json or not _err.is_terminal)
     return _report_run(args, config, state)
@@ -227,6 +227,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("config", help="campaign TOML")
     p.add_argument("--state", required=True, help="campaign state JSON (created or resumed)")
     p.add_argument("--budget", type=int, help="total trials (overrides campaign.budget; raise to continue)")
+    p.add_argument("--from", dest="sources", action="append", metavar="OLD.json",
+                   help="start from an earlier campaign's model and frame (repeatable; a new campaign only)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout at the end")
     p.set_defaults(func=_cmd_run)
 
@@ -260,6 +262,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
     cell = report.get("cell")
     if cell:
         _out.print(_cell_line(cell))
+    for source in report.get("provenance") or []:
+        _out.print(escape(_provenance_line(source)))
     if report.get("checks"):
         _out.print(escape(f"last {report['checks'][-1]['line']} ({report['checks'][-1]['at']})"))
     model = report.get("model")
@@ -277,8 +281,14 @@ def _model_used(trial: dict[str, Any]) -> str:
     choice = trial.get("surrogate")
     if not choice:
         return ""
-    short = {"physics": "phys", "plain": "plain"}
+    short = {"physics": "phys", "plain": "plain", "transfer": "from"}
     return "/".join(short.get(choice.get(name, {}).get("used"), "?") for name in ("cycle_time", "vibration"))
+
+
+def _provenance_line(source: dict[str, Any]) -> str:
+    """One earlier campaign this one started from, one line."""
+    return (f"started from {source['path']} (sha256 {source['sha256'][:12]}…, {source['trials']} trials, "
+            f"Td {source['td_s']:g} s)")
 
 
 def _cell_line(cell: dict[str, Any]) -> str:

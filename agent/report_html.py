@@ -121,6 +121,17 @@ def _checks(data: ReportData) -> str:
     return "<h2>Checks of the cell</h2>" + _table(["when", "verdict", "what was measured"], rows, left=3)
 
 
+def _provenance(data: ReportData) -> str:
+    """The earlier campaigns this one started from (``run --from``), with their hashes."""
+    sources = data.state.provenance
+    if not sources:
+        return ""
+    rows = [(escape(p["path"]), f"<code>{escape(p['sha256'])}</code>", str(p["trials"]),
+             _num(p["td_s"], "g", " s")) for p in sources]
+    header = ["state file", "sha256", "trials", "Td"]
+    return "<h2>Priors from earlier campaigns</h2>" + _table(header, rows, left=2)
+
+
 def _figure_block(entry: dict[str, Any]) -> str:
     title = escape(entry["title"])
     if entry["status"] != "ok":
@@ -194,6 +205,7 @@ the frame least (docs/method.md).</p>
 <h2>Recommendation</h2>
 {_recommendation(data)}
 {_checks(data)}
+{_provenance(data)}
 <h2>Figures</h2>
 {note}
 {''.join(_figure_block(f) for f in figures)}

@@ -119,6 +119,9 @@ class CampaignState(_Data):
     # The leave-one-out summary of the newest surrogate fit, {"completed": n, "loo": {...}}
     # (agent.status shows it without refitting while n is still the number of completed trials).
     model_fit: dict[str, Any] | None = None
+    # Where priors came from beyond this campaign's own config and recordings: the earlier
+    # campaigns of ``run --from`` (agent.transfer.Source.record: kind, path, sha256, trials, ...).
+    provenance: list[dict[str, Any]] = Field(default_factory=list)
     # The verdicts of ``quietframe check`` (agent.check.CheckResult.as_record), oldest first.
     checks: list[dict[str, Any]] = Field(default_factory=list)
 

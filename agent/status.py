@@ -24,7 +24,8 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
         leave-one-out ``rmse`` and ``relative`` (RMSE over the data's standard deviation)
         per output, when there are at least :data:`MIN_TRIALS_FOR_MODEL` completed trials, and
         ``cell``: the cell the trials measured against ``[cell]`` (physics surrogate; None
-        before it is identified), ``checks``: the verdicts of ``quietframe check``.
+        before it is identified), ``checks``: the verdicts of ``quietframe check``,
+        ``provenance``: the earlier campaigns it started from (``run --from``).
     """
     state = load_state(state_path)
     config = load_campaign_config(state, str(state_path))
@@ -44,6 +45,7 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
         "recommendation": state.recommendation,
         "cell": state.cell,
         "checks": state.checks,
+        "provenance": state.provenance,
     }
     if counts["completed"] < MIN_TRIALS_FOR_MODEL:
         report["model_note"] = (f"{counts['completed']} completed trial(s); the model is scored "

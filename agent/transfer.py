@@ -1,0 +1,304 @@
+"""Start a campaign from earlier ones: ``quietframe run new.toml --state new.json --from old.json``.
+
+A sister cell, a new payload or a stiffened frame is not a new problem: the earlier campaign's
+surrogate and identified frame are a strong prior for it (docs/method.md §11). The transfer
+works through the priors the campaign already has:
+
+1. **No new trial yet**: the first trial is the GA optimum (:func:`agent.polish.polish`, the new
+   Td, the new box) of the *transferred model*: the new cell's analytic cycle time and, as
+   vibration, the earlier campaign's final posterior mean (same robot program in ``[cell]``)
+   or the earlier identified frame driven by the new program's motion (another program).
+2. **One new trial**: the frame identified from its recordings (one trial's repeats place the
+   main mode within a few per cent on the simulated cells), scaled to its measured vibration,
+   and the time law shifted by its cycle-time residual; again the GA optimum.
+3. **From two new trials**: the campaign's own physics surrogate; from
+   :data:`~agent.surrogate.MIN_TRIALS_FOR_CHOICE` trials each earlier campaign's prior
+   (:class:`TransferredPrior`, scaled by the vibration GP's constant mean, i.e. by a factor the
+   new trials fit) is a candidate beside it, and the one whose GP predicts the new trials best
+   by leave-one-out log predictive density wins (the prior-or-plain choice of
+   :class:`~agent.surrogate.TwoKernelGPR` is made inside each). An earlier campaign that does
+   not describe the new cell loses that comparison and the campaign goes on as it would have:
+   an unrelated ``--from`` spends the first trial on a wrong guess, and the next ones on the
+   cell's own model instead of on Sobol points.
+
+The state records each source (``provenance``: path, sha256 of the state file, its trials, Td
+and recommendation); a resumed campaign re-reads the same files and refuses changed ones.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from adapters import Recording
+from agent.config import Config, ConfigError
+from agent.physics_prior import CellEstimate, CycleTimePrior, VibrationPrior
+from agent.state import CampaignState, StateError, load_state
+
+if TYPE_CHECKING:
+    from agent.campaign import Priors
+    from agent.surrogate import TwoKernelGPR
+
+# Ours: from this many new trials the campaign's own surrogate (two trials fit a GP) proposes.
+MODEL_FROM_TRIALS = 2
+# The [cell] keys that define the robot program's motion: equal ones mean the earlier
+# surrogate's (v, a, j) -> vibration map is about the same motion.
+MOTION_KEYS = ("path_mm", "blend_radius_mm", "dwell_s", "n_cycles")
+
+
+def sha256_of(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Source:
+    """One earlier campaign given with ``--from``, read and verified.
+
+    Attributes
+    ----------
+    path : Path
+        Its state file (absolute).
+    sha256 : str
+        Of the state file's bytes when read.
+    state : CampaignState
+    config : Config
+    """
+
+    path: Path
+    sha256: str
+    state: CampaignState
+    config: Config
+
+    @classmethod
+    def load(cls, path: str | Path) -> Source:
+        """Read a state file as a source (recordings verified; at least 2 completed trials)."""
+        from agent.campaign import load_campaign_config
+
+        resolved = Path(path).resolve()
+        state = load_state(resolved)
+        n = len(state.counted())
+        if n < 2:
+            raise StateError(f"--from {path}: {n} completed trial(s); an earlier campaign needs 2 to "
+                             "transfer anything")
+        return cls(resolved, sha256_of(resolved), state, load_campaign_config(state, str(resolved)))
+
+    def record(self) -> dict[str, Any]:
+        """Its provenance entry for the state file (plain JSON)."""
+        rec = self.state.recommendation or {}
+        return {"kind": "campaign", "path": str(self.path), "sha256": self.sha256,
+                "trials": len(self.state.counted()), "td_s": self.config.objective.cycle_time_max_s,
+                "recommendation": {k: rec[k] for k in ("v", "a", "j")} if rec else None}
+
+    def same_motion(self, config: Config) -> bool:
+        """Whether the new config's robot program moves as this campaign's did."""
+        old, new = self.config.as_plain()["cell"], config.as_plain()["cell"]
+        return all(old[k] == new[k] for k in MOTION_KEYS)
+
+
+class TransferredPrior:
+    """Vibration prior mean from an earlier campaign, m/s², a callable like
+    :class:`~agent.physics_prior.VibrationPrior` (rows ``(..., 3)`` of ``(v, a, j)`` -> ``(...)``).
+
+    Parameters
+    ----------
+    predict : callable
+        ``(n, 3)`` mm/s, mm/s², mm/s³ -> ``(n,)`` m/s²: the earlier posterior mean, or the
+        earlier frame's φ on the new motion.
+    floor_m_s2 : float
+        Least value returned (the vibration GP takes its logarithm), m/s², > 0.
+    source : str
+        The earlier state file (for messages).
+    """
+
+    label = "transfer"  # what the ledger's ``surrogate`` column calls a model trial it chose
+
+    def __init__(self, predict: Callable[[NDArray[np.float64]], NDArray[np.float64]], floor_m_s2: float,
+                 source: str) -> None:
+        self.predict, self.floor_m_s2, self.source = predict, floor_m_s2, source
+
+    def __call__(self, X: ArrayLike) -> NDArray[np.float64]:
+        rows = np.asarray(X, dtype=float)
+        unique, inverse = np.unique(rows.reshape(-1, 3), axis=0, return_inverse=True)
+        values = np.maximum(np.asarray(self.predict(unique), dtype=float), self.floor_m_s2)
+        return values[inverse.reshape(-1)].reshape(rows.shape[:-1])
+
+
+class PriorSurrogate:
+    """A surrogate made of priors alone, for :func:`agent.polish.polish` before the campaign's
+    own GP can be fitted: cycle time ``T_model(x) + offset_s`` and vibration ``scale·φ(x)``,
+    no spread (``std`` 0).
+
+    Attributes
+    ----------
+    X_train_, Y_train_ : ndarray of shape (n, 3), (n, 2)
+        The points whose fitness seeds the GA (earlier and new trials) and their values.
+    bounds_ : ndarray of shape (2, 3)
+        The new campaign's search box.
+    """
+
+    def __init__(self, cycle_time: CycleTimePrior, offset_s: float, vibration: Callable[[ArrayLike], Any],
+                 scale: float, bounds: NDArray[np.float64], X: NDArray[np.float64], Y: NDArray[np.float64]):
+        self.cycle_time, self.offset_s, self.vibration, self.scale = cycle_time, offset_s, vibration, scale
+        self.bounds_, self.X_train_, self.Y_train_ = bounds, X, Y
+
+    def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Means and (zero) standard deviations, ``(m, 2)`` each: s, m/s²."""
+        rows = np.asarray(X, dtype=float).reshape(-1, 3)
+        mean = np.stack([self.cycle_time(rows) + self.offset_s, self.scale * self.vibration(rows)], axis=1)
+        return mean, np.zeros_like(mean)
+
+
+class Transfer:
+    """The earlier campaigns a campaign starts from, and what they propose (module docstring).
+
+    ``__init__`` only stores; the earlier surrogates are fitted when first needed.
+    """
+
+    def __init__(self, sources: Sequence[Source], config: Config) -> None:
+        self.sources, self.config = list(sources), config
+        self._fitted: dict[int, TwoKernelGPR] = {}
+        self.model_from = MODEL_FROM_TRIALS
+
+    @classmethod
+    def open(cls, state: CampaignState, paths: Sequence[str | Path], config: Config,
+             state_path: str | Path) -> Transfer | None:
+        """The transfer of a campaign: ``paths`` (``--from``) recorded in a new state, checked
+        against a resumed one's ``provenance`` (or re-read from it when ``paths`` is empty).
+
+        Raises
+        ------
+        StateError
+            A source is unreadable or changed since the campaign started from it, or ``paths``
+            differ from the ones a resumed campaign started from.
+        ConfigError
+            ``[campaign] surrogate`` is not ``"physics"`` (transferred proposals are made
+            outside Ax, as the physics surrogate's are).
+        """
+        recorded = [p for p in state.provenance if p.get("kind") == "campaign"]
+        given = [str(Path(p).resolve()) for p in paths]
+        if recorded and given and given != [p["path"] for p in recorded]:
+            started = ", ".join(p["path"] for p in recorded)
+            raise StateError(f"{state_path}: this campaign started from {started}; resume it with the "
+                             "same --from (or none)")
+        if recorded and not given:
+            given = [p["path"] for p in recorded]
+        if not given:
+            return None
+        if config.campaign.surrogate != "physics":
+            raise ConfigError('--from needs [campaign] surrogate = "physics" (the default)')
+        if state.trials and not recorded:
+            raise StateError(f"{state_path}: this campaign started without --from; a transfer can only "
+                             "start a new one")
+        sources = [Source.load(p) for p in given]
+        for source, rec in zip(sources, recorded, strict=False):
+            if source.sha256 != rec["sha256"]:
+                raise StateError(f"--from {source.path}: changed since this campaign started from it "
+                                 "(sha256 differs); restore it or start a new campaign")
+        if not recorded:
+            state.provenance.extend(s.record() for s in sources)
+        return cls(sources, config)
+
+    # -- the earlier models -------------------------------------------------------------------
+
+    def fitted(self, k: int) -> TwoKernelGPR:
+        """The final surrogate of source ``k`` (as its own campaign fits it)."""
+        if k not in self._fitted:
+            from agent.campaign import fit_surrogate
+
+            self._fitted[k] = fit_surrogate(self.sources[k].state, str(self.sources[k].path))
+        return self._fitted[k]
+
+    def prior(self, k: int, cell: CellEstimate) -> TransferredPrior | None:
+        """Source ``k``'s vibration prior on the new cell ``cell``; None when it has none to give
+        (another motion and no identified frame)."""
+        gp, source = self.fitted(k), self.sources[k]
+        floor = 0.05 * float(np.median(gp.Y_train_[:, 1]))  # as VibrationPrior's floor
+        if source.same_motion(self.config):
+            return TransferredPrior(lambda X: gp.predict(X)[0][:, 1], floor, str(source.path))
+        old = gp.vibration_prior_
+        if not isinstance(old, VibrationPrior):
+            return None
+        moved = VibrationPrior(cell.path, cell.dwell_s, old.frame, old.floor_m_s2, cell.n_cycles,
+                               cell.lowpass_hz, old.profile_bandwidth_hz)
+        return TransferredPrior(moved, floor, str(source.path))
+
+    # -- proposals ----------------------------------------------------------------------------
+
+    def first_proposal(self, X: NDArray[np.float64], Y: NDArray[np.float64],
+                       recordings: list[list[Recording]]) -> dict[str, float]:
+        """The next trial while the campaign has fewer than :attr:`model_from` completed ones.
+
+        ``X`` (n, 3), ``Y`` (n, 2) and ``recordings`` are the new campaign's completed trials
+        (n = 0 or 1): the GA optimum of a :class:`PriorSurrogate` for the new Td.
+        """
+        from agent.polish import polish
+
+        config = self.config
+        cell = CellEstimate.from_config(config.cell)
+        time_law = CycleTimePrior.from_estimate(cell)
+        vibration: Callable[[ArrayLike], Any] | None = self.prior(0, cell)
+        offset_s, scale = 0.0, 1.0
+        if len(X):
+            offset_s = float(np.mean(Y[:, 0] - time_law(X)))
+            # Too little motion in the recordings (ValueError): the transferred prior alone.
+            with contextlib.suppress(ValueError):
+                vibration = VibrationPrior.identify(cell, recordings, X, Y[:, 1])
+        if vibration is None:
+            raise ConfigError(f"--from {self.sources[0].path}: another robot program and no identified "
+                              "frame: nothing to transfer")
+        if len(X):
+            scale = float(np.mean(Y[:, 1] / vibration(X)))
+        old = self.fitted(0)
+        seeds = np.vstack([old.X_train_, X]) if len(X) else old.X_train_
+        seed_y = np.vstack([old.Y_train_, Y]) if len(X) else old.Y_train_
+        model = PriorSurrogate(time_law, offset_s, vibration, scale, _box(config), seeds, seed_y)
+        vibrations = list(seed_y[:, 1])
+        polished = polish(model, config.objective.cycle_time_max_s, vibrations,  # type: ignore[arg-type]
+                          kappa=0.0, seed=config.campaign.seed + len(X), cross_check=False)
+        return polished.params
+
+    def better_of(self, own: TwoKernelGPR, X: NDArray[np.float64], Y: NDArray[np.float64],
+                  Yvar: NDArray[np.float64], priors: Priors) -> TwoKernelGPR:
+        """``own`` (the campaign's surrogate) or the same GP with an earlier campaign's vibration
+        prior, whichever predicts the trials better (leave-one-out log predictive density of
+        the vibration model each uses); ``own`` below the trials a choice needs."""
+        from agent.surrogate import MIN_TRIALS_FOR_CHOICE, TwoKernelGPR
+
+        if len(X) < MIN_TRIALS_FOR_CHOICE:
+            return own
+        cell = priors.cell or CellEstimate.from_config(self.config.cell)
+        best, best_lpd = own, _vibration_lpd(own)
+        for k in range(len(self.sources)):
+            prior = self.prior(k, cell)
+            if prior is None:
+                continue
+            candidate = TwoKernelGPR(self.config.search.bounds(), seed=self.config.campaign.seed,
+                                     cycle_time_prior=priors.cycle_time, vibration_prior=prior)
+            candidate.fit(X, Y, Yvar)
+            lpd = _vibration_lpd(candidate)
+            if candidate.vibration_prior_ is not None and lpd > best_lpd:
+                best, best_lpd = candidate, lpd
+        return best
+
+
+def _vibration_lpd(gp: TwoKernelGPR) -> float:
+    """The leave-one-out log predictive density (nats) of the vibration model ``gp`` uses;
+    ``-inf`` when it made no choice (no vibration prior)."""
+    choice = gp.prior_choice_.get("vibration")
+    if choice is None:
+        return -np.inf
+    return float(choice["lpd_prior"] if choice["prior"] else choice["lpd_plain"])
+
+
+def _box(config: Config) -> NDArray[np.float64]:
+    from agent.surrogate import search_bounds
+
+    return search_bounds(config.search.bounds())
