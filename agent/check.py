@@ -10,27 +10,33 @@ there (docs/method.md §11):
 
 ``σ``, ``s`` the surrogate's posterior spread at ``x`` (latent), ``SEM`` the check trial's own
 standard error (the noise of this one measurement), ``z`` the two-sided normal quantile of
-:data:`CHECK_LEVEL`. The cell passes when every measured value lies inside its interval; the
+:data:`CHECK_LEVEL`; each interval is at least ±:data:`MIN_RELATIVE_HALF_WIDTH` of the
+prediction wide. The cell passes when every measured value lies inside its interval; the
 verdict names the quantity that left it and by how much.
 
-The informative points are the ones where the model knows least nearby: among
+The informative points are the ones where a moved frame would show most: among
 :data:`CANDIDATES` points drawn around the recommendation (σ = :data:`CANDIDATE_SPREAD` of the
-box), those with the largest predicted relative spread of the vibration, at least
-:data:`MIN_SEPARATION` apart. Check trials go into the ledger (kind ``"check"``) but not into
-the model's data nor the budget: the model stays the one being checked.
+box), those whose predicted vibration changes most, against its spread, when the identified
+main mode moves by ±:data:`PROBE_SHIFT` (:func:`informative_points`), at least
+:data:`MIN_SEPARATION` apart. (The points where the model knows least were tried first: there
+an unchanged cell also leaves the interval, one seed in ten of the benchmark.) Check trials go
+into the ledger (kind ``"check"``) but not into the model's data nor the budget: the model
+stays the one being checked.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.stats import norm
 
+from agent.physics_prior import VibrationPrior
 from agent.state import CampaignError, now_iso
+from objectives.frame import ModalFrame
 
 if TYPE_CHECKING:
     from adapters import Adapter
@@ -47,6 +53,16 @@ CANDIDATES = 64
 CANDIDATE_SPREAD = 0.05
 # Ours: informative points (and the recommendation) at least this far apart in the unit cube.
 MIN_SEPARATION = 0.03
+# Ours: the informative points are where the main mode moved by this fraction changes the
+# predicted vibration most (half the 10 % the check is asked to catch).
+PROBE_SHIFT = 0.05
+# Ours: a trial's relative standard error of the vibration before it is measured (4 repeats on
+# the simulated cell: 0.5-2 %), so that a candidate the GP is certain about does not score ∞.
+NOMINAL_LOG_NOISE = 0.01
+# Ours: the least half-width of an interval, relative to the prediction: a change smaller than
+# the 5 % the figure of merit resolves (docs/method.md §10) is not worth a new campaign, and a
+# surrogate that has seen the recommendation measured can be narrower than that.
+MIN_RELATIVE_HALF_WIDTH = {"cycle_time": 0.001, "vibration": 0.05}
 OUTPUT_KEYS = {"cycle_time": "cycle_time_s", "vibration": "vibration"}
 UNITS = {"cycle_time": "s", "vibration": "m/s²"}
 
@@ -125,7 +141,13 @@ class CheckResult:
 
 
 def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
-    """The ``n_points`` candidates near ``centre`` where the predicted vibration is least sure.
+    """The ``n_points`` candidates near ``centre`` where a moved frame would show most clearly.
+
+    With the physics prior, a candidate's score is how much the predicted vibration changes
+    when the identified frame's main mode moves by ±:data:`PROBE_SHIFT`, in units of the
+    predicted log-vibration's spread there: ``max_± |log φ_±(x) − log φ(x)| / s(x)``. Without
+    it, the score is ``1/s(x)`` (where the model is surest, a change is plainest). The spread
+    ``s`` includes :data:`NOMINAL_LOG_NOISE`.
 
     Parameters
     ----------
@@ -141,22 +163,40 @@ def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed
     Returns
     -------
     ndarray of shape (n_points, 3)
-        In the search box, by decreasing relative spread ``σ_A/μ_A``, each at least
-        :data:`MIN_SEPARATION` (unit cube) from the centre and from each other.
+        In the search box, best score first, each at least :data:`MIN_SEPARATION` (unit cube)
+        from the centre and from each other.
     """
     lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
     unit_centre = (np.asarray(centre, dtype=float) - lo) / span
     rng = np.random.default_rng(seed)
     unit = np.clip(unit_centre + CANDIDATE_SPREAD * rng.standard_normal((CANDIDATES, 3)), 0.0, 1.0)
-    mean, std = gp.predict(lo + unit * span)
-    order = np.argsort(-(std[:, 1] / np.maximum(mean[:, 1], 1e-12)))
+    X = lo + unit * span
+    mean, std = gp.predict(X)
+    spread = np.sqrt(np.log1p((std[:, 1] / np.maximum(mean[:, 1], 1e-12)) ** 2) + NOMINAL_LOG_NOISE**2)
+    prior = gp.vibration_prior_
+    if isinstance(prior, VibrationPrior):
+        log_phi = np.log(prior(X))
+        change = np.max([np.abs(np.log(_moved(prior, 1 + sign * PROBE_SHIFT)(X)) - log_phi)
+                         for sign in (-1, 1)], axis=0)
+        score = change / spread
+    else:
+        score = 1.0 / spread
     chosen: list[np.ndarray] = [unit_centre]
-    for k in order:
+    for k in np.argsort(-score):
         if len(chosen) > n_points:
             break
         if min(np.linalg.norm(unit[k] - c) for c in chosen) >= MIN_SEPARATION:
             chosen.append(unit[k])
     return lo + np.array(chosen[1:]).reshape(-1, 3) * span
+
+
+def _moved(prior: VibrationPrior, scale: float) -> VibrationPrior:
+    """``prior`` with its frame's main mode (highest resonance peak ``|g|/2ζ``) at ``scale`` × its
+    frequency."""
+    modes = list(prior.frame.modes)
+    main = max(range(len(modes)), key=lambda m: abs(modes[m].gain) / modes[m].damping)
+    modes[main] = replace(modes[main], freq_hz=modes[main].freq_hz * scale)
+    return replace(prior, frame=ModalFrame(tuple(modes)))
 
 
 def predictive_interval(
@@ -178,7 +218,9 @@ def predictive_interval(
     else:
         s = math.hypot(s_a, sem_a)
         out["vibration"] = (m_a, m_a - z * s, m_a + z * s)
-    return out
+    floor = MIN_RELATIVE_HALF_WIDTH
+    return {name: (m, min(low, m * (1 - floor[name])), max(high, m * (1 + floor[name])))
+            for name, (m, low, high) in out.items()}
 
 
 def adapter_elsewhere(adapter: Mapping[str, Any]) -> Callable[[dict[str, Any]], Adapter]:

@@ -320,8 +320,11 @@ class _Timer:
 
 
 def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
-               mode: str = "active") -> Callable[[Task], Trace]:
+               mode: str = "active", sources: Callable[[Task], list[Path]] | None = None
+               ) -> Callable[[Task], Trace]:
     """A :attr:`Method.run` for a quietframe campaign with config ``overrides``.
+
+    ``sources(task)`` names earlier campaigns' state files to start from (``run --from``).
 
     The campaign runs in a temporary directory (state and recordings are not kept; the state
     is not saved after each change, which only costs time); the proposal, the final surrogate
@@ -338,7 +341,8 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                               task.key())
         propose, fit, polish = _Timer(), _Timer(), _Timer()
         with tempfile.TemporaryDirectory(prefix="qf-bench-") as tmp:
-            campaign = Campaign(config, Path(tmp) / "state.json", mode=mode)  # type: ignore[arg-type]
+            campaign = Campaign(config, Path(tmp) / "state.json", mode=mode,  # type: ignore[arg-type]
+                                sources=sources(task) if sources else ())
             # The state file is thrown away, and its save after every state change (an Ax
             # snapshot each time) grows with the trials: 316 grid trials took > 5 min of saving.
             campaign.save = lambda: None  # type: ignore[method-assign]
@@ -372,6 +376,22 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
 
 
 # ------------------------------------------------------------------ the registry
+
+# Issue 19: the earlier campaign a transfer starts from: a finished 12-trial default campaign on
+# problem ``name`` at its hard Td with the task's seed (benchmarks.ttt.finished).
+TRANSFER_SOURCE_BUDGET = 12
+
+
+def _finished_source(name: str) -> Callable[[Task], list[Path]]:
+    def sources(task: Task) -> list[Path]:
+        from benchmarks.ttt.finished import finished_campaign
+        from benchmarks.ttt.problems import all_problems, targets
+
+        problem = all_problems()[name]
+        return [finished_campaign(problem, targets(problem)["hard"], task.seed, TRANSFER_SOURCE_BUDGET)]
+
+    return sources
+
 
 # The published surrogate (docs/method.md §5) with session 1's 5 Sobol trials: the quietframe
 # baselines and the paper's grid pin both, since the default is "physics" with 3.
@@ -411,6 +431,9 @@ def _entries() -> list[Method]:
           for acq in ("fused", "constrained") for n in (3, 8, 12)],
         Method("qf-physics-i8", "quietframe's default with 8 Sobol initial trials",
                quietframe({"campaign": {"initial_trials": 8}}), default=False),
+        *[Method(f"qf-from-{name}", f"quietframe's default, run --from a finished {name} campaign (issue 19)",
+                 quietframe(sources=_finished_source(name)), default=False)
+          for name in ("paper", "stiff_short")],
     ]
 
 
