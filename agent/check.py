@@ -6,10 +6,11 @@ points near it, and compares every measured mean with the surrogate's predictive
 there (docs/method.md §11):
 
     interval = μ(x) ± z·√(σ²(x) + SEM²)          cycle time (normal posterior)
-    interval = exp(m(x) ± z·√(s²(x) + (SEM/A)²))  vibration with the physics prior (log-normal)
+    interval = exp(m(x) ± z·√(s²(x) + (SEM/A)² + δ²(x)))  vibration, physics prior (log-normal)
 
 ``σ``, ``s`` the surrogate's posterior spread at ``x`` (latent), ``SEM`` the check trial's own
-standard error (the noise of this one measurement), ``z`` the two-sided normal quantile of
+standard error (the noise of this one measurement), ``δ`` the change of ``log φ`` when the
+identified main mode moves by :data:`FRAME_ACCURACY`, ``z`` the two-sided normal quantile of
 :data:`CHECK_LEVEL`; each interval is at least ±:data:`MIN_RELATIVE_HALF_WIDTH` of the
 prediction wide. The cell passes when every measured value lies inside its interval; the
 verdict names the quantity that left it and by how much.
@@ -56,6 +57,9 @@ MIN_SEPARATION = 0.03
 # Ours: the informative points are where the main mode moved by this fraction changes the
 # predicted vibration most (half the 10 % the check is asked to catch).
 PROBE_SHIFT = 0.05
+# Ours: how well the identified main mode's frequency is known: one to five trials place the
+# simulated modes within 1-3 % (docs/method.md §9.2, §11.2).
+FRAME_ACCURACY = 0.02
 # Ours: a trial's relative standard error of the vibration before it is measured (4 repeats on
 # the simulated cell: 0.5-2 %), so that a candidate the GP is certain about does not score ∞.
 NOMINAL_LOG_NOISE = 0.01
@@ -175,6 +179,7 @@ def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed
     spread = np.sqrt(np.log1p((std[:, 1] / np.maximum(mean[:, 1], 1e-12)) ** 2) + NOMINAL_LOG_NOISE**2)
     prior = gp.vibration_prior_
     if isinstance(prior, VibrationPrior):
+        spread = np.hypot(spread, frame_uncertainty(gp, X))
         log_phi = np.log(prior(X))
         change = np.max([np.abs(np.log(_moved(prior, 1 + sign * PROBE_SHIFT)(X)) - log_phi)
                          for sign in (-1, 1)], axis=0)
@@ -199,11 +204,25 @@ def _moved(prior: VibrationPrior, scale: float) -> VibrationPrior:
     return replace(prior, frame=ModalFrame(tuple(modes)))
 
 
+def frame_uncertainty(gp: TwoKernelGPR, X: np.ndarray) -> np.ndarray:
+    """How much the predicted log-vibration at ``X`` (n, 3) moves when the identified main mode
+    moves by :data:`FRAME_ACCURACY`, shape (n,); zeros without a physics prior. The GP's own
+    spread does not hold this: away from the trials a steep φ turns a 2 % frequency error into
+    a much larger vibration error."""
+    prior = gp.vibration_prior_
+    if not isinstance(prior, VibrationPrior):
+        return np.zeros(len(X))
+    log_phi = np.log(prior(X))
+    return np.max([np.abs(np.log(_moved(prior, 1 + sign * FRAME_ACCURACY)(X)) - log_phi)
+                   for sign in (-1, 1)], axis=0)
+
+
 def predictive_interval(
     gp: TwoKernelGPR, x: np.ndarray, measured_sem: dict[str, float]
 ) -> dict[str, tuple[float, float, float]]:
     """The model's mean and :data:`CHECK_LEVEL` interval of each quantity at ``x`` (3,),
-    widened by the check trial's own standard errors: ``{quantity: (mean, low, high)}``."""
+    widened by the check trial's own standard errors and, with the physics prior, by
+    :func:`frame_uncertainty`: ``{quantity: (mean, low, high)}``."""
     z = float(norm.ppf(0.5 + CHECK_LEVEL / 2))
     mean, std = gp.predict(np.asarray(x, dtype=float)[None, :])
     out = {}
@@ -213,7 +232,8 @@ def predictive_interval(
     if gp.vibration_prior_ is not None:  # log-normal: its log's moments from mean and spread
         var_log = math.log1p((s_a / m_a) ** 2)
         mu_log = math.log(m_a) - var_log / 2
-        s_log = math.sqrt(var_log + (sem_a / m_a) ** 2)
+        frame = float(frame_uncertainty(gp, np.asarray(x, dtype=float)[None, :])[0])
+        s_log = math.sqrt(var_log + (sem_a / m_a) ** 2 + frame**2)
         out["vibration"] = (m_a, math.exp(mu_log - z * s_log), math.exp(mu_log + z * s_log))
     else:
         s = math.hypot(s_a, sem_a)

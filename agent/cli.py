@@ -2,7 +2,7 @@
 
 People get tables and progress bars (on stderr); ``--json`` prints one object on stdout for
 machines. Every error is one line on stderr and exit status 2 (130 after Ctrl-C); ``--debug``
-adds the traceback. ``run``, ``grid`` and ``polish --confirm`` hold the state file's lock
+adds the traceback. ``run``, ``grid``, ``check`` and ``polish --confirm`` hold the state file's lock
 (:class:`agent.state.StateLock`) while they run; a second one on the same file is refused.
 """
 

@@ -115,3 +115,21 @@ def test_from_needs_the_physics_surrogate(campaigns, tmp_path, write_config):
     path.write_text(cfg)
     refused = _run("run", str(path), "--state", str(tmp_path / "p.json"), "--from", str(old))
     assert refused.returncode == 2 and 'surrogate = "physics"' in refused.stderr
+
+
+def test_a_new_td_on_the_same_cell_costs_one_trial(campaigns, tmp_path):
+    import shutil
+
+    old_cfg, _, old, _ = campaigns
+    shutil.copytree(old.parent, tmp_path / "copy", ignore=shutil.ignore_patterns("new*"))
+    copy = tmp_path / "copy" / old.name
+    before = load_state(copy)
+    polished = _run("polish", str(copy), "--target", "0.7", "--confirm", "--points", "2", "--json")
+    assert polished.returncode == 0, polished.stderr
+    (row,) = json.loads(polished.stdout)["targets"]
+    assert row["confirm_trial"]["status"] == "completed" and row["measured"]["cycle_time"] <= 0.7 + 0.01
+    after = load_state(copy)
+    assert len(after.trials) == len(before.trials) + 1 and after.trials[-1].predicted["td_s"] == 0.7
+    rerun = _run("run", str(old_cfg), "--state", str(copy), "--budget", "7", "--json")  # the config's Td
+    assert rerun.returncode == 0, rerun.stderr
+    assert json.loads(rerun.stdout)["recommendation"]["trial"] != after.trials[-1].index
