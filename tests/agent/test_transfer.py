@@ -130,6 +130,7 @@ def test_a_new_td_on_the_same_cell_costs_one_trial(campaigns, tmp_path):
     assert row["confirm_trial"]["status"] == "completed" and row["measured"]["cycle_time"] <= 0.7 + 0.01
     after = load_state(copy)
     assert len(after.trials) == len(before.trials) + 1 and after.trials[-1].predicted["td_s"] == 0.7
-    rerun = _run("run", str(old_cfg), "--state", str(copy), "--budget", "7", "--json")  # the config's Td
+    # The config's Td was confirmed before: a run to the new total spends nothing more.
+    rerun = _run("run", str(old_cfg), "--state", str(copy), "--budget", "7", "--json")
     assert rerun.returncode == 0, rerun.stderr
-    assert json.loads(rerun.stdout)["recommendation"]["trial"] != after.trials[-1].index
+    assert len(load_state(copy).trials) == len(after.trials)
