@@ -48,6 +48,10 @@ if TYPE_CHECKING:
 
 # Ours: from this many new trials the campaign's own surrogate (two trials fit a GP) proposes.
 MODEL_FROM_TRIALS = 2
+# Ours: the cycle time's spread about the time law before the campaign's GP exists, s: the
+# measured cycle time's resolution (agent.measure.SEM_FLOOR); a hard Td binds the optimum, and
+# without a margin half the proposals would miss Td by a hair.
+CYCLE_TIME_SD_S = 5e-4
 # The [cell] keys that define the robot program's motion: equal ones mean the earlier
 # surrogate's (v, a, j) -> vibration map is about the same motion.
 MOTION_KEYS = ("path_mm", "blend_radius_mm", "dwell_s", "n_cycles")
@@ -133,8 +137,9 @@ class TransferredPrior:
 
 class PriorSurrogate:
     """A surrogate made of priors alone, for :func:`agent.polish.polish` before the campaign's
-    own GP can be fitted: cycle time ``T_model(x) + offset_s`` and vibration ``scale·φ(x)``,
-    no spread (``std`` 0).
+    own GP can be fitted: cycle time ``T_model(x) + offset_s`` with the spread
+    :data:`CYCLE_TIME_SD_S` (so that the polish's ``κ·σ_T`` keeps the optimum inside Td) and
+    vibration ``scale·φ(x)`` without spread.
 
     Attributes
     ----------
@@ -150,10 +155,12 @@ class PriorSurrogate:
         self.bounds_, self.X_train_, self.Y_train_ = bounds, X, Y
 
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Means and (zero) standard deviations, ``(m, 2)`` each: s, m/s²."""
+        """Means and standard deviations, ``(m, 2)`` each: s, m/s²."""
         rows = np.asarray(X, dtype=float).reshape(-1, 3)
         mean = np.stack([self.cycle_time(rows) + self.offset_s, self.scale * self.vibration(rows)], axis=1)
-        return mean, np.zeros_like(mean)
+        std = np.zeros_like(mean)
+        std[:, 0] = CYCLE_TIME_SD_S
+        return mean, std
 
 
 class Transfer:
@@ -262,7 +269,8 @@ class Transfer:
         model = PriorSurrogate(time_law, offset_s, vibration, scale, _box(config), seeds, seed_y)
         vibrations = list(seed_y[:, 1])
         polished = polish(model, config.objective.cycle_time_max_s, vibrations,  # type: ignore[arg-type]
-                          kappa=0.0, seed=config.campaign.seed + len(X), cross_check=False)
+                          kappa=config.campaign.polish_kappa, seed=config.campaign.seed + len(X),
+                          cross_check=False)
         return polished.params
 
     def better_of(self, own: TwoKernelGPR, X: NDArray[np.float64], Y: NDArray[np.float64],

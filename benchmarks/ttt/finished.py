@@ -35,12 +35,13 @@ def finished_campaign(problem: Problem, td_s: float, seed: int, budget: int, wor
     already exists under ``work``; an unfinished one is resumed.
     """
     from agent.campaign import Campaign
-    from agent.state import load_state
+    from agent.state import StateLock, load_state
 
     path = work / problem.name / f"td{td_s:g}-b{budget}-s{seed}" / "S.json"
     if path.exists() and load_state(path).recommendation is not None:
         return path
-    Campaign(campaign_config(problem, td_s, seed, budget), path).run()
+    with StateLock(path):  # two workers needing the same source: the second is refused, not mixed in
+        Campaign(campaign_config(problem, td_s, seed, budget), path).run()
     return path
 
 

@@ -44,7 +44,7 @@ def test_prior_surrogate_predicts_time_law_plus_offset_and_scaled_vibration():
     model = PriorSurrogate(law, 0.01, lambda X: np.ones(len(X)), 2.0, box, box, np.ones((2, 2)))
     mean, std = model.predict([[2000.0, 50000.0, 2.5e6]])
     assert mean[0, 0] == pytest.approx(0.6771 + 0.01, abs=1e-4) and mean[0, 1] == 2.0
-    assert not std.any()
+    assert std[0, 0] == 5e-4 and std[0, 1] == 0.0  # the polish keeps κ·σ_T inside Td
 
 
 @pytest.fixture(scope="module")
