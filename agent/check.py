@@ -18,7 +18,7 @@ verdict names the quantity that left it and by how much.
 The informative points are the ones where a moved frame would show most: among
 :data:`CANDIDATES` points drawn around the recommendation (σ = :data:`CANDIDATE_SPREAD` of the
 box), those whose predicted vibration changes most, against its spread, when the identified
-main mode moves by ±:data:`PROBE_SHIFT` (:func:`informative_points`), at least
+main mode moves by :data:`PROBE_SHIFT` up and down (:func:`informative_points`), at least
 :data:`MIN_SEPARATION` apart. (The points where the model knows least were tried first: there
 an unchanged cell also leaves the interval, one seed in ten of the benchmark.) Check trials go
 into the ledger (kind ``"check"``) but not into the model's data nor the budget: the model
@@ -54,9 +54,9 @@ CANDIDATES = 64
 CANDIDATE_SPREAD = 0.05
 # Ours: informative points (and the recommendation) at least this far apart in the unit cube.
 MIN_SEPARATION = 0.03
-# Ours: the informative points are where the main mode moved by this fraction changes the
-# predicted vibration most (half the 10 % the check is asked to catch).
-PROBE_SHIFT = 0.05
+# Ours: the informative points are where the main mode moved by this fraction, up or down,
+# changes the predicted vibration most (the 10 % the check is asked to catch).
+PROBE_SHIFT = 0.10
 # Ours: how well the identified main mode's frequency is known: one to five trials place the
 # simulated modes within 1-3 % (docs/method.md §9.2, §11.2).
 FRAME_ACCURACY = 0.02
@@ -148,8 +148,9 @@ def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed
     """The ``n_points`` candidates near ``centre`` where a moved frame would show most clearly.
 
     With the physics prior, a candidate's score is how much the predicted vibration changes
-    when the identified frame's main mode moves by ±:data:`PROBE_SHIFT`, in units of the
-    predicted log-vibration's spread there: ``max_± |log φ_±(x) − log φ(x)| / s(x)``. Without
+    when the identified frame's main mode moves by :data:`PROBE_SHIFT` up *and* down (the
+    smaller of the two), in units of the predicted log-vibration's spread there:
+    ``min_± |log φ_±(x) − log φ(x)| / s(x)``; so one point shows a move either way. Without
     it, the score is ``1/s(x)`` (where the model is surest, a change is plainest). The spread
     ``s`` includes :data:`NOMINAL_LOG_NOISE`.
 
@@ -181,7 +182,7 @@ def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed
     if isinstance(prior, VibrationPrior):
         spread = np.hypot(spread, frame_uncertainty(gp, X))
         log_phi = np.log(prior(X))
-        change = np.max([np.abs(np.log(_moved(prior, 1 + sign * PROBE_SHIFT)(X)) - log_phi)
+        change = np.min([np.abs(np.log(_moved(prior, 1 + sign * PROBE_SHIFT)(X)) - log_phi)
                          for sign in (-1, 1)], axis=0)
         score = change / spread
     else:
