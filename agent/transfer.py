@@ -9,8 +9,10 @@ works through the priors the campaign already has:
    vibration, the earlier campaign's final posterior mean (same robot program in ``[cell]``)
    or the earlier identified frame driven by the new program's motion (another program).
 2. **One new trial**: the frame identified from its recordings (one trial's repeats place the
-   main mode within a few per cent on the simulated cells), scaled to its measured vibration,
-   and the time law shifted by its cycle-time residual; again the GA optimum.
+   main mode within a few per cent on the simulated cells), times the earlier campaign's
+   learned ratio of measured to modelled vibration (same robot program), scaled to the trial's
+   measured vibration, and the time law shifted by its cycle-time residual; again the GA
+   optimum.
 3. **From two new trials**: the campaign's own physics surrogate; from
    :data:`~agent.surrogate.MIN_TRIALS_FOR_CHOICE` trials each earlier campaign's prior
    (:class:`TransferredPrior`, scaled by the vibration GP's constant mean, i.e. by a factor the
@@ -257,7 +259,7 @@ class Transfer:
             offset_s = float(np.mean(Y[:, 0] - time_law(X)))
             # Too little motion in the recordings (ValueError): the transferred prior alone.
             with contextlib.suppress(ValueError):
-                vibration = VibrationPrior.identify(cell, recordings, X, Y[:, 1])
+                vibration = self._with_earlier_residual(VibrationPrior.identify(cell, recordings, X, Y[:, 1]))
         if vibration is None:
             raise ConfigError(f"--from {self.sources[0].path}: another robot program and no identified "
                               "frame: nothing to transfer")
@@ -272,6 +274,21 @@ class Transfer:
                           kappa=config.campaign.polish_kappa, seed=config.campaign.seed + len(X),
                           cross_check=False)
         return polished.params
+
+    def _with_earlier_residual(self, phi: VibrationPrior) -> Callable[[ArrayLike], Any]:
+        """The new frame's ``φ`` times the earlier campaign's learned ratio ``A/φ_old`` (its
+        vibration GP's mean on the log scale), when it ran the same motion: what the frame
+        model misses (lift, blends, sensor) carries over to a sister cell, the frame does not."""
+        old = self.fitted(0)
+        earlier = old.vibration_prior_
+        if not (self.sources[0].same_motion(self.config) and isinstance(earlier, VibrationPrior)):
+            return phi
+
+        def vibration(X: ArrayLike) -> NDArray[np.float64]:
+            rows = np.asarray(X, dtype=float).reshape(-1, 3)
+            return phi(rows) * old.predict(rows)[0][:, 1] / earlier(rows)
+
+        return vibration
 
     def better_of(self, own: TwoKernelGPR, X: NDArray[np.float64], Y: NDArray[np.float64],
                   Yvar: NDArray[np.float64], priors: Priors) -> TwoKernelGPR:
