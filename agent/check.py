@@ -10,10 +10,11 @@ there (docs/method.md §11):
 
 ``σ``, ``s`` the surrogate's posterior spread at ``x`` (latent), ``SEM`` the check trial's own
 standard error (the noise of this one measurement), ``δ`` the change of ``log φ`` when the
-identified main mode moves by :data:`FRAME_ACCURACY`, ``z`` the two-sided normal quantile of
-:data:`CHECK_LEVEL`; each interval is at least ±:data:`MIN_RELATIVE_HALF_WIDTH` of the
-prediction wide. The cell passes when every measured value lies inside its interval; the
-verdict names the quantity that left it and by how much.
+identified main mode moves by :data:`FRAME_ACCURACY`, ``z`` the two-sided normal quantile that
+gives the ``m`` values compared a joint level of :data:`CHECK_LEVEL` (Bonferroni); each
+interval is at least ±:data:`MIN_RELATIVE_HALF_WIDTH` of the prediction wide. The cell passes
+when every measured value lies inside its interval; the verdict names the quantity that left
+it and by how much.
 
 The informative points are the ones where a moved frame would show most: among
 :data:`CANDIDATES` points drawn around the recommendation (σ = :data:`CANDIDATE_SPREAD` of the
@@ -44,9 +45,9 @@ if TYPE_CHECKING:
     from agent.campaign import Campaign
     from agent.surrogate import TwoKernelGPR
 
-# Ours: a 95 % interval per measured value; with 2-3 trials × 2 quantities an unchanged cell
-# still fails about one check in five by chance alone at 95 % if the model were exactly
-# calibrated, which the benchmark (benchmarks/results/check_drift.md) measures instead.
+# Ours: the probability that an unchanged cell passes, for the check as a whole: with m values
+# compared (2 per trial), each gets the interval of level 1 − (1 − CHECK_LEVEL)/m (Bonferroni).
+# At 95 % per value, 2 trials × 2 quantities flagged an unchanged cell on 1 seed in 10.
 CHECK_LEVEL = 0.95
 # Ours: candidates for the informative points, and their spread around the recommendation in
 # the unit cube of the search box: near enough to test the model where it is used.
@@ -98,13 +99,13 @@ class Comparison:
 
     def phrase(self) -> str:
         """``vibration at the recommendation (trial 21): 1.42 m/s², 0.38 m/s² (+36 %) above its
-        95 % interval 0.96–1.04``."""
+        predictive interval 0.96–1.04``."""
         unit = UNITS[self.quantity]
         side = "above" if self.outside > 0 else "below"
         relative = 100.0 * self.outside / self.predicted
         return (f"{self.quantity.replace('_', ' ')} at the {self.role} (trial {self.trial}): "
                 f"{self.measured:.4g} {unit}, {abs(self.outside):.3g} {unit} ({relative:+.0f} %) {side} its "
-                f"{100 * CHECK_LEVEL:.0f} % interval {self.low:.4g}–{self.high:.4g}")
+                f"predictive interval {self.low:.4g}–{self.high:.4g}")
 
 
 @dataclass(frozen=True)
@@ -129,7 +130,8 @@ class CheckResult:
         trials = sorted({c.trial for c in self.comparisons})
         if self.passed:
             return (f"check: the cell behaves as the model predicts: {len(trials)} trial(s), every "
-                    f"cycle time and vibration inside its {100 * CHECK_LEVEL:.0f} % predictive interval")
+                    f"cycle time and vibration inside its predictive interval ({100 * CHECK_LEVEL:.0f} % "
+                    "jointly)")
         worst = max((c for c in self.comparisons if not c.inside),
                     key=lambda c: abs(c.outside) / max(c.high - c.low, 1e-12))
         others = sum(not c.inside for c in self.comparisons) - 1
@@ -138,7 +140,7 @@ class CheckResult:
 
     def as_record(self) -> dict[str, Any]:
         """Plain JSON data for the state file (``checks``) and ``--json``."""
-        return {"at": self.at, "passed": self.passed, "line": self.line(), "level": CHECK_LEVEL,
+        return {"at": self.at, "passed": self.passed, "line": self.line(), "joint_level": CHECK_LEVEL,
                 "comparisons": [{**asdict(c), "inside": c.inside, "outside": c.outside}
                                 for c in self.comparisons],
                 "errors": list(self.errors)}
@@ -218,13 +220,18 @@ def frame_uncertainty(gp: TwoKernelGPR, X: np.ndarray) -> np.ndarray:
                    for sign in (-1, 1)], axis=0)
 
 
+def interval_z(n_values: int) -> float:
+    """The two-sided normal quantile that gives ``n_values`` intervals a joint level of
+    :data:`CHECK_LEVEL` (Bonferroni)."""
+    return float(norm.ppf(1 - (1 - CHECK_LEVEL) / (2 * max(n_values, 1))))
+
+
 def predictive_interval(
-    gp: TwoKernelGPR, x: np.ndarray, measured_sem: dict[str, float]
+    gp: TwoKernelGPR, x: np.ndarray, measured_sem: dict[str, float], z: float
 ) -> dict[str, tuple[float, float, float]]:
-    """The model's mean and :data:`CHECK_LEVEL` interval of each quantity at ``x`` (3,),
-    widened by the check trial's own standard errors and, with the physics prior, by
-    :func:`frame_uncertainty`: ``{quantity: (mean, low, high)}``."""
-    z = float(norm.ppf(0.5 + CHECK_LEVEL / 2))
+    """The model's mean and ``±z`` interval of each quantity at ``x`` (3,), widened by the check
+    trial's own standard errors and, with the physics prior, by :func:`frame_uncertainty`:
+    ``{quantity: (mean, low, high)}``."""
     mean, std = gp.predict(np.asarray(x, dtype=float)[None, :])
     out = {}
     m_t, s_t = float(mean[0, 0]), math.hypot(float(std[0, 0]), measured_sem["cycle_time_s"])
@@ -274,13 +281,14 @@ def run_check(campaign: Campaign, extra_points: int = 1) -> CheckResult:
     points = [("recommendation", centre)] + [
         ("informative point", x) for x in informative_points(gp, centre, extra_points, seed=seed)]
     comparisons, errors = [], []
+    z = interval_z(len(OUTPUT_KEYS) * len(points))
     for role, x in points:
         params = dict(zip(("v", "a", "j"), map(float, x), strict=True))
         trial = campaign.run_outside_search(params, "check", f"check: {role}")
         if trial.status != "completed":
             errors.append(f"trial {trial.index}: {trial.error}")
             continue
-        for quantity, (mean, low, high) in predictive_interval(gp, x, trial.sem).items():
+        for quantity, (mean, low, high) in predictive_interval(gp, x, trial.sem, z).items():
             comparisons.append(Comparison(trial.index, role, quantity, trial.mean[OUTPUT_KEYS[quantity]],
                                           mean, low, high))
     result = CheckResult(now_iso(), tuple(comparisons), tuple(errors))

@@ -88,7 +88,8 @@ def markdown(rows: Sequence[dict[str, Any]], extra_points: int) -> str:
         f"campaign on `paper` (budget {BUDGET}, Td {TD_S} s, the default physics surrogate), then "
         f"`check` (the recommendation + {extra_points} informative point(s), 4 repeats each) on copies "
         "of it: on the same cell and with the main mode (7.6 Hz) moved by ±10 %. A cell passes when "
-        "every measured cycle time and vibration lies inside the model's 95 % predictive interval; "
+        "every measured cycle time and vibration lies inside the model's predictive interval (95 % "
+        "jointly); "
         "the cell column shows *pass* / *FLAG* and the largest excursion beyond an interval.",
         "",
         "| seed | " + " | ".join(labels) + " |",
