@@ -36,8 +36,9 @@ from benchmarks.ttt.runner import executor, load_cached, run_all, write_json
 RESULTS = Path(__file__).resolve().parent / "results"
 BUDGET = 10
 FRESH = "qf-physics"
-# Issue 19's goal: median trials to 5 % on the sister cells.
+# Issue 19's goal: median trials to 5 % on the sister cells, over this many seeds.
 GOAL_SISTER = 2
+DEFAULT_SEEDS = 10
 
 
 def problems() -> dict[str, Problem]:
@@ -124,7 +125,14 @@ def markdown(rows: Sequence[dict[str, Any]], seeds: int) -> str:
         lines.append(f"| {r['target']} (Td {r['td_s']:g} s) | {source} ({r['relation']}) | "
                      f"{', '.join(map(fmt, r['transfer']))} | {', '.join(map(fmt, r['fresh']))} | "
                      f"{fmt(_median(r['transfer']))} | {fmt(_median(r['fresh']))} |")
-    lines += ["", "Goal (issue 19): sister median ≤ 2 and never worse than fresh; unrelated no worse "
+    if seeds < DEFAULT_SEEDS:
+        lines += ["", f"**{seeds} seeds only**: issue 19 asks for {DEFAULT_SEEDS}; the other "
+                  f"{DEFAULT_SEEDS - seeds} remain to be run (CPU was scarce)."]
+    lines += ["", "The transfer's start is model-based whatever the source (module docstring of "
+              "`agent/transfer.py`): with an unrelated source the first trial is a wrong guess, the "
+              "second already uses the frame identified from the first, where the fresh campaign "
+              "spends three Sobol trials.",
+              "", "Goal (issue 19): sister median ≤ 2 and never worse than fresh; unrelated no worse "
               "than fresh, per seed:", ""]
     for r in rows:
         worse = sum(t > f for t, f in zip(r["transfer"], r["fresh"], strict=False))
@@ -137,7 +145,7 @@ def markdown(rows: Sequence[dict[str, Any]], seeds: int) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.transfer", description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 (default 10, issue 19)")
+    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, help="seeds 0..N-1 (default 10, issue 19)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--cache", type=Path, default=RESULTS / "cache", help="per-task result files")
     p.add_argument("--out", type=Path, default=RESULTS, help="results folder")
