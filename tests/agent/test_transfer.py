@@ -78,6 +78,9 @@ def test_the_new_campaign_starts_model_based_and_records_its_source(campaigns, c
     assert json.loads(capsys.readouterr().out)["provenance"] == state.provenance
     assert main(["status", str(new)]) == 0
     assert f"started from {old.resolve()}" in capsys.readouterr().out
+    assert main(["report", str(new), "--out", str(new.parent / "report")]) == 0
+    page = (new.parent / "report" / "index.html").read_text(encoding="utf-8")
+    assert "Priors from earlier campaigns" in page and source["sha256"] in page
 
 
 def test_resume_rereads_the_source_and_refuses_another_or_a_changed_one(campaigns, tmp_path):
