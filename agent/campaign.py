@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -60,6 +60,7 @@ from agent.state import (
     CampaignState,
     StateError,
     Trial,
+    TrialKind,
     load_recordings,
     load_state,
     new_state,
@@ -73,6 +74,7 @@ if TYPE_CHECKING:  # imported where used: reading a campaign (status) needs neit
     from agent.optimizer import Optimizer
     from agent.polish import Polished
     from agent.surrogate import TwoKernelGPR
+    from agent.transfer import Transfer
 
 log = logging.getLogger(__name__)
 
@@ -200,6 +202,9 @@ class Campaign:
     warn : callable, optional
         Gets the one line that says the trials measure another cell than ``[cell]`` (once per
         campaign; default: a logged warning).
+    sources : sequence of path, optional
+        Earlier campaigns' state files to start from (``run --from``, :mod:`agent.transfer`);
+        a resumed campaign re-reads the ones it started from.
     """
 
     def __init__(
@@ -209,6 +214,7 @@ class Campaign:
         adapter_factory: Callable[[dict[str, Any]], Adapter] = load_adapter,
         mode: CampaignMode = "active",
         warn: Callable[[str], None] | None = None,
+        sources: Sequence[str | Path] = (),
     ) -> None:
         self.config = config
         self.warn = warn or log.warning
@@ -221,6 +227,11 @@ class Campaign:
         self._adapter: Adapter | None = None
         self._surrogate: tuple[int, TwoKernelGPR] | None = None
         self._recordings: dict[int, list[Recording]] = {}  # trial index -> its repeats
+        self.transfer: Transfer | None = None  # earlier campaigns it starts from (run --from)
+        if sources or self.state.provenance:
+            from agent.transfer import Transfer
+
+            self.transfer = Transfer.open(self.state, sources, config, self.state_path)
 
     @property
     def optimizer(self) -> Optimizer:
@@ -340,7 +351,9 @@ class Campaign:
 
     def _resume_interrupted(self, notify: ProgressCallback | None, budget: int) -> None:
         for trial in self.state.trials:
-            if trial.status == "running":
+            if trial.status == "running" and trial.kind == "check":  # its verdict is gone with it
+                trial.status, trial.note = "abandoned", "check interrupted; not judged"
+            elif trial.status == "running":
                 trial.note = "interrupted (process ended mid-trial); re-run on resume"
                 self.state.events.append(f"{now_iso()} trial {trial.index} re-run after interruption")
                 self.execute(trial, self._repeats(trial))
@@ -439,7 +452,7 @@ class Campaign:
 
     def _confirmed(self) -> bool:
         """Whether a confirmation of this Td ended after the last searched trial."""
-        ended = [t for t in self.state.trials if t.status != "running"]
+        ended = [t for t in self.state.trials if t.status != "running" and t.kind != "check"]
         searched = [k for k, t in enumerate(ended) if t.kind != "confirm"]
         since_search = ended[searched[-1] + 1 :] if searched else ended
         return bool(self._confirms_of_this_td(since_search))
@@ -467,6 +480,8 @@ class Campaign:
             priors = physics_priors(self.state, str(self.state_path), self._recordings)
             self._record_cell(priors)
             gp = fit_surrogate(self.state, str(self.state_path), priors=priors)
+            if self.transfer is not None:  # an earlier campaign's prior, where it predicts better
+                gp = self.transfer.better_of(gp, *training_data(self.state), priors)
             self._surrogate = (n, gp)
             mean, _ = gp.predict(gp.X_train_)
             self.state.model_fit = {"completed": n, "loo": gp.loo_summary(),
@@ -474,11 +489,20 @@ class Campaign:
                                     "vibration_mean": [float(m) for m in mean[:, 1]]}
         return self._surrogate[1]
 
+    @property
+    def model_from(self) -> int:
+        """Completed trials from which the model proposes: ``initial_trials``, or the
+        transfer's (``run --from``: :attr:`agent.transfer.Transfer.model_from`)."""
+        return self.config.campaign.initial_trials if self.transfer is None else self.transfer.model_from
+
+    def recordings(self) -> list[list[Recording]]:
+        """The repeats of every completed trial, ledger order (:func:`trial_recordings`)."""
+        return trial_recordings(self.state, self.state_path, self._recordings)
+
     def _refit(self) -> None:
         """Refit the surrogate once the model phase has begun, so that the incumbent is the
         model's (module docstring); the grid baseline fits only after its last point."""
-        model_phase = max(2, self.config.campaign.initial_trials)
-        if self.state.mode != "grid" and len(self.state.counted()) >= model_phase:
+        if self.state.mode != "grid" and len(self.state.counted()) >= max(2, self.model_from):
             self.surrogate()
             self.save()
 
@@ -544,6 +568,14 @@ class Campaign:
             self._refit()
         finally:
             self.close()
+        return trial
+
+    def run_outside_search(self, params: dict[str, float], kind: TrialKind, note: str) -> Trial:
+        """Run one trial that Ax never sees (``quietframe check``): in the ledger, saved."""
+        trial = self._new_trial(Proposal(None, params, kind))
+        trial.note = note
+        self.save()
+        self.execute(trial, self._repeats(trial))
         return trial
 
     def _polish_and_confirm(self, budget: int, notify: ProgressCallback | None) -> None:

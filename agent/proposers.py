@@ -30,14 +30,14 @@ if TYPE_CHECKING:  # the campaign hands itself to the proposers; they need Ax on
 
 @dataclass(frozen=True)
 class Proposal:
-    """One candidate, already a trial of the campaign's Ax experiment.
+    """One candidate, already a trial of the campaign's Ax experiment (or outside it).
 
     ``params`` is ``{"v": mm/s, "a": mm/s², "j": mm/s³}``; ``expected_improvement`` the
     acquisition's value for a model trial (``None`` otherwise); ``surrogate`` which surrogate
     chose it (:func:`surrogate_choice`; physics proposals only).
     """
 
-    ax_index: int
+    ax_index: int | None  # None: a trial Ax never sees (``quietframe check``)
     params: dict[str, float]
     kind: TrialKind
     expected_improvement: float | None = None
@@ -99,11 +99,21 @@ class AxProposer:
 class PhysicsProposer(AxProposer):
     """Ax's Sobol start until ``initial_trials`` trials are completed, then
     :func:`agent.physics_search.propose` on the campaign's surrogate (refitted to every completed
-    trial), its points attached to Ax. Done as :class:`AxProposer` is."""
+    trial), its points attached to Ax. A campaign started from earlier ones (``run --from``)
+    replaces the Sobol start by the transfer's proposals, one at a time, until
+    ``campaign.model_from`` trials are completed (:meth:`agent.transfer.Transfer.first_proposal`).
+    Done as :class:`AxProposer` is."""
 
     def propose(self, campaign: Campaign, search_budget: int) -> list[Proposal]:
         settings = campaign.config.campaign
-        if len(campaign.state.counted()) < settings.initial_trials:
+        n = len(campaign.state.counted())
+        if campaign.transfer is not None and n < campaign.model_from:
+            from agent.campaign import training_data
+
+            X, Y, _ = training_data(campaign.state)
+            params = campaign.transfer.first_proposal(X, Y, campaign.recordings())
+            return [Proposal(campaign.optimizer.attach(params), params, "transfer")]
+        if n < campaign.model_from:
             return super().propose(campaign, search_budget)
         from agent.physics_search import propose
 
@@ -141,8 +151,8 @@ def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for name in OUTPUTS:
         choice = gp.prior_choice_.get(name)
-        has_prior = (gp.cycle_time_prior_ if name == "cycle_time" else gp.vibration_prior_) is not None
-        out[name] = {"used": "physics" if has_prior else "plain"}
+        prior = gp.cycle_time_prior_ if name == "cycle_time" else gp.vibration_prior_
+        out[name] = {"used": "plain" if prior is None else getattr(prior, "label", "physics")}
         if choice is not None:
             out[name].update(lpd_physics=choice["lpd_prior"], lpd_plain=choice["lpd_plain"])
     return out
