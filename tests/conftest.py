@@ -35,6 +35,13 @@ confirm_repeats = {repeats}
 """
 
 
+def simulated_frame(*modes: tuple[float, float, float]) -> str:
+    """The ``[adapter]`` body of a simulated cell whose frame has ``modes`` (Hz, ζ, gain)."""
+    tables = "".join(f"[[adapter.options.frame.modes]]\nfreq_hz = {f}\ndamping = {z}\ngain = {g}\n"
+                     for f, z, g in modes)
+    return f'kind = "simulated"\n{tables}'
+
+
 @pytest.fixture
 def write_config(tmp_path: Path):
     def write(**kwargs) -> Path:

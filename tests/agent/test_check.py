@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from conftest import simulated_frame
 
 from agent.check import CheckResult, Comparison
 from agent.cli import main
@@ -15,16 +16,7 @@ from agent.state import load_state
 CLI = [sys.executable, "-m", "agent.cli"]
 # Ours: the module's campaign and its checks run long on a busy machine.
 pytestmark = pytest.mark.timeout(400)
-MOVED_MODE = """kind = "simulated"
-[[adapter.options.frame.modes]]
-freq_hz = 8.36
-damping = 0.02
-gain = 0.01
-[[adapter.options.frame.modes]]
-freq_hz = 21.0
-damping = 0.03
-gain = 0.004
-"""
+MOVED_MODE = simulated_frame((8.36, 0.02, 0.01), (21.0, 0.03, 0.004))
 
 
 def test_comparison_outside_is_signed_distance_beyond_the_interval():

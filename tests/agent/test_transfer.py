@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import simulated_frame
 
 from agent.cli import main
 from agent.physics_prior import CycleTimePrior
@@ -19,16 +20,7 @@ CLI = [sys.executable, "-m", "agent.cli"]
 # Ours: the module's two campaigns run long on a busy machine.
 pytestmark = pytest.mark.timeout(400)
 # The sister cell: main mode +10 %, damping ×0.7, payload +50 % (gains ×1.5).
-SISTER = """kind = "simulated"
-[[adapter.options.frame.modes]]
-freq_hz = 8.36
-damping = 0.014
-gain = 0.015
-[[adapter.options.frame.modes]]
-freq_hz = 23.1
-damping = 0.021
-gain = 0.006
-"""
+SISTER = simulated_frame((8.36, 0.014, 0.015), (23.1, 0.021, 0.006))
 
 
 def test_transferred_prior_broadcasts_and_floors():
