@@ -189,7 +189,8 @@ class PickPlaceCycle:
         return _cartesian(self.path, self.arc_motion(np.atleast_1d(t_s)))
 
     def mean_acc_mm_s2(self, t_s: ArrayLike, dt_s: float) -> NDArray[np.float64]:
-        """Mean platform acceleration over ``[t − dt/2, t + dt/2]`` at times ``t_s`` (n,), mm/s².
+        """Mean platform acceleration over ``[t − dt/2, t + dt/2]`` at times ``t_s`` (n,), s -> mm/s²
+        (docs/method.md §1, *Sampled acceleration*).
 
         Shape (n, 3): ``(ṗ(t + dt/2) − ṗ(t − dt/2)) / dt``, what a system that runs every
         ``dt_s`` sees of the motion (why: :func:`interval_mean_acc`).
@@ -234,7 +235,8 @@ def _cartesian(path: DoorPath, arc: MoveSamples) -> CartesianSamples:
 
 def interval_mean_acc(vel_edges_mm_s: NDArray[np.float64], dt_s: float | NDArray[np.float64]
                       ) -> NDArray[np.float64]:
-    """Mean acceleration of each interval between consecutive velocity samples, mm/s².
+    """Mean acceleration of each interval between consecutive velocity samples, mm/s²
+    (docs/method.md §1, *Sampled acceleration*).
 
     ``vel_edges_mm_s`` (..., m + 1, 3) are velocities at the ``m + 1`` edges of ``m`` intervals
     of ``dt_s`` (s; a float or an array that broadcasts against the result); the result
