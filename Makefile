@@ -28,9 +28,11 @@ demo: setup
 	$(BIN)/quietframe run configs/sim.toml --state runs/sim.json
 	$(BIN)/quietframe report runs/sim.json --out runs/sim-report
 
+# Two pytest-xdist workers (one per core of the 2-core machine the suite is sized for); a test
+# file stays on one worker, so its module-scoped campaigns are run once.
 test: setup
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 lint: setup
 	$(BIN)/ruff check .
