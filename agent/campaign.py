@@ -519,8 +519,9 @@ class Campaign:
             self.warn(f"the trials measure another cell than [cell] says: {', '.join(mismatches)}; "
                       "the physics prior follows the measured one")
             warned = True
+        z_gain = None if priors.vibration is None else priors.vibration.z_gain
         self.state.cell = {**priors.cell.as_record(), "mismatches": mismatches,
-                           "profile_bandwidth_hz": bandwidth, "warned": warned}
+                           "profile_bandwidth_hz": bandwidth, "z_gain": z_gain, "warned": warned}
 
     def polish_targets(
         self, targets: list[float] | None, *, confirm: bool = False, curve_points: int = 10

@@ -302,7 +302,10 @@ def _cell_line(cell: dict[str, Any]) -> str:
                      f"(configured {scale * cell['configured'][name]:.0f})")
     verdict = ("differs from the config's [cell]; the prior uses the measured one" if cell["mismatches"]
                else "as configured")
-    return escape(f"cell measured: {', '.join(parts) or 'not yet'} — {verdict}")
+    z_gain = cell.get("z_gain")  # absent in states written before the vertical drive was fitted
+    sign = "+" if (z_gain or 0.0) >= 0 else "−"
+    drive = "" if z_gain is None else f"; frame driven by a_Y {sign} {abs(z_gain):.2f}·a_Z"
+    return escape(f"cell measured: {', '.join(parts) or 'not yet'} — {verdict}{drive}")
 
 
 def _add_status(sub: argparse._SubParsersAction) -> None:

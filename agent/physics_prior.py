@@ -58,7 +58,7 @@ from objectives.cell_fit import (
     synthetic_platform_acc,
     y_excursion_mm,
 )
-from objectives.frame import ModalFrame, identify_frame, steady_state_peaks
+from objectives.frame import ModalFrame, fit_z_gain, identify_frame, steady_state_peaks
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops
 
@@ -323,8 +323,9 @@ class VibrationPrior:
     """Predicted vibration index ``φ(v, a, j)``, m/s² (docs/method.md §2-3).
 
     The peak frame acceleration of the response to ``n_cycles`` cycles of the commanded platform
-    Y acceleration of the cell's door path through the modal ``frame``, seen through the frame
-    sensor's low-pass (:func:`objectives.frame.steady_state_peaks`), floored at ``floor_m_s2``.
+    Y acceleration (plus ``z_gain`` times the Z one) of the cell's door path through the modal
+    ``frame``, seen through the frame sensor's low-pass
+    (:func:`objectives.frame.steady_state_peaks`), floored at ``floor_m_s2``.
 
     Parameters
     ----------
@@ -344,6 +345,9 @@ class VibrationPrior:
     profile_bandwidth_hz : float, optional
         The executed profile's low-pass against the ideal S-curve (a servo's following lag, a
         controller's set-point smoothing), Hz; None: the ideal S-curve.
+    z_gain : float
+        The vertical drive ``κ``: the frame's equivalent Y drive per unit of commanded Z
+        acceleration (:func:`objectives.frame.fit_z_gain`, docs/method.md §3); 0: Y alone.
     """
 
     path: DoorPath
@@ -353,6 +357,7 @@ class VibrationPrior:
     n_cycles: int = 4
     lowpass_hz: float = 44.8
     profile_bandwidth_hz: float | None = None
+    z_gain: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.floor_m_s2) and self.floor_m_s2 > 0):
@@ -367,14 +372,15 @@ class VibrationPrior:
         flat = rows.reshape(-1, 3)
         unique, inverse = np.unique(flat, axis=0, return_inverse=True)
         peaks = steady_state_peaks(self.path, unique, self.dwell_s, self.frame, n_cycles=self.n_cycles,
-                                   lowpass_hz=self.lowpass_hz, profile_bandwidth_hz=self.profile_bandwidth_hz)
+                                   lowpass_hz=self.lowpass_hz, profile_bandwidth_hz=self.profile_bandwidth_hz,
+                                   z_gain=self.z_gain)
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
 
     @classmethod
     def identify(
         cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike
     ) -> VibrationPrior:
-        """Identify the frame and the executed profile's low-pass from the trials so far.
+        """Identify the frame, the executed profile's low-pass and the vertical drive from the trials.
 
         ``cell`` is the modelled cell (:func:`identify_cell`, or :meth:`CellEstimate.from_config`
         of the config's ``[cell]``); ``recordings`` each trial's repeats and ``X`` (n, 3) its
@@ -384,7 +390,8 @@ class VibrationPrior:
         the profile); the profile's bandwidth from the platform signals of the first
         :data:`MAX_SPAN_TRIALS` trials against the ideal S-curve
         (:func:`objectives.cell_fit.fit_profile_bandwidth`), kept when below
-        :data:`PROFILE_FILTER_MAX_HZ`.
+        :data:`PROFILE_FILTER_MAX_HZ`; the vertical drive from the trials' vibrations
+        (:func:`objectives.frame.fit_z_gain`).
         """
         flat = [r for recs in recordings for r in recs]
         if not flat:
@@ -399,7 +406,9 @@ class VibrationPrior:
             ideal = synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
             measured += [r.robot_acc for r in recs]
             synthetic += [ideal] * len(recs)
-        bandwidth = fit_profile_bandwidth(measured, synthetic, fs, frame.frf)
+        fitted = fit_profile_bandwidth(measured, synthetic, fs, frame.frf)
+        bandwidth = fitted if fitted < PROFILE_FILTER_MAX_HZ else None
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
-        return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz,
-                   bandwidth if bandwidth < PROFILE_FILTER_MAX_HZ else None)
+        z_gain = fit_z_gain(cell.path, X, vibrations, cell.dwell_s, frame, n_cycles=cell.n_cycles,
+                            lowpass_hz=cell.lowpass_hz, profile_bandwidth_hz=bandwidth)
+        return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, bandwidth, z_gain)

@@ -236,7 +236,7 @@ class Transfer:
         if not isinstance(old, VibrationPrior):
             return None
         moved = VibrationPrior(cell.path, cell.dwell_s, old.frame, old.floor_m_s2, cell.n_cycles,
-                               cell.lowpass_hz, old.profile_bandwidth_hz)
+                               cell.lowpass_hz, old.profile_bandwidth_hz, old.z_gain)
         return TransferredPrior(moved, floor, str(source.path))
 
     # -- proposals ----------------------------------------------------------------------------

@@ -20,13 +20,15 @@ sum of lightly damped modes, frame acceleration per commanded platform accelerat
   simulator's true vibration over the feasible part of the benchmark boxes, frame identified
   from 5 trials: 0.78–0.97 steady state, 0.84–0.99 burst + low-pass
   (tests/objectives/test_frame.py).
+* :func:`fit_z_gain` fits the vertical drive ``κ``: the frame driven by ``a_Y + κ·a_Z`` of the
+  commanded path, since the lift and the lower push the frame too (docs/method.md §3).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,6 +63,8 @@ START_DAMPINGS = (0.01, 0.04)
 # Ours: evaluations per start; good starts converge in < 40, starts that merge two modes into
 # one crawl for hundreds. The best start is then polished to convergence.
 START_MAX_NFEV = 50
+# Ours: samples per period in steady_state_peaks (harmonics up to 256/T, ≥ 200 Hz for T ≤ 1.28 s).
+N_SAMPLES = 512
 # Ours: rows per batched FFT in steady_state_peaks (bounds memory: 256 × 8k samples ≈ 16 MB).
 CHUNK_ROWS = 256
 # Paper: a trial records ≈ 3 s of ringing after the stop (docs/method.md §4). In the burst mode of
@@ -71,6 +75,16 @@ CHUNK_ROWS = 256
 BURST_RINGING_S = 3.0
 # Ours: floor of the model gain inside the log, so a mode whose gain crosses 0 stays finite.
 _TINY = 1e-12
+# Physics: the vertical drive κ of fit_z_gain, equivalent Y drive per unit of commanded Z
+# acceleration. The modal simulator couples 0.1 through the mount; a mode rocking about the floor,
+# seen by a sensor above the mount, adds up to ≈ ±0.3 with the platform's Y position. Beyond ±0.5
+# a spread of the trials is not a vertical drive, and is left to the residual GP.
+Z_GAIN_BOUNDS = (-0.5, 0.5)
+# Ours: grid points over Z_GAIN_BOUNDS (0.05 apart) before the bounded polish, and its tolerance.
+Z_GAIN_GRID = 21
+Z_GAIN_XTOL = 0.005
+# Ours: κ is fitted from three trials (the Sobol start): one parameter against the spread of three.
+MIN_TRIALS_FOR_Z_GAIN = 3
 
 
 @dataclass(frozen=True)
@@ -355,16 +369,16 @@ def _as_rows(X: ArrayLike) -> NDArray[np.float64]:
 def _one_period(
     path: DoorPath, rows: NDArray[np.float64], dwell_s: float, n_samples: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Commanded platform Y acceleration over one period of each row's PPM (docs/method.md §1).
+    """Commanded platform Y and Z acceleration over one period of each row's PPM (docs/method.md §1).
 
-    Returns ``acc`` of shape (n, n_samples), m/s², the mean over ``t = (k ± 1/2)·T/n_samples``
+    Returns ``acc`` of shape (n, n_samples, 2), m/s², the mean over ``t = (k ± 1/2)·T/n_samples``
     (:func:`objectives.path.interval_mean_acc`: point samples would make ``φ`` jump where a
     blend's centripetal step crosses a sample), and ``T`` (n,), s.
     """
     edges, period = sample_cycles(path, rows[:, 0], rows[:, 1], rows[:, 2], dwell_s,
                                   (np.arange(n_samples + 1) - 0.5) / n_samples)
     dt_s = (period / n_samples)[:, None, None]
-    return interval_mean_acc(edges.vel_mm_s, dt_s)[..., 1] * 1e-3, period
+    return interval_mean_acc(edges.vel_mm_s, dt_s)[..., 1:] * 1e-3, period
 
 
 def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:
@@ -378,11 +392,11 @@ def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:
     return scale * den_re - 1j * (scale * den_im)
 
 
-def _response_peaks(
+def _response(
     acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
     frame: ModalFrame, lowpass_hz: float | None, profile_bandwidth_hz: float | None = None,
 ) -> NDArray[np.float64]:
-    """``max_t |G·u|`` of rows ``acc`` (n, n_samples), m/s², repeated ``n_cycles`` times and
+    """``G·u`` (n, n_fft), m/s², of rows ``acc`` (n, n_samples), repeated ``n_cycles`` times and
     zero-padded to ``n_fft`` samples (``n_fft = n_samples``: the periodic steady state)."""
     n_samples = acc.shape[1]
     u = np.zeros((acc.shape[0], n_fft))
@@ -394,8 +408,7 @@ def _response_peaks(
         transfer = transfer * _butterworth2(freq, float(lowpass_hz))
     if profile_bandwidth_hz is not None:
         transfer = transfer * servo_lowpass(freq, profile_bandwidth_hz)
-    response = sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
-    return np.max(np.abs(response), axis=1)
+    return sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
 
 
 def _check_options(n_samples: int, n_cycles: int | None, lowpass_hz: float | None) -> None:
@@ -417,13 +430,15 @@ def steady_state_peaks(
     dwell_s: float,
     frame: ModalFrame,
     *,
-    n_samples: int = 512,
+    n_samples: int = N_SAMPLES,
     n_cycles: int | None = None,
     lowpass_hz: float | None = None,
     profile_bandwidth_hz: float | None = None,
+    z_gain: float = 0.0,
 ) -> NDArray[np.float64]:
     """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
-    platform Y acceleration, for rows X (n, 3) of (v, a, j). Shape (n,).
+    platform Y acceleration (plus ``z_gain`` times the Z one), for rows X (n, 3) of (v, a, j).
+    Shape (n,).
 
     For each row, one period ``T`` of the PPM (docs/method.md §1) is sampled at ``n_samples`` evenly
     spaced times; its Y acceleration ``u`` (m/s²) is transformed (batched rfft over rows),
@@ -455,17 +470,39 @@ def steady_state_peaks(
     lowpass_hz : float, optional
         −3 dB frequency of the frame sensor's low-pass, Hz (simulator/MPU9250 default 44.8);
         None: no sensor filter.
+    profile_bandwidth_hz : float, optional
+        The executed profile's low-pass against the ideal S-curve, Hz; None: the ideal S-curve.
+    z_gain : float
+        The vertical drive ``κ`` (docs/method.md §3): the frame is driven by ``a_Y + κ·a_Z`` of
+        the commanded path (:func:`fit_z_gain`); 0: by ``a_Y`` alone.
 
     Returns
     -------
     ndarray of shape (n,)
         Predicted vibration, m/s².
     """
+    if not math.isfinite(z_gain):
+        raise ValueError(f"z_gain must be finite, got {z_gain!r}")
+    rows = _as_rows(X)
+    out = np.empty(rows.shape[0])
+    for index, (response,) in _responses(path, rows, dwell_s, frame, n_samples, n_cycles, lowpass_hz,
+                                         profile_bandwidth_hz, (z_gain,)):
+        out[index] = np.max(np.abs(response), axis=1)
+    return out
+
+
+def _responses(
+    path: DoorPath, X: ArrayLike, dwell_s: float, frame: ModalFrame, n_samples: int,
+    n_cycles: int | None, lowpass_hz: float | None, profile_bandwidth_hz: float | None,
+    z_gains: Sequence[float],
+) -> Iterator[tuple[NDArray[np.intp], list[NDArray[np.float64]]]]:
+    """The frame's responses to the drives ``a_Y + κ·a_Z`` of :func:`steady_state_peaks`, one
+    per ``κ`` of ``z_gains``, by groups of rows of equal FFT length: ``(the rows' indices (k,),
+    [response (k, n_fft) per κ])``, m/s²."""
     rows = _as_rows(X)
     _check_options(n_samples, n_cycles, lowpass_hz)
     if not isinstance(frame, ModalFrame):
         raise ValueError(f"frame must be a ModalFrame, got {type(frame).__name__}")
-    out = np.empty(rows.shape[0])
     for lo in range(0, rows.shape[0], CHUNK_ROWS):
         acc, period = _one_period(path, rows[lo : lo + CHUNK_ROWS], dwell_s, n_samples)
         if n_cycles is None:
@@ -473,9 +510,73 @@ def steady_state_peaks(
         else:  # each row's own rest, so a row's φ does not depend on the rows batched with it
             rest = np.ceil(BURST_RINGING_S * n_samples / period).astype(int)
             n_fft = np.array([sp_fft.next_fast_len(n_cycles * n_samples + int(r), real=True) for r in rest])
-        peaks, repeats = out[lo : lo + CHUNK_ROWS], n_cycles or 1
         for size in np.unique(n_fft):
             same = n_fft == size
-            peaks[same] = _response_peaks(acc[same], period[same], int(size), repeats, frame, lowpass_hz,
-                                         profile_bandwidth_hz)
-    return out
+            drives = np.concatenate([acc[same, :, 0] + k * acc[same, :, 1] for k in z_gains])
+            both = _response(drives, np.tile(period[same], len(z_gains)), int(size), n_cycles or 1, frame,
+                             lowpass_hz, profile_bandwidth_hz)
+            yield lo + np.flatnonzero(same), np.split(both, len(z_gains))
+
+def fit_z_gain(
+    path: DoorPath,
+    X: ArrayLike,
+    vibration_m_s2: ArrayLike,
+    dwell_s: float,
+    frame: ModalFrame,
+    *,
+    n_cycles: int | None = None,
+    lowpass_hz: float | None = None,
+    profile_bandwidth_hz: float | None = None,
+) -> float:
+    """The vertical drive ``κ`` that best explains the trials' vibrations (docs/method.md §3).
+
+    The platform IMU measures Y only, so :func:`identify_frame` sees the frame's response to
+    the platform's Y acceleration; but the lift and the lower push the frame too (through the
+    mount, and about the floor when a mode rocks). ``κ`` is the frame's equivalent Y drive per
+    unit of commanded Z acceleration: the one of :data:`Z_GAIN_BOUNDS` that minimises the
+    variance of ``log(A / φ_κ)`` over the trials. A variance, not a sum of squares: a constant
+    factor between ``φ`` and ``A`` (a gain identified a few per cent off) is the residual GP's
+    to learn, the shape is κ's.
+
+    Parameters
+    ----------
+    path, dwell_s, frame, n_cycles, lowpass_hz, profile_bandwidth_hz
+        As :func:`steady_state_peaks`.
+    X : array_like of shape (n, 3)
+        The trials' ``(v, a, j)``, mm/s, mm/s², mm/s³.
+    vibration_m_s2 : array_like of shape (n,)
+        Their measured vibration indices, m/s², positive.
+
+    Returns
+    -------
+    float
+        ``κ``, dimensionless; 0 with fewer than :data:`MIN_TRIALS_FOR_Z_GAIN` trials.
+    """
+    rows = _as_rows(X)
+    vibration = np.asarray(vibration_m_s2, dtype=float).reshape(-1)
+    if vibration.shape != (rows.shape[0],) or not np.all(np.isfinite(vibration)) or np.any(vibration <= 0):
+        raise ValueError(f"vibration_m_s2 must be {rows.shape[0]} positive finite values, "
+                         f"got shape {np.shape(vibration_m_s2)}")
+    if rows.shape[0] < MIN_TRIALS_FOR_Z_GAIN:
+        return 0.0
+    log_a = np.log(vibration)
+    # G is linear: the response to a_Y + κ·a_Z is Y + κ·(Z), from two FFTs per trial.
+    groups = [(index, y, y_and_z - y) for index, (y, y_and_z) in
+              _responses(path, rows, dwell_s, frame, N_SAMPLES, n_cycles, lowpass_hz, profile_bandwidth_hz,
+                         (0.0, 1.0))]
+
+    def spread(z_gain: float) -> float:
+        phi = np.empty(rows.shape[0])
+        for index, y_response, z_response in groups:
+            phi[index] = np.max(np.abs(y_response + z_gain * z_response), axis=1)
+        return float(np.var(log_a - np.log(np.maximum(phi, _TINY))))
+
+    # The spread is not convex in κ (a peak moves from one part of the cycle to another), so a
+    # coarse grid picks the basin and a bounded scalar search polishes it.
+    grid = np.linspace(*Z_GAIN_BOUNDS, Z_GAIN_GRID)
+    best = int(np.argmin([spread(k) for k in grid]))
+    step = grid[1] - grid[0]
+    lo, hi = max(grid[0], grid[best] - step), min(grid[-1], grid[best] + step)
+    found = optimize.minimize_scalar(spread, bounds=(lo, hi), method="bounded",
+                                     options={"xatol": Z_GAIN_XTOL})
+    return float(found.x) if found.fun <= spread(float(grid[best])) else float(grid[best])

@@ -17,7 +17,15 @@ from scipy.stats import qmc, spearmanr
 from adapters import MotionParams
 from adapters.simulated import SimulatedCell
 from benchmarks.ttt.problems import all_problems
-from objectives.frame import BURST_RINGING_S, FrameMode, ModalFrame, identify_frame, steady_state_peaks
+from objectives.frame import (
+    BURST_RINGING_S,
+    Z_GAIN_BOUNDS,
+    FrameMode,
+    ModalFrame,
+    fit_z_gain,
+    identify_frame,
+    steady_state_peaks,
+)
 from objectives.path import pick_place_cycle
 
 FS_HZ = 200.0
@@ -190,6 +198,52 @@ def test_burst_with_sensor_lowpass_reproduces_the_simulator():
     X = _sobol(all_problems()["paper"], 16, seed=3)
     phi = steady_state_peaks(cell.path, X, cell.dwell_s, frame, n_cycles=cell.n_cycles, lowpass_hz=DLPF_HZ)
     np.testing.assert_allclose(phi, cell.true_features_many(X)[1], rtol=0.04)
+
+
+def test_vertical_drive_reproduces_the_simulators_z_coupling():
+    """With ``z_gain`` = the simulator's Z coupling, the burst through the true frame is the
+    simulator's index; without it, it is not (the lift and lower push the frame too)."""
+    cell = SimulatedCell({"frame": {"z_coupling": 0.2}})
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 16, seed=3)
+    truth = cell.true_features_many(X)[1]
+    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
+    np.testing.assert_allclose(steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=0.2, **kw),
+                               truth, rtol=0.04)
+    y_only = steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kw)
+    assert np.max(np.abs(y_only / truth - 1)) > 0.1
+
+
+@pytest.mark.parametrize("z_coupling", [0.0, 0.1, 0.3])
+def test_fit_z_gain_recovers_the_simulators_coupling_from_three_trials(z_coupling):
+    cell = SimulatedCell({"frame": {"z_coupling": z_coupling}})
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 4, seed=1)[:3]
+    got = fit_z_gain(cell.path, X, cell.true_features_many(X)[1], cell.dwell_s, frame,
+                     n_cycles=cell.n_cycles, lowpass_hz=DLPF_HZ)
+    assert got == pytest.approx(z_coupling, abs=0.01)
+
+
+def test_fit_z_gain_finds_a_negative_drive_and_stays_in_bounds():
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 8, seed=2)
+    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
+    made = steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=-0.25, **kw)
+    assert fit_z_gain(cell.path, X, 1.3 * made, cell.dwell_s, frame, **kw) == pytest.approx(-0.25, abs=0.01)
+    far = steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=3.0, **kw)
+    assert Z_GAIN_BOUNDS[0] <= fit_z_gain(cell.path, X, far, cell.dwell_s, frame, **kw) <= Z_GAIN_BOUNDS[1]
+
+
+def test_fit_z_gain_needs_three_trials_and_positive_vibrations():
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 4, seed=1)
+    assert fit_z_gain(cell.path, X[:2], [1.0, 2.0], cell.dwell_s, frame) == 0.0
+    with pytest.raises(ValueError, match="vibration_m_s2 must be 4 positive"):
+        fit_z_gain(cell.path, X, [1.0, 2.0, -1.0, 1.0], cell.dwell_s, frame)
+    with pytest.raises(ValueError, match="z_gain must be finite"):
+        steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=float("nan"))
 
 
 def test_steady_state_peaks_shapes_and_scaling():
