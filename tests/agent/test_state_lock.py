@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from agent.cli import main
 from agent.state import StateLock, StateLocked, load_state
 
 CLI = [sys.executable, "-m", "agent.cli"]
@@ -62,7 +63,8 @@ def test_kill_minus_9_leaves_no_stale_lock(tmp_path):
 
 
 @pytest.mark.timeout(600)
-def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_config, tmp_path, cli_env):
+def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_config, tmp_path, cli_env,
+                                                                        capsys):
     log = tmp_path / "calls.jsonl"
     # The third adapter call stalls, so the first run is mid-trial with two trials completed.
     options = f'{{ log = "{log}", sleep_s = 600.0, slow_calls = [3] }}'
@@ -81,14 +83,16 @@ def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_co
     _wait_for(stalled, "the first run to be mid-trial")
     assert first.poll() is None, first.communicate()[1]
 
-    second = subprocess.run(run, env=cli_env, capture_output=True, text=True, timeout=120)
-    assert second.returncode == 2 and second.stdout == ""
-    assert second.stderr.count("\n") == 1, second.stderr
-    pid, host, _since, verb = REFUSAL.match(second.stderr).groups()
+    # The refused writers run in this process: a process of its own each would only add imports.
+    capsys.readouterr()
+    assert main(run[len(CLI):]) == 2
+    second = capsys.readouterr()
+    assert second.out == "" and second.err.count("\n") == 1, second.err
+    pid, host, _since, verb = REFUSAL.match(second.err).groups()
     assert (int(pid), host, verb) == (first.pid, socket.gethostname(), "run")
-    confirm = subprocess.run([*CLI, "polish", str(state), "--confirm"], env=cli_env, capture_output=True,
-                             text=True, timeout=120)
-    assert confirm.returncode == 2 and REFUSAL.match(confirm.stderr), confirm.stderr
+    assert main(["polish", str(state), "--confirm"]) == 2
+    confirm = capsys.readouterr().err
+    assert REFUSAL.match(confirm), confirm
     assert len(log.read_text().splitlines()) == 3  # neither refused writer reached the adapter
 
     # Readers need no lock: they read the last complete snapshot.

@@ -75,15 +75,22 @@ def test_the_new_campaign_starts_model_based_and_records_its_source(campaigns, c
     assert "Priors from earlier campaigns" in page and source["sha256"] in page
 
 
-def test_resume_rereads_the_source_and_refuses_another_or_a_changed_one(campaigns, tmp_path):
+def _refused(capsys, *args: str) -> str:
+    """stderr of ``quietframe ARGS`` run in this process (a refusal needs no process of its own),
+    which must exit with status 2."""
+    capsys.readouterr()
+    assert main(list(args)) == 2
+    return capsys.readouterr().err
+
+
+def test_resume_rereads_the_source_and_refuses_another_or_a_changed_one(campaigns, tmp_path, capsys):
     old_cfg, new_cfg, old, new = campaigns
     again = _run("run", str(new_cfg), "--state", str(new), "--json")  # nothing left to do
     assert again.returncode == 0, again.stderr
     assert json.loads(again.stdout)["trials"] == 4
 
-    other = _run("run", str(new_cfg), "--state", str(new), "--from", str(new))
-    assert other.returncode == 2 and "resume it with the same --from" in other.stderr
-    assert other.stderr.count("\n") == 1
+    other = _refused(capsys, "run", str(new_cfg), "--state", str(new), "--from", str(new))
+    assert "resume it with the same --from" in other and other.count("\n") == 1
 
     copy = tmp_path / "new.json"
     copy.write_bytes(new.read_bytes())
@@ -93,23 +100,23 @@ def test_resume_rereads_the_source_and_refuses_another_or_a_changed_one(campaign
         edited = json.loads(original)
         edited["events"].append("edited by hand")
         old.write_text(json.dumps(edited))
-        changed = _run("run", str(new_cfg), "--state", str(copy), "--budget", "5")
-        assert changed.returncode == 2 and "changed since this campaign started from it" in changed.stderr
+        changed = _refused(capsys, "run", str(new_cfg), "--state", str(copy), "--budget", "5")
+        assert "changed since this campaign started from it" in changed
     finally:
         old.write_bytes(original)
 
-    started = _run("run", str(old_cfg), "--state", str(old), "--from", str(new))
-    assert started.returncode == 2 and "a transfer can only start a new one" in started.stderr
+    started = _refused(capsys, "run", str(old_cfg), "--state", str(old), "--from", str(new))
+    assert "a transfer can only start a new one" in started
 
 
-def test_from_needs_the_physics_surrogate(campaigns, tmp_path, write_config):
+def test_from_needs_the_physics_surrogate(campaigns, tmp_path, write_config, capsys):
     _, _, old, _ = campaigns
     plain = "initial_trials = 4\nsurrogate = \"plain\""
     cfg = write_config(budget=4).read_text().replace("initial_trials = 4", plain)
     path = tmp_path / "plain.toml"
     path.write_text(cfg)
-    refused = _run("run", str(path), "--state", str(tmp_path / "p.json"), "--from", str(old))
-    assert refused.returncode == 2 and 'surrogate = "physics"' in refused.stderr
+    refused = _refused(capsys, "run", str(path), "--state", str(tmp_path / "p.json"), "--from", str(old))
+    assert 'surrogate = "physics"' in refused
 
 
 def test_a_new_td_on_the_same_cell_costs_one_trial(campaigns, tmp_path):
