@@ -36,14 +36,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.stats import norm
 
-from agent.physics_prior import VibrationPrior
+from agent.model.priors import VibrationPrior
 from agent.state import CampaignError, now_iso
 from objectives.frame import ModalFrame
 
 if TYPE_CHECKING:
     from adapters import Adapter
     from agent.campaign import Campaign
-    from agent.surrogate import TwoKernelGPR
+    from agent.model.surrogate import TwoKernelGPR
 
 # Ours: the probability that an unchanged cell passes, for the check as a whole: with m values
 # compared (2 per trial), each gets the interval of level 1 − (1 − CHECK_LEVEL)/m (Bonferroni).

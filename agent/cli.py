@@ -316,7 +316,8 @@ def _add_status(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_polish(args: argparse.Namespace) -> int:
-    from agent.campaign import Campaign, load_campaign_config
+    from agent.campaign import Campaign
+    from agent.ledger import load_campaign_config
     from agent.state import load_state
 
     # Only --confirm writes (its trials); without it this reads the last saved snapshot.
@@ -384,8 +385,9 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from adapters import load_adapter
-    from agent.campaign import Campaign, load_campaign_config
+    from agent.campaign import Campaign
     from agent.check import adapter_elsewhere, run_check
+    from agent.ledger import load_campaign_config
     from agent.state import load_state
 
     if args.points < 0:

@@ -78,12 +78,12 @@ class Campaign(_Table):
     # "constrained"). Off by default: the budget is the engineer's to spend.
     early_stop_ei: float | None = Field(None, gt=0)
     early_stop_trials: int = Field(3, ge=1)
-    # Surrogates (agent/physics_prior.py): "physics" (default: the analytic cycle time of
+    # Surrogates (agent/model/priors.py): "physics" (default: the analytic cycle time of
     # docs/method.md §1 as the cycle-time GP's prior mean, and a vibration prior, the response of
     # the commanded motion through a frame model, both on the cell identified from the trials so
     # far (docs/method.md §9.5) and refitted before every proposal, each kept only while it
     # predicts the trials no worse than the plain GP (§9.6); proposals by
-    # agent/physics_search.py), "cycle_time" (the cycle-time
+    # agent/model/acquisition.py), "cycle_time" (the cycle-time
     # prior alone, proposals by Ax) or "plain" (docs/method.md §5 as published, proposals by Ax).
     # The priors need the fused acquisition. Unset: "physics" with the fused acquisition (chosen
     # by the trials-to-target benchmark), "plain" with the constrained one.

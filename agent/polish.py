@@ -17,8 +17,9 @@ import linear_operator
 import numpy as np
 from numpy.typing import NDArray
 
-from agent.ga import BatchFitness, GAResult, GASettings, minimize_ga, multistart_lbfgsb, run_in_lockstep
-from agent.surrogate import INPUTS, TwoKernelGPR
+from agent.ga import GAResult, GASettings, minimize_ga
+from agent.model.search import BatchFitness, multistart_lbfgsb, run_in_lockstep
+from agent.model.surrogate import INPUTS, TwoKernelGPR
 from objectives.fitness import fused_fitness, vibration_range
 
 # Ours: the GA passes the cross-check when L-BFGS-B beats it by no more than this in F,
@@ -176,7 +177,7 @@ def polish_many(
 ) -> list[Polished]:
     """:func:`polish` for several required cycle times at once, one result per target.
 
-    The targets' searches run side by side (:func:`agent.ga.run_in_lockstep`): each round, the
+    The targets' searches run side by side (:func:`agent.model.search.run_in_lockstep`): each round, the
     points all of them ask for are predicted in one surrogate call, each distinct point once.
     Each result is that of :func:`polish` for its target alone, up to the last digits of the
     predictions (batched products round differently), which a GA's ranking can amplify.
@@ -225,7 +226,7 @@ def polish(
     settings, seed
         GA settings (paper defaults) and seed.
     cross_check : bool
-        Also run :func:`agent.ga.multistart_lbfgsb` on the same function.
+        Also run :func:`agent.model.search.multistart_lbfgsb` on the same function.
     """
     lo, hi = vibration_range(vibration_data)
     return _polish_one(_remembering(gp.predict), gp, td_s, lo, hi, kappa, settings, seed, cross_check)

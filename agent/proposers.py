@@ -7,9 +7,9 @@ surrogate`` pick the proposer, in one place (:func:`proposer_for`):
 
 * grid mode: :class:`GridProposer`, the ``[grid]`` points in order (docs/method.md §8);
 * ``surrogate = "plain"`` or ``"cycle_time"``: :class:`AxProposer`, Ax's Sobol start, then its
-  BoTorch node (:mod:`agent.acquisition`);
+  BoTorch node (:mod:`agent.ax_engine`);
 * ``surrogate = "physics"``: :class:`PhysicsProposer`, Ax's Sobol start, then
-  :func:`agent.physics_search.propose` on the campaign's surrogate.
+  :func:`agent.model.acquisition.propose` on the campaign's surrogate.
 
 The GA optimum's confirmation trial is :func:`confirmation`, whatever the proposer.
 """
@@ -24,8 +24,8 @@ from agent.state import CampaignMode, TrialKind
 
 if TYPE_CHECKING:  # the campaign hands itself to the proposers; they need Ax only when asked
     from agent.campaign import Campaign
+    from agent.model.surrogate import TwoKernelGPR
     from agent.polish import Polished
-    from agent.surrogate import TwoKernelGPR
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ class AxProposer:
 
 class PhysicsProposer(AxProposer):
     """Ax's Sobol start until ``initial_trials`` trials are completed, then
-    :func:`agent.physics_search.propose` on the campaign's surrogate (refitted to every completed
+    :func:`agent.model.acquisition.propose` on the campaign's surrogate (refitted to every completed
     trial), its points attached to Ax. A campaign started from earlier ones (``run --from``)
     replaces the Sobol start by the transfer's proposals, one at a time, until
     ``campaign.model_from`` trials are completed (:meth:`agent.transfer.Transfer.first_proposal`).
@@ -108,14 +108,14 @@ class PhysicsProposer(AxProposer):
         settings = campaign.config.campaign
         n = len(campaign.state.counted())
         if campaign.transfer is not None and n < campaign.model_from:
-            from agent.campaign import training_data
+            from agent.ledger import training_data
 
             X, Y, _ = training_data(campaign.state)
             params = campaign.transfer.first_proposal(X, Y, campaign.recordings())
             return [Proposal(campaign.optimizer.attach(params), params, "transfer")]
         if n < campaign.model_from:
             return super().propose(campaign, search_budget)
-        from agent.physics_search import propose
+        from agent.model.acquisition import propose
 
         gp = campaign.surrogate()
         choice = surrogate_choice(gp)
@@ -146,7 +146,7 @@ def confirmation(campaign: Campaign, polished: Polished) -> Proposal:
 
 def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
     """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``)."""
-    from agent.surrogate import OUTPUTS
+    from agent.model.surrogate import OUTPUTS
 
     out: dict[str, dict[str, Any]] = {}
     for name in OUTPUTS:

@@ -1,7 +1,7 @@
 """The campaign state file (docs/design.md "Campaign state"): one JSON file, written atomically.
 
 It holds the config and the ledger of trials; the ledger is enough to rebuild the Ax
-experiment (:meth:`agent.optimizer.Optimizer.rebuild`), so nothing of Ax is stored and a save
+experiment (:meth:`agent.ax_engine.Optimizer.rebuild`), so nothing of Ax is stored and a save
 costs the same at trial 300 as at trial 3 but for the ledger's own rows. Raw recordings live
 in ``.npz`` files beside it, named in the ledger with their sha256. State is data: JSON only
 (no pickle), validated on load; a truncated, hand-broken, newer-schema or hash-mismatched file
@@ -117,7 +117,7 @@ class CampaignState(_Data):
     budget: int | None = None  # total trials the last run spent up to (None: files before it was kept)
     recommendation: dict[str, Any] | None = None
     events: list[str] = Field(default_factory=list)
-    # The cell the trials measured against the configured [cell] (agent.physics_prior.
+    # The cell the trials measured against the configured [cell] (agent.model.priors.
     # CellEstimate.as_record), plus "warned": the mismatch line once shown on stderr.
     cell: dict[str, Any] | None = None
     # The leave-one-out summary of the newest surrogate fit, {"completed": n, "loo": {...}}

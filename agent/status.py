@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from agent.campaign import fit_surrogate, incumbent, is_feasible, load_campaign_config
+from agent.ledger import fit_surrogate, incumbent, is_feasible, load_campaign_config
 from agent.state import CampaignState, load_state
 
 # Ours: fewer completed trials than this and a leave-one-out score says nothing.
@@ -58,7 +58,7 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
 
 
 def loo_summary(state: CampaignState, state_path: str | Path) -> dict[str, dict[str, float]]:
-    """:meth:`agent.surrogate.TwoKernelGPR.loo_summary` of the surrogate of the completed trials.
+    """:meth:`agent.model.surrogate.TwoKernelGPR.loo_summary` of the surrogate of the completed trials.
 
     The campaign stores the summary of every surrogate it fits (``state.model_fit``, with the
     number of completed trials it saw); while that number still holds, the stored summary is

@@ -14,11 +14,11 @@ works through the priors the campaign already has:
    measured vibration, and the time law shifted by its cycle-time residual; again the GA
    optimum.
 3. **From two new trials**: the campaign's own physics surrogate; from
-   :data:`~agent.surrogate.MIN_TRIALS_FOR_CHOICE` trials each earlier campaign's prior
+   :data:`~agent.model.surrogate.MIN_TRIALS_FOR_CHOICE` trials each earlier campaign's prior
    (:class:`TransferredPrior`, scaled by the vibration GP's constant mean, i.e. by a factor the
    new trials fit) is a candidate beside it, and the one whose GP predicts the new trials best
    by leave-one-out log predictive density wins (the prior-or-plain choice of
-   :class:`~agent.surrogate.TwoKernelGPR` is made inside each). An earlier campaign that does
+   :class:`~agent.model.surrogate.TwoKernelGPR` is made inside each). An earlier campaign that does
    not describe the new cell loses that comparison and the campaign goes on as it would have:
    an unrelated ``--from`` spends the first trial on a wrong guess, and the next ones on the
    cell's own model instead of on Sobol points.
@@ -41,12 +41,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
 from agent.config import Config, ConfigError
-from agent.physics_prior import CellEstimate, CycleTimePrior, VibrationPrior
+from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior
 from agent.state import CampaignState, StateError, load_state
 
 if TYPE_CHECKING:
-    from agent.campaign import Priors
-    from agent.surrogate import TwoKernelGPR
+    from agent.ledger import Priors
+    from agent.model.surrogate import TwoKernelGPR
 
 # Ours: from this many new trials the campaign's own surrogate (two trials fit a GP) proposes.
 MODEL_FROM_TRIALS = 2
@@ -86,7 +86,7 @@ class Source:
     @classmethod
     def load(cls, path: str | Path) -> Source:
         """Read a state file as a source (recordings verified; at least 2 completed trials)."""
-        from agent.campaign import load_campaign_config
+        from agent.ledger import load_campaign_config
 
         resolved = Path(path).resolve()
         state = load_state(resolved)
@@ -111,7 +111,7 @@ class Source:
 
 class TransferredPrior:
     """Vibration prior mean from an earlier campaign, m/s², a callable like
-    :class:`~agent.physics_prior.VibrationPrior` (rows ``(..., 3)`` of ``(v, a, j)`` -> ``(...)``).
+    :class:`~agent.model.priors.VibrationPrior` (rows ``(..., 3)`` of ``(v, a, j)`` -> ``(...)``).
 
     Parameters
     ----------
@@ -220,7 +220,7 @@ class Transfer:
     def fitted(self, k: int) -> TwoKernelGPR:
         """The final surrogate of source ``k`` (as its own campaign fits it)."""
         if k not in self._fitted:
-            from agent.campaign import fit_surrogate
+            from agent.ledger import fit_surrogate
 
             self._fitted[k] = fit_surrogate(self.sources[k].state, str(self.sources[k].path))
         return self._fitted[k]
@@ -295,7 +295,7 @@ class Transfer:
         """``own`` (the campaign's surrogate) or the same GP with an earlier campaign's vibration
         prior, whichever predicts the trials better (leave-one-out log predictive density of
         the vibration model each uses); ``own`` below the trials a choice needs."""
-        from agent.surrogate import MIN_TRIALS_FOR_CHOICE, TwoKernelGPR
+        from agent.model.surrogate import MIN_TRIALS_FOR_CHOICE, TwoKernelGPR
 
         if len(X) < MIN_TRIALS_FOR_CHOICE:
             return own
@@ -324,6 +324,6 @@ def _vibration_lpd(gp: TwoKernelGPR) -> float:
 
 
 def _box(config: Config) -> NDArray[np.float64]:
-    from agent.surrogate import search_bounds
+    from agent.model.surrogate import search_bounds
 
     return search_bounds(config.search.bounds())

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from adapters.simulated import SimulatedCell
-from agent import acquisition
+from agent import ax_engine
 from agent.config import Config
 from agent.logs import quiet_libraries
 
@@ -25,32 +25,32 @@ REPEATS = 5  # proposals timed per size and mode (median reported)
 RESULTS = Path(__file__).parent / "results" / "proposal.md"
 
 
-def filled_client(mode: str, n: int, seed: int = 0) -> acquisition.AxCampaign:
+def filled_client(mode: str, n: int, seed: int = 0) -> ax_engine.AxCampaign:
     """An Ax client of the default config, made as the campaign makes it, holding ``n``
     noise-free simulated trials at seeded uniform random points."""
     config = Config()
-    client = acquisition.make_client(config.search.bounds(), config.objective.cycle_time_max_s,
+    client = ax_engine.make_client(config.search.bounds(), config.objective.cycle_time_max_s,
                                      mode=mode, n_sobol=5, seed=seed)
     cell = SimulatedCell(seed=seed)
     rng = np.random.default_rng(seed)
     box = np.array([config.search.v, config.search.a, config.search.j]).T
     for _ in range(n):
         x = box[0] + rng.random(3) * (box[1] - box[0])
-        index = acquisition.attach(client, dict(zip(("v", "a", "j"), map(float, x), strict=True)))
+        index = ax_engine.attach(client, dict(zip(("v", "a", "j"), map(float, x), strict=True)))
         t, a = cell.true_features(x)
-        acquisition.complete(client, index, {"cycle_time": t, "vibration": a},
+        ax_engine.complete(client, index, {"cycle_time": t, "vibration": a},
                              {"cycle_time": 5e-4, "vibration": 0.01})
     return client
 
 
 def time_proposals(mode: str, n: int) -> list[float]:
     """Wall seconds of ``REPEATS`` proposals at ``n`` completed trials (first one warms up)."""
-    acquisition.propose(filled_client(mode, n), 1)  # warm-up: first BoTorch proposal in the process
+    ax_engine.propose(filled_client(mode, n), 1)  # warm-up: first BoTorch proposal in the process
     times = []
     for _ in range(REPEATS):
         fresh = filled_client(mode, n)  # as a resumed campaign rebuilds its own from the ledger
         start = time.perf_counter()
-        acquisition.propose(fresh, 1)
+        ax_engine.propose(fresh, 1)
         times.append(time.perf_counter() - start)
     return times
 

@@ -11,7 +11,7 @@ folder, and times, on the default physics surrogate:
   low-pass (``VibrationPrior.identify``);
 * **GP fit** — fitting both GPs with their physics priors (``TwoKernelGPR.fit``);
 * **φ** — the vibration prior on one proposal's candidate set (Sobol + local points);
-* **search** — the physics-default search on the fitted GP (``agent.physics_search.propose``);
+* **search** — the physics-default search on the fitted GP (``agent.model.acquisition.propose``);
 * **proposal** — all of one physics-default proposal as the campaign makes it: cell, frame,
   GP fit and search (``fit_surrogate`` on the recordings held in memory, then ``propose``),
   against **Ax** — one plain proposal through Ax's BoTorch node, its GP fit included
@@ -62,7 +62,7 @@ HEAVY_REPEATS = 1  # the GA and the polish command: tens of seconds each on a bu
 POLISH_CLI_SIZES = (10,)  # the polish command end to end (the issue measured it at 8 trials)
 TARGETS_S = (0.7, 0.75, 0.8, 0.9)  # the polish targets of the issue's measurement
 RESULTS = Path(__file__).parent / "results" / "speed.md"
-# One proposal's candidate set: physics_search's Sobol points plus its local perturbations.
+# One proposal's candidate set: agent.model.acquisition's Sobol points plus its local perturbations.
 N_CANDIDATES = 512 + 4 * 64
 
 
@@ -131,21 +131,21 @@ def _cli_s(*args: str, repeats: int = REPEATS) -> Timing:
 def _ax_proposal_s(n: int) -> Timing:
     """One plain proposal through Ax's BoTorch node at ``n`` trials, each on a freshly filled
     client (as a resumed campaign rebuilds its own; :func:`benchmarks.bench_proposal.time_proposals`)."""
-    from agent import acquisition
+    from agent import ax_engine
     from benchmarks.bench_proposal import filled_client
 
-    acquisition.propose(filled_client("fused", n), 1)  # warm-up: first BoTorch proposal in the process
+    ax_engine.propose(filled_client("fused", n), 1)  # warm-up: first BoTorch proposal in the process
     fresh = iter([filled_client("fused", n) for _ in range(REPEATS)])
-    return _median_s(lambda: acquisition.propose(next(fresh), 1))
+    return _median_s(lambda: ax_engine.propose(next(fresh), 1))
 
 
 def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     """Seconds per stage at ``n`` trials (see the module docstring)."""
-    from agent import physics_search
-    from agent.campaign import fit_surrogate, training_data, trial_recordings
-    from agent.physics_prior import CellEstimate, VibrationPrior, cycle_time_prior_for, identify_cell
+    from agent.ledger import fit_surrogate, training_data, trial_recordings
+    from agent.model import acquisition as physics_search
+    from agent.model.priors import CellEstimate, VibrationPrior, cycle_time_prior_for, identify_cell
+    from agent.model.surrogate import TwoKernelGPR
     from agent.polish import polish_many, tradeoff_curve
-    from agent.surrogate import TwoKernelGPR
 
     path = folder / f"S{n}.json"
     state = simulated_state(config, n, path)
@@ -190,7 +190,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
 def time_saves(config: Config, folder: Path) -> dict[int, dict[str, float]]:
     """Per ledger size: the state file's kB, seconds of its atomic write and of rebuilding the
     Ax experiment from its ledger."""
-    from agent.optimizer import Optimizer
+    from agent.ax_engine import Optimizer
 
     state = simulated_state(config, max(SAVE_SIZES), folder / "big.json")
     out = {}

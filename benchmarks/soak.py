@@ -213,8 +213,8 @@ def drive(workdir: Path, trials: int, kills: int, fault_rate: float, seed: int) 
 
 def check(result: dict[str, Any], trials: int) -> dict[str, Any]:
     """The soak's verdicts (see the module docstring) and the numbers behind them."""
-    from agent.campaign import load_campaign_config
-    from agent.optimizer import Optimizer
+    from agent.ax_engine import Optimizer
+    from agent.ledger import load_campaign_config
     from agent.state import StateError, load_state
 
     problems: list[str] = []

@@ -7,7 +7,7 @@ repeats per trial) and is measured the same way (:func:`agent.measure.trial_feat
 differs is who picks the next ``(v, a, j)`` and what the method recommends after ``n`` trials:
 
 * quietframe (``qf-*``): the campaign's own rule — the incumbent after each trial
-  (:func:`agent.campaign.incumbent`) and, at the budget, the GA-polished, confirmed
+  (:func:`agent.ledger.incumbent`) and, at the budget, the GA-polished, confirmed
   recommendation (:meth:`agent.campaign.Campaign.recommend`);
 * every other method: the best observed feasible trial by measured means (measured cycle time
   <= Td, least measured vibration); none while no trial has met Td;
@@ -351,7 +351,7 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
             campaign = Campaign(config, Path(tmp) / "state.json", mode=mode,  # type: ignore[arg-type]
                                 sources=sources(task) if sources else ())
             # The proposal: Ax's (its model fit included) or, for surrogate = "physics", the frame
-            # identification, the surrogate fit and agent.physics_search's search.
+            # identification, the surrogate fit and agent.model.acquisition's search.
             campaign._candidates = propose.wrap(campaign._candidates)  # type: ignore[method-assign]
             campaign.surrogate = fit.wrap(campaign.surrogate)  # type: ignore[method-assign]
             campaign.polish = polish.wrap(campaign.polish)  # type: ignore[method-assign]

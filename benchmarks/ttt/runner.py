@@ -95,7 +95,7 @@ def init_worker() -> None:
     """Per-process set-up: one BLAS/torch thread (2 workers on 2 cores), quiet libraries.
 
     Warnings are silenced too: BoTorch's "ABNORMAL line search" and jitter warnings fire on
-    most proposals (see agent.acquisition) and would bury the progress log.
+    most proposals (see agent.ax_engine) and would bury the progress log.
     """
     warnings.filterwarnings("ignore")
     os.environ.setdefault("OMP_NUM_THREADS", "1")

@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 
 from adapters.simulated import SimulatedCell
-from agent import acquisition
-from agent.campaign import Campaign, incumbent, load_campaign_config
+from agent import ax_engine
+from agent.ax_engine import Optimizer
+from agent.campaign import Campaign
 from agent.config import ConfigError, load_config
-from agent.optimizer import Optimizer
+from agent.ledger import incumbent, load_campaign_config
 from agent.proposers import Proposal
 from agent.state import StateError, Trial, load_state, new_state
 
@@ -36,7 +37,7 @@ def _calls(log: Path) -> list[dict]:
 def _assert_ledger_matches_ax(state) -> None:
     """The ledger rebuilds into an Ax experiment holding each trial once, as it ended."""
     client = Optimizer.rebuild(load_campaign_config(state, "<state>"), state.trials).ax
-    ax_status = acquisition.trial_statuses(client)
+    ax_status = ax_engine.trial_statuses(client)
     completed = [t.ax_index for t in state.trials if t.status == "completed"]
     assert len(completed) == len(set(completed)), "a completed trial appears twice"
     for trial in state.trials:  # a trial abandoned by Ctrl-C is FAILED (not pending) in Ax, one
@@ -44,7 +45,7 @@ def _assert_ledger_matches_ax(state) -> None:
         if trial.status == "failed" and not trial.attempts:
             expected = "abandoned"
         assert ax_status[trial.ax_index] == expected, f"trial {trial.index}"
-    observed = acquisition.observations(client)
+    observed = ax_engine.observations(client)
     for trial in state.trials:
         if trial.status == "completed":
             assert observed[trial.ax_index]["vibration"][0] == pytest.approx(trial.mean["vibration"])
@@ -247,7 +248,7 @@ def test_a_candidate_outside_the_envelope_never_reaches_the_adapter(write_config
     campaign.execute(trial, repeats=1)
     assert trial.status == "failed" and "safety.v_max = 5000" in trial.error and not trial.attempts
     assert _calls(log) == []
-    assert acquisition.trial_statuses(campaign.optimizer.ax)[ax_index] == "abandoned"
+    assert ax_engine.trial_statuses(campaign.optimizer.ax)[ax_index] == "abandoned"
     assert load_state(tmp_path / "S.json").trials[0].status == "failed"
 
 
@@ -384,8 +385,8 @@ def _assert_confirmed_only_by(rec: dict, confirm_index: int) -> None:
 
 
 def test_the_state_keeps_the_budget_the_run_spent_to(write_config, tmp_path):
-    from agent.report_data import ReportData
-    from agent.report_html import render_html
+    from agent.report.data import ReportData
+    from agent.report.html import render_html
     from agent.status import campaign_status
 
     state_path = tmp_path / "S.json"

@@ -12,8 +12,8 @@ from adapters import MotionParams
 from adapters.simulated import SimulatedCell
 from agent.config import Cell, parse_config
 from agent.measure import trial_features
-from agent.physics_prior import CellEstimate, CycleTimePrior, VibrationPrior, identify_cell
-from agent.surrogate import PRIOR_LPD_MARGIN, TwoKernelGPR
+from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior, identify_cell
+from agent.model.surrogate import PRIOR_LPD_MARGIN, TwoKernelGPR
 from objectives.cell_fit import effective_path, fit_time_law
 from objectives.frame import FrameMode, ModalFrame
 from objectives.path import DoorPath

@@ -1,4 +1,5 @@
-"""The paper's GA (docs/method.md §7) on standard bounded test functions, and its operators."""
+"""The paper's GA (docs/method.md §7) on standard bounded test functions, its operators, and the
+local searches of :mod:`agent.model.search` it shares with the model's proposal search."""
 
 import numpy as np
 import pytest
@@ -7,13 +8,11 @@ from agent.ga import (
     GASettings,
     feasible_mutation,
     minimize_ga,
-    multistart_lbfgsb,
-    nelder_mead_polish,
     rank_expectation,
-    run_in_lockstep,
     scattered_crossover,
     stochastic_uniform,
 )
+from agent.model.search import multistart_lbfgsb, nelder_mead_polish, run_in_lockstep
 
 BRANIN_BOX = [[-5.0, 0.0], [10.0, 15.0]]
 BRANIN_MIN = 0.397887

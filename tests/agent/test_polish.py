@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from adapters.simulated import SimulatedCell
+from agent.model.surrogate import TwoKernelGPR
 from agent.polish import CROSS_CHECK_TOLERANCE, polish, polish_many, surrogate_fitness
-from agent.surrogate import TwoKernelGPR
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (5e5, 2.5e6)}
 

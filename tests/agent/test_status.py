@@ -6,8 +6,9 @@ import sys
 
 import pytest
 
-from agent.campaign import Campaign, fit_surrogate, load_campaign_config
+from agent.campaign import Campaign
 from agent.config import Config
+from agent.ledger import fit_surrogate, load_campaign_config
 from agent.state import load_state, save_state
 from agent.status import campaign_status
 from benchmarks.bench_speed import simulated_state

@@ -12,7 +12,7 @@ import pytest
 from conftest import simulated_frame
 
 from agent.cli import main
-from agent.physics_prior import CycleTimePrior
+from agent.model.priors import CycleTimePrior
 from agent.state import load_state
 from agent.transfer import PriorSurrogate, TransferredPrior
 

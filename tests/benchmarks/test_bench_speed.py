@@ -1,7 +1,7 @@
 """The speed benchmark's simulated campaign state: real simulator, real state file."""
 
-from agent.campaign import training_data, trial_recordings
 from agent.config import Config
+from agent.ledger import training_data, trial_recordings
 from agent.state import load_state
 from benchmarks.bench_speed import simulated_state
 

@@ -12,11 +12,11 @@ the option on, the cycle-time GP is fitted to the *residual* ``r = T_measured �
 (the controller's deviation from the time law plus measurement noise), and ``T_model(x)`` is
 added back wherever a cycle time is predicted:
 
-* in Ax (:mod:`agent.acquisition`), the metric ``cycle_time`` is *reported* as the residual
-  (:func:`agent.acquisition.complete` subtracts ``T_model``; :func:`~agent.acquisition.
-  observations` adds it back), and :class:`agent.fused_acquisition.FusedFitnessObjective`
+* in Ax (:mod:`agent.ax_engine`), the metric ``cycle_time`` is *reported* as the residual
+  (:func:`agent.ax_engine.complete` subtracts ``T_model``; :func:`~agent.ax_engine.
+  observations` adds it back), and :class:`agent.model.acquisition.FusedFitnessObjective`
   adds ``T_model`` of the candidate to every posterior sample before the fused fitness;
-* in :class:`agent.surrogate.TwoKernelGPR` (polish, status, report), ``fit`` subtracts and
+* in :class:`agent.model.surrogate.TwoKernelGPR` (polish, status, report), ``fit`` subtracts and
   ``posterior`` / ``predict`` / ``sample`` add back.
 
 This is a GP with the deterministic prior mean ``T_model`` (no learned parameters), written
@@ -33,7 +33,7 @@ model identified from the recordings of the trials so far (:func:`objectives.fra
 and refitted before every proposal. The vibration GP learns ``log A − log φ(x)``; its constant
 mean is the learned scale. Because the identified frame changes as trials arrive and Ax's
 stored metric data cannot change with it, this mode's proposals are made outside Ax's
-generation node (:mod:`agent.physics_search`) and attached to the Ax experiment.
+generation node (:mod:`agent.model.acquisition`) and attached to the Ax experiment.
 """
 
 from __future__ import annotations

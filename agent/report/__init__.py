@@ -20,7 +20,7 @@ tradeoff             least predicted vibration vs required cycle time       (Tab
 
 The report works on any campaign, simulated or hardware, from a handful of trials to
 hundreds. A figure the campaign cannot support (fewer than
-:data:`~agent.report_data.MIN_TRIALS_FOR_SURROGATE` completed trials for the surrogate
+:data:`~agent.report.data.MIN_TRIALS_FOR_SURROGATE` completed trials for the surrogate
 figures, no usable recordings, no completed trial) is not drawn; the page and the returned
 entry (``status = "skipped"``) say why. A figure that fails while drawing is reported the
 same way, with the error, so one odd trial never costs the rest of the report.
@@ -40,10 +40,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agent.report_data import FigureSkipped, ReportData
+from agent.report.data import FigureSkipped, ReportData
 
 try:
-    from agent import report_figures as _figs
+    from agent.report import figures as _figs
 except ModuleNotFoundError as exc:  # matplotlib is the optional "report" extra
     if exc.name is None or not exc.name.startswith("matplotlib"):
         raise
@@ -134,7 +134,7 @@ def write_report(state_path: str | Path, out_dir: str | Path) -> dict[str, Any]:
         matplotlib is not installed.
     """
     specs = figure_specs()
-    from agent.report_html import render_html
+    from agent.report.html import render_html
 
     data = ReportData.load(state_path)
     out = Path(out_dir)

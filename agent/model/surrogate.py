@@ -2,12 +2,12 @@
 
 Reference: docs/method.md §5 (the paper's §4.2-4.3, eqs. 20-29): one Gaussian-process regression
 per output, inputs and outputs normalised, the two-scale squared-exponential ARD covariance of
-:mod:`agent.kernels`, hyperparameters by maximising the log marginal likelihood.
+:mod:`agent.model.kernels`, hyperparameters by maximising the log marginal likelihood.
 
 This module is the surrogate for quietframe's own use (the grid baseline, the GA polish, the
-``status`` leave-one-out report). The Ax campaign (:mod:`agent.acquisition`) builds the very
+``status`` leave-one-out report). The Ax campaign (:mod:`agent.ax_engine`) builds the very
 same BoTorch models inside Ax (:func:`build_gp` is the recipe): one ``SingleTaskGP`` per
-output with :class:`~agent.kernels.TwoScaleRBFKernel`, inputs mapped to the unit cube over the
+output with :class:`~agent.model.kernels.TwoScaleRBFKernel`, inputs mapped to the unit cube over the
 search box (a ``Normalize`` input transform here, Ax's ``UnitX`` there) and a ``Standardize``
 outcome transform, collected in a ``ModelListGP``.
 
@@ -21,10 +21,10 @@ Plain data in and out::
 Column order is :data:`OUTPUTS` = ``("cycle_time", "vibration")`` everywhere; inputs are
 :data:`INPUTS` = ``("v", "a", "j")``.
 
-With ``cycle_time_prior`` (a :class:`~agent.physics_prior.CycleTimePrior`, ``[campaign]
+With ``cycle_time_prior`` (a :class:`~agent.model.priors.CycleTimePrior`, ``[campaign]
 surrogate = "cycle_time"`` or ``"physics"``) the cycle-time GP is fitted to ``T − T_model(x)``
 and every prediction adds ``T_model(x)`` back: the analytic cycle time of docs/method.md §1 is its
-prior mean. With ``vibration_prior`` (a :class:`~agent.physics_prior.VibrationPrior`,
+prior mean. With ``vibration_prior`` (a :class:`~agent.model.priors.VibrationPrior`,
 ``surrogate = "physics"``) the vibration GP is fitted to ``z = log A − log φ(x)`` and
 predictions are ``A = φ(x)·exp(z)``: log-normal, with mean ``φ·exp(μ + σ²/2)``. Everything
 public stays in raw units (s, m/s²).
@@ -45,8 +45,8 @@ from botorch.posteriors import GPyTorchPosterior, Posterior, TransformedPosterio
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from numpy.typing import ArrayLike, NDArray
 
-from agent.kernels import TwoScaleRBFKernel
-from agent.physics_prior import CycleTimePrior, VibrationPrior
+from agent.model.kernels import TwoScaleRBFKernel
+from agent.model.priors import CycleTimePrior, VibrationPrior
 
 INPUTS: tuple[str, ...] = ("v", "a", "j")  # mm/s, mm/s², mm/s³
 OUTPUTS: tuple[str, ...] = ("cycle_time", "vibration")  # s, m/s²
@@ -127,7 +127,7 @@ def build_gp(
     Returns
     -------
     SingleTaskGP
-        Kernel :class:`~agent.kernels.TwoScaleRBFKernel` with ``ard_num_dims = d``.
+        Kernel :class:`~agent.model.kernels.TwoScaleRBFKernel` with ``ard_num_dims = d``.
     """
     return SingleTaskGP(
         train_X,
@@ -201,7 +201,7 @@ class TwoKernelGPR:
     seed : int, default 0
         Seed of the random restarts that ``fit_gpytorch_mll`` draws if a fit fails.
     cycle_time_prior : CycleTimePrior, optional
-        Prior mean of the cycle time, s (``agent.physics_prior``); ``None``: zero-mean GP on
+        Prior mean of the cycle time, s (``agent.model.priors``); ``None``: zero-mean GP on
         the standardised cycle time, as published (docs/method.md §5).
     vibration_prior : VibrationPrior, optional
         Predicted vibration ``φ(x)``, m/s²; the vibration GP then models ``log(A/φ)``.

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from agent import acquisition
-from agent.fused_acquisition import (
+from agent import ax_engine
+from agent.model.acquisition import (
     VIB_RANGE_PAD,
     FusedFitnessAcquisition,
     FusedFitnessObjective,
@@ -61,14 +61,14 @@ def test_padded_range() -> None:
 
 
 def _campaign_after_one_bo_step(**kwargs: object) -> tuple[object, np.ndarray]:
-    client = acquisition.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=2, **kwargs)
+    client = ax_engine.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=2, **kwargs)
     observed = []
     for _ in range(6):  # 5 Sobol + 1 BoTorch
-        for index, params in acquisition.propose(client).items():
+        for index, params in ax_engine.propose(client).items():
             result = cell(params)
             observed.append([result["cycle_time"], result["vibration"]])
-            acquisition.complete(client, index, result, SEM)
-    acquisition.propose(client)  # fits the GPs on the 6 and builds the acquisition
+            ax_engine.complete(client, index, result, SEM)
+    ax_engine.propose(client)  # fits the GPs on the 6 and builds the acquisition
     return client, np.array(observed)
 
 

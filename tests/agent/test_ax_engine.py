@@ -14,8 +14,8 @@ from botorch.models import SingleTaskGP
 from botorch.utils.datasets import SupervisedDataset
 from gpytorch.kernels import Kernel
 
-from agent import acquisition
-from agent.kernels import TwoScaleRBFKernel
+from agent import ax_engine
+from agent.model.kernels import TwoScaleRBFKernel
 from objectives.fitness import fused_fitness
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
@@ -23,7 +23,7 @@ LO = np.array([1000.0, 20000.0, 500000.0])
 HI = np.array([3000.0, 80000.0, 2500000.0])
 SEM = {"cycle_time": 0.002, "vibration": 0.05}
 TD_S = 0.7
-N_SOBOL = 5  # the plain Ax loop as the thresholds below were tuned (the default is acquisition.N_SOBOL)
+N_SOBOL = 5  # the plain Ax loop as the thresholds below were tuned (the default is ax_engine.N_SOBOL_TRIALS)
 N_BO = 8
 BOX_MID = {k: 0.5 * (lo + hi) for k, (lo, hi) in BOX.items()}
 
@@ -47,45 +47,45 @@ def in_box(params: dict[str, float]) -> bool:
     return all(BOX[k][0] <= params[k] <= BOX[k][1] for k in BOX)
 
 
-def run(client: acquisition.AxCampaign, n_trials: int) -> list[dict[str, float]]:
+def run(client: ax_engine.AxCampaign, n_trials: int) -> list[dict[str, float]]:
     """Propose, run on :func:`cell`, complete; the proposed parameters in order."""
     proposed = []
     for _ in range(n_trials):
-        for index, params in acquisition.propose(client).items():
+        for index, params in ax_engine.propose(client).items():
             proposed.append(params)
-            acquisition.complete(client, index, cell(params), SEM)
+            ax_engine.complete(client, index, cell(params), SEM)
     return proposed
 
 
 @pytest.fixture(scope="module", params=["fused", "constrained"])
-def campaign(request: pytest.FixtureRequest) -> tuple[str, acquisition.AxCampaign, list[dict[str, float]]]:
-    client = acquisition.make_client(BOX, TD_S, mode=request.param, n_sobol=N_SOBOL, seed=0)
+def campaign(request: pytest.FixtureRequest) -> tuple[str, ax_engine.AxCampaign, list[dict[str, float]]]:
+    client = ax_engine.make_client(BOX, TD_S, mode=request.param, n_sobol=N_SOBOL, seed=0)
     return request.param, client, run(client, N_SOBOL + N_BO)
 
 
-def _node_of(client: acquisition.AxCampaign, index: int) -> str | None:
-    return acquisition.generation_node(client, index)
+def _node_of(client: ax_engine.AxCampaign, index: int) -> str | None:
+    return ax_engine.generation_node(client, index)
 
 
-def _rebuilt(client: acquisition.AxCampaign) -> acquisition.AxCampaign:
+def _rebuilt(client: ax_engine.AxCampaign) -> ax_engine.AxCampaign:
     """A fresh client given what ``client`` holds, as a campaign rebuilds its own from the
-    ledger (agent.optimizer.Optimizer.rebuild): every trial attached under its index with its
+    ledger (agent.ax_engine.Optimizer.rebuild): every trial attached under its index with its
     outcome, the Sobol sequence going on after the Sobol trials."""
-    settings = acquisition.campaign_settings(client)
-    statuses = acquisition.trial_statuses(client)
-    copy = acquisition.make_client(
+    settings = ax_engine.campaign_settings(client)
+    statuses = ax_engine.trial_statuses(client)
+    copy = ax_engine.make_client(
         BOX, settings["td_s"], mode=settings["mode"], n_sobol=settings["n_sobol"], seed=settings["seed"],
         sobol_drawn=sum(_node_of(client, i) == "Sobol" for i in statuses))
-    observed = acquisition.observations(client)
+    observed = ax_engine.observations(client)
     for index, status in statuses.items():
-        assert acquisition.attach(copy, acquisition.parameters(client, index)) == index
+        assert ax_engine.attach(copy, ax_engine.parameters(client, index)) == index
         if status == "completed":
             data = observed[index]
-            acquisition.complete(copy, index, {m: data[m][0] for m in data}, {m: data[m][1] for m in data})
+            ax_engine.complete(copy, index, {m: data[m][0] for m in data}, {m: data[m][1] for m in data})
         elif status == "failed":
-            acquisition.mark_failed(copy, index, "copied")
+            ax_engine.mark_failed(copy, index, "copied")
         elif status == "abandoned":
-            acquisition.mark_abandoned(copy, index)
+            ax_engine.mark_abandoned(copy, index)
     return copy
 
 
@@ -97,7 +97,7 @@ def _close(a: dict[int, dict[str, float]], b: dict[int, dict[str, float]]) -> bo
 
 # ---------------------------------------------------------------- configure
 def test_make_client_configures_box_metrics_and_strategy() -> None:
-    client = acquisition.make_client(BOX, TD_S, seed=7)
+    client = ax_engine.make_client(BOX, TD_S, seed=7)
     params = client.experiment.search_space.parameters
     assert {k: (p.lower, p.upper) for k, p in params.items()} == BOX
     config = client.experiment.optimization_config
@@ -105,8 +105,8 @@ def test_make_client_configures_box_metrics_and_strategy() -> None:
     (constraint,) = config.outcome_constraints
     assert constraint.metric_names == ["cycle_time"] and constraint.bound == TD_S
     assert list(client.strategy.nodes_by_name) == ["Sobol", "BoTorch"]
-    assert acquisition.campaign_settings(client) == {
-        "seed": 7, "mode": "fused", "td_s": TD_S, "n_sobol": acquisition.N_SOBOL,
+    assert ax_engine.campaign_settings(client) == {
+        "seed": 7, "mode": "fused", "td_s": TD_S, "n_sobol": ax_engine.N_SOBOL_TRIALS,
         "cycle_time_prior": None,
     }
 
@@ -118,26 +118,26 @@ def test_make_client_configures_box_metrics_and_strategy() -> None:
 def test_bad_options_raise(kwargs: dict) -> None:
     options = {"td_s": TD_S, **kwargs}
     with pytest.raises(ValueError):
-        acquisition.make_client(BOX, **options)
+        ax_engine.make_client(BOX, **options)
 
 
 def test_bad_completions_raise() -> None:
-    client = acquisition.make_client(BOX, TD_S)
-    (index,) = acquisition.propose(client)
+    client = ax_engine.make_client(BOX, TD_S)
+    (index,) = ax_engine.propose(client)
     with pytest.raises(ValueError, match="keys"):
-        acquisition.complete(client, index, {"cycle_time": 0.7})
+        ax_engine.complete(client, index, {"cycle_time": 0.7})
     with pytest.raises(ValueError, match="finite"):
-        acquisition.complete(client, index, {"cycle_time": 0.7, "vibration": float("inf")})
+        ax_engine.complete(client, index, {"cycle_time": 0.7, "vibration": float("inf")})
     with pytest.raises(ValueError, match=">= 0"):
-        acquisition.complete(client, index, cell(BOX_MID), {"cycle_time": -1.0, "vibration": 0.1})
+        ax_engine.complete(client, index, cell(BOX_MID), {"cycle_time": -1.0, "vibration": 0.1})
     with pytest.raises(ValueError, match="q"):
-        acquisition.propose(client, q=0)
-    assert acquisition.trial_statuses(client) == {index: "running"}
+        ax_engine.propose(client, q=0)
+    assert ax_engine.trial_statuses(client) == {index: "running"}
 
 
 def test_registration_is_idempotent_and_fills_kernel_shapes() -> None:
-    acquisition.register_with_ax()
-    acquisition.register_with_ax()
+    ax_engine.register_with_ax()
+    ax_engine.register_with_ax()
     assert CLASS_TO_REVERSE_REGISTRY[Kernel]["TwoScaleRBFKernel"] is TwoScaleRBFKernel
     dataset = SupervisedDataset(
         X=torch.rand(5, 3), Y=torch.rand(5, 2), feature_names=list(BOX),
@@ -151,7 +151,7 @@ def test_registration_is_idempotent_and_fills_kernel_shapes() -> None:
 
 # ---------------------------------------------------------------- conduct
 def test_sobol_start_is_seeded_and_in_bounds() -> None:
-    first = [acquisition.propose(acquisition.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=s), q=N_SOBOL)
+    first = [ax_engine.propose(ax_engine.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=s), q=N_SOBOL)
              for s in (3, 3, 4)]
     assert first[0] == first[1] != first[2]
     assert len(first[0]) == N_SOBOL and all(in_box(p) for p in first[0].values())
@@ -163,8 +163,8 @@ def test_both_modes_propose_in_bounds_model_candidates(campaign) -> None:
     assert all(in_box(p) for p in proposed)
     nodes = [_node_of(client, i) for i in range(N_SOBOL + N_BO)]
     assert nodes == ["Sobol"] * N_SOBOL + ["BoTorch"] * N_BO
-    assert set(acquisition.trial_statuses(client).values()) == {"completed"}
-    observed = acquisition.observations(client)
+    assert set(ax_engine.trial_statuses(client).values()) == {"completed"}
+    observed = ax_engine.observations(client)
     assert observed[0]["vibration"] == pytest.approx((cell(proposed[0])["vibration"], SEM["vibration"]))
 
 
@@ -179,29 +179,29 @@ def test_short_loop_improves_on_sobol(campaign) -> None:
 def test_a_rebuilt_copy_proposes_the_same_candidate(campaign) -> None:
     mode, client, _ = campaign
     copy = _rebuilt(client)
-    expected = acquisition.propose(copy)
+    expected = ax_engine.propose(copy)
     assert _node_of(client, N_SOBOL + N_BO - 1) == "BoTorch"
     assert _node_of(copy, N_SOBOL + N_BO - 1) is None  # attached, and yet BoTorch goes on
     assert [_node_of(copy, i) for i in expected] == ["BoTorch"]
     # the live client proposes the same (the failure mark keeps the shared fixture free of pending)
-    live = acquisition.propose(client)
-    acquisition.mark_failed(client, next(iter(live)), "test only")
+    live = ax_engine.propose(client)
+    ax_engine.mark_failed(client, next(iter(live)), "test only")
     assert _close(live, expected), mode
 
 
 def test_the_sobol_sequence_goes_on_after_the_points_drawn() -> None:
-    whole = acquisition.propose(acquisition.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=3), q=N_SOBOL)
-    rest = acquisition.propose(acquisition.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=3, sobol_drawn=2),
+    whole = ax_engine.propose(ax_engine.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=3), q=N_SOBOL)
+    rest = ax_engine.propose(ax_engine.make_client(BOX, TD_S, n_sobol=N_SOBOL, seed=3, sobol_drawn=2),
                                q=N_SOBOL)
     assert list(rest.values())[: N_SOBOL - 2] == list(whole.values())[2:]
     with pytest.raises(ValueError, match="sobol_drawn"):
-        acquisition.make_client(BOX, TD_S, sobol_drawn=-1)
+        ax_engine.make_client(BOX, TD_S, sobol_drawn=-1)
 
 
 def test_batch_of_distinct_candidates(campaign) -> None:
     _, client, _ = campaign
     copy = _rebuilt(client)
-    batch = acquisition.propose(copy, q=3)
+    batch = ax_engine.propose(copy, q=3)
     assert len(batch) == 3 and all(in_box(p) for p in batch.values())
     points = np.array([[p[k] for k in BOX] for p in batch.values()])
     assert np.unique(points.round(6), axis=0).shape[0] == 3
@@ -209,23 +209,23 @@ def test_batch_of_distinct_candidates(campaign) -> None:
 
 
 def test_batch_straddling_the_transition_and_waiting_for_data() -> None:
-    client = acquisition.make_client(BOX, TD_S, n_sobol=3, seed=1)
-    assert len(acquisition.propose(client, q=5)) == 3  # the Sobol budget, then no data yet
-    assert acquisition.propose(client) == {}
+    client = ax_engine.make_client(BOX, TD_S, n_sobol=3, seed=1)
+    assert len(ax_engine.propose(client, q=5)) == 3  # the Sobol budget, then no data yet
+    assert ax_engine.propose(client) == {}
     for index in (0, 1):
-        acquisition.complete(client, index, cell(acquisition.parameters(client, index)), SEM)
-    batch = acquisition.propose(client, q=2)  # BoTorch, with trial 2 still pending
+        ax_engine.complete(client, index, cell(ax_engine.parameters(client, index)), SEM)
+    batch = ax_engine.propose(client, q=2)  # BoTorch, with trial 2 still pending
     assert [_node_of(client, i) for i in batch] == ["BoTorch", "BoTorch"]
 
 
 def test_failed_is_not_pending_abandoned_is(campaign) -> None:
     _, client, _ = campaign
     copy = _rebuilt(client)
-    batch = acquisition.propose(copy, q=2)
+    batch = ax_engine.propose(copy, q=2)
     failed, abandoned = sorted(batch)
-    acquisition.mark_failed(copy, failed, "IMU disconnected")
-    acquisition.mark_abandoned(copy, abandoned)
-    statuses = acquisition.trial_statuses(copy)
+    ax_engine.mark_failed(copy, failed, "IMU disconnected")
+    ax_engine.mark_abandoned(copy, abandoned)
+    statuses = ax_engine.trial_statuses(copy)
     assert (statuses[failed], statuses[abandoned]) == ("failed", "abandoned")
     pending = extract_pending_observations(copy.experiment)
     pending_trials = {obs.trial_index for obs in pending["vibration"]}

@@ -1,10 +1,10 @@
 """The six figures of the campaign report, one small function each.
 
-Each ``fig_*`` function takes a :class:`~agent.report_data.ReportData` and a PNG path, draws
+Each ``fig_*`` function takes a :class:`~agent.report.data.ReportData` and a PNG path, draws
 with matplotlib's object API (``matplotlib.figure.Figure``: no pyplot, no global state, the
 Agg canvas, so it runs headless), writes the file and returns the caption the HTML page
 prints under it. When the campaign is too small for a figure it raises
-:class:`~agent.report_data.FigureSkipped` with the reason instead.
+:class:`~agent.report.data.FigureSkipped` with the reason instead.
 
 The figures follow the paper's (docs/method.md names it): cycle time against vibration of every
 trial (its Fig. 12), surrogate slices (Fig. 13), convergence (Fig. 14), the frame's
@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from adapters import Recording
 from agent.polish import tradeoff_curve
-from agent.report_data import FigureSkipped, ReportData
+from agent.report.data import FigureSkipped, ReportData
 from agent.state import Trial
 from objectives.features import MIN_INPUT_FRACTION, FrequencyResponse, find_resonance, frequency_response
 from objectives.fitness import fused_fitness

@@ -8,14 +8,14 @@ from scipy.stats import qmc
 
 from adapters import MotionParams
 from adapters.simulated import SimulatedCell
-from agent.campaign import Campaign, fit_surrogate
+from agent.campaign import Campaign
 from agent.config import Cell, ConfigError, load_config, parse_config
-from agent.fused_acquisition import padded_vibration_range
+from agent.ledger import fit_surrogate
 from agent.measure import trial_features
-from agent.physics_prior import CellEstimate, CycleTimePrior, VibrationPrior
-from agent.physics_search import fused_expected_improvement, propose
+from agent.model.acquisition import fused_expected_improvement, padded_vibration_range, propose
+from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior
+from agent.model.surrogate import TwoKernelGPR
 from agent.state import load_state
-from agent.surrogate import TwoKernelGPR
 from objectives.fitness import fused_fitness
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
@@ -46,7 +46,7 @@ def trials() -> dict[str, object]:
 
 
 def _best_f(gp: TwoKernelGPR) -> float:
-    """``F_best`` as :func:`agent.physics_search.propose` computes it."""
+    """``F_best`` as :func:`agent.model.acquisition.propose` computes it."""
     mean, _ = gp.predict(gp.X_train_)
     return float(fused_fitness(mean[:, 0], mean[:, 1], TD_S,
                                *padded_vibration_range(gp.Y_train_[:, 1])).min())

@@ -10,13 +10,14 @@ import torch
 from scipy.stats import qmc
 
 from adapters.simulated import SimulatedCell
-from agent import acquisition
-from agent.campaign import Campaign, fit_surrogate
+from agent import ax_engine
+from agent.campaign import Campaign
 from agent.config import Cell, Config, ConfigError, load_config, parse_config
-from agent.fused_acquisition import FusedFitnessAcquisition, FusedFitnessObjective
-from agent.physics_prior import CycleTimePrior, cycle_time_prior_for
+from agent.ledger import fit_surrogate
+from agent.model.acquisition import FusedFitnessAcquisition, FusedFitnessObjective
+from agent.model.priors import CycleTimePrior, cycle_time_prior_for
+from agent.model.surrogate import TwoKernelGPR
 from agent.state import load_state
-from agent.surrogate import TwoKernelGPR
 from objectives.fitness import fused_fitness
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops, cycle_time_s, reached_peaks, reached_peaks_ops
@@ -86,7 +87,7 @@ def test_prior_is_on_by_default_with_the_fused_mode_and_needs_it() -> None:
     with pytest.raises(ConfigError, match=r"surrogate.*fused"):
         parse_config({"campaign": {"surrogate": "cycle_time", "acquisition": "constrained"}})
     with pytest.raises(ValueError, match="fused"):
-        acquisition.make_client(BOX, TD_S, mode="constrained", cycle_time_prior=PRIOR)
+        ax_engine.make_client(BOX, TD_S, mode="constrained", cycle_time_prior=PRIOR)
 
 
 # ---------------------------------------------------------------- the GP on top
@@ -116,15 +117,15 @@ def test_prior_cuts_the_cycle_time_loo_error_on_ten_sobol_points() -> None:
 
 # ---------------------------------------------------------------- inside Ax
 def _client_after_bo_step(seed: int = 3) -> tuple[object, np.ndarray, np.ndarray]:
-    client = acquisition.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=seed,
+    client = ax_engine.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=seed,
                                      cycle_time_prior=PRIOR)
     cell = SimulatedCell()
     X, Y = [], []
     for _ in range(6):  # 5 Sobol + 1 BoTorch
-        for index, params in acquisition.propose(client).items():
+        for index, params in ax_engine.propose(client).items():
             x = [params["v"], params["a"], params["j"]]
             T, A = cell.true_features(x)
-            acquisition.complete(client, index, {"cycle_time": T, "vibration": A}, SEM)
+            ax_engine.complete(client, index, {"cycle_time": T, "vibration": A}, SEM)
             X.append(x)
             Y.append([T, A])
     return client, np.array(X), np.array(Y)
@@ -132,12 +133,12 @@ def _client_after_bo_step(seed: int = 3) -> tuple[object, np.ndarray, np.ndarray
 
 def test_ax_stores_residuals_and_the_fused_objective_adds_the_prior_back() -> None:
     client, X, Y = _client_after_bo_step()
-    observed = acquisition.observations(client)
+    observed = ax_engine.observations(client)
     np.testing.assert_allclose([observed[i]["cycle_time"][0] for i in range(6)], Y[:, 0], rtol=1e-12)
     stored = client.experiment.lookup_data().df
     residual = stored[stored.metric_name == "cycle_time"]["mean"].to_numpy()
     assert np.max(np.abs(residual)) < 1e-9  # the simulated controller follows the time law
-    acquisition.propose(client)  # fits the GPs on the 6 and builds the acquisition
+    ax_engine.propose(client)  # fits the GPs on the 6 and builds the acquisition
     acq = client.strategy._curr.generator_specs[0]._fitted_adapter.generator._acquisition
     assert isinstance(acq, FusedFitnessAcquisition)
     obj = acq.acqf.objective
@@ -158,14 +159,14 @@ def test_a_rebuild_from_the_raw_data_proposes_the_same_candidate_with_the_prior(
     # As a campaign rebuilds Ax from its ledger: the raw cycle times go in, the residuals
     # T - T_model are stored again.
     client, X, Y = _client_after_bo_step(seed=4)
-    copy = acquisition.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=4, cycle_time_prior=PRIOR,
+    copy = ax_engine.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=4, cycle_time_prior=PRIOR,
                                    sobol_drawn=5)
-    assert acquisition.campaign_settings(copy)["cycle_time_prior"] == PRIOR.as_options()
+    assert ax_engine.campaign_settings(copy)["cycle_time_prior"] == PRIOR.as_options()
     for x, (T, A) in zip(X, Y, strict=True):
-        index = acquisition.attach(copy, dict(zip("vaj", x, strict=True)))
-        acquisition.complete(copy, index, {"cycle_time": T, "vibration": A}, SEM)
-    expected = acquisition.propose(client)
-    again = acquisition.propose(copy)
+        index = ax_engine.attach(copy, dict(zip("vaj", x, strict=True)))
+        ax_engine.complete(copy, index, {"cycle_time": T, "vibration": A}, SEM)
+    expected = ax_engine.propose(client)
+    again = ax_engine.propose(copy)
     (i, p), (k, q) = next(iter(expected.items())), next(iter(again.items()))
     assert i == k and all(p[n] == pytest.approx(q[n], rel=1e-6) for n in p)
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from agent.surrogate import OUTPUTS, TwoKernelGPR, search_bounds
+from agent.model.surrogate import OUTPUTS, TwoKernelGPR, search_bounds
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
 LO, HI = search_bounds(BOX)

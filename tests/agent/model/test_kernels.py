@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from agent.kernels import (
+from agent.model.kernels import (
     TREND_LENGTHSCALE,
     VALLEY_LENGTHSCALE,
     TwoScaleRBFKernel,

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from html import escape
 from typing import Any
 
-from agent.report_data import ReportData
+from agent.report.data import ReportData
 from agent.state import Trial
 
 CSS = """

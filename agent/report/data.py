@@ -1,7 +1,7 @@
 """What the campaign report draws from: one campaign's ledger, model and recordings.
 
 :class:`ReportData` loads a state file once and hands the figure functions of
-:mod:`agent.report_figures` plain numbers: the completed trials, the trial the report calls
+:mod:`agent.report.figures` plain numbers: the completed trials, the trial the report calls
 *recommended* and the *baseline* trial, the two-kernel surrogate (fitted once, on demand) and
 each trial's raw recordings. Whatever is missing or too small for a figure raises
 :class:`FigureSkipped` with a sentence that says so; the report prints that sentence instead
@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from adapters import Recording
-from agent.campaign import fit_surrogate, incumbent, is_feasible, load_campaign_config
 from agent.config import Config
+from agent.ledger import fit_surrogate, incumbent, is_feasible, load_campaign_config
+from agent.model.surrogate import TwoKernelGPR
 from agent.state import CampaignState, StateError, Trial, load_recordings, load_state
-from agent.surrogate import TwoKernelGPR
 from objectives.fitness import vibration_range
 
 # Ours: fewer completed trials than this and a GP over three inputs is a guess (the same

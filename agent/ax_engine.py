@@ -17,29 +17,29 @@ loop reads::
                      sem={"cycle_time": sT, "vibration": sA})
 
 Nothing of Ax is saved: the campaign's ledger is the record, and on resume the experiment is
-rebuilt from it (:meth:`agent.optimizer.Optimizer.rebuild`): a fresh client whose Sobol node
+rebuilt from it (:meth:`agent.ax_engine.Optimizer.rebuild`): a fresh client whose Sobol node
 starts at the position the ledger's Sobol trials reached (``sobol_drawn``), every ledger
 trial attached under its old index and given its old outcome. Ax's BoTorch node keeps no
 state between proposals (it refits at each), so the rebuilt experiment proposes what the
 uninterrupted one would have.
 
 Generation strategy: ``n_sobol`` scrambled-Sobol trials (seeded), then a BoTorch node whose
-surrogate is one ``SingleTaskGP`` per metric with :class:`~agent.kernels.TwoScaleRBFKernel`,
+surrogate is one ``SingleTaskGP`` per metric with :class:`~agent.model.kernels.TwoScaleRBFKernel`,
 inputs mapped to the unit cube over the box (Ax's ``UnitX``) and ``Standardize`` outputs (the
-recipe of :func:`agent.surrogate.build_gp`), refitted by maximum marginal likelihood at every
+recipe of :func:`agent.model.surrogate.build_gp`), refitted by maximum marginal likelihood at every
 proposal.
 Two acquisition modes, both ``qLogNoisyExpectedImprovement``:
 
 * ``"fused"`` (default): on ``−F`` with ``F`` = :func:`objectives.fitness.fused_fitness` of
   joint posterior samples of (cycle time, vibration), via
-  :class:`agent.fused_acquisition.FusedFitnessAcquisition`;
+  :class:`agent.model.acquisition.FusedFitnessAcquisition`;
 * ``"constrained"``: minimise vibration with the Ax outcome constraint ``cycle_time <= Td``.
 
 The experiment always carries the optimization config "minimise ``vibration`` subject to
 ``cycle_time <= Td``"; the modes differ only in the acquisition.
 
 Cycle-time prior (``cycle_time_prior``, ``[campaign] surrogate = "cycle_time"``; fused mode
-only; :mod:`agent.physics_prior`, docs/method.md §1): the ``cycle_time`` metric stored in Ax is the
+only; :mod:`agent.model.priors`, docs/method.md §1): the ``cycle_time`` metric stored in Ax is the
 residual ``T − T_model(x)``. :func:`complete` subtracts ``T_model`` of the trial's
 parameters, :func:`observations` adds it back, the fused objective adds it to every
 posterior sample (the prior's two floats and the search box reach it through the node's
@@ -106,14 +106,16 @@ from botorch.models.model import Model
 from botorch.models.transforms.outcome import Standardize
 from botorch.utils.datasets import SupervisedDataset
 
-from agent.fused_acquisition import CYCLE_TIME, VIBRATION, FusedFitnessAcquisition
-from agent.kernels import TwoScaleRBFKernel
-from agent.physics_prior import CycleTimePrior
-from agent.surrogate import INPUTS, search_bounds, torch_threads
+from agent.config import Config
+from agent.model.acquisition import CYCLE_TIME, VIBRATION, FusedFitnessAcquisition
+from agent.model.kernels import TwoScaleRBFKernel
+from agent.model.priors import CycleTimePrior, cycle_time_prior_for
+from agent.model.surrogate import INPUTS, search_bounds, torch_threads
+from agent.state import StateError, Trial, TrialKind
 
 MODES = ("fused", "constrained")
 METRICS = (CYCLE_TIME, VIBRATION)  # s, m/s²
-N_SOBOL = 3  # default initial trials, as agent.config's default (chosen by the benchmark)
+N_SOBOL_TRIALS = 3  # default initial trials, as agent.config's default (chosen by the benchmark)
 MIN_OBSERVED = 2  # completed trials before the first BO proposal (a GP needs two)
 # Acquisition-optimiser effort, chosen by the trials-to-target benchmark (Ax's defaults: 20
 # restarts from 1024 raw Sobol points, L-BFGS-B up to 2000 iterations with 20 line-search
@@ -147,8 +149,8 @@ def _argparse_two_scale_rbf(
 def register_with_ax() -> None:
     """Register quietframe's kernel and acquisition class with Ax (idempotent).
 
-    Adds :class:`~agent.kernels.TwoScaleRBFKernel` and
-    :class:`~agent.fused_acquisition.FusedFitnessAcquisition` to
+    Adds :class:`~agent.model.kernels.TwoScaleRBFKernel` and
+    :class:`~agent.model.acquisition.FusedFitnessAcquisition` to
     ``ax.storage.botorch_modular_registry`` (JSON encoding/decoding by class name) and an
     argument parser for the kernel to Ax's ``covar_module_argparse``. The parser is needed
     to build the BoTorch node's kernel; the registries let ``Client.save_to_json_file`` write
@@ -306,7 +308,7 @@ def make_client(
     td_s: float,
     *,
     mode: str = "fused",
-    n_sobol: int = N_SOBOL,
+    n_sobol: int = N_SOBOL_TRIALS,
     seed: int = 0,
     vib_range: Sequence[float] | None = None,
     cycle_time_prior: CycleTimePrior | None = None,
@@ -324,14 +326,14 @@ def make_client(
     mode : {"fused", "constrained"}, default "fused"
         Acquisition: qLogNEI on the fused fitness ``−F``, or on ``−vibration`` with the
         outcome constraint ``cycle_time <= Td``.
-    n_sobol : int, default :data:`N_SOBOL`
+    n_sobol : int, default :data:`N_SOBOL_TRIALS`
         Space-filling initial trials (>= 2).
     seed : int, default 0
         Seeds the Sobol sequence and every BoTorch proposal.
     vib_range : (float, float), optional
         Fixed vibration normalisation range of ``F``, m/s² (fused mode). Default: the
         observed range at each proposal, widened (see
-        :data:`agent.fused_acquisition.VIB_RANGE_PAD`).
+        :data:`agent.model.acquisition.VIB_RANGE_PAD`).
     cycle_time_prior : CycleTimePrior, optional
         Analytic cycle time used as the cycle-time GP's prior mean (fused mode only; Ax then
         stores the residual ``T − T_model``). Default: none, the published surrogate.
@@ -422,7 +424,7 @@ def propose(ax: AxCampaign, q: int = 1) -> dict[int, dict[str, float]]:
     trials: dict[int, dict[str, float]] = {}
     while len(trials) < q:
         try:
-            # see agent.surrogate.TORCH_THREADS
+            # see agent.model.surrogate.TORCH_THREADS
             with torch_threads(), with_rng_seed(seed=seed + len(ax.experiment.trials)):
                 new = ax.client.get_next_trials(max_trials=q - len(trials))
         except (DataRequiredError, MaxParallelismReachedException):
@@ -538,3 +540,89 @@ def observations(ax: AxCampaign) -> dict[int, dict[str, tuple[float, float]]]:
             mean += _prior_at(ax, prior, index)
         out.setdefault(index, {})[name] = (mean, float(row.sem))
     return out
+
+
+# ---------------------------------------------------------------- the campaign's handle
+# Ledger feature name -> Ax metric name.
+METRIC_OF_FEATURE = {"cycle_time_s": "cycle_time", "vibration": "vibration"}
+
+
+class Optimizer:
+    """An :class:`agent.AxCampaign` made by :func:`~agent.ax_engine.make_client`,
+    held for one campaign."""
+
+    def __init__(self, ax: AxCampaign) -> None:
+        self.ax = ax
+
+    @classmethod
+    def new(cls, config: Config, *, sobol_drawn: int = 0) -> Optimizer:
+        """A fresh experiment for ``config`` whose Sobol sequence starts after ``sobol_drawn``
+        points."""
+        campaign = config.campaign
+        return cls(make_client(
+            config.search.bounds(), config.objective.cycle_time_max_s, mode=campaign.acquisition,
+            n_sobol=campaign.initial_trials, seed=campaign.seed,
+            cycle_time_prior=cycle_time_prior_for(config), sobol_drawn=sobol_drawn))
+
+    @classmethod
+    def rebuild(cls, config: Config, trials: Sequence[Trial]) -> Optimizer:
+        """The experiment of a ledger: each trial attached under its ``ax_index`` with its outcome.
+
+        Ledger -> Ax: ``completed`` is completed with its mean and SEM; ``failed`` is FAILED,
+        except a candidate refused before any attempt (outside the safety envelope), which is
+        ABANDONED so that it is never proposed again; ``abandoned`` (Ctrl-C) is FAILED (Ax may
+        propose the point again); ``running`` stays RUNNING (re-run on resume). The Sobol node
+        goes on after the ledger's ``initial`` trials.
+
+        Raises
+        ------
+        StateError
+            The ledger's Ax indices are not 0, 1, 2, ... in ledger order (a hand-edited file).
+        """
+        rows = [t for t in trials if t.ax_index is not None]
+        optimizer = cls.new(config, sobol_drawn=sum(t.kind == "initial" for t in rows))
+        for trial in rows:
+            index = optimizer.attach(trial.params)
+            if index != trial.ax_index:
+                raise StateError(f"ledger trial {trial.index} has Ax index {trial.ax_index}, expected "
+                                 f"{index} (the ledger's Ax indices must count up from 0)")
+            if trial.status == "completed":
+                optimizer.complete(index, trial.mean, trial.sem)
+            elif trial.status == "failed" and not trial.attempts:
+                optimizer.abandon(index)
+            elif trial.status != "running":
+                optimizer.fail(index, trial.error or trial.status)
+        return optimizer
+
+    def propose(self, q: int) -> list[tuple[int, dict[str, float]]]:
+        return sorted(propose(self.ax, q).items())
+
+    def kind_of(self, ax_index: int) -> TrialKind:
+        """``"initial"`` for a space-filling (Sobol) trial, ``"model"`` for a BoTorch one."""
+        node = generation_node(self.ax, ax_index) or ""
+        return "initial" if node.lower().startswith("sobol") else "model"
+
+    def expected_improvement(self, ax_index: int) -> float | None:
+        """The acquisition value Ax reported for a model-based trial (log-EI made EI), else None.
+
+        For a batch (``q > 1``) it is the joint value of the batch's points."""
+        value = acquisition_value(self.ax, ax_index)
+        return None if value is None else math.exp(value)
+
+    def complete(self, ax_index: int, mean: Mapping[str, float], sem: Mapping[str, float]) -> None:
+        complete(
+            self.ax, ax_index,
+            mean={METRIC_OF_FEATURE[k]: v for k, v in mean.items()},
+            sem={METRIC_OF_FEATURE[k]: v for k, v in sem.items()},
+        )
+
+    def attach(self, params: Mapping[str, float]) -> int:
+        """Add a trial chosen outside Ax (a physics proposal, a grid point, the GA's
+        confirmation point); returns its index."""
+        return attach(self.ax, params)
+
+    def fail(self, ax_index: int, reason: str) -> None:
+        mark_failed(self.ax, ax_index, reason)
+
+    def abandon(self, ax_index: int) -> None:
+        mark_abandoned(self.ax, ax_index)

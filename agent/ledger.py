@@ -1,0 +1,166 @@
+"""Read-only queries of a campaign's ledger: feasibility, the incumbent, training data, recordings,
+the physics priors and the surrogate fitted to them.
+
+The ledger (:class:`agent.state.CampaignState`) is the one record of a campaign; the campaign
+loop (:mod:`agent.campaign`), ``status`` and ``report`` all read it through these functions,
+and none of them imports Ax (the surrogate's torch code is imported only when one is fitted).
+
+The incumbent is the completed trial with the least vibration among those whose mean cycle
+time meets Td; with none feasible, the one of least fused fitness (docs/method.md §6). "Least
+vibration" is by the surrogate's posterior mean at the trials once the model phase has begun
+(the surrogate is refitted after every completed trial, and the fit kept in the state), by
+the measured means before: with a few percent of repeat noise, the least measured mean is as
+often a lucky draw as a better trial (the winner's curse), while the posterior mean pools
+each trial with its neighbours.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from adapters import Recording
+from agent.config import Config, parse_config
+from agent.model.priors import (
+    CellEstimate,
+    CycleTimePrior,
+    VibrationPrior,
+    cycle_time_prior_for,
+    identify_cell,
+)
+from agent.state import CampaignError, CampaignState, Trial, load_recordings
+from objectives.fitness import fused_fitness, vibration_range
+
+if TYPE_CHECKING:  # torch: imported where a surrogate is fitted
+    from agent.model.surrogate import TwoKernelGPR
+
+log = logging.getLogger(__name__)
+
+
+def is_feasible(trial: Trial, td_s: float) -> bool:
+    """A completed trial whose mean cycle time meets the required cycle time Td."""
+    return trial.status == "completed" and trial.mean["cycle_time_s"] <= td_s
+
+
+def incumbent(state: CampaignState, td_s: float) -> Trial | None:
+    """The best completed trial by the rule in this module's docstring (None before any)."""
+    done = state.counted()
+    if not done:
+        return None
+    feasible = [t for t in done if is_feasible(t, td_s)]
+    if feasible:
+        believed = believed_vibration(state)
+        return min(feasible, key=lambda t: believed.get(t.index, t.mean["vibration"]))
+    lo, hi = vibration_range([t.mean["vibration"] for t in done])
+    return min(done, key=lambda t: fused_fitness(t.mean["cycle_time_s"], t.mean["vibration"], td_s, lo, hi))
+
+
+def believed_vibration(state: CampaignState) -> dict[int, float]:
+    """Trial index -> the surrogate's posterior-mean vibration there (m/s²), from the fit kept
+    in ``state.model_fit``; empty unless that fit covers exactly the completed trials."""
+    fit = state.model_fit or {}
+    indices, means = fit.get("trials"), fit.get("vibration_mean")
+    if indices is None or means is None or indices != [t.index for t in state.counted()]:
+        return {}
+    return dict(zip(indices, means, strict=True))
+
+
+def load_campaign_config(state: CampaignState, source: str) -> Config:
+    """The config a state file was started with."""
+    return parse_config(state.config, source)
+
+
+def training_data(state: CampaignState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Completed trials as ``X`` (n, 3) in mm/s, mm/s², mm/s³ and ``Y``, ``Yvar`` (n, 2).
+
+    ``Y`` columns are mean cycle time (s) and mean vibration (m/s²); ``Yvar`` the squared
+    standard errors of those means.
+    """
+    done = state.counted()
+    X = np.array([[t.params["v"], t.params["a"], t.params["j"]] for t in done]).reshape(-1, 3)
+    Y = np.array([[t.mean["cycle_time_s"], t.mean["vibration"]] for t in done]).reshape(-1, 2)
+    sem = np.array([[t.sem["cycle_time_s"], t.sem["vibration"]] for t in done]).reshape(-1, 2)
+    return X, Y, sem**2
+
+
+def trial_recordings(
+    state: CampaignState, state_path: str | Path, cache: dict[int, list[Recording]] | None = None
+) -> list[list[Recording]]:
+    """The repeats of every completed trial (one list per trial, ledger order), from ``cache``
+    or from beside the state file."""
+    out: list[list[Recording]] = []
+    for trial in state.counted():
+        if cache is not None and trial.index in cache:
+            out.append(cache[trial.index])
+            continue
+        if trial.recordings is None:
+            raise CampaignError(f"{state_path}: trial {trial.index} has no recordings; the physics "
+                                "surrogate identifies the cell and the frame from them")
+        try:
+            recordings = load_recordings(state_path, trial.recordings)
+        except (OSError, ValueError, KeyError) as exc:
+            raise CampaignError(f"{state_path}: cannot read the recordings of trial {trial.index} "
+                                f"({trial.recordings.path}): {exc}") from None
+        if cache is not None:
+            cache[trial.index] = recordings
+        out.append(recordings)
+    return out
+
+
+@dataclass(frozen=True)
+class Priors:
+    """The physics priors of a campaign's surrogate and the cell they model (any may be None)."""
+
+    cycle_time: CycleTimePrior | None
+    vibration: VibrationPrior | None
+    cell: CellEstimate | None
+
+
+def physics_priors(
+    state: CampaignState, source: str = "<state>", recordings: dict[int, list[Recording]] | None = None
+) -> Priors:
+    """The priors ``[campaign] surrogate`` asks for (:mod:`agent.model.priors`).
+
+    ``"cycle_time"``: the analytic cycle time of the configured cell. ``"physics"``: the cell
+    identified from the trials first (stroke, dwell, Y span: :func:`~agent.model.priors.
+    identify_cell`), then that cell's time law and the frame model identified from the
+    recordings, read from beside the state file ``source`` unless ``recordings`` (trial index
+    -> repeats, filled as read) holds them. Without readable recordings, or when they do not
+    show the frame, there is no vibration prior (logged as a warning).
+    """
+    config = load_campaign_config(state, source)
+    if config.campaign.surrogate != "physics":
+        return Priors(cycle_time_prior_for(config), None, None)
+    X, Y, Yvar = training_data(state)
+    try:
+        per_trial = trial_recordings(state, source, recordings)
+    except CampaignError as exc:  # recordings gone: the configured cell, no vibration prior
+        log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
+        return Priors(cycle_time_prior_for(config), None, None)
+    cell = identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), per_trial)
+    try:
+        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1])
+    except ValueError as exc:  # too little motion in them
+        log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
+        vibration = None
+    return Priors(CycleTimePrior.from_estimate(cell), vibration, cell)
+
+
+def fit_surrogate(
+    state: CampaignState, source: str = "<state>", recordings: dict[int, list[Recording]] | None = None,
+    priors: Priors | None = None,
+) -> TwoKernelGPR:
+    """The two-kernel GPR surrogates fitted to a campaign's completed trials (docs/method.md §5),
+    with the :func:`physics_priors` of its config (or ``priors``). The fitted GP keeps each
+    prior only where it predicts the trials no worse than the plain GP (:class:`~agent.
+    surrogate.TwoKernelGPR`, ``prior_choice_``)."""
+    from agent.model.surrogate import TwoKernelGPR
+    config = load_campaign_config(state, source)
+    X, Y, Yvar = training_data(state)
+    priors = priors or physics_priors(state, source, recordings)
+    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed, cycle_time_prior=priors.cycle_time,
+                        vibration_prior=priors.vibration).fit(X, Y, Yvar)

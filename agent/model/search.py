@@ -1,0 +1,189 @@
+"""Local searches on the unit cube shared by the GA polish and the model's proposal search.
+
+Nelder-Mead from distinct starts (derivative-free: the fused fitness steps at ``T = Td``,
+docs/method.md §6), multi-start L-BFGS-B with numerical gradients (the GA's cross-check), and
+:func:`run_in_lockstep`, which runs such sequential searches side by side and pools the
+points they ask for into one batched call per round, so a surrogate's per-call overhead is
+paid once for all of them.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable, Sequence
+from typing import TypeVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+BatchFitness = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+T = TypeVar("T")
+
+
+def distinct_starts(pop: NDArray, order: NDArray, n: int, min_distance: float = 0.05) -> list[int]:
+    """Up to ``n`` of the best individuals, each at least ``min_distance`` (unit cube) apart."""
+    chosen: list[int] = []
+    for k in order:
+        if all(np.linalg.norm(pop[k] - pop[c]) >= min_distance for c in chosen):
+            chosen.append(int(k))
+            if len(chosen) == n:
+                break
+    return chosen
+
+
+def nelder_mead_polish(
+    scalar: Callable[[NDArray], float], start: NDArray, start_f: float, maxfev: int | None = None,
+    *, xatol: float = 1e-7, fatol: float = 1e-9,
+) -> tuple[NDArray, float, int]:
+    """Bounded Nelder-Mead polish in the unit cube; keeps the start if it does not improve.
+
+    Derivative-free, so it copes with the fused fitness' step at ``T = Td`` (docs/method.md §6).
+    ``maxfev`` defaults to 400 calls per input; it stops earlier when the simplex spans less
+    than ``xatol`` (unit cube) and its values less than ``fatol`` (scipy's criteria). Returns
+    ``(x, f, calls)``.
+    """
+    from scipy.optimize import minimize
+
+    res = minimize(scalar, start, method="Nelder-Mead", bounds=[(0.0, 1.0)] * start.size,
+                   options={"xatol": xatol, "fatol": fatol, "maxfev": maxfev or 400 * start.size,
+                            "initial_simplex": _simplex(start)})
+    if res.fun < start_f:
+        return np.clip(res.x, 0.0, 1.0), float(res.fun), int(res.nfev)
+    return start, start_f, int(res.nfev)
+
+
+def _simplex(start: NDArray, size: float = 0.02) -> NDArray:
+    """A small simplex around ``start`` that stays inside the unit cube."""
+    vertices = [start]
+    for d in range(start.size):
+        vertex = start.copy()
+        vertex[d] = vertex[d] + size if vertex[d] + size <= 1.0 else vertex[d] - size
+        vertices.append(vertex)
+    return np.array(vertices)
+
+
+def multistart_lbfgsb(
+    fitness: BatchFitness, bounds: ArrayLike, n_starts: int = 20, seed: int = 0
+) -> tuple[NDArray[np.float64], float]:
+    """Best of ``n_starts`` L-BFGS-B runs (numerical gradients) from random points in the box.
+
+    The cross-check of the GA (issue: the GA must not be beaten by more than 0.1 %).
+    """
+    from scipy.optimize import minimize
+
+    box = np.asarray(bounds, dtype=float)
+    lo, width = box[0], box[1] - box[0]
+    rng = np.random.default_rng(seed)
+
+    def finite(values: NDArray) -> NDArray:
+        return np.where(np.isfinite(values), values, 1e12)
+
+    def batch(unit: NDArray) -> NDArray:
+        return finite(np.asarray(fitness(lo + unit * width), dtype=float).reshape(-1))
+
+    def run(start: NDArray) -> Callable[[BatchFitness], object]:
+        def task(request: BatchFitness) -> object:
+            # The finite-difference points of each gradient go to ``request`` together.
+            return minimize(lambda u: float(request(u[None, :])[0]), start, method="L-BFGS-B",
+                            bounds=[(0.0, 1.0)] * box.shape[1],
+                            options={"workers": lambda _fun, points: list(request(np.array(list(points))))})
+        return task
+
+    best_u, best_f = None, math.inf
+    for res in run_in_lockstep(batch, [run(start) for start in rng.random((n_starts, box.shape[1]))]):
+        if res.fun < best_f:
+            best_u, best_f = res.x, float(res.fun)
+    assert best_u is not None
+    return lo + best_u * width, best_f
+
+
+class _Lockstep:
+    """Pools the points of tasks in threads: a round ends when every running task waits."""
+
+    def __init__(self, fitness: BatchFitness, n_tasks: int) -> None:
+        self.fitness = fitness
+        self.running = n_tasks
+        self.asked: dict[int, NDArray[np.float64]] = {}
+        self.answers: dict[int, NDArray[np.float64]] = {}
+        self.failed = False
+        self.cond = threading.Condition()
+
+    def request(self, task: int, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        with self.cond:
+            self.asked[task] = np.atleast_2d(points)
+            self.cond.notify_all()
+            while task not in self.answers and not self.failed:
+                self.cond.wait()
+            if self.failed:
+                raise RuntimeError("the pooled fitness evaluation failed")
+            return self.answers.pop(task)
+
+    def finished(self) -> None:
+        with self.cond:
+            self.running -= 1
+            self.cond.notify_all()
+
+    def serve(self) -> None:
+        """Evaluate rounds until every task has finished (the calling thread does all calls)."""
+        with self.cond:
+            while True:
+                while self.running and len(self.asked) < self.running:
+                    self.cond.wait()
+                if not self.running:
+                    return
+                tasks = sorted(self.asked)
+                points = [self.asked.pop(k) for k in tasks]
+                try:
+                    values = np.asarray(self.fitness(np.vstack(points)), dtype=float)
+                except BaseException:
+                    self.failed = True
+                    self.cond.notify_all()
+                    raise
+                for k, part in zip(tasks, np.split(values, np.cumsum([len(x) for x in points])[:-1]),
+                                   strict=True):
+                    self.answers[k] = part
+                self.cond.notify_all()
+
+
+def run_in_lockstep(fitness: BatchFitness, tasks: Sequence[Callable[[BatchFitness], T]]) -> list[T]:
+    """Run sequential searches side by side, pooling the points they ask for.
+
+    Each task gets ``request(X) -> values`` (``X`` of shape (k, d); values of shape (k, ...), the
+    rows of ``fitness`` for its points) and calls it as
+    often as it likes, e.g. inside a scipy optimiser. The tasks run in threads; this thread waits
+    until every unfinished task is waiting for its values, evaluates all their points in one
+    ``fitness`` call, and answers. A task sees exactly the values it would see alone (for a
+    ``fitness`` whose value at a point does not depend on the batch), so results are those of
+    running the tasks one after the other, with one batched call per round instead of one call
+    per point: a surrogate's per-call overhead is paid once for all tasks.
+
+    Returns
+    -------
+    list
+        The tasks' results, in order. The first exception of a task (or of ``fitness``) is
+        raised after every task has ended.
+    """
+    pool = _Lockstep(fitness, len(tasks))
+    results: list[T | None] = [None] * len(tasks)
+    errors: list[BaseException] = []
+
+    def work(k: int, task: Callable[[BatchFitness], T]) -> None:
+        try:
+            results[k] = task(lambda X: pool.request(k, X))
+        except BaseException as exc:  # re-raised in the caller's thread below
+            errors.append(exc)
+        finally:
+            pool.finished()
+
+    threads = [threading.Thread(target=work, args=(k, task), daemon=True) for k, task in enumerate(tasks)]
+    for thread in threads:
+        thread.start()
+    try:
+        pool.serve()
+    finally:
+        for thread in threads:
+            thread.join()
+    if errors:
+        raise errors[0]
+    return results  # type: ignore[return-value]
