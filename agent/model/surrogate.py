@@ -32,7 +32,7 @@ public stays in raw units (s, m/s²).
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 
 import numpy as np
@@ -188,6 +188,44 @@ def _loo_one(gp: SingleTaskGP) -> tuple[NDArray[np.float64], NDArray[np.float64]
         return (errors * scale).numpy(), (K_inv_diag.rsqrt() * scale).numpy()
 
 
+class _LatentPredictor:
+    """Latent posterior mean and variance of one fitted output GP at new inputs, raw units.
+
+    Rasmussen & Williams (2006), Algorithm 2.1, with the factors of the training data computed
+    once: ``LLᵀ = K + Σ``, ``α = (K + Σ)⁻¹ (y − m(X))``; then ``μ(x) = m(x) + k(x, X) α`` and
+    ``σ²(x) = k(x, x) − |L⁻¹ k(X, x)|²`` in z-scored units, un-standardised by the GP's outcome
+    transform. The model's own kernel, mean, noise and transforms are used, so the numbers
+    are BoTorch's posterior's to rounding (tests/agent/model/test_surrogate.py); what is left
+    out is its per-call machinery (≈ 5 ms against ≈ 1 ms a call here), which the GA polish,
+    asking for one point at a time hundreds of times, paid on every call.
+
+    Parameters
+    ----------
+    gp : SingleTaskGP
+        Fitted, in eval mode (its ``train_inputs`` are then on the unit cube).
+    """
+
+    def __init__(self, gp: SingleTaskGP) -> None:
+        with torch.no_grad():
+            train_x = gp.train_inputs[0]  # (n, d), unit cube
+            noise = gp.likelihood.noise.reshape(-1).expand(train_x.shape[0])  # (n,), z-scored units²
+            K = gp.covar_module.forward(train_x, train_x).to_dense() + torch.diag(noise)
+            self.gp, self.train_x = gp, train_x
+            self.chol = torch.linalg.cholesky(K)
+            residual = (gp.train_targets - gp.mean_module(train_x)).unsqueeze(-1)  # (n, 1)
+            self.alpha = torch.cholesky_solve(residual, self.chol)  # (n, 1)
+
+    def __call__(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``X`` (m, d) raw inputs -> mean and variance, each (m, 1), raw units."""
+        x = self.gp.transform_inputs(X)
+        cross = self.gp.covar_module.forward(x, self.train_x).to_dense()  # (m, n)
+        mean = self.gp.mean_module(x) + (cross @ self.alpha).squeeze(-1)
+        v = torch.linalg.solve_triangular(self.chol, cross.T, upper=False)  # (n, m)
+        var = self.gp.covar_module.forward(x, x, diag=True) - (v * v).sum(0)
+        raw_mean, raw_var = self.gp.outcome_transform.untransform(mean.unsqueeze(-1), var.unsqueeze(-1))
+        return raw_mean, raw_var
+
+
 class TwoKernelGPR:
     """One two-kernel GPR per output, fitted by maximum marginal likelihood (docs/method.md §5).
 
@@ -316,6 +354,7 @@ class TwoKernelGPR:
         self.X_train_, self.Y_train_, self.Yvar_train_ = X, Y, Yvar
         self.bounds_ = box
         self.model_ = ModelListGP(*(models[k] for k in range(len(OUTPUTS)))).eval()
+        self._latent_ = [_LatentPredictor(gp) for gp in self.model_.models]
         return self
 
     def _check_fitted(self) -> None:
@@ -344,6 +383,14 @@ class TwoKernelGPR:
         post: GPyTorchPosterior = self.model_.posterior(X)
         if self.cycle_time_prior_ is None and self.vibration_prior_ is None:
             return post
+        sample, mean, variance = self._to_raw(X)
+        return TransformedPosterior(post, sample_transform=sample, mean_transform=mean,
+                                    variance_transform=variance)
+
+    def _to_raw(self, X: torch.Tensor) -> tuple[Callable, Callable, Callable]:
+        """The maps from the GPs' latent samples / (mean, variance) at ``X`` to raw units: the
+        cycle-time prior added to column 0, column 1 ``φ(X)·exp(z)`` of the log-ratio GP ``z``
+        (log-normal moments), each identity without its prior (see :meth:`posterior`)."""
         shift = torch.zeros(X.shape[:-1], dtype=X.dtype)
         if self.cycle_time_prior_ is not None:
             shift = self.cycle_time_prior_(X)
@@ -363,17 +410,15 @@ class TwoKernelGPR:
             def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
                 return phi**2 * torch.expm1(v) * torch.exp(2 * m + v)
 
-        return TransformedPosterior(
-            post,
-            sample_transform=lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
-            mean_transform=lambda m, v: torch.stack(
-                [m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
-            variance_transform=lambda m, v: torch.stack(
-                [v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1),
-        )
+        return (lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
+                lambda m, v: torch.stack([m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
+                lambda m, v: torch.stack([v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1))
 
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean and standard deviation of both outputs, one batched call.
+
+        The moments of :meth:`posterior`, from each GP's closed-form predictive
+        (:class:`_LatentPredictor`) instead of BoTorch's posterior objects.
 
         Parameters
         ----------
@@ -387,10 +432,14 @@ class TwoKernelGPR:
             model's uncertainty about the mean response, without observation noise).
         """
         X = _as_inputs(X)
+        self._check_fitted()
         with torch.no_grad(), torch_threads():
-            post = self.posterior(torch.as_tensor(X, dtype=DTYPE))
-            mean = post.mean.numpy()
-            std = post.variance.clamp_min(0.0).sqrt().numpy()
+            X_t = torch.as_tensor(X, dtype=DTYPE)
+            latent_mean, latent_var = (torch.cat(parts, -1) for parts in
+                                       zip(*(latent(X_t) for latent in self._latent_), strict=True))
+            _, to_mean, to_variance = self._to_raw(X_t)
+            mean = to_mean(latent_mean, latent_var).numpy()
+            std = to_variance(latent_mean, latent_var).clamp_min(0.0).sqrt().numpy()
         return mean, std
 
     def sample(self, X: ArrayLike, n_samples: int, seed: int = 0) -> NDArray[np.float64]:

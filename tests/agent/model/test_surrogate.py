@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from agent.model.priors import CycleTimePrior
 from agent.model.surrogate import OUTPUTS, TwoKernelGPR, search_bounds
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
@@ -67,6 +68,23 @@ def test_population_in_one_call_matches_pointwise(fitted: TwoKernelGPR) -> None:
         np.testing.assert_allclose(s_i[0], std[i], rtol=1e-6)
     post = fitted.posterior(torch.as_tensor(X_pop.reshape(5, 10, 3)))
     np.testing.assert_allclose(post.mean.detach().numpy().reshape(50, 2), mean, rtol=1e-9)
+
+
+@pytest.mark.parametrize("noise", ["fixed", "learned"])
+@pytest.mark.parametrize("with_priors", [False, True])
+def test_predict_gives_the_botorch_posteriors_moments(noise: str, with_priors: bool) -> None:
+    # predict's closed form (R&W Algorithm 2.1) must be the BoTorch posterior's numbers.
+    X, Y = data(12, seed=2)
+    priors = {"cycle_time_prior": CycleTimePrior(stroke_mm=457.08, dwell_s=0.05),
+              "vibration_prior": lambda X: 1.0 + np.asarray(X)[..., 0] / 1000.0,
+              "select_priors": False} if with_priors else {}
+    gp = TwoKernelGPR(BOX, **priors).fit(X, Y, np.tile(SEM**2, (12, 1)) if noise == "fixed" else None)
+    X_new = np.vstack([data(40, seed=9)[0], X[:3]])  # new points and training points
+    mean, std = gp.predict(X_new)
+    with torch.no_grad():
+        post = gp.posterior(torch.as_tensor(X_new))
+        np.testing.assert_allclose(mean, post.mean.numpy(), rtol=1e-10)
+        np.testing.assert_allclose(std, post.variance.clamp_min(0.0).sqrt().numpy(), rtol=1e-6)
 
 
 def test_samples_are_joint_and_raw_units(fitted: TwoKernelGPR) -> None:
