@@ -17,6 +17,7 @@ from adapters.simulated import SimulatedCell
 from agent import ax_engine
 from agent.ax_engine import Optimizer
 from agent.campaign import Campaign
+from agent.cli import main
 from agent.config import ConfigError, load_config
 from agent.ledger import incumbent, load_campaign_config
 from agent.proposers import Proposal
@@ -190,15 +191,22 @@ def test_a_failing_close_is_noted_not_raised(write_config, tmp_path):
                for e in saved.events)
 
 
-def test_a_factory_that_raises_fails_the_attempts_and_stops_in_one_line(write_config, tmp_path, cli_env):
+def _cli(capsys: pytest.CaptureFixture, *args: str) -> tuple[int, str]:
+    """Exit status and stderr of ``quietframe ARGS`` run in this process: the CLI's error paths
+    need no process of their own, and each would spend seconds importing torch and Ax."""
+    capsys.readouterr()
+    code = main(list(args))
+    return code, capsys.readouterr().err
+
+
+def test_a_factory_that_raises_fails_the_attempts_and_stops_in_one_line(write_config, tmp_path, capsys):
     cfg = write_config(budget=3, initial=3, repeats=1,
                        adapter='kind = "python"\ntarget = "flaky_cell:BrokenFactory"')
-    proc = subprocess.run([*RUN, str(cfg), "--state", str(tmp_path / "S.json")], env=cli_env,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
-    assert "3 candidates failed in a row" in proc.stderr
-    assert "RuntimeError: vendor driver: no licence" in proc.stderr
+    code, err = _cli(capsys, "run", str(cfg), "--state", str(tmp_path / "S.json"))
+    assert code == 2, err
+    assert err.strip().count("\n") == 0 and "Traceback" not in err
+    assert "3 candidates failed in a row" in err
+    assert "RuntimeError: vendor driver: no licence" in err
     state = load_state(tmp_path / "S.json")
     assert [t.status for t in state.trials] == ["failed"] * 3
     assert all(a.error == "RuntimeError: vendor driver: no licence found" for a in state.trials[0].attempts)
@@ -206,28 +214,27 @@ def test_a_factory_that_raises_fails_the_attempts_and_stops_in_one_line(write_co
 
 @pytest.mark.timeout(300)
 def test_a_plug_in_that_always_raises_ends_in_one_line_with_debug_for_the_traceback(write_config, tmp_path,
-                                                                                    cli_env):
+                                                                                    capsys):
     log = tmp_path / "calls.jsonl"
     cfg = write_config(budget=3, initial=3, repeats=1,
                        adapter=_flaky(log, always_fail=True, error="RuntimeError"))
-    run = [*RUN, str(cfg), "--state", str(tmp_path / "S.json")]
-    proc = subprocess.run(run, env=cli_env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr
-    assert "failed in a row" in proc.stderr and "RuntimeError: vendor driver" in proc.stderr
-    debug = subprocess.run([*run, "--debug"], env=cli_env, capture_output=True, text=True, timeout=120)
-    assert debug.returncode == 2 and "Traceback (most recent call last)" in debug.stderr
-    assert debug.stderr.strip().splitlines()[-1].startswith("quietframe: error: 3 candidates failed")
+    run = ["run", str(cfg), "--state", str(tmp_path / "S.json")]
+    code, err = _cli(capsys, *run)
+    assert code == 2 and err.strip().count("\n") == 0, err
+    assert "failed in a row" in err and "RuntimeError: vendor driver" in err
+    code, debug = _cli(capsys, *run, "--debug")
+    assert code == 2 and "Traceback (most recent call last)" in debug
+    assert debug.strip().splitlines()[-1].startswith("quietframe: error: 3 candidates failed")
     assert [t.status for t in load_state(tmp_path / "S.json").trials] == ["failed"] * 6
     assert not any(t.status == "running" for t in load_state(tmp_path / "S.json").trials)
 
 
-def test_an_adapter_that_always_fails_stops_the_campaign_cleanly(write_config, tmp_path, cli_env):
+def test_an_adapter_that_always_fails_stops_the_campaign_cleanly(write_config, tmp_path, capsys):
     log = tmp_path / "calls.jsonl"
     cfg = write_config(budget=3, initial=3, repeats=1, adapter=_flaky(log, always_fail=True))
-    proc = subprocess.run([*RUN, str(cfg), "--state", str(tmp_path / "S.json")], env=cli_env,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert "failed in a row" in proc.stderr and proc.stderr.strip().count("\n") == 0
+    code, err = _cli(capsys, "run", str(cfg), "--state", str(tmp_path / "S.json"))
+    assert code == 2
+    assert "failed in a row" in err and err.strip().count("\n") == 0
     state = load_state(tmp_path / "S.json")
     assert [t.status for t in state.trials] == ["failed"] * 3
 
@@ -271,14 +278,13 @@ def test_ctrl_c_abandons_the_running_trial_saves_and_exits_130(write_config, tmp
     _assert_ledger_matches_ax(state)
 
 
-def test_broken_state_files_are_refused_and_left_untouched(write_config, tmp_path, cli_env):
+def test_broken_state_files_are_refused_and_left_untouched(write_config, tmp_path, capsys):
     cfg = write_config(budget=2, initial=2, repeats=1)
     state_path = tmp_path / "S.json"
     state_path.write_text('{"schema": 1, "created_at": "x", "upd')
     before = state_path.read_bytes()
-    proc = subprocess.run([*RUN, str(cfg), "--state", str(state_path)], env=cli_env,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "not valid JSON" in proc.stderr
+    code, err = _cli(capsys, "run", str(cfg), "--state", str(state_path))
+    assert code == 2 and "not valid JSON" in err
     assert state_path.read_bytes() == before
 
 
