@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from agent.campaign import Campaign
+from agent.cli import main
 from agent.config import Config, load_config
 from agent.state import SCHEMA, StateError, load_state
 
@@ -114,14 +115,15 @@ def test_a_schema_1_file_resumes_where_it_stopped_and_is_written_back_as_the_cur
     assert written["schema"] == SCHEMA and "ax" not in written  # the snapshot is gone, not carried
 
 
-def test_a_file_of_a_newer_schema_is_refused_in_one_line_and_left_untouched(schema_1):
+def test_a_file_of_a_newer_schema_is_refused_in_one_line_and_left_untouched(schema_1, capsys):
     state_path = schema_1 / "schema1.json"
     data = json.loads(state_path.read_text())
     state_path.write_text(json.dumps({**data, "schema": SCHEMA + 1}))
     before = state_path.read_bytes()
     with pytest.raises(StateError, match=rf"newer quietframe \(schema {SCHEMA + 1}"):
         load_state(state_path)
-    refused = _cli("run", str(schema_1 / "campaign.toml"), "--state", str(state_path))
-    assert refused.returncode == 2 and refused.stderr.strip().count("\n") == 0
-    assert f"schema {SCHEMA + 1}, this version reads {SCHEMA}" in refused.stderr
+    capsys.readouterr()
+    assert main(["run", str(schema_1 / "campaign.toml"), "--state", str(state_path)]) == 2  # in this process
+    refused = capsys.readouterr().err
+    assert refused.strip().count("\n") == 0 and f"schema {SCHEMA + 1}, this version reads {SCHEMA}" in refused
     assert state_path.read_bytes() == before
