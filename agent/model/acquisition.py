@@ -298,10 +298,8 @@ def fused_expected_improvement(
         torch.manual_seed(seed)
         # What the posterior's own ``rsample`` draws: (points, outputs, samples) ...
         base = torch.randn(1 if shared_draws else len(X), len(OUTPUTS), n_samples, dtype=DTYPE)
-        post = gp.posterior(torch.as_tensor(X[:, None, :], dtype=DTYPE))
-        # ... in the layout ``rsample_from_base_samples`` takes: (samples, points, q = 1, outputs).
-        base = base.expand(len(X), -1, -1).permute(2, 0, 1).unsqueeze(2)
-        draws = post.rsample_from_base_samples(torch.Size([n_samples]), base).numpy()[..., 0, :]  # (S, m, 2)
+        # ... as (samples, points, outputs).
+        draws = gp.marginal_draws(X, base.expand(len(X), -1, -1).permute(2, 0, 1))  # (S, m, 2)
     fitness = fused_fitness(draws[..., 0], draws[..., 1], td_s, *vib_range)
     return np.maximum(best_f - fitness, 0.0).mean(axis=0)
 

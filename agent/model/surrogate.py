@@ -432,15 +432,43 @@ class TwoKernelGPR:
             model's uncertainty about the mean response, without observation noise).
         """
         X = _as_inputs(X)
-        self._check_fitted()
         with torch.no_grad(), torch_threads():
             X_t = torch.as_tensor(X, dtype=DTYPE)
-            latent_mean, latent_var = (torch.cat(parts, -1) for parts in
-                                       zip(*(latent(X_t) for latent in self._latent_), strict=True))
+            latent_mean, latent_var = self._latent_moments(X_t)
             _, to_mean, to_variance = self._to_raw(X_t)
             mean = to_mean(latent_mean, latent_var).numpy()
             std = to_variance(latent_mean, latent_var).clamp_min(0.0).sqrt().numpy()
         return mean, std
+
+    def marginal_draws(self, X: ArrayLike, base: torch.Tensor) -> NDArray[np.float64]:
+        """Draws of each row's own posterior (``q = 1``: rows uncorrelated), raw units.
+
+        Parameters
+        ----------
+        X : array_like of shape (m, 3)
+            Points ``(v, a, j)``, mm/s, mm/s², mm/s³.
+        base : Tensor of shape (n_samples, m, 2)
+            Standard-normal draws per sample, row and output.
+
+        Returns
+        -------
+        ndarray of shape (n_samples, m, 2)
+            Cycle time (s) and vibration (m/s²): each GP's latent mean + σ·``base``, through the
+            priors as :meth:`posterior`'s samples; what ``posterior(X[:, None, :])``'s
+            ``rsample_from_base_samples`` gives (to rounding), without its per-call machinery.
+        """
+        X = _as_inputs(X)
+        with torch.no_grad(), torch_threads():
+            X_t = torch.as_tensor(X, dtype=DTYPE)
+            latent_mean, latent_var = self._latent_moments(X_t)
+            to_sample, _, _ = self._to_raw(X_t)
+            return to_sample(latent_mean + latent_var.clamp_min(0.0).sqrt() * base).numpy()
+
+    def _latent_moments(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both GPs' latent mean and variance at raw ``X`` (m, 3): (m, 2) each."""
+        self._check_fitted()
+        mean, var = zip(*(latent(X) for latent in self._latent_), strict=True)
+        return torch.cat(mean, -1), torch.cat(var, -1)
 
     def sample(self, X: ArrayLike, n_samples: int, seed: int = 0) -> NDArray[np.float64]:
         """Joint posterior samples of both outputs at ``X`` (for fitness under uncertainty).

@@ -72,8 +72,8 @@ def test_population_in_one_call_matches_pointwise(fitted: TwoKernelGPR) -> None:
 
 @pytest.mark.parametrize("noise", ["fixed", "learned"])
 @pytest.mark.parametrize("with_priors", [False, True])
-def test_predict_gives_the_botorch_posteriors_moments(noise: str, with_priors: bool) -> None:
-    # predict's closed form (R&W Algorithm 2.1) must be the BoTorch posterior's numbers.
+def test_predict_and_draws_give_the_botorch_posteriors_numbers(noise: str, with_priors: bool) -> None:
+    # The closed form (R&W Algorithm 2.1) must give the BoTorch posterior's numbers.
     X, Y = data(12, seed=2)
     priors = {"cycle_time_prior": CycleTimePrior(stroke_mm=457.08, dwell_s=0.05),
               "vibration_prior": lambda X: 1.0 + np.asarray(X)[..., 0] / 1000.0,
@@ -81,10 +81,15 @@ def test_predict_gives_the_botorch_posteriors_moments(noise: str, with_priors: b
     gp = TwoKernelGPR(BOX, **priors).fit(X, Y, np.tile(SEM**2, (12, 1)) if noise == "fixed" else None)
     X_new = np.vstack([data(40, seed=9)[0], X[:3]])  # new points and training points
     mean, std = gp.predict(X_new)
+    base = torch.randn(64, len(X_new), 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     with torch.no_grad():
         post = gp.posterior(torch.as_tensor(X_new))
         np.testing.assert_allclose(mean, post.mean.numpy(), rtol=1e-10)
         np.testing.assert_allclose(std, post.variance.clamp_min(0.0).sqrt().numpy(), rtol=1e-6)
+        # Each row's own posterior (q = 1), drawn from the same standard-normal numbers.
+        alone = gp.posterior(torch.as_tensor(X_new[:, None, :])).rsample_from_base_samples(
+            torch.Size([64]), base.unsqueeze(2)).numpy()[..., 0, :]
+    np.testing.assert_allclose(gp.marginal_draws(X_new, base), alone, rtol=1e-9)
 
 
 def test_samples_are_joint_and_raw_units(fitted: TwoKernelGPR) -> None:
