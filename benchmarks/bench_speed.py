@@ -19,8 +19,9 @@ folder, and times, on the default physics surrogate:
 * **GA** — polish of four targets side by side (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B
   cross-check; ``polish_many``, as ``quietframe polish --target …``) plus the 10-point
   trade-off curve, on the fitted surrogate;
-* **status** / **polish CLI** — ``quietframe status`` (on a state holding the stored model
-  fit, as a campaign leaves it) and ``quietframe polish --target …`` (at 10 trials) as a user
+* **status** / **status, refit** / **polish CLI** — ``quietframe status`` (on a state holding
+  the stored model fit, as a campaign leaves it; and on one without it, where it fits the
+  surrogate itself) and ``quietframe polish --target …`` (at 10 trials) as a user
   runs them (a fresh process: imports, state load, fits included);
 * **save** — the atomic JSON write of the state at 10, 100 and 300 trials (what the
   campaign does after every state change: the ledger only, no Ax snapshot), the file's size,
@@ -149,6 +150,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
 
     path = folder / f"S{n}.json"
     state = simulated_state(config, n, path)
+    status_refit = _cli_s("status", str(path))  # no stored fit yet: status fits the surrogate itself
     held: dict = {}  # trial index -> its recordings, as the campaign keeps them in memory
     recordings = trial_recordings(state, path, held)
     cell = CellEstimate.from_config(config.cell)
@@ -182,6 +184,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "Ax": _ax_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),
         "status": _cli_s("status", str(path)),
+        "status, refit": status_refit,
         **({"polish CLI": _cli_s("polish", str(path), "--target", *map(str, TARGETS_S),
                                  repeats=HEAVY_REPEATS)} if n in POLISH_CLI_SIZES else {}),
     }
@@ -281,7 +284,8 @@ def main(argv: list[str] | None = None) -> None:
         f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) + the 10-point trade-off "
         "curve; "
         "status: the command in a fresh process, on a state holding the campaign's stored "
-        "leave-one-out summary (without one it refits: add frame + GP fit + ≈ 1.5 s of torch import); "
+        "leave-one-out summary; status, refit: the same on a state without it (or with one from "
+        "fewer trials), where status fits the surrogate itself; "
         "polish CLI: `quietframe polish S.json --target 0.7 0.75 0.8 0.9` in a fresh process.",
         "",
         *_save_lines(saves, load),
