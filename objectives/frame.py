@@ -85,6 +85,11 @@ Z_GAIN_GRID = 21
 Z_GAIN_XTOL = 0.005
 # Ours: κ is fitted from three trials (the Sobol start): one parameter against the spread of three.
 MIN_TRIALS_FOR_Z_GAIN = 3
+# Ours: κ is kept only when it explains the trials better by this log-likelihood gain: 1 nat for
+# its parameter (AIC) plus the 2-nat margin a prior must win by (agent.model.surrogate). On a
+# rocking frame it passes from the fourth trial on (4–15 nats); on a nonlinear frame, whose
+# misfit a vertical drive only mimics, it stays below (0.7–2.7 nats over 12 trials).
+Z_GAIN_MIN_NATS = 3.0
 
 
 @dataclass(frozen=True)
@@ -536,7 +541,8 @@ def fit_z_gain(
     unit of commanded Z acceleration: the one of :data:`Z_GAIN_BOUNDS` that minimises the
     variance of ``log(A / φ_κ)`` over the trials. A variance, not a sum of squares: a constant
     factor between ``φ`` and ``A`` (a gain identified a few per cent off) is the residual GP's
-    to learn, the shape is κ's.
+    to learn, the shape is κ's. ``κ`` is kept only where it raises the residuals' Gaussian
+    log-likelihood by :data:`Z_GAIN_MIN_NATS`; else 0.
 
     Parameters
     ----------
@@ -550,7 +556,8 @@ def fit_z_gain(
     Returns
     -------
     float
-        ``κ``, dimensionless; 0 with fewer than :data:`MIN_TRIALS_FOR_Z_GAIN` trials.
+        ``κ``, dimensionless; 0 with fewer than :data:`MIN_TRIALS_FOR_Z_GAIN` trials, or when
+        it does not pay for itself.
     """
     rows = _as_rows(X)
     vibration = np.asarray(vibration_m_s2, dtype=float).reshape(-1)
@@ -579,4 +586,7 @@ def fit_z_gain(
     lo, hi = max(grid[0], grid[best] - step), min(grid[-1], grid[best] + step)
     found = optimize.minimize_scalar(spread, bounds=(lo, hi), method="bounded",
                                      options={"xatol": Z_GAIN_XTOL})
-    return float(found.x) if found.fun <= spread(float(grid[best])) else float(grid[best])
+    z_gain = float(found.x) if found.fun <= spread(float(grid[best])) else float(grid[best])
+    # The log-likelihood gain of the Gaussian residuals, n/2·ln(var₀/var_κ), must pay for κ.
+    gain_nats = 0.5 * rows.shape[0] * math.log(spread(0.0) / max(spread(z_gain), _TINY))
+    return z_gain if gain_nats >= Z_GAIN_MIN_NATS else 0.0

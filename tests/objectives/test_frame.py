@@ -235,6 +235,17 @@ def test_fit_z_gain_finds_a_negative_drive_and_stays_in_bounds():
     assert Z_GAIN_BOUNDS[0] <= fit_z_gain(cell.path, X, far, cell.dwell_s, frame, **kw) <= Z_GAIN_BOUNDS[1]
 
 
+def test_fit_z_gain_keeps_no_drive_that_does_not_pay_for_itself():
+    """Trials that φ without a vertical drive explains up to a 3 % scatter: κ stays 0."""
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 16, seed=4)[:12]
+    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
+    scatter = np.exp(0.03 * np.random.default_rng(0).standard_normal(len(X)))
+    A = scatter * steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kw)
+    assert fit_z_gain(cell.path, X, A, cell.dwell_s, frame, **kw) == 0.0
+
+
 def test_fit_z_gain_needs_three_trials_and_positive_vibrations():
     cell = SimulatedCell()
     frame = ModalFrame.from_options(cell.options.frame.modes)
