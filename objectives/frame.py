@@ -588,5 +588,5 @@ def fit_z_gain(
                                      options={"xatol": Z_GAIN_XTOL})
     z_gain = float(found.x) if found.fun <= spread(float(grid[best])) else float(grid[best])
     # The log-likelihood gain of the Gaussian residuals, n/2·ln(var₀/var_κ), must pay for κ.
-    gain_nats = 0.5 * rows.shape[0] * math.log(spread(0.0) / max(spread(z_gain), _TINY))
+    gain_nats = 0.5 * rows.shape[0] * math.log(max(spread(0.0), _TINY) / max(spread(z_gain), _TINY))
     return z_gain if gain_nats >= Z_GAIN_MIN_NATS else 0.0
