@@ -153,6 +153,7 @@ def test_the_mismatch_line_appears_once_lands_in_the_state_and_the_ledger_record
     state = load_state(tmp_path / "S.json")
     assert state.cell["warned"] and any(m.startswith("dwell 50 ms vs 80") for m in state.cell["mismatches"])
     assert state.cell["measured"]["stroke_mm"]["value"] == pytest.approx(512.0, rel=0.01)
+    assert -0.5 <= state.cell["z_gain"] <= 0.5  # the vertical drive the prior used (0: none)
     model_trials = [t for t in state.trials if t.kind == "model"]
     assert model_trials and all(t.surrogate and t.surrogate["cycle_time"]["used"] in ("physics", "plain")
                                 for t in model_trials)
@@ -176,3 +177,13 @@ def test_another_blend_is_told_from_another_lift_by_the_platform_signal() -> Non
     assert found.path.blend_radius_mm == pytest.approx(30.0, rel=0.1)
     assert np.asarray(found.path.points_mm)[1, 2] == pytest.approx(-860.0, abs=1.0)  # the lift kept
     assert any(m.startswith("blend 50 mm vs 30") for m in found.mismatches)
+
+
+def test_status_names_the_vertical_drive_the_prior_uses() -> None:
+    from agent.cli import _cell_line
+
+    cell = {"measured": {"stroke_mm": {"value": 457.0, "sd": 1.0}}, "configured": {"stroke_mm": 457.0},
+            "mismatches": [], "z_gain": -0.15}
+    assert _cell_line(cell).endswith("as configured; frame driven by a_Y − 0.15·a_Z")
+    del cell["z_gain"]  # a state from before the vertical drive
+    assert _cell_line(cell).endswith("as configured")
