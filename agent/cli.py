@@ -252,7 +252,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
     _out.print(_table(f"campaign {args.state}", columns, rows))
     counts = report["counts"]
     _out.print(f"completed {counts['completed']}, failed {counts['failed']}, abandoned "
-               f"{counts['abandoned']}, running {counts['running']}, re-run {counts['rerun']}")
+               f"{counts['abandoned']}, running {counts['running']}, re-run {counts['rerun']}, "
+               f"check trials {counts['check']}")
     best = report["incumbent"]
     if best is not None:
         p, m = best["params"], best["mean"]

@@ -19,20 +19,25 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``trials`` (the ledger rows), ``counts`` by status plus ``rerun`` (trials that needed
-        more than one run), ``incumbent`` (ledger row + ``feasible``) and ``model``:
+        ``trials`` (the ledger rows), ``counts`` of the campaign's own trials by status plus
+        ``rerun`` (trials that needed more than one run), and ``check``: the re-measurements of
+        ``quietframe check`` (any status; no model data, no budget, so in no other count),
+        ``incumbent`` (ledger row + ``feasible``) and ``model``:
         leave-one-out ``rmse`` and ``relative`` (RMSE over the data's standard deviation)
         per output, when there are at least :data:`MIN_TRIALS_FOR_MODEL` completed trials, and
         ``cell``: the cell the trials measured against ``[cell]`` (physics surrogate; None
         before it is identified), ``checks``: the verdicts of ``quietframe check``,
-        ``provenance``: the earlier campaigns it started from (``run --from``).
+        ``provenance``: the earlier campaigns it started from (``run --from``; path, sha256,
+        trials, Td, recommendation, without the copy of their data the state keeps).
     """
     state = load_state(state_path)
     config = load_campaign_config(state, str(state_path))
     td = config.objective.cycle_time_max_s
-    counts = {s: sum(t.status == s for t in state.trials)
+    searched = [t for t in state.trials if t.kind != "check"]
+    counts = {s: sum(t.status == s for t in searched)
               for s in ("completed", "failed", "abandoned", "running")}
-    counts["rerun"] = sum(len(t.attempts) > 1 for t in state.trials)
+    counts["rerun"] = sum(len(t.attempts) > 1 for t in searched)
+    counts["check"] = len(state.trials) - len(searched)
     best = incumbent(state, td)
     report: dict[str, Any] = {
         "state": str(state_path),
@@ -45,7 +50,7 @@ def campaign_status(state_path: str | Path) -> dict[str, Any]:
         "recommendation": state.recommendation,
         "cell": state.cell,
         "checks": state.checks,
-        "provenance": state.provenance,
+        "provenance": [{k: v for k, v in p.items() if k != "data"} for p in state.provenance],
     }
     if counts["completed"] < MIN_TRIALS_FOR_MODEL:
         report["model_note"] = (f"{counts['completed']} completed trial(s); the model is scored "

@@ -81,7 +81,13 @@ def test_status_and_report_show_the_last_check(finished, tmp_path, capsys):
     if not load_state(state).checks:
         pytest.skip("needs the check of the test above")
     assert main(["status", str(state)]) == 0
-    assert "check:" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "check:" in out and "check trials 4" in out
+    assert main(["status", str(state), "--json"]) == 0
+    counts = json.loads(capsys.readouterr().out)["counts"]
+    saved = load_state(state)
+    assert counts["check"] == 4 and sum(t.kind == "check" for t in saved.trials) == 4
+    assert counts["completed"] == len(saved.counted()) == len(saved.trials) - 4  # the campaign's own
     assert main(["report", str(state), "--out", str(tmp_path / "r")]) == 0
     html = (tmp_path / "r" / "index.html").read_text(encoding="utf-8")
     assert "Checks" in html and "behaves as the model predicts" in html
