@@ -18,10 +18,12 @@ it and by how much.
 
 The informative points are the ones where a moved frame would show most: among
 :data:`CANDIDATES` points drawn around the recommendation (σ = :data:`CANDIDATE_SPREAD` of the
-box), those whose predicted vibration changes most, against its spread, when the identified
-main mode moves by :data:`PROBE_SHIFT` up and down (:func:`informative_points`), at least
-:data:`MIN_SEPARATION` apart. (The points where the model knows least were tried first: there
-an unchanged cell also leaves the interval, one seed in ten of the benchmark.) Check trials go
+box) and the campaign's own trials, those whose predicted vibration changes most, against its
+spread, when the identified main mode moves by :data:`PROBE_SHIFT` up and down
+(:func:`informative_points`), at least :data:`MIN_SEPARATION` apart. (The points where the
+model knows least were tried first: there an unchanged cell also leaves the interval, one
+seed in ten of the benchmark. Near the recommendation alone, a mode moved down changed the
+vibration by less than the interval's width on one seed in ten.) Check trials go
 into the ledger (kind ``"check"``) but not into the model's data nor the budget: the model
 stays the one being checked.
 """
@@ -147,7 +149,12 @@ class CheckResult:
 
 
 def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
-    """The ``n_points`` candidates near ``centre`` where a moved frame would show most clearly.
+    """The ``n_points`` candidates where a moved frame would show most clearly.
+
+    The candidates are :data:`CANDIDATES` points drawn around ``centre`` and the trials the
+    surrogate was fitted to: there it is surest of the vibration (it measured it), and one of
+    them often sits where a mode's move changes the response most (on a resonance's flank),
+    which the neighbourhood of a low-vibration recommendation rarely does.
 
     With the physics prior, a candidate's score is how much the predicted vibration changes
     when the identified frame's main mode moves by :data:`PROBE_SHIFT` up *and* down (the
@@ -176,7 +183,8 @@ def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed
     lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
     unit_centre = (np.asarray(centre, dtype=float) - lo) / span
     rng = np.random.default_rng(seed)
-    unit = np.clip(unit_centre + CANDIDATE_SPREAD * rng.standard_normal((CANDIDATES, 3)), 0.0, 1.0)
+    cloud = np.clip(unit_centre + CANDIDATE_SPREAD * rng.standard_normal((CANDIDATES, 3)), 0.0, 1.0)
+    unit = np.vstack([cloud, (gp.X_train_ - lo) / span])
     X = lo + unit * span
     mean, std = gp.predict(X)
     spread = np.sqrt(np.log1p((std[:, 1] / np.maximum(mean[:, 1], 1e-12)) ** 2) + NOMINAL_LOG_NOISE**2)

@@ -33,6 +33,37 @@ def test_comparison_outside_is_signed_distance_beyond_the_interval():
     assert CheckResult("t", (), ("trial 5: broken",)).passed is None
 
 
+def test_the_informative_point_is_a_trial_where_a_moved_mode_shows_most():
+    """Near a recommendation where a 10 % mode move changes φ by 3 %, no point shows it; the
+    campaign's own trials (measured: the model is surest there) include one where it changes
+    φ by over 20 %."""
+    import numpy as np
+
+    from agent.check import PROBE_SHIFT, _moved, informative_points
+    from agent.physics_prior import CycleTimePrior, VibrationPrior
+    from agent.surrogate import TwoKernelGPR
+    from objectives.frame import FrameMode, ModalFrame
+    from objectives.path import DoorPath
+
+    box = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
+    frame = ModalFrame((FrameMode(7.6, 0.02, 0.01), FrameMode(21.0, 0.03, 0.004)))
+    phi = VibrationPrior(DoorPath(), 0.05, frame, floor_m_s2=0.05)
+    law = CycleTimePrior(stroke_mm=DoorPath().length_mm, dwell_s=0.05)
+    lo, hi = np.array(list(box.values())).T
+    X = lo + (hi - lo) * np.random.default_rng(1).random((8, 3))
+
+    def change(rows):
+        return np.min([np.abs(np.log(_moved(phi, 1 + s * PROBE_SHIFT)(rows) / phi(rows))) for s in (-1, 1)],
+                      axis=0)
+
+    Y = np.column_stack([law(X), phi(X)])
+    gp = TwoKernelGPR(box, cycle_time_prior=law, vibration_prior=phi).fit(X, Y, (0.01 * Y) ** 2)
+    centre = X[np.argmin(change(X))]
+    assert change(centre[None])[0] < 0.03
+    (x,) = informative_points(gp, centre, 1)
+    assert any(np.array_equal(x, row) for row in X) and change(x[None])[0] > 0.2
+
+
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     from conftest import campaign_toml
