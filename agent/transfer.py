@@ -23,8 +23,11 @@ works through the priors the campaign already has:
    an unrelated ``--from`` spends the first trial on a wrong guess, and the next ones on the
    cell's own model instead of on Sobol points.
 
-The state records each source (``provenance``: path, sha256 of the state file, its trials, Td
-and recommendation); a resumed campaign re-reads the same files and refuses changed ones.
+The state records each source (``provenance``): for provenance its path, the sha256 of its
+state file, its trials, Td and recommendation; and, in ``data``, what the transfer uses of it
+(its config, completed trials' means and standard errors, and the physics priors identified
+from its recordings), so that the new campaign resumes, polishes, checks and reports with
+the earlier state file moved or gone, and sees the same source every time.
 """
 
 from __future__ import annotations
@@ -40,9 +43,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
-from agent.config import Config, ConfigError
+from agent.config import Config, ConfigError, parse_config
 from agent.physics_prior import CellEstimate, CycleTimePrior, VibrationPrior
 from agent.state import CampaignState, StateError, load_state
+from objectives.frame import ModalFrame
+from objectives.path import DoorPath
 
 if TYPE_CHECKING:
     from agent.campaign import Priors
@@ -66,47 +71,136 @@ def sha256_of(path: Path) -> str:
 
 @dataclass(frozen=True)
 class Source:
-    """One earlier campaign given with ``--from``, read and verified.
+    """One earlier campaign given with ``--from``: what the transfer needs of it.
+
+    The new campaign's state keeps all of it (:meth:`record`, in ``provenance``), so that the
+    campaign resumes, polishes and checks after the earlier state file is moved or deleted; the
+    file's path and sha256 stay for provenance only.
 
     Attributes
     ----------
     path : Path
-        Its state file (absolute).
+        Its state file (absolute), when it was read.
     sha256 : str
         Of the state file's bytes when read.
-    state : CampaignState
     config : Config
+        The earlier campaign's config.
+    trials : tuple of int
+        Ledger indices of its completed trials, the rows of ``X``, ``Y``, ``Yvar``.
+    X : ndarray of shape (n, 3)
+        Their ``(v, a, j)``, mm/s, mm/s², mm/s³.
+    Y, Yvar : ndarray of shape (n, 2)
+        Their mean cycle time (s) and vibration (m/s²), and those means' squared standard errors.
+    cycle_time, vibration : prior or None
+        The physics priors its surrogate is fitted with (:func:`agent.campaign.physics_priors`:
+        identified from its recordings when it was read).
+    recommendation : dict or None
+        Its final recommendation's ``v``, ``a``, ``j``.
     """
 
     path: Path
     sha256: str
-    state: CampaignState
     config: Config
+    trials: tuple[int, ...]
+    X: NDArray[np.float64]
+    Y: NDArray[np.float64]
+    Yvar: NDArray[np.float64]
+    cycle_time: CycleTimePrior | None
+    vibration: VibrationPrior | None
+    recommendation: dict[str, float] | None
 
     @classmethod
     def load(cls, path: str | Path) -> Source:
         """Read a state file as a source (recordings verified; at least 2 completed trials)."""
-        from agent.campaign import load_campaign_config
+        from agent.campaign import load_campaign_config, physics_priors, training_data
 
         resolved = Path(path).resolve()
         state = load_state(resolved)
-        n = len(state.counted())
-        if n < 2:
-            raise StateError(f"--from {path}: {n} completed trial(s); an earlier campaign needs 2 to "
-                             "transfer anything")
-        return cls(resolved, sha256_of(resolved), state, load_campaign_config(state, str(resolved)))
+        done = state.counted()
+        if len(done) < 2:
+            raise StateError(f"--from {path}: {len(done)} completed trial(s); an earlier campaign needs 2 "
+                             "to transfer anything")
+        priors = physics_priors(state, str(resolved))
+        rec = state.recommendation
+        return cls(resolved, sha256_of(resolved), load_campaign_config(state, str(resolved)),
+                   tuple(t.index for t in done), *training_data(state), priors.cycle_time, priors.vibration,
+                   {k: float(rec[k]) for k in ("v", "a", "j")} if rec else None)
 
     def record(self) -> dict[str, Any]:
-        """Its provenance entry for the state file (plain JSON)."""
-        rec = self.state.recommendation or {}
-        return {"kind": "campaign", "path": str(self.path), "sha256": self.sha256,
-                "trials": len(self.state.counted()), "td_s": self.config.objective.cycle_time_max_s,
-                "recommendation": {k: rec[k] for k in ("v", "a", "j")} if rec else None}
+        """Its provenance entry for the state file (plain JSON): a summary, and in ``data``
+        everything :meth:`from_record` needs."""
+        data = {"config": self.config.as_plain(), "trials": list(self.trials), "X": self.X.tolist(),
+                "Y": self.Y.tolist(), "Yvar": self.Yvar.tolist(),
+                "cycle_time_prior": None if self.cycle_time is None else self.cycle_time.as_options(),
+                "vibration_prior": None if self.vibration is None else _vibration_record(self.vibration)}
+        return {"kind": "campaign", "path": str(self.path), "sha256": self.sha256, "trials": len(self.trials),
+                "td_s": self.config.objective.cycle_time_max_s, "recommendation": self.recommendation,
+                "data": data}
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any], state_path: str | Path) -> Source:
+        """The inverse of :meth:`record`.
+
+        Raises
+        ------
+        StateError
+            The entry is incomplete or malformed (named with ``state_path`` and its source).
+        """
+        from agent.campaign import describe_error
+
+        where = f"{state_path}: the copy of --from {record.get('path')}"
+        if "data" not in record:
+            raise StateError(f"{where} is missing (the state was written by an older quietframe); start a "
+                             "new campaign from the earlier one")
+        try:
+            data = record["data"]
+            arrays = [np.asarray(data[k], dtype=float).reshape(-1, n)
+                      for k, n in (("X", 3), ("Y", 2), ("Yvar", 2))]
+            if len({len(a) for a in arrays} | {len(data["trials"])}) != 1:
+                raise ValueError("X, Y, Yvar and trials differ in length")
+            time_law = data["cycle_time_prior"]
+            vibration = data["vibration_prior"]
+            return cls(Path(record["path"]), str(record["sha256"]), parse_config(data["config"], where),
+                       tuple(int(i) for i in data["trials"]), *arrays,
+                       None if time_law is None else CycleTimePrior.from_options(time_law),
+                       None if vibration is None else _vibration_from_record(vibration),
+                       record.get("recommendation"))
+        except ConfigError as exc:
+            raise StateError(str(exc)) from None
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StateError(f"{where} is malformed ({describe_error(exc)}); restore the state "
+                             "file") from None
+
+    def fit(self) -> TwoKernelGPR:
+        """Its final surrogate, as its own campaign fits it (:func:`agent.campaign.fit_surrogate`)."""
+        from agent.surrogate import TwoKernelGPR
+
+        return TwoKernelGPR(self.config.search.bounds(), seed=self.config.campaign.seed,
+                            cycle_time_prior=self.cycle_time, vibration_prior=self.vibration).fit(
+            self.X, self.Y, self.Yvar)
 
     def same_motion(self, config: Config) -> bool:
         """Whether the new config's robot program moves as this campaign's did."""
         old, new = self.config.as_plain()["cell"], config.as_plain()["cell"]
         return all(old[k] == new[k] for k in MOTION_KEYS)
+
+
+def _vibration_record(prior: VibrationPrior) -> dict[str, Any]:
+    """A :class:`~agent.physics_prior.VibrationPrior` as plain JSON data."""
+    return {"path_mm": np.asarray(prior.path.points_mm, dtype=float).tolist(),
+            "blend_radius_mm": float(prior.path.blend_radius_mm), "dwell_s": float(prior.dwell_s),
+            "frame": prior.frame.as_options(), "floor_m_s2": float(prior.floor_m_s2),
+            "n_cycles": int(prior.n_cycles), "lowpass_hz": float(prior.lowpass_hz),
+            "profile_bandwidth_hz": prior.profile_bandwidth_hz}
+
+
+def _vibration_from_record(data: dict[str, Any]) -> VibrationPrior:
+    """The inverse of :func:`_vibration_record`."""
+    bandwidth = data["profile_bandwidth_hz"]
+    path = DoorPath(np.asarray(data["path_mm"], dtype=float), float(data["blend_radius_mm"]))
+    return VibrationPrior(path, float(data["dwell_s"]), ModalFrame.from_options(data["frame"]),
+                          float(data["floor_m_s2"]), int(data["n_cycles"]), float(data["lowpass_hz"]),
+                          None if bandwidth is None else float(bandwidth))
 
 
 class TransferredPrior:
@@ -179,14 +273,15 @@ class Transfer:
     @classmethod
     def open(cls, state: CampaignState, paths: Sequence[str | Path], config: Config,
              state_path: str | Path) -> Transfer | None:
-        """The transfer of a campaign: ``paths`` (``--from``) recorded in a new state, checked
-        against a resumed one's ``provenance`` (or re-read from it when ``paths`` is empty).
+        """The transfer of a campaign: ``paths`` (``--from``) read and recorded in a new state, or
+        the sources a resumed one recorded (``paths`` empty or the same; the files themselves
+        are not read again, they may be gone).
 
         Raises
         ------
         StateError
-            A source is unreadable or changed since the campaign started from it, or ``paths``
-            differ from the ones a resumed campaign started from.
+            A source is unreadable, or ``paths`` differ from the ones a resumed campaign started
+            from, or its recorded copy of a source is malformed.
         ConfigError
             ``[campaign] surrogate`` is not ``"physics"`` (transferred proposals are made
             outside Ax, as the physics surrogate's are).
@@ -197,32 +292,30 @@ class Transfer:
             started = ", ".join(p["path"] for p in recorded)
             raise StateError(f"{state_path}: this campaign started from {started}; resume it with the "
                              "same --from (or none)")
-        if recorded and not given:
-            given = [p["path"] for p in recorded]
-        if not given:
+        if not (recorded or given):
             return None
         if config.campaign.surrogate != "physics":
             raise ConfigError('--from needs [campaign] surrogate = "physics" (the default)')
-        if state.trials and not recorded:
-            raise StateError(f"{state_path}: this campaign started without --from; a transfer can only "
-                             "start a new one")
-        sources = [Source.load(p) for p in given]
-        for source, rec in zip(sources, recorded, strict=False):
-            if source.sha256 != rec["sha256"]:
-                raise StateError(f"--from {source.path}: changed since this campaign started from it "
-                                 "(sha256 differs); restore it or start a new campaign")
         if not recorded:
-            state.provenance.extend(s.record() for s in sources)
-        return cls(sources, config)
+            if state.trials:
+                raise StateError(f"{state_path}: this campaign started without --from; a transfer can "
+                                 "only start a new one")
+            recorded = [Source.load(p).record() for p in given]
+            state.provenance.extend(recorded)
+        # Rebuilt from the record even when just read: a resumed campaign sees the same sources.
+        return cls([Source.from_record(r, state_path) for r in recorded], config)
+
+    @classmethod
+    def of_state(cls, state: CampaignState, state_path: str | Path) -> Transfer | None:
+        """The transfer a campaign's state records (None: it did not start ``--from``)."""
+        return cls.open(state, (), parse_config(state.config, str(state_path)), state_path)
 
     # -- the earlier models -------------------------------------------------------------------
 
     def fitted(self, k: int) -> TwoKernelGPR:
         """The final surrogate of source ``k`` (as its own campaign fits it)."""
         if k not in self._fitted:
-            from agent.campaign import fit_surrogate
-
-            self._fitted[k] = fit_surrogate(self.sources[k].state, str(self.sources[k].path))
+            self._fitted[k] = self.sources[k].fit()
         return self._fitted[k]
 
     def prior(self, k: int, cell: CellEstimate) -> TransferredPrior | None:

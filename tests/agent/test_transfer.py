@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import subprocess
 import sys
 
@@ -67,7 +68,8 @@ def test_the_new_campaign_starts_model_based_and_records_its_source(campaigns, c
     assert source["path"] == str(old.resolve()) and source["trials"] == 6
     assert source["sha256"] == hashlib.sha256(old.read_bytes()).hexdigest()
     assert main(["status", str(new), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["provenance"] == state.provenance
+    summary = {k: v for k, v in source.items() if k != "data"}  # without the copy of its data
+    assert json.loads(capsys.readouterr().out)["provenance"] == [summary]
     assert main(["status", str(new)]) == 0
     assert f"started from {old.resolve()}" in capsys.readouterr().out
     assert main(["report", str(new), "--out", str(new.parent / "report")]) == 0
@@ -75,7 +77,7 @@ def test_the_new_campaign_starts_model_based_and_records_its_source(campaigns, c
     assert "Priors from earlier campaigns" in page and source["sha256"] in page
 
 
-def test_resume_rereads_the_source_and_refuses_another_or_a_changed_one(campaigns, tmp_path):
+def test_resume_keeps_its_sources_and_refuses_another(campaigns):
     old_cfg, new_cfg, old, new = campaigns
     again = _run("run", str(new_cfg), "--state", str(new), "--json")  # nothing left to do
     assert again.returncode == 0, again.stderr
@@ -85,21 +87,68 @@ def test_resume_rereads_the_source_and_refuses_another_or_a_changed_one(campaign
     assert other.returncode == 2 and "resume it with the same --from" in other.stderr
     assert other.stderr.count("\n") == 1
 
-    copy = tmp_path / "new.json"
-    copy.write_bytes(new.read_bytes())
-    (tmp_path / "new.recordings").symlink_to(new.with_name("new.recordings"))
-    original = old.read_bytes()
-    try:
-        edited = json.loads(original)
-        edited["events"].append("edited by hand")
-        old.write_text(json.dumps(edited))
-        changed = _run("run", str(new_cfg), "--state", str(copy), "--budget", "5")
-        assert changed.returncode == 2 and "changed since this campaign started from it" in changed.stderr
-    finally:
-        old.write_bytes(original)
-
     started = _run("run", str(old_cfg), "--state", str(old), "--from", str(new))
     assert started.returncode == 2 and "a transfer can only start a new one" in started.stderr
+
+
+def test_the_state_keeps_what_the_transfer_needs_of_its_source(campaigns):
+    from agent.transfer import Source
+
+    _, _, old, new = campaigns
+    (entry,) = load_state(new).provenance
+    read = Source.load(old)
+    kept = Source.from_record(json.loads(json.dumps(entry)), new)  # as the state file holds it
+    assert kept.trials == read.trials == tuple(t.index for t in load_state(old).counted())
+    assert kept.record() == read.record() and kept.vibration is not None  # the identified frame
+    X = read.X + np.array([50.0, 1e3, 2e4])
+    assert np.array_equal(kept.fit().predict(X)[0], read.fit().predict(X)[0])
+
+
+def test_a_transferred_campaign_works_without_its_source_file(campaigns, tmp_path, capsys):
+    """Resume, status, report, polish and check of a copy of the new campaign, the earlier
+    state file moved away: what they need of it is in the new state."""
+    _, new_cfg, old, new = campaigns
+    copy = tmp_path / "new.json"
+    copy.write_bytes(new.read_bytes())
+    shutil.copytree(new.with_name("new.recordings"), tmp_path / "new.recordings")
+    stored = load_state(copy)
+    moved = old.with_name("old.moved.json")
+    old.rename(moved)
+    try:
+        assert main(["status", str(copy), "--json"]) == 0
+        shown = json.loads(capsys.readouterr().out)
+        assert shown["provenance"][0]["sha256"] == stored.provenance[0]["sha256"]
+        assert "data" not in shown["provenance"][0]  # the copy of the source is not news
+        assert main(["report", str(copy), "--out", str(tmp_path / "report")]) == 0
+        polished = _run("polish", str(copy), "--target", "0.7", "--json")
+        assert polished.returncode == 0, polished.stderr
+        checked = _run("check", str(copy), "--points", "0", "--json")
+        assert checked.returncode == 0, checked.stderr
+        assert json.loads(checked.stdout)["passed"] is not None
+        resumed = _run("run", str(new_cfg), "--state", str(copy), "--json")  # nothing left to do
+        assert resumed.returncode == 0, resumed.stderr
+        assert json.loads(resumed.stdout)["trials"] == 4
+    finally:
+        moved.rename(old)
+
+
+def test_status_refits_the_model_the_campaign_used(campaigns, tmp_path, capsys):
+    """A stale stored fit: ``status`` refits with the transferred prior, as the campaign did."""
+    from agent.campaign import Campaign, load_campaign_config
+    from agent.state import save_state
+
+    _, _, _, new = campaigns
+    state = load_state(new)
+    campaign_fit = Campaign(load_campaign_config(state, str(new)), new).surrogate()
+    state.model_fit = None
+    copy = tmp_path / "new.json"
+    save_state(copy, state)
+    (tmp_path / "new.recordings").symlink_to(new.with_name("new.recordings"))
+    assert main(["status", str(copy), "--json"]) == 0
+    loo = json.loads(capsys.readouterr().out)["model"]["loo"]
+    expected = campaign_fit.loo_summary()
+    assert isinstance(campaign_fit.vibration_prior_, TransferredPrior)  # else without it alike
+    assert [loo[k]["rmse"] for k in expected] == pytest.approx([expected[k]["rmse"] for k in expected])
 
 
 def test_from_needs_the_physics_surrogate(campaigns, tmp_path, write_config):
@@ -113,8 +162,6 @@ def test_from_needs_the_physics_surrogate(campaigns, tmp_path, write_config):
 
 
 def test_a_new_td_on_the_same_cell_costs_one_trial(campaigns, tmp_path):
-    import shutil
-
     old_cfg, _, old, _ = campaigns
     shutil.copytree(old.parent, tmp_path / "copy", ignore=shutil.ignore_patterns("new*"))
     copy = tmp_path / "copy" / old.name
