@@ -35,7 +35,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -186,21 +186,18 @@ class Source:
 
 
 def _vibration_record(prior: VibrationPrior) -> dict[str, Any]:
-    """A :class:`~agent.physics_prior.VibrationPrior` as plain JSON data."""
-    return {"path_mm": np.asarray(prior.path.points_mm, dtype=float).tolist(),
-            "blend_radius_mm": float(prior.path.blend_radius_mm), "dwell_s": float(prior.dwell_s),
-            "frame": prior.frame.as_options(), "floor_m_s2": float(prior.floor_m_s2),
-            "n_cycles": int(prior.n_cycles), "lowpass_hz": float(prior.lowpass_hz),
-            "profile_bandwidth_hz": prior.profile_bandwidth_hz}
+    """A :class:`~agent.physics_prior.VibrationPrior` as plain JSON data: its fields, the path
+    as ``path_mm`` and ``blend_radius_mm``, the frame as its modes."""
+    record = {f.name: getattr(prior, f.name) for f in fields(prior) if f.name not in ("path", "frame")}
+    return {**record, "path_mm": np.asarray(prior.path.points_mm, dtype=float).tolist(),
+            "blend_radius_mm": float(prior.path.blend_radius_mm), "frame": prior.frame.as_options()}
 
 
 def _vibration_from_record(data: dict[str, Any]) -> VibrationPrior:
     """The inverse of :func:`_vibration_record`."""
-    bandwidth = data["profile_bandwidth_hz"]
+    rest = {k: v for k, v in data.items() if k not in ("path_mm", "blend_radius_mm", "frame")}
     path = DoorPath(np.asarray(data["path_mm"], dtype=float), float(data["blend_radius_mm"]))
-    return VibrationPrior(path, float(data["dwell_s"]), ModalFrame.from_options(data["frame"]),
-                          float(data["floor_m_s2"]), int(data["n_cycles"]), float(data["lowpass_hz"]),
-                          None if bandwidth is None else float(bandwidth))
+    return VibrationPrior(path=path, frame=ModalFrame.from_options(data["frame"]), **rest)
 
 
 class TransferredPrior:
