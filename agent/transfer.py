@@ -14,11 +14,11 @@ works through the priors the campaign already has:
    measured vibration, and the time law shifted by its cycle-time residual; again the GA
    optimum.
 3. **From two new trials**: the campaign's own physics surrogate; from
-   :data:`~agent.surrogate.MIN_TRIALS_FOR_CHOICE` trials each earlier campaign's prior
+   :data:`~agent.model.surrogate.MIN_TRIALS_FOR_CHOICE` trials each earlier campaign's prior
    (:class:`TransferredPrior`, scaled by the vibration GP's constant mean, i.e. by a factor the
    new trials fit) is a candidate beside it, and the one whose GP predicts the new trials best
    by leave-one-out log predictive density wins (the prior-or-plain choice of
-   :class:`~agent.surrogate.TwoKernelGPR` is made inside each). An earlier campaign that does
+   :class:`~agent.model.surrogate.TwoKernelGPR` is made inside each). An earlier campaign that does
    not describe the new cell loses that comparison and the campaign goes on as it would have:
    an unrelated ``--from`` spends the first trial on a wrong guess, and the next ones on the
    cell's own model instead of on Sobol points.
@@ -44,14 +44,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
 from agent.config import Config, ConfigError, parse_config
-from agent.physics_prior import CellEstimate, CycleTimePrior, VibrationPrior
+from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior
 from agent.state import CampaignState, StateError, load_state
 from objectives.frame import ModalFrame
 from objectives.path import DoorPath
 
 if TYPE_CHECKING:
-    from agent.campaign import Priors
-    from agent.surrogate import TwoKernelGPR
+    from agent.ledger import Priors
+    from agent.model.surrogate import TwoKernelGPR
 
 # Ours: from this many new trials the campaign's own surrogate (two trials fit a GP) proposes.
 MODEL_FROM_TRIALS = 2
@@ -92,7 +92,7 @@ class Source:
     Y, Yvar : ndarray of shape (n, 2)
         Their mean cycle time (s) and vibration (m/s²), and those means' squared standard errors.
     cycle_time, vibration : prior or None
-        The physics priors its surrogate is fitted with (:func:`agent.campaign.physics_priors`:
+        The physics priors its surrogate is fitted with (:func:`agent.ledger.physics_priors`:
         identified from its recordings when it was read).
     recommendation : dict or None
         Its final recommendation's ``v``, ``a``, ``j``.
@@ -112,7 +112,7 @@ class Source:
     @classmethod
     def load(cls, path: str | Path) -> Source:
         """Read a state file as a source (recordings verified; at least 2 completed trials)."""
-        from agent.campaign import load_campaign_config, physics_priors, training_data
+        from agent.ledger import load_campaign_config, physics_priors, training_data
 
         resolved = Path(path).resolve()
         state = load_state(resolved)
@@ -172,8 +172,8 @@ class Source:
                              "file") from None
 
     def fit(self) -> TwoKernelGPR:
-        """Its final surrogate, as its own campaign fits it (:func:`agent.campaign.fit_surrogate`)."""
-        from agent.surrogate import TwoKernelGPR
+        """Its final surrogate, as its own campaign fits it (:func:`agent.ledger.fit_surrogate`)."""
+        from agent.model.surrogate import TwoKernelGPR
 
         return TwoKernelGPR(self.config.search.bounds(), seed=self.config.campaign.seed,
                             cycle_time_prior=self.cycle_time, vibration_prior=self.vibration).fit(
@@ -186,7 +186,7 @@ class Source:
 
 
 def _vibration_record(prior: VibrationPrior) -> dict[str, Any]:
-    """A :class:`~agent.physics_prior.VibrationPrior` as plain JSON data: its fields, the path
+    """A :class:`~agent.model.priors.VibrationPrior` as plain JSON data: its fields, the path
     as ``path_mm`` and ``blend_radius_mm``, the frame as its modes."""
     record = {f.name: getattr(prior, f.name) for f in fields(prior) if f.name not in ("path", "frame")}
     return {**record, "path_mm": np.asarray(prior.path.points_mm, dtype=float).tolist(),
@@ -202,7 +202,7 @@ def _vibration_from_record(data: dict[str, Any]) -> VibrationPrior:
 
 class TransferredPrior:
     """Vibration prior mean from an earlier campaign, m/s², a callable like
-    :class:`~agent.physics_prior.VibrationPrior` (rows ``(..., 3)`` of ``(v, a, j)`` -> ``(...)``).
+    :class:`~agent.model.priors.VibrationPrior` (rows ``(..., 3)`` of ``(v, a, j)`` -> ``(...)``).
 
     Parameters
     ----------
@@ -385,7 +385,7 @@ class Transfer:
         """``own`` (the campaign's surrogate) or the same GP with an earlier campaign's vibration
         prior, whichever predicts the trials better (leave-one-out log predictive density of
         the vibration model each uses); ``own`` below the trials a choice needs."""
-        from agent.surrogate import MIN_TRIALS_FOR_CHOICE, TwoKernelGPR
+        from agent.model.surrogate import MIN_TRIALS_FOR_CHOICE, TwoKernelGPR
 
         if len(X) < MIN_TRIALS_FOR_CHOICE:
             return own
@@ -414,6 +414,6 @@ def _vibration_lpd(gp: TwoKernelGPR) -> float:
 
 
 def _box(config: Config) -> NDArray[np.float64]:
-    from agent.surrogate import search_bounds
+    from agent.model.surrogate import search_bounds
 
     return search_bounds(config.search.bounds())

@@ -40,8 +40,8 @@ def test_the_informative_point_is_a_trial_where_a_moved_mode_shows_most():
     import numpy as np
 
     from agent.check import PROBE_SHIFT, _moved, informative_points
-    from agent.physics_prior import CycleTimePrior, VibrationPrior
-    from agent.surrogate import TwoKernelGPR
+    from agent.model.priors import CycleTimePrior, VibrationPrior
+    from agent.model.surrogate import TwoKernelGPR
     from objectives.frame import FrameMode, ModalFrame
     from objectives.path import DoorPath
 

@@ -13,7 +13,7 @@ import pytest
 from conftest import simulated_frame
 
 from agent.cli import main
-from agent.physics_prior import CycleTimePrior
+from agent.model.priors import CycleTimePrior
 from agent.state import load_state
 from agent.transfer import PriorSurrogate, TransferredPrior
 
@@ -134,7 +134,8 @@ def test_a_transferred_campaign_works_without_its_source_file(campaigns, tmp_pat
 
 def test_status_refits_the_model_the_campaign_used(campaigns, tmp_path, capsys):
     """A stale stored fit: ``status`` refits with the transferred prior, as the campaign did."""
-    from agent.campaign import Campaign, load_campaign_config
+    from agent.campaign import Campaign
+    from agent.ledger import load_campaign_config
     from agent.state import save_state
 
     _, _, _, new = campaigns
