@@ -58,14 +58,18 @@ CASES = (("sister_up", "qf-from-paper", "sister"), ("sister_down", "qf-from-pape
          ("paper", "qf-from-stiff_short", "unrelated"))
 
 
+# The (target, method) runs of one seed, in the order they start: the two transfers that build a
+# source campaign first, the one that reuses the first one's source last, so that two workers
+# never need the same unfinished source (its lock would refuse the second).
+SEED_ORDER = (("sister_up", "qf-from-paper"), ("paper", "qf-from-stiff_short"), ("sister_up", FRESH),
+              ("sister_down", FRESH), ("paper", FRESH), ("sister_down", "qf-from-paper"))
+
+
 def tasks(seeds: int) -> list[Task]:
+    """Every run, seed by seed (:data:`SEED_ORDER`), so that a run cut short has whole seeds."""
     cells = problems()
-    out = []
-    for target, method, _ in CASES:
-        td = targets(cells[target])["hard"]
-        for name in (method, FRESH):
-            out += [Task(cells[target], "hard", td, name, seed, BUDGET) for seed in range(seeds)]
-    return out
+    return [Task(cells[target], "hard", targets(cells[target])["hard"], name, seed, BUDGET)
+            for seed in range(seeds) for target, name in SEED_ORDER]
 
 
 def ground_truth(args: argparse.Namespace) -> dict[str, Any]:

@@ -39,3 +39,10 @@ def test_transfer_table_says_whether_the_goal_is_met_and_how_many_seeds_are_miss
     assert "sister_up from paper: NOT met (transfer worse than fresh on 1 of 3 seeds)" in text
     assert "paper from stiff_short: NOT met (transfer worse than fresh on 1 of 2 seeds)" in text
     assert "**3 seeds only**" in text
+
+
+def test_transfer_runs_every_case_and_its_fresh_baseline_seed_by_seed():
+    runs = transfer.tasks(2)
+    expected = {(t, m) for t, m, _ in transfer.CASES} | {(t, transfer.FRESH) for t, _, _ in transfer.CASES}
+    assert [t.seed for t in runs] == [0] * len(expected) + [1] * len(expected)
+    assert {(t.problem.name, t.method) for t in runs[:len(expected)]} == expected
