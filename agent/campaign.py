@@ -45,7 +45,6 @@ from agent.ledger import (
     incumbent,
     is_feasible,
     physics_priors,
-    training_data,
     trial_recordings,
 )
 from agent.measure import trial_features
@@ -446,9 +445,7 @@ class Campaign:
         if self._surrogate is None or self._surrogate[0] != n:
             priors = physics_priors(self.state, str(self.state_path), self._recordings)
             self._record_cell(priors)
-            gp = fit_surrogate(self.state, str(self.state_path), priors=priors)
-            if self.transfer is not None:  # an earlier campaign's prior, where it predicts better
-                gp = self.transfer.better_of(gp, *training_data(self.state), priors)
+            gp = fit_surrogate(self.state, str(self.state_path), priors=priors, transfer=self.transfer)
             self._surrogate = (n, gp)
             mean, _ = gp.predict(gp.X_train_)
             self.state.model_fit = {"completed": n, "loo": gp.loo_summary(),

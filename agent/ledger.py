@@ -37,6 +37,7 @@ from objectives.fitness import fused_fitness, vibration_range
 
 if TYPE_CHECKING:  # torch: imported where a surrogate is fitted
     from agent.model.surrogate import TwoKernelGPR
+    from agent.transfer import Transfer
 
 log = logging.getLogger(__name__)
 
@@ -152,15 +153,23 @@ def physics_priors(
 
 def fit_surrogate(
     state: CampaignState, source: str = "<state>", recordings: dict[int, list[Recording]] | None = None,
-    priors: Priors | None = None,
+    priors: Priors | None = None, transfer: Transfer | None = None,
 ) -> TwoKernelGPR:
     """The two-kernel GPR surrogates fitted to a campaign's completed trials (docs/method.md §5),
     with the :func:`physics_priors` of its config (or ``priors``). The fitted GP keeps each
     prior only where it predicts the trials no worse than the plain GP (:class:`~agent.
-    surrogate.TwoKernelGPR`, ``prior_choice_``)."""
+    surrogate.TwoKernelGPR`, ``prior_choice_``). A campaign started ``--from`` earlier ones gets
+    the better of that GP and the earlier campaigns' priors (:meth:`agent.transfer.Transfer.
+    better_of`): the model the campaign proposed with, for ``status`` and ``report`` too.
+    ``transfer`` is that campaign's :class:`~agent.transfer.Transfer` when already open
+    (default: opened from the state's ``provenance``)."""
     from agent.model.surrogate import TwoKernelGPR
+    from agent.transfer import Transfer
+
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
     priors = priors or physics_priors(state, source, recordings)
-    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed, cycle_time_prior=priors.cycle_time,
-                        vibration_prior=priors.vibration).fit(X, Y, Yvar)
+    gp = TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed, cycle_time_prior=priors.cycle_time,
+                      vibration_prior=priors.vibration).fit(X, Y, Yvar)
+    transfer = transfer or Transfer.of_state(state, source)
+    return gp if transfer is None else transfer.better_of(gp, X, Y, Yvar, priors)

@@ -73,6 +73,7 @@ def test_the_new_campaign_starts_model_based_and_records_its_source(campaigns, c
     assert main(["status", str(new)]) == 0
     assert f"started from {old.resolve()}" in capsys.readouterr().out
     assert main(["report", str(new), "--out", str(new.parent / "report")]) == 0
+    assert "drawing failed" not in capsys.readouterr().out  # every figure knows the kind "transfer"
     page = (new.parent / "report" / "index.html").read_text(encoding="utf-8")
     assert "Priors from earlier campaigns" in page and source["sha256"] in page
 
@@ -133,22 +134,25 @@ def test_a_transferred_campaign_works_without_its_source_file(campaigns, tmp_pat
 
 
 def test_status_refits_the_model_the_campaign_used(campaigns, tmp_path, capsys):
-    """A stale stored fit: ``status`` refits with the transferred prior, as the campaign did."""
+    """A stale stored fit: ``status`` refits with the transferred prior, as the campaign does.
+    The copy's source is its own ledger (so that the transferred prior is the better one: its
+    posterior mean has seen every trial), and it has no stored fit."""
     from agent.campaign import Campaign
     from agent.ledger import load_campaign_config
     from agent.state import save_state
+    from agent.transfer import Source
 
     _, _, _, new = campaigns
     state = load_state(new)
-    campaign_fit = Campaign(load_campaign_config(state, str(new)), new).surrogate()
-    state.model_fit = None
+    state.provenance, state.model_fit = [Source.load(new).record()], None
     copy = tmp_path / "new.json"
     save_state(copy, state)
     (tmp_path / "new.recordings").symlink_to(new.with_name("new.recordings"))
+    campaign_fit = Campaign(load_campaign_config(state, str(copy)), copy).surrogate()
+    assert isinstance(campaign_fit.vibration_prior_, TransferredPrior)
     assert main(["status", str(copy), "--json"]) == 0
     loo = json.loads(capsys.readouterr().out)["model"]["loo"]
     expected = campaign_fit.loo_summary()
-    assert isinstance(campaign_fit.vibration_prior_, TransferredPrior)  # else without it alike
     assert [loo[k]["rmse"] for k in expected] == pytest.approx([expected[k]["rmse"] for k in expected])
 
 
