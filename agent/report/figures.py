@@ -66,9 +66,10 @@ FEASIBLE_COLOUR = "tab:blue"
 INFEASIBLE_COLOUR = "tab:red"
 BASELINE_COLOUR = "tab:orange"
 RECOMMENDED_COLOUR = "tab:green"
-KIND_MARKERS = {"initial": "o", "model": "s", "grid": "D", "confirm": "^"}
-KIND_LABELS = {"initial": "space-filling (Sobol)", "model": "model-chosen", "grid": "grid",
-               "confirm": "GA optimum, confirmed"}
+# Every kind of a counted trial (agent.state.TrialKind but "check", which is not model data).
+KIND_MARKERS = {"initial": "o", "transfer": "v", "model": "s", "grid": "D", "confirm": "^"}
+KIND_LABELS = {"initial": "space-filling (Sobol)", "transfer": "from the earlier campaigns (--from)",
+               "model": "model-chosen", "grid": "grid", "confirm": "GA optimum, confirmed"}
 
 
 # --------------------------------------------------------------------------- shared helpers
