@@ -3,6 +3,7 @@ and README benchmark numbers that match the results files they quote."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 from pathlib import Path
@@ -151,3 +152,13 @@ def test_readme_table_of_the_cells_outside_the_prior_matches_its_results_files()
     for row in rows[1:]:
         for method, cell in (("qf-physics", row[1]), ("qf-fused", row[2])):
             assert results[row[0], method] == cell.replace("*", ""), (row[0], method)
+
+
+def test_readme_check_table_matches_its_results_file():
+    rows = _markdown_table(README.read_text(encoding="utf-8"), "| cell checked |")
+    results = json.loads((RESULTS.parent / "check_drift.json").read_text(encoding="utf-8"))
+    assert len(rows) == 4, "README has no '| cell checked |' table of the three cells"
+    for row in rows[1:]:
+        label = row[0].removeprefix("main ")
+        verdicts = [r["checks"][label]["passed"] for r in results]
+        assert (row[1], row[2]) == (str(verdicts.count(True)), str(verdicts.count(False))), row[0]
