@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import statistics
 import subprocess
 from pathlib import Path
 
@@ -162,3 +163,19 @@ def test_readme_check_table_matches_its_results_file():
         label = row[0].removeprefix("main ")
         verdicts = [r["checks"][label]["passed"] for r in results]
         assert (row[1], row[2]) == (str(verdicts.count(True)), str(verdicts.count(False))), row[0]
+
+
+def test_readme_transfer_table_matches_its_results_file():
+    from benchmarks.transfer import BUDGET
+
+    def cell(values: list[float]) -> str:
+        def fmt(v: float) -> str:
+            return f">{BUDGET}" if v > BUDGET else f"{v:g}"
+
+        return f"{fmt(statistics.median(values))} ({', '.join(map(fmt, values))})"
+
+    rows = _markdown_table(README.read_text(encoding="utf-8"), "| target cell | source |")
+    results = json.loads((RESULTS.parent / "transfer.json").read_text(encoding="utf-8"))
+    assert len(rows) == len(results) + 1, "README's transfer table has not one row per case"
+    for row, case in zip(rows[1:], results, strict=True):
+        assert [c.replace("*", "") for c in row[2:4]] == [cell(case["transfer"]), cell(case["fresh"])], row[0]
