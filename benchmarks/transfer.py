@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    nice .venv/bin/python -m benchmarks.transfer --seeds 3 --workers 1     # ~30 min on 2 busy cores
+    nice .venv/bin/python -m benchmarks.transfer --workers 2   # ~8 min a seed on 2 cores shared 3 ways
     nice .venv/bin/python -m benchmarks.transfer --report-only             # tables from the cache
 
 Cases (target problem, hard Td; :mod:`benchmarks.ttt.problems`):
