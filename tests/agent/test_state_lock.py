@@ -96,7 +96,7 @@ def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_co
                             text=True, timeout=120)
     assert status.returncode == 0, status.stderr
     assert json.loads(status.stdout)["counts"] == {"completed": 2, "failed": 0, "abandoned": 0,
-                                                   "running": 1, "rerun": 0}
+                                                   "running": 1, "rerun": 0, "check": 0}
     polish = subprocess.run([*CLI, "polish", str(state), "--points", "2", "--json"], env=cli_env,
                             capture_output=True, text=True, timeout=300)
     assert polish.returncode == 0, polish.stderr
