@@ -82,6 +82,11 @@ def ruckig_move(ruckig: ModuleType, stroke_mm: float, params: MotionParams) -> A
     return traj
 
 
+def cycle_period_s(move_s: float, dwell_s: float) -> float:
+    """Cycle time of go, dwell, return, dwell: ``2·(move + dwell)``, s."""
+    return 2.0 * (move_s + dwell_s)
+
+
 def arc_positions_mm(traj: Any, stroke_mm: float, period_s: float, t_s: NDArray) -> NDArray[np.float64]:
     """Arc length along the path at times ``t_s`` (shape (n,)) of go, dwell, return, dwell, mm.
 
@@ -122,7 +127,7 @@ def plan_reference(ruckig: ModuleType, path: DoorPath, geometry: DeltaGeometry, 
     """
     stroke = path.length_mm
     traj = ruckig_move(ruckig, stroke, params)
-    period = 2.0 * (traj.duration + dwell_s)
+    period = cycle_period_s(traj.duration, dwell_s)
     dt = 1.0 / control_rate_hz
     t = np.arange(math.ceil(n_cycles * period / dt)) * dt
     pos = path.geometry(arc_positions_mm(traj, stroke, period, t))[0]

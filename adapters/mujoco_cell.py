@@ -14,7 +14,8 @@ One repeat:
    into arm angles; their rates feed the servos forward (:mod:`adapters.delta_motion`).
 2. **Physics** (:mod:`adapters.mujoco_model`). The servos (PD with the motor's armature and
    torque limit) track the references; MuJoCo integrates robot and frame at ``timestep_s``
-   (``mujoco.rollout``, no Python loop per step). The frame's modes are the configured ones.
+   (``mujoco.rollout``, no Python loop per step). The frame's modes, with the robot holding
+   its pose, are the configured ones (the springs are calibrated for the drives' damping).
    A random lead-in of rest precedes the motion (the cell is at its static equilibrium, so
    the rest is not integrated), the frame rings ``ringing_s`` after the stop.
 3. **Sensors**. MuJoCo accelerometers on the platform and off-centre on the frame, Y axis,
@@ -23,10 +24,11 @@ One repeat:
 
 A repeat is an :class:`~adapters.contract.AdapterError` when a drive lags its reference by
 more than ``servo.max_following_error_deg`` (the motors cannot follow ``(v, a, j)``) or the
-integration goes unstable. Randomness is seeded and reproducible as in
-:mod:`adapters.simulated`: one ``SeedSequence`` per trial from ``(seed, trial index, bits of
-v, a, j)``, spawned per repeat (lead-in, clock offset, frame frequency drift, bias drift,
-noise); the sensors' initial biases from ``(seed, RIG_STREAM)``.
+integration goes unstable (MuJoCo's warning is caught, neither printed nor logged to a file).
+Randomness is seeded and reproducible as in :mod:`adapters.simulated`: one ``SeedSequence``
+per trial from ``(seed, trial index, bits of v, a, j)``, spawned per repeat (lead-in, clock
+offset, frame frequency drift, bias drift, noise); the sensors' initial biases from
+``(seed, RIG_STREAM)``.
 
 Examples
 --------
@@ -39,9 +41,10 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from types import ModuleType
 from typing import Any
 
@@ -53,7 +56,7 @@ from scipy import signal as sps
 
 from adapters.contract import AdapterError, MotionParams, Recording
 from adapters.delta_kinematics import inverse_kinematics
-from adapters.delta_motion import Reference, plan_reference
+from adapters.delta_motion import Reference, cycle_period_s, plan_reference, ruckig_move
 from adapters.mpu9250 import ImuOptions, read_axis
 from adapters.mujoco_model import FRAME_JOINTS, FrameOptions, RobotOptions, ServoOptions, build_model
 from adapters.simulated import _as_params, _describe, _params_words, draw_repeat, rig_biases_m_s2
@@ -243,7 +246,7 @@ class MujocoCell:
     trials_run : int
         Trials simulated so far; the next trial's index.
     design : adapters.mujoco_model.FrameDesign
-        The frame's designed modes (frequencies, damping, shapes, mass matrix).
+        The frame's modes: targets, shapes, mass matrix, calibrated springs, installed modes.
 
     Raises
     ------
@@ -371,6 +374,11 @@ class MujocoCell:
         p = _as_params(params)
         cycle, vibration = self.true_features_many([[p.v, p.a, p.j]])
         return float(cycle[0]), float(vibration[0])
+
+    def true_cycle_time_s(self, params: MotionParams | Sequence[float]) -> float:
+        """The first value of :meth:`true_features` alone (Ruckig's move, no simulation), s."""
+        move = ruckig_move(self._ruckig, self.path.length_mm, _as_params(params))
+        return cycle_period_s(move.duration, self.dwell_s)
 
     def true_features_many(self, params: ArrayLike, *, threads: int = 1) -> tuple[NDArray, NDArray]:
         """:meth:`true_features` for many points, integrated in batches on ``threads`` threads.
@@ -523,14 +531,19 @@ class MujocoCell:
         warnings = [d.warning[int(self._mj.mjtWarning.mjWARN_BADQACC)] for d in datas]
         for w in warnings:
             w.number = 0
-        state, sensors = self._rollout.rollout(self.model, datas, start, controls)
-        frame_q = state[..., self._frame_cols]
-        finite = np.all(np.isfinite(sensors)) and np.all(np.abs(frame_q) < UNSTABLE_FRAME_Q)
-        if any(w.number for w in warnings) or not finite:
-            raise AdapterError("the MuJoCo simulation went unstable (non-finite accelerations or the "
-                               f"frame beyond {UNSTABLE_FRAME_Q} m/rad); try a smaller "
-                               "adapter.options.timestep_s")
-        return state, sensors
+        with _captured_warnings(self._mj) as messages:
+            state, sensors = self._rollout.rollout(self.model, datas, start, controls)
+        bad_qacc = [w for w in warnings if w.number]
+        if bad_qacc:  # MuJoCo reset the data and went on: the states after it are meaningless
+            joint = self.model.joint(self.model.dof_jntid[bad_qacc[0].lastinfo]).name
+            cause = f"{messages[0].split('.')[0] if messages else 'bad QACC'} (joint {joint})"
+        elif not (np.all(np.isfinite(sensors))
+                  and np.all(np.abs(state[..., self._frame_cols]) < UNSTABLE_FRAME_Q)):
+            cause = f"non-finite accelerations or the frame beyond {UNSTABLE_FRAME_Q} m/rad"
+        else:
+            return state, sensors
+        raise AdapterError(f"the MuJoCo simulation went unstable: {cause}; try a smaller "
+                           "adapter.options.timestep_s")
 
     def _check_following(self, ref: Reference, state: NDArray) -> float:
         """Largest following error of the drives over the motion, deg; AdapterError beyond the limit."""
@@ -584,6 +597,23 @@ class MujocoCell:
             "max_following_error_deg": following_deg,
         }
         return Recording(o.fs_hz, robot_acc, frame_acc, self.n_cycles, meta)
+
+
+@contextlib.contextmanager
+def _captured_warnings(mj: ModuleType) -> Iterator[list[str]]:
+    """MuJoCo's warnings while the block runs, as a list of messages.
+
+    By default MuJoCo prints them and appends them to ``MUJOCO_LOG.TXT`` in the working
+    directory; the cell turns them into one :class:`~adapters.contract.AdapterError` instead.
+    The handler is process-wide: the previous one is restored afterwards.
+    """
+    messages: list[str] = []
+    previous = mj.get_mju_user_warning()
+    mj.set_mju_user_warning(messages.append)
+    try:
+        yield messages
+    finally:
+        mj.set_mju_user_warning(previous)
 
 
 def measure_mode(t_s: NDArray, response: NDArray) -> tuple[float, float]:

@@ -6,8 +6,9 @@ trajectory (that is :mod:`adapters.mujoco_cell`). The model, all in SI units (m,
 * **Frame**: one body at the robot's base plate with six joints (slides x, y, z and hinges
   about x, y, z through the base centre), its own mass and inertia, and an accelerometer site
   off its centre (the paper's frame IMU). Its springs and dampers are six fixed tendons, one
-  per mode (*modal design*, below), so its lowest modes have exactly the configured
-  frequencies and damping ratios with the robot held at its home pose.
+  per mode (*modal design*, below), calibrated so that its configured modes have the
+  configured frequencies and damping ratios with the robot holding its home pose through its
+  drives (*installed modes*, below).
 * **Robot** (:mod:`adapters.delta_kinematics`): three upper arms hinged on the base at 120°,
   each with a motor (reflected rotor inertia as joint ``armature``) and a servo actuator; per
   arm a parallelogram of two rods with ball joints at the elbow; the platform (with payload
@@ -24,13 +25,25 @@ has length ``u_k · q`` with ``u_k = M φ_k``, stiffness ``ω_k²`` and damping 
 
     K = Σ_k ω_k² u_k u_kᵀ = M Φ Ω² Φᵀ M,      C = M Φ (2 Z Ω) Φᵀ M
 
-so ``Φᵀ K Φ = Ω²`` and ``Φᵀ C Φ = 2 Z Ω``: decoupled modes at the configured ``ω_k, ζ_k``.
+so ``Φᵀ K Φ = Ω²`` and ``Φᵀ C Φ = 2 Z Ω``: decoupled modes at ``ω_k, ζ_k`` for a rigid robot.
 The tendons' rest lengths ``Φᵀ g / ω²`` (``g``: the gravity load on the frame coordinates)
 put the static equilibrium at ``q = 0``, whatever the stiffness.
+
+Installed modes. The robot is not rigid: its drives (PD servos holding the pose) turn the
+frame's motion into arm motion and damp it through ``kv``, adding up to ≈ 20 % to a mode's
+damping ratio and shifting its frequency by < 1 %. The configured frequencies and damping
+ratios are those of the *installed* frame, the whole cell with the robot holding its home
+pose, as an impact test on the rig measures them. :func:`build_model` gets there by a short
+fixed-point iteration on the configured modes (:func:`installed_modes`: eigenvalues of the
+linearised step of the full model): ``ω_k ← ω_k · f_k / f̂_k`` and ``ζ_k ← ζ_k + (ζ_k* − ζ̂_k)``
+(the drives' share of the damping is nearly additive), until both match within
+:data:`CALIBRATION_RTOL`. The modes not configured keep their portal-frame springs; the
+robot couples them strongly (rocking against the arms), so they come out shifted and damped.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -57,6 +70,12 @@ FRAME_JOINTS = ("frame_x", "frame_y", "frame_z", "frame_rx", "frame_ry", "frame_
 # mass) and space the modes not configured; the frequencies come from FrameOptions.modes.
 PORTAL_FREQUENCY_RATIOS = (1.3, 1.0, 4.0, 2.6, 2.9, 1.8)
 N_FRAME_MODES = len(FRAME_JOINTS)
+# Ours: the installed modes (robot holding its pose) match the configured ones to 1e-4
+# (relative, frequency and damping ratio) after 2–4 steps of the fixed point; 8 is a backstop.
+CALIBRATION_RTOL = 1e-4
+CALIBRATION_MAX_STEPS = 8
+# Ours: relative step of the centred finite differences of mjd_transitionFD.
+LINEARISE_EPS = 1e-6
 
 
 class ModeOptions(BaseModel):
@@ -213,17 +232,28 @@ class FrameDesign:
     Attributes
     ----------
     freq_hz, damping : ndarray of shape (6,)
-        Designed modal frequencies (Hz) and damping ratios, ascending.
+        Target modal frequencies (Hz) and damping ratios, ascending: the configured modes, then
+        the portal-frame ones (:meth:`FrameOptions.all_modes`).
     shapes : ndarray of shape (6, 6)
         ``Φ``: column ``k`` is mode ``k`` in the frame coordinates (m, rad), ``Φᵀ M Φ = I``.
     mass_matrix : ndarray of shape (6, 6)
         ``M`` of the frame coordinates at the home pose, kg, kg·m, kg·m².
+    spring_freq_hz, spring_damping : ndarray of shape (6,)
+        What the tendons of mode ``k`` are built with (frequency, Hz, and damping ratio for a
+        rigid robot), after the calibration of the configured modes.
+    installed_freq_hz, installed_damping : ndarray of shape (n_configured,)
+        The configured modes of the whole model, robot holding its home pose
+        (:func:`installed_modes`), Hz and damping ratio.
     """
 
     freq_hz: NDArray[np.float64]
     damping: NDArray[np.float64]
     shapes: NDArray[np.float64]
     mass_matrix: NDArray[np.float64]
+    spring_freq_hz: NDArray[np.float64]
+    spring_damping: NDArray[np.float64]
+    installed_freq_hz: NDArray[np.float64]
+    installed_damping: NDArray[np.float64]
 
 
 def _vec(v: NDArray | list[float]) -> str:
@@ -353,9 +383,68 @@ def _frame_loads(mj: ModuleType, model: mujoco.MjModel) -> tuple[NDArray, NDArra
     return full[np.ix_(dofs, dofs)], data.qfrc_bias[dofs].copy()
 
 
+def installed_modes(mj: ModuleType, model: mujoco.MjModel, shapes: NDArray,
+                    n_modes: int) -> tuple[NDArray, NDArray]:
+    """Frequencies and damping ratios of the first ``n_modes`` frame modes of the whole model.
+
+    The step of the full model (frame, robot, drives holding the reference pose with zero
+    command) is linearised by centred finite differences (``mjd_transitionFD``); its
+    eigenvalues ``z`` give ``λ = ln z / timestep``, ``f = |λ|/2π``, ``ζ = −Re λ/|λ|``. Mode
+    ``k`` is the eigenvector (``Im λ > 0``) whose frame part projects most on ``M φ_k``,
+    relative to its whole position part.
+
+    Parameters
+    ----------
+    mj : module
+        The imported ``mujoco`` package.
+    model : mujoco.MjModel
+        The compiled cell (with its frame tendons).
+    shapes : ndarray of shape (6, 6)
+        ``M φ_k`` in the columns: the modes' load patterns on the frame coordinates.
+    n_modes : int
+        How many modes, from the lowest.
+
+    Returns
+    -------
+    freq_hz, damping : ndarray of shape (n_modes,)
+    """
+    data = mj.MjData(model)
+    mj.mj_forward(model, data)
+    n = 2 * model.nv + model.na
+    step = np.zeros((n, n))
+    mj.mjd_transitionFD(model, data, LINEARISE_EPS, True, step, None, None, None)
+    z, vectors = np.linalg.eig(step)
+    lam = np.log(z.astype(complex)) / model.opt.timestep
+    dofs = [model.jnt_dofadr[model.joint(name).id] for name in FRAME_JOINTS]
+    position = vectors[: model.nv]
+    score = np.abs(position[dofs].T @ shapes[:, :n_modes]) / np.linalg.norm(position, axis=0)[:, None]
+    score[lam.imag <= 0] = 0.0
+    picked = lam[np.argmax(score, axis=0)]
+    return np.abs(picked) / (2 * math.pi), -picked.real / np.abs(picked)
+
+
+def _tendons(coefs: NDArray, rest_load: NDArray, freq_hz: NDArray,
+             damping: NDArray) -> list[tuple[NDArray, float, float, float]]:
+    """The six frame tendons ``(coef, stiffness ω², damping 2ζω, rest length Φᵀg/ω²)``."""
+    omega = 2 * math.pi * freq_hz
+    return [(coefs[k], omega[k] ** 2, 2 * damping[k] * omega[k], rest_load[k] / omega[k] ** 2)
+            for k in range(N_FRAME_MODES)]
+
+
+def _set_tendons(model: mujoco.MjModel, tendons: list[tuple[NDArray, float, float, float]]) -> None:
+    """Write the tendons' stiffness, damping and rest length into a compiled model."""
+    for k, (_, stiffness, damping, rest) in enumerate(tendons):
+        model.tendon_stiffness[k] = stiffness
+        model.tendon_damping[k] = damping
+        model.tendon_lengthspring[k] = rest
+
+
 def build_model(mj: ModuleType, robot: RobotOptions, frame: FrameOptions, servo: ServoOptions,
                 home_mm: NDArray, timestep_s: float) -> tuple[mujoco.MjModel, FrameDesign]:
-    """Compile the cell with its frame springs designed for the configured modes.
+    """Compile the cell with its frame springs calibrated for the configured installed modes.
+
+    The calibration (module docstring, "Installed modes") is cached per set of arguments, so
+    cells built again with the same options (one per benchmark seed) compile once more only.
 
     Parameters
     ----------
@@ -371,15 +460,53 @@ def build_model(mj: ModuleType, robot: RobotOptions, frame: FrameOptions, servo:
     -------
     model : mujoco.MjModel
     design : FrameDesign
+
+    Raises
+    ------
+    ValueError
+        A configured damping ratio below what the drives alone give the mode (one line
+        naming the key).
     """
-    bare = mj.MjModel.from_xml_string(mjcf(robot, frame, servo, home_mm, timestep_s))
+    design, tendons = _calibrated(mj, robot.model_dump_json(), frame.model_dump_json(),
+                                  servo.model_dump_json(), tuple(float(x) for x in home_mm), timestep_s)
+    model = mj.MjModel.from_xml_string(mjcf(robot, frame, servo, np.asarray(home_mm), timestep_s, tendons))
+    return model, design
+
+
+@functools.lru_cache(maxsize=32)
+def _calibrated(mj: ModuleType, robot_json: str, frame_json: str, servo_json: str,
+                home_mm: tuple[float, ...], timestep_s: float,
+                ) -> tuple[FrameDesign, list[tuple[NDArray, float, float, float]]]:
+    """:func:`build_model`'s design and tendons, from the options as JSON (hashable: cached)."""
+    robot, frame = RobotOptions.model_validate_json(robot_json), FrameOptions.model_validate_json(frame_json)
+    servo, home = ServoOptions.model_validate_json(servo_json), np.asarray(home_mm)
+    bare = mj.MjModel.from_xml_string(mjcf(robot, frame, servo, home, timestep_s))
     mass, gravity = _frame_loads(mj, bare)
     omega0_sq = np.diag(mass) * (np.asarray(PORTAL_FREQUENCY_RATIOS) * 2 * math.pi) ** 2
     _, shapes = linalg.eigh(np.diag(omega0_sq), mass)
-    freq_hz, damping = (np.array(x) for x in zip(*frame.all_modes(), strict=True))
-    omega = 2 * math.pi * freq_hz
+    target_hz, target_zeta = (np.array(x) for x in zip(*frame.all_modes(), strict=True))
     coefs = (mass @ shapes).T  # row k: u_k = M φ_k
-    rest = (shapes.T @ gravity) / omega**2
-    tendons = [(coefs[k], omega[k] ** 2, 2 * damping[k] * omega[k], rest[k]) for k in range(N_FRAME_MODES)]
-    model = mj.MjModel.from_xml_string(mjcf(robot, frame, servo, home_mm, timestep_s, tendons))
-    return model, FrameDesign(freq_hz, damping, shapes, mass)
+    rest_load = shapes.T @ gravity
+    spring_hz, spring_zeta = target_hz.copy(), target_zeta.copy()
+    tendons = _tendons(coefs, rest_load, spring_hz, spring_zeta)
+    model = mj.MjModel.from_xml_string(mjcf(robot, frame, servo, home, timestep_s, tendons))
+    n = len(frame.modes)
+    for _ in range(CALIBRATION_MAX_STEPS):
+        freq, zeta = installed_modes(mj, model, coefs.T, n)
+        if (np.all(np.abs(freq / target_hz[:n] - 1) < CALIBRATION_RTOL)
+                and np.all(np.abs(zeta / target_zeta[:n] - 1) < CALIBRATION_RTOL)):
+            break
+        spring_hz[:n] *= target_hz[:n] / freq
+        spring_zeta[:n] += target_zeta[:n] - zeta
+        if np.any(spring_zeta[:n] <= 0):
+            k = int(np.argmax(spring_zeta[:n] <= 0))
+            raise ValueError(
+                f"adapter.options.frame.modes[{k}].damping: the robot's drives alone damp this mode to "
+                f"ζ ≈ {target_zeta[k] - spring_zeta[k]:.4f}; configure more than that, "
+                f"got {float(target_zeta[k])!r}")
+        tendons = _tendons(coefs, rest_load, spring_hz, spring_zeta)
+        _set_tendons(model, tendons)
+    else:
+        freq, zeta = installed_modes(mj, model, coefs.T, n)
+    design = FrameDesign(target_hz, target_zeta, shapes, mass, spring_hz, spring_zeta, freq, zeta)
+    return design, tendons

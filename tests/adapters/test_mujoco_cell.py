@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 
 import numpy as np
@@ -37,6 +38,8 @@ def cell() -> MujocoCell:
 
 @pytest.mark.parametrize("preset", [None, "stiff", "soft"])
 def test_frame_modes_measured_from_an_impulse_match_the_configured_ones(preset):
+    """The whole cell, robot holding its pose through its drives: frequency and damping ratio of
+    every configured mode within 5 % (the drives add up to +20 % damping before calibration)."""
     options = FRAME_PRESETS[preset] if preset else None
     cell = MujocoCell(options)
     shapes, mass = cell.design.shapes, cell.design.mass_matrix
@@ -45,9 +48,17 @@ def test_frame_modes_measured_from_an_impulse_match_the_configured_ones(preset):
         t, frame_q, _ = cell.ring_down(1e-3 * shapes[:, k], duration_s=4.0)
         freq_hz, damping = measure_mode(t[1:], frame_q[1:] @ (mass @ shapes[:, k]))
         assert freq_hz == pytest.approx(mode.freq_hz, rel=0.05), f"mode {k}"
-        # The robot's drives add damping of their own (kv through the arms' reaction): +1 to
-        # +7 % on the lowest mode, up to +20 % on the second mode of the stiff frame.
-        assert mode.damping * 0.95 < damping < mode.damping * (1.15 if k == 0 else 1.3), f"mode {k}"
+        assert damping == pytest.approx(mode.damping, rel=0.05), f"mode {k}"
+    # The calibration is what makes it so: the springs alone are damped less than configured.
+    assert np.all(cell.design.spring_damping[:3] < cell.design.damping[:3])
+
+
+def test_a_damping_below_what_the_drives_give_is_a_one_line_error_naming_the_key():
+    frame = {"modes": [{"freq_hz": 14.0, "damping": 0.03}, {"freq_hz": 19.0, "damping": 0.004}]}
+    with pytest.raises(ValueError, match=r"^adapter.options.frame.modes\[1\].damping: the robot's drives "
+                                         r"alone damp this mode to ζ ≈ 0.00\d+; configure more") as info:
+        MujocoCell({"frame": frame})
+    assert "\n" not in str(info.value)
 
 
 def test_a_hammer_blow_on_the_frame_rings_its_sensor_at_the_lowest_mode(cell):
@@ -68,6 +79,16 @@ def test_ruckig_plans_the_time_law_and_the_measured_cycle_time_matches_it(cell):
         law = pick_place_cycle(path, params.v, params.a, params.j, cell.dwell_s).period_s
         features = trial_features(cell.run_trial(params, repeats=2))
         assert features.mean["cycle_time_s"] == pytest.approx(law, rel=0.01)
+
+
+def test_the_true_cycle_time_is_the_time_law_of_the_executed_path():
+    path_mm = [[0.0, -200.0, -950.0], [0.0, -200.0, -880.0], [0.0, 200.0, -880.0], [0.0, 200.0, -950.0]]
+    cell = MujocoCell(path_mm=path_mm, blend_radius_mm=30.0, dwell_s=0.1)
+    path = DoorPath(path_mm, 30.0)
+    for params in (CASE_B, SLOWEST, MotionParams(3000.0, 80000.0, 2.5e6)):
+        law = pick_place_cycle(path, params.v, params.a, params.j, 0.1).period_s
+        assert cell.true_cycle_time_s(params) == pytest.approx(law, rel=0.01)
+        assert cell.true_cycle_time_s([params.v, params.a, params.j]) == cell.reference(params).period_s
 
 
 def test_ruckig_plans_every_point_of_a_fine_grid_of_the_box(cell):
@@ -158,8 +179,22 @@ def test_jerk_far_beyond_the_motors_is_a_clean_adapter_error(cell):
 
 
 def test_a_frame_driven_beyond_its_elastic_range_is_an_adapter_error(cell):
-    with pytest.raises(AdapterError, match=r"simulation went unstable"):
+    with pytest.raises(AdapterError, match=r"simulation went unstable: .*frame beyond"):
         cell.ring_down([0.0, 10.0, 0.0, 0.0, 0.0, 0.0], duration_s=0.1)  # a 10 m/s blow
+    assert cell.true_features(CASE_B)[0] == pytest.approx(0.677, abs=1e-3)  # still usable
+
+
+def test_mujoco_going_unstable_is_one_line_naming_the_cause_and_writes_no_log(cell, tmp_path, monkeypatch,
+                                                                              capfd):
+    """A 1000 m/s blow: MuJoCo's own warning (non-finite accelerations), which it would print
+    and append to MUJOCO_LOG.TXT in the working directory, becomes the AdapterError."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(AdapterError) as info:
+        cell.ring_down([0.0, 1e3, 0.0, 0.0, 0.0, 0.0], duration_s=0.1)
+    assert re.fullmatch(r"the MuJoCo simulation went unstable: Nan, Inf or huge value in QACC at DOF \d+ "
+                        r"\(joint \w+\); try a smaller adapter.options.timestep_s", str(info.value))
+    assert list(tmp_path.iterdir()) == []
+    assert "QACC" not in "".join(capfd.readouterr())
     assert cell.true_features(CASE_B)[0] == pytest.approx(0.677, abs=1e-3)  # still usable
 
 
