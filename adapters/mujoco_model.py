@@ -383,7 +383,7 @@ def _frame_loads(mj: ModuleType, model: mujoco.MjModel) -> tuple[NDArray, NDArra
     return full[np.ix_(dofs, dofs)], data.qfrc_bias[dofs].copy()
 
 
-def installed_modes(mj: ModuleType, model: mujoco.MjModel, shapes: NDArray,
+def installed_modes(mj: ModuleType, model: mujoco.MjModel, mode_loads: NDArray,
                     n_modes: int) -> tuple[NDArray, NDArray]:
     """Frequencies and damping ratios of the first ``n_modes`` frame modes of the whole model.
 
@@ -399,8 +399,8 @@ def installed_modes(mj: ModuleType, model: mujoco.MjModel, shapes: NDArray,
         The imported ``mujoco`` package.
     model : mujoco.MjModel
         The compiled cell (with its frame tendons).
-    shapes : ndarray of shape (6, 6)
-        ``M φ_k`` in the columns: the modes' load patterns on the frame coordinates.
+    mode_loads : ndarray of shape (6, 6)
+        Column ``k``: ``M φ_k``, mode ``k``'s load pattern on the frame coordinates.
     n_modes : int
         How many modes, from the lowest.
 
@@ -417,7 +417,7 @@ def installed_modes(mj: ModuleType, model: mujoco.MjModel, shapes: NDArray,
     lam = np.log(z.astype(complex)) / model.opt.timestep
     dofs = [model.jnt_dofadr[model.joint(name).id] for name in FRAME_JOINTS]
     position = vectors[: model.nv]
-    score = np.abs(position[dofs].T @ shapes[:, :n_modes]) / np.linalg.norm(position, axis=0)[:, None]
+    score = np.abs(position[dofs].T @ mode_loads[:, :n_modes]) / np.linalg.norm(position, axis=0)[:, None]
     score[lam.imag <= 0] = 0.0
     picked = lam[np.argmax(score, axis=0)]
     return np.abs(picked) / (2 * math.pi), -picked.real / np.abs(picked)

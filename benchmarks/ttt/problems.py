@@ -83,6 +83,10 @@ DE_POLISH_MAXFEV = 800
 BINDING_TOL_S = 2e-3
 # Ours: bump when the ground-truth procedure changes, so cached optima are recomputed.
 GROUND_TRUTH_VERSION = 2
+# Ours: bump when the MuJoCo cell's physics changes under the same options, so its problems'
+# hashes change and their cached ground truth and task results are recomputed. 2: the frame's
+# configured damping is that of the installed frame (robot holding its pose), issue 18.
+MUJOCO_CELL_VERSION = 2
 # The ground-truth procedures: DE for the cheap cells, Sobol + Nelder-Mead for expensive ones.
 TRUTH_PROCEDURES = ("de", "sobol-nm")
 # Ours: "sobol-nm" settings: 1024 Sobol points (about 100 feasible at the hard Td, 500 at the
@@ -203,6 +207,8 @@ class Problem:
         spec: dict[str, Any] = {"search": self.search, "cell": self.cell, "options": self.options}
         if self.kind != "simulated":  # the modal cells keep the hashes of their cached results
             spec["kind"] = self.kind
+        if self.kind == "mujoco":
+            spec["cell_version"] = MUJOCO_CELL_VERSION
         text = json.dumps(spec, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
