@@ -313,7 +313,9 @@ def test_reader_captures_a_live_stream(pty_source: Callable[..., PtySource]) -> 
     assert reader._thread is None
     assert abs(cap.n_samples - 400) <= 10  # 0.4 s at 1 kHz, give or take the ticks at either end
     assert cap.check_rate() == pytest.approx(1000.0, rel=0.01)
-    assert cap.stats["corrupt"] == 0 and cap.summary()["dropped"] == 0
+    # What was delivered, not when: the loss estimate from arrival times (summary()["dropped"],
+    # tested on fixed timelines above) reads a writer stalled by a loaded host as lost samples.
+    assert cap.stats["corrupt"] == 0
     assert np.all(np.abs(cap.acc_g[:, 2] - 1.0) < 1e-3)
     assert cap.temp_c is not None and np.allclose(cap.temp_c, 25.0)
     index = np.round(cap.acc_g[:, 0] / 0.001).astype(int)
