@@ -497,14 +497,13 @@ def steady_state_peaks(
 
 
 def _responses(
-    path: DoorPath, X: ArrayLike, dwell_s: float, frame: ModalFrame, n_samples: int,
+    path: DoorPath, rows: NDArray[np.float64], dwell_s: float, frame: ModalFrame, n_samples: int,
     n_cycles: int | None, lowpass_hz: float | None, profile_bandwidth_hz: float | None,
     z_gains: Sequence[float],
 ) -> Iterator[tuple[NDArray[np.intp], list[NDArray[np.float64]]]]:
     """The frame's responses to the drives ``a_Y + κ·a_Z`` of :func:`steady_state_peaks`, one
     per ``κ`` of ``z_gains``, by groups of rows of equal FFT length: ``(the rows' indices (k,),
-    [response (k, n_fft) per κ])``, m/s²."""
-    rows = _as_rows(X)
+    [response (k, n_fft) per κ])``, m/s²; ``rows`` (n, 3) as :func:`_as_rows` returns them."""
     _check_options(n_samples, n_cycles, lowpass_hz)
     if not isinstance(frame, ModalFrame):
         raise ValueError(f"frame must be a ModalFrame, got {type(frame).__name__}")
@@ -581,12 +580,16 @@ def fit_z_gain(
     # The spread is not convex in κ (a peak moves from one part of the cycle to another), so a
     # coarse grid picks the basin and a bounded scalar search polishes it.
     grid = np.linspace(*Z_GAIN_BOUNDS, Z_GAIN_GRID)
-    best = int(np.argmin([spread(k) for k in grid]))
+    spreads = [spread(k) for k in grid]
+    best = int(np.argmin(spreads))
     step = grid[1] - grid[0]
     lo, hi = max(grid[0], grid[best] - step), min(grid[-1], grid[best] + step)
     found = optimize.minimize_scalar(spread, bounds=(lo, hi), method="bounded",
                                      options={"xatol": Z_GAIN_XTOL})
-    z_gain = float(found.x) if found.fun <= spread(float(grid[best])) else float(grid[best])
+    if found.fun <= spreads[best]:
+        z_gain, least = float(found.x), float(found.fun)
+    else:
+        z_gain, least = float(grid[best]), spreads[best]
     # The log-likelihood gain of the Gaussian residuals, n/2·ln(var₀/var_κ), must pay for κ.
-    gain_nats = 0.5 * rows.shape[0] * math.log(max(spread(0.0), _TINY) / max(spread(z_gain), _TINY))
+    gain_nats = 0.5 * rows.shape[0] * math.log(max(spread(0.0), _TINY) / max(least, _TINY))
     return z_gain if gain_nats >= Z_GAIN_MIN_NATS else 0.0
