@@ -55,6 +55,25 @@ class _Piece:
     inward: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))  # (3,) unit normal
 
 
+class _PieceTable(NamedTuple):
+    """The pieces of a path as arrays, one row per piece (lines: radius 0, centre unused)."""
+
+    s0_mm: NDArray[np.float64]  # (P,) mm
+    start: NDArray[np.float64]  # (P, 3) mm
+    tangent: NDArray[np.float64]  # (P, 3) unit tangent at the start
+    radius_mm: NDArray[np.float64]  # (P,) mm
+    outward: NDArray[np.float64]  # (P, 3) unit normal away from the centre at the start
+    center: NDArray[np.float64]  # (P, 3) mm
+
+    @classmethod
+    def of(cls, pieces: Sequence[_Piece]) -> _PieceTable:
+        outward = [-p.inward for p in pieces]
+        return cls(np.array([p.s0_mm for p in pieces]), np.array([p.start for p in pieces]),
+                   np.array([p.tangent for p in pieces]), np.array([p.radius_mm for p in pieces]),
+                   np.array(outward),
+                   np.array([p.start - p.radius_mm * o for p, o in zip(pieces, outward, strict=True)]))
+
+
 def _unit(vec: NDArray[np.float64]) -> NDArray[np.float64]:
     return vec / np.linalg.norm(vec)
 
@@ -107,7 +126,9 @@ class DoorPath:
             raise ValueError(f"points_mm must be finite and distinct, got {self.points_mm!r}")
         if not (math.isfinite(self.blend_radius_mm) and self.blend_radius_mm >= 0):
             raise ValueError(f"blend_radius_mm must be >= 0, got {self.blend_radius_mm!r}")
-        object.__setattr__(self, "_pieces", _build_pieces(points, float(self.blend_radius_mm)))
+        pieces = _build_pieces(points, float(self.blend_radius_mm))
+        object.__setattr__(self, "_pieces", pieces)
+        object.__setattr__(self, "_table", _PieceTable.of(pieces))
 
     @property
     def length_mm(self) -> float:
@@ -129,24 +150,23 @@ class DoorPath:
             Position (mm), unit tangent (1) and curvature vector (1/mm).
         """
         s = np.clip(np.atleast_1d(np.asarray(s_mm, dtype=float)), 0.0, self.length_mm)
-        pieces: list[_Piece] = self._pieces  # type: ignore[attr-defined]
-        starts = np.array([p.s0_mm for p in pieces])
-        index = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(pieces) - 1)
-        pos, d1, d2 = (np.empty((len(s), 3)) for _ in range(3))
-        for k, piece in enumerate(pieces):
-            sel = index == k
-            ds = (s[sel] - piece.s0_mm)[:, None]
-            if piece.radius_mm == 0.0:
-                pos[sel] = piece.start + ds * piece.tangent
-                d1[sel] = piece.tangent
-                d2[sel] = 0.0
-                continue
-            r, theta = piece.radius_mm, ds / piece.radius_mm
-            outward = -piece.inward
-            center = piece.start - r * outward
-            pos[sel] = center + r * (np.cos(theta) * outward + np.sin(theta) * piece.tangent)
-            d1[sel] = -np.sin(theta) * outward + np.cos(theta) * piece.tangent
-            d2[sel] = -(np.cos(theta) * outward + np.sin(theta) * piece.tangent) / r
+        table: _PieceTable = self._table  # type: ignore[attr-defined]
+        index = np.clip(np.searchsorted(table.s0_mm, s, side="right") - 1, 0, len(table.s0_mm) - 1)
+        ds = (s - table.s0_mm[index])[:, None]
+        tangent = table.tangent[index]
+        # Every sample as on a line, then the samples on arcs replaced: gathers, not one masked
+        # assignment per piece (φ samples tens of thousands of arc lengths per call).
+        pos, d1, d2 = table.start[index] + ds * tangent, tangent, np.zeros((len(s), 3))
+        on_arc = np.flatnonzero(table.radius_mm[index] > 0.0)
+        if on_arc.size:
+            k = index[on_arc]
+            r = table.radius_mm[k][:, None]
+            theta = ds[on_arc] / r
+            outward, along = table.outward[k], tangent[on_arc]
+            cos, sin = np.cos(theta), np.sin(theta)
+            pos[on_arc] = table.center[k] + r * (cos * outward + sin * along)
+            d1[on_arc] = -sin * outward + cos * along
+            d2[on_arc] = -(cos * outward + sin * along) / r
         return pos, d1, d2
 
 
