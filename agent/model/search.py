@@ -64,9 +64,11 @@ def _simplex(start: NDArray, size: float = 0.02) -> NDArray:
 
 
 def multistart_lbfgsb(
-    fitness: BatchFitness, bounds: ArrayLike, n_starts: int = 20, seed: int = 0
+    fitness: BatchFitness, bounds: ArrayLike, n_starts: int = 20, seed: int = 0,
+    starts: ArrayLike | None = None,
 ) -> tuple[NDArray[np.float64], float]:
-    """Best of ``n_starts`` L-BFGS-B runs (numerical gradients) from random points in the box.
+    """Best of ``n_starts`` L-BFGS-B runs (numerical gradients) from random points in the box,
+    or from ``starts`` (k, d), in the caller's units, when given.
 
     The cross-check of the GA (issue: the GA must not be beaten by more than 0.1 %).
     """
@@ -75,6 +77,8 @@ def multistart_lbfgsb(
     box = np.asarray(bounds, dtype=float)
     lo, width = box[0], box[1] - box[0]
     rng = np.random.default_rng(seed)
+    unit_starts = (rng.random((n_starts, box.shape[1])) if starts is None
+                   else np.clip((np.atleast_2d(np.asarray(starts, dtype=float)) - lo) / width, 0.0, 1.0))
 
     def finite(values: NDArray) -> NDArray:
         return np.where(np.isfinite(values), values, 1e12)
@@ -91,7 +95,7 @@ def multistart_lbfgsb(
         return task
 
     best_u, best_f = None, math.inf
-    for res in run_in_lockstep(batch, [run(start) for start in rng.random((n_starts, box.shape[1]))]):
+    for res in run_in_lockstep(batch, [run(start) for start in unit_starts]):
         if res.fun < best_f:
             best_u, best_f = res.x, float(res.fun)
     assert best_u is not None
@@ -99,7 +103,12 @@ def multistart_lbfgsb(
 
 
 class _Lockstep:
-    """Pools the points of tasks in threads: a round ends when every running task waits."""
+    """Pools the points of tasks in threads: a round ends when every running task waits.
+
+    One lock; the serving thread and each task wait on their own condition of it, so a
+    request wakes only the server and an answer only its task (one shared condition woke
+    every waiting thread at every request: with tens of tasks, most of a polish's CPU).
+    """
 
     def __init__(self, fitness: BatchFitness, n_tasks: int) -> None:
         self.fitness = fitness
@@ -107,29 +116,35 @@ class _Lockstep:
         self.asked: dict[int, NDArray[np.float64]] = {}
         self.answers: dict[int, NDArray[np.float64]] = {}
         self.failed = False
-        self.cond = threading.Condition()
+        self.lock = threading.Lock()
+        self.server = threading.Condition(self.lock)
+        self.tasks = [threading.Condition(self.lock) for _ in range(n_tasks)]
+
+    def _wake_server_if_round_complete(self) -> None:
+        if len(self.asked) >= self.running:
+            self.server.notify()
 
     def request(self, task: int, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        with self.cond:
+        with self.lock:
             self.asked[task] = np.atleast_2d(points)
-            self.cond.notify_all()
+            self._wake_server_if_round_complete()
             while task not in self.answers and not self.failed:
-                self.cond.wait()
+                self.tasks[task].wait()
             if self.failed:
                 raise RuntimeError("the pooled fitness evaluation failed")
             return self.answers.pop(task)
 
     def finished(self) -> None:
-        with self.cond:
+        with self.lock:
             self.running -= 1
-            self.cond.notify_all()
+            self._wake_server_if_round_complete()
 
     def serve(self) -> None:
         """Evaluate rounds until every task has finished (the calling thread does all calls)."""
-        with self.cond:
+        with self.lock:
             while True:
                 while self.running and len(self.asked) < self.running:
-                    self.cond.wait()
+                    self.server.wait()
                 if not self.running:
                     return
                 tasks = sorted(self.asked)
@@ -138,12 +153,13 @@ class _Lockstep:
                     values = np.asarray(self.fitness(np.vstack(points)), dtype=float)
                 except BaseException:
                     self.failed = True
-                    self.cond.notify_all()
+                    for waiting in self.tasks:
+                        waiting.notify()
                     raise
                 for k, part in zip(tasks, np.split(values, np.cumsum([len(x) for x in points])[:-1]),
                                    strict=True):
                     self.answers[k] = part
-                self.cond.notify_all()
+                    self.tasks[k].notify()
 
 
 def run_in_lockstep(fitness: BatchFitness, tasks: Sequence[Callable[[BatchFitness], T]]) -> list[T]:

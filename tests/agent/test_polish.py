@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from adapters.simulated import SimulatedCell
+from agent.ga import GASettings
 from agent.model.surrogate import TwoKernelGPR
-from agent.polish import CROSS_CHECK_TOLERANCE, polish, polish_many, surrogate_fitness
+from agent.polish import CROSS_CHECK_TOLERANCE, cross_check_fitness, polish, polish_many, surrogate_fitness
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (5e5, 2.5e6)}
 
@@ -30,6 +31,29 @@ def test_ga_matches_multistart_lbfgsb_on_the_surrogate(fitted):
     assert result.predicted["cycle_time"] <= 0.8
     inside = [BOX[k][0] <= result.params[k] <= BOX[k][1] for k in ("v", "a", "j")]
     assert all(inside)
+
+
+def test_cross_check_flags_a_ga_result_that_is_not_the_optimum(fitted):
+    gp, A = fitted
+    full = polish(gp, 0.8, A, seed=0, cross_check=False)
+    # One generation of four: the GA stops far from the optimum the full GA finds.
+    crippled = GASettings(population=4, elite_count=1, max_generations=1, stall_generations=1, hybrid=False)
+    result = polish(gp, 0.8, A, seed=0, settings=crippled)
+    assert result.fitness > full.fitness + 10 * CROSS_CHECK_TOLERANCE
+    assert not result.cross_check["ga_not_beaten"]
+    assert result.cross_check["lbfgsb_fitness"] <= full.fitness + CROSS_CHECK_TOLERANCE
+
+
+def test_cross_check_finds_a_narrow_well_away_from_a_broad_basin():
+    box = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    well = np.array([0.85, 0.1, 0.8])
+
+    def surface(X):  # a broad bowl at the centre (0.5) and a narrow well 0.3 deeper
+        bowl = 0.5 + 0.2 * np.sum((X - 0.5) ** 2, axis=1)
+        return bowl - 0.3 * np.exp(-np.sum((X - well) ** 2, axis=1) / 0.005)
+
+    assert surface(np.full((1, 3), 0.5))[0] == pytest.approx(0.5, abs=1e-6)
+    assert cross_check_fitness(surface, box, seed=0) <= surface(well[None, :])[0] + 1e-4
 
 
 def test_kappa_margin_keeps_the_recommendation_inside_td(fitted):
