@@ -26,6 +26,7 @@ sum of lightly damped modes, frame acceleration per commanded platform accelerat
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 from collections.abc import Iterator, Mapping, Sequence
@@ -73,6 +74,9 @@ CHUNK_ROWS = 256
 # own rest (≥ 3 s at its own period): a common one would make a row's φ depend, by up to a few
 # per cent, on the rows evaluated with it.
 BURST_RINGING_S = 3.0
+# Ours: recordings whose spectra _pooled_gain remembers: 256 trials of 4 repeats; ≈ 60 kB each
+# for a 6 s recording at 200 Hz (zero-padded ×4), ≈ 60 MB in all.
+RESPONSE_CACHE_SIZE = 1024
 # Ours: floor of the model gain inside the log, so a mode whose gain crosses 0 stays finite.
 _TINY = 1e-12
 # Physics: the vertical drive κ of fit_z_gain, equivalent Y drive per unit of commanded Z
@@ -212,6 +216,42 @@ def _check_recordings(
     return xs, ys
 
 
+class _ResponseCache:
+    """Each recording's spectra for :func:`_pooled_gain`, remembered by the recording's content.
+
+    A campaign identifies the frame from every recording before every proposal, and all but
+    the newest trial's are the ones it saw before. The key is a digest of both signals' bytes
+    with the padded length and the rate, so a changed or different recording is computed
+    afresh; the cached arrays are read-only. Beyond :data:`RESPONSE_CACHE_SIZE` entries new
+    recordings are computed and not kept: the campaign asks for every recording in the same
+    order each time, so evicting the oldest would evict each just before it is asked for.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.entries: dict[tuple, tuple[NDArray, NDArray, NDArray]] = {}
+
+    def get(self, x: NDArray[np.float64], y: NDArray[np.float64], n: int, fs_hz: float
+            ) -> tuple[NDArray, NDArray, NDArray]:
+        """``(freq_hz, input_psd, gain)`` of robot ``x`` → frame ``y``, medians removed and
+        zero-padded to ``n`` samples (:func:`objectives.features.frequency_response`)."""
+        key = (hashlib.blake2b(x.tobytes() + b"|" + y.tobytes(), digest_size=16).digest(),
+               x.size, n, float(fs_hz))
+        if key in self.entries:
+            return self.entries[key]
+        xr, yr = (np.pad(s - np.median(s), (0, n - s.size)) for s in (x, y))
+        resp = frequency_response(xr, yr, fs_hz)
+        value = (resp.freq_hz, resp.input_psd, resp.gain)
+        for array in value:
+            array.setflags(write=False)
+        if len(self.entries) < self.size:
+            self.entries[key] = value
+        return value
+
+
+_RECORDING_RESPONSES = _ResponseCache(RESPONSE_CACHE_SIZE)
+
+
 def _pooled_gain(
     xs: list[NDArray[np.float64]], ys: list[NDArray[np.float64]], fs_hz: float
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -235,9 +275,7 @@ def _pooled_gain(
     sum_p = sum_hp = sum_h2p = 0.0
     freq = np.zeros(0)
     for x, y in zip(xs, ys, strict=True):
-        xr, yr = (np.pad(s - np.median(s), (0, n - s.size)) for s in (x, y))
-        resp = frequency_response(xr, yr, fs_hz)
-        freq, p, h = resp.freq_hz, resp.input_psd, resp.gain
+        freq, p, h = _RECORDING_RESPONSES.get(x, y, n, fs_hz)
         sum_p, sum_hp, sum_h2p = sum_p + p, sum_hp + h * p, sum_h2p + h**2 * p
     with np.errstate(divide="ignore", invalid="ignore"):
         gain = np.where(sum_p > 0, sum_hp / sum_p, 0.0)

@@ -14,6 +14,7 @@ from scipy import fft as sp_fft
 from scipy import signal as sps
 from scipy.stats import qmc, spearmanr
 
+import objectives.frame as frame_module
 from adapters import MotionParams
 from adapters.simulated import SimulatedCell
 from benchmarks.ttt.problems import all_problems
@@ -162,6 +163,23 @@ def test_identify_ignores_bias_and_clock_offset(cells, identified):
     for a, b in zip(fit.modes, identified["paper"].modes, strict=True):
         assert a.freq_hz == pytest.approx(b.freq_hz, rel=0.01)
         assert a.damping == pytest.approx(b.damping, rel=0.1)
+
+
+def test_identify_remembers_each_recordings_spectra_by_content(cells, identified, monkeypatch):
+    """The spectra come from a cache keyed on each recording's content: identical results, and a
+    changed recording is computed afresh."""
+    c = cells["paper"]
+    monkeypatch.setattr(frame_module, "_RECORDING_RESPONSES", frame_module._ResponseCache(1024))
+    cache = frame_module._RECORDING_RESPONSES
+    assert identify_frame(c["robot"], c["frame"], FS_HZ) == identified["paper"]  # filled
+    assert len(cache.entries) == len(c["robot"])
+    assert identify_frame(c["robot"], c["frame"], FS_HZ) == identified["paper"]  # from the cache
+    changed = [y.copy() for y in c["frame"]]
+    changed[0][100:300] *= 1.5
+    remembered = identify_frame(c["robot"], changed, FS_HZ)
+    assert len(cache.entries) == len(c["robot"]) + 1 and remembered != identified["paper"]
+    monkeypatch.setattr(frame_module, "_RECORDING_RESPONSES", frame_module._ResponseCache(0))
+    assert identify_frame(c["robot"], changed, FS_HZ) == remembered  # nothing kept: all computed
 
 
 # --------------------------------------------------------------------------- prediction
