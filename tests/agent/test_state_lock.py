@@ -95,15 +95,13 @@ def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_co
     assert REFUSAL.match(confirm), confirm
     assert len(log.read_text().splitlines()) == 3  # neither refused writer reached the adapter
 
-    # Readers need no lock: they read the last complete snapshot.
-    status = subprocess.run([*CLI, "status", str(state), "--json"], env=cli_env, capture_output=True,
-                            text=True, timeout=120)
-    assert status.returncode == 0, status.stderr
-    assert json.loads(status.stdout)["counts"] == {"completed": 2, "failed": 0, "abandoned": 0,
-                                                   "running": 1, "rerun": 0, "check": 0}
-    polish = subprocess.run([*CLI, "polish", str(state), "--points", "2", "--json"], env=cli_env,
-                            capture_output=True, text=True, timeout=300)
-    assert polish.returncode == 0, polish.stderr
+    # Readers need no lock: they read the last complete snapshot (in this process too: the lock
+    # is the first run's, and a reader never asks for it).
+    assert main(["status", str(state), "--json"]) == 0
+    status = capsys.readouterr()
+    assert json.loads(status.out)["counts"] == {"completed": 2, "failed": 0, "abandoned": 0,
+                                                "running": 1, "rerun": 0, "check": 0}, status.err
+    assert main(["polish", str(state), "--points", "2", "--json"]) == 0, capsys.readouterr().err
 
     first.send_signal(signal.SIGKILL)
     first.communicate()
