@@ -293,20 +293,18 @@ def _provenance_line(source: dict[str, Any]) -> str:
 
 
 def _cell_line(cell: dict[str, Any]) -> str:
-    """The measured cell against ``[cell]``, one line."""
-    units = {"stroke_mm": ("stroke", 1.0, "mm"), "dwell_s": ("dwell", 1e3, "ms"),
-             "y_span_mm": ("Y span", 1.0, "mm")}
-    parts = []
-    for name, m in cell["measured"].items():
-        label, scale, unit = units[name]
-        parts.append(f"{label} {scale * m['value']:.0f} ± {scale * m['sd']:.0f} {unit} "
-                     f"(configured {scale * cell['configured'][name]:.0f})")
+    """``[cell]`` against the cell the trials measure, one line."""
+    from agent.model.priors import describe_measurement
+
+    parts = [describe_measurement(name, cell["configured"][name], m["value"], m["sd"])
+             for name, m in cell["measured"].items()]
     verdict = ("differs from the config's [cell]; the prior uses the measured one" if cell["mismatches"]
                else "as configured")
     z_gain = cell.get("z_gain")  # absent in states written before the vertical drive was fitted
     sign = "+" if (z_gain or 0.0) >= 0 else "−"
     drive = "" if z_gain is None else f"; frame driven by a_Y {sign} {abs(z_gain):.2f}·a_Z"
-    return escape(f"cell measured: {', '.join(parts) or 'not yet'} — {verdict}{drive}")
+    measured = ", ".join(parts) or "not yet measured"
+    return escape(f"cell, configured vs measured: {measured} — {verdict}{drive}")
 
 
 def _add_status(sub: argparse._SubParsersAction) -> None:

@@ -143,7 +143,9 @@ def _disagrees(name: str, configured: float, value: float, sd: float) -> bool:
     return abs(value - configured) > max(MISMATCH_SIGMAS * sd, floor)
 
 
-def _phrase(name: str, configured: float, value: float, sd: float) -> str:
+def describe_measurement(name: str, configured: float, value: float, sd: float) -> str:
+    """``[cell]``'s value against the measured one, e.g. ``stroke 457 mm vs 512 ± 2 mm`` (the
+    warning and ``status`` say it alike); ``name`` a key of :data:`MISMATCH_FLOOR`."""
     if name == "dwell_s":
         return f"dwell {1e3 * configured:.0f} ms vs {1e3 * value:.0f} ± {1e3 * sd:.0f} ms"
     label = {"stroke_mm": "stroke", "y_span_mm": "Y span"}[name]
@@ -233,7 +235,8 @@ def identify_cell(
             use["y_span_mm"] = span
     except (ValueError, IndexError):
         pass
-    mismatches = tuple(_phrase(name, configured[name], m["value"], m["sd"]) for name, m in measured.items()
+    mismatches = tuple(describe_measurement(name, configured[name], m["value"], m["sd"])
+                       for name, m in measured.items()
                        if _disagrees(name, configured[name], m["value"], m["sd"]))
     path = estimate.path
     span = use.get("y_span_mm", configured["y_span_mm"])

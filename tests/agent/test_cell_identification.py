@@ -187,3 +187,19 @@ def test_status_names_the_vertical_drive_the_prior_uses() -> None:
     assert _cell_line(cell).endswith("as configured; frame driven by a_Y − 0.15·a_Z")
     del cell["z_gain"]  # a state from before the vertical drive
     assert _cell_line(cell).endswith("as configured")
+
+
+def test_status_says_the_mismatch_as_the_warning_does() -> None:
+    from rich.text import Text
+
+    from agent.cli import _cell_line
+
+    cell = SimulatedCell(seed=1, path_mm=STRAIGHT_512)
+    T, sem, recs = _measure(cell, THREE)
+    found = identify_cell(Cell(), THREE, T, sem, recs)
+    stroke = next(m for m in found.mismatches if m.startswith("stroke"))
+    markup = _cell_line({"configured": found.configured, "measured": found.measured,
+                         "mismatches": list(found.mismatches)})
+    line = Text.from_markup(markup).plain  # as the console prints it
+    assert stroke in line
+    assert line.endswith("differs from the config's [cell]; the prior uses the measured one")
