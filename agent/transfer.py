@@ -9,10 +9,10 @@ works through the priors the campaign already has:
    vibration, the earlier campaign's final posterior mean (same robot program in ``[cell]``)
    or the earlier identified frame driven by the new program's motion (another program).
 2. **One new trial**: the frame identified from its recordings (one trial's repeats place the
-   main mode within a few per cent on the simulated cells), times the earlier campaign's
-   learned ratio of measured to modelled vibration (same robot program), scaled to the trial's
-   measured vibration, and the time law shifted by its cycle-time residual; again the GA
-   optimum.
+   main mode within a few per cent on the simulated cells) driven with the earlier campaign's
+   vertical drive ``κ`` (one trial cannot fit it), times the earlier campaign's learned ratio
+   of measured to modelled vibration (same robot program), scaled to the trial's measured
+   vibration, and the time law shifted by its cycle-time residual; again the GA optimum.
 3. **From two new trials**: the campaign's own physics surrogate; from
    :data:`~agent.model.surrogate.MIN_TRIALS_FOR_CHOICE` trials each earlier campaign's prior
    (:class:`TransferredPrior`, scaled by the vibration GP's constant mean, i.e. by a factor the
@@ -35,7 +35,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -349,7 +349,8 @@ class Transfer:
             offset_s = float(np.mean(Y[:, 0] - time_law(X)))
             # Too little motion in the recordings (ValueError): the transferred prior alone.
             with contextlib.suppress(ValueError):
-                vibration = self._with_earlier_residual(VibrationPrior.identify(cell, recordings, X, Y[:, 1]))
+                identified = self._with_earlier_drive(VibrationPrior.identify(cell, recordings, X, Y[:, 1]))
+                vibration = self._with_earlier_residual(identified)
         if vibration is None:
             raise ConfigError(f"--from {self.sources[0].path}: another robot program and no identified "
                               "frame: nothing to transfer")
@@ -364,6 +365,22 @@ class Transfer:
                           kappa=config.campaign.polish_kappa, seed=config.campaign.seed + len(X),
                           cross_check=False)
         return polished.params
+
+    def _with_earlier_drive(self, phi: VibrationPrior) -> VibrationPrior:
+        """The new frame's ``φ`` with the earlier campaign's vertical drive ``κ``.
+
+        One trial cannot fit ``κ`` (:data:`~objectives.frame.MIN_TRIALS_FOR_Z_GAIN`), and
+        without it ``φ`` misplaces the optimum even with the true frame: on the sister cell of
+        modes +10 % and damping ×0.7 the optimum of ``φ`` with the simulator's frame and
+        ``κ = 0`` is 6.5 % above the true one, with its ``κ`` 4.4 %. ``κ`` is how the lift pushes
+        the frame through the mount, the robot's and the mount's more than the frame's modes,
+        so the earlier cell's estimate is the better guess than none; the new campaign's own
+        surrogate fits its own from its third trial on.
+        """
+        earlier = self.fitted(0).vibration_prior_
+        if not isinstance(earlier, VibrationPrior):
+            return phi
+        return replace(phi, z_gain=earlier.z_gain)
 
     def _with_earlier_residual(self, phi: VibrationPrior) -> Callable[[ArrayLike], Any]:
         """The new frame's ``φ`` times the earlier campaign's learned ratio ``A/φ_old`` (its
