@@ -188,3 +188,29 @@ def test_a_new_td_on_the_same_cell_costs_one_trial(campaigns, tmp_path):
     rerun = _run("run", str(old_cfg), "--state", str(copy), "--budget", "7", "--json")
     assert rerun.returncode == 0, rerun.stderr
     assert len(load_state(copy).trials) == len(after.trials)
+
+
+def test_the_second_proposal_drives_the_new_frame_with_the_earlier_vertical_drive(campaigns):
+    """One trial cannot fit the vertical drive κ: the frame identified from it takes the earlier
+    campaign's κ, and keeps everything else the new cell's recordings say."""
+    from dataclasses import replace
+
+    from agent.config import parse_config
+    from agent.ledger import training_data, trial_recordings
+    from agent.model.priors import CellEstimate, VibrationPrior
+    from agent.transfer import Source, Transfer
+
+    _, _, old, new = campaigns
+    read = Source.load(old)
+    source = replace(read, vibration=replace(read.vibration, z_gain=0.1))
+    state = load_state(new)
+    config = parse_config(state.config, str(new))
+    X, Y, _ = training_data(state)
+    phi = VibrationPrior.identify(CellEstimate.from_config(config.cell), trial_recordings(state, new)[:1],
+                                  X[:1], Y[:1, 1])
+    assert phi.z_gain == 0.0  # too few trials for a κ of its own
+    driven = Transfer([source], config)._with_earlier_drive(phi)
+    assert driven.z_gain == 0.1 and driven == replace(phi, z_gain=0.1)
+    assert not np.allclose(driven(X), phi(X))  # the lift and the lower push the frame too
+    without = replace(read, vibration=None)  # an earlier campaign without a frame of its own
+    assert Transfer([without], config)._with_earlier_drive(phi) is phi
