@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    nice .venv/bin/python -m benchmarks.check_drift              # 10 seeds, ~25 min on 2 busy cores
+    nice .venv/bin/python -m benchmarks.check_drift              # 10 seeds, ~7 min, 2 cores at load 8
     nice .venv/bin/python -m benchmarks.check_drift --seeds 3
 
 Per seed: a finished campaign on the ``paper`` problem (:mod:`benchmarks.ttt.finished`,

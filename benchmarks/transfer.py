@@ -2,8 +2,8 @@
 
 Run from the repository root::
 
-    nice .venv/bin/python -m benchmarks.transfer --workers 2   # ~8 min a seed on 2 cores shared 3 ways
-    nice .venv/bin/python -m benchmarks.transfer --report-only             # tables from the cache
+    nice .venv/bin/python -m benchmarks.transfer                # ~4 min a seed, 1 worker, load 4–9
+    nice .venv/bin/python -m benchmarks.transfer --report-only  # tables from the cache
 
 Cases (target problem, hard Td; :mod:`benchmarks.ttt.problems`):
 
