@@ -165,7 +165,7 @@ class Campaign:
     adapter_factory : callable, optional
         Builds the adapter from the plain config (default :func:`adapters.load_adapter`).
     mode : {"active", "grid"}
-        Ax chooses the trials, or every ``[grid]`` point runs (the paper's baseline).
+        Sobol then model-chosen trials, or every ``[grid]`` point (the paper's baseline).
     warn : callable, optional
         Gets the one line that says the trials measure another cell than ``[cell]`` (once per
         campaign; default: a logged warning).
@@ -188,7 +188,7 @@ class Campaign:
         self.state_path = Path(state_path)
         self.adapter_factory = adapter_factory
         self.state = open_state(config, self.state_path, mode)
-        self.proposer = proposer_for(config, self.state.mode)
+        self.proposer = proposer_for(self.state.mode)
         self.envelope = envelope_for(config)
         self._optimizer: Optimizer | None = None  # Ax, imported and rebuilt on first use
         self._adapter: Adapter | None = None
@@ -257,11 +257,8 @@ class Campaign:
         return trial
 
     def _finish(self, trial: Trial, status: str, error: str | None = None, *, retire: bool = False) -> None:
-        """End a trial in the ledger and in Ax; ``retire`` keeps Ax from proposing it again.
-
-        A trial abandoned by Ctrl-C is marked FAILED in Ax, not ABANDONED: Ax would keep an
-        abandoned point pending for the rest of the campaign and bias every later proposal.
-        """
+        """End a trial in the ledger and in Ax; ``retire`` marks it ABANDONED there (never to
+        be proposed again), otherwise a failed or interrupted trial is FAILED."""
         # Ax is rebuilt from the ledger (as the trial still runs) before the ledger row changes.
         optimizer = self.optimizer if trial.ax_index is not None else None
         trial.status = status  # type: ignore[assignment]
@@ -269,9 +266,9 @@ class Campaign:
         if optimizer is not None and trial.ax_index is not None:
             if status == "completed":
                 optimizer.complete(trial.ax_index, trial.mean, trial.sem)
-            elif retire:  # Ax keeps it pending and never proposes it again
+            elif retire:
                 optimizer.abandon(trial.ax_index)
-            else:  # failed or interrupted: not pending; Ax may propose the point again
+            else:
                 optimizer.fail(trial.ax_index, error or status)
         self.save()
 
@@ -338,7 +335,7 @@ class Campaign:
     def run(self, budget: int | None = None, notify: ProgressCallback | None = None) -> CampaignState:
         """Spend the budget (total completed trials, the confirmation included).
 
-        Active mode: ``budget - 1`` trials are chosen by Ax; grid mode: every point of
+        Active mode: ``budget - 1`` trials, Sobol then model-chosen; grid mode: every point of
         ``[grid]``. Then the GA polishes the optimum on the final surrogate and one more trial
         confirms it on the adapter (budgets below :data:`MIN_BUDGET_FOR_POLISH` skip this).
         Returns the final state.

@@ -74,19 +74,20 @@ class Campaign(_Table):
     polish_kappa: float = Field(2.0, ge=0)
     # Optional early stop: end the search (then polish and confirm) once the expected
     # improvement of every one of the last `early_stop_trials` model-based proposals was below
-    # `early_stop_ei` (in the acquisition's objective: fitness for "fused", m/s² for
-    # "constrained"). Off by default: the budget is the engineer's to spend.
+    # `early_stop_ei` (the expected improvement of agent/model/acquisition.py, whatever the
+    # surrogate: of the fitness for "fused", of the vibration in m/s² for "constrained"). Off by
+    # default: the budget is the engineer's to spend.
     early_stop_ei: float | None = Field(None, gt=0)
     early_stop_trials: int = Field(3, ge=1)
     # Surrogates (agent/model/priors.py): "physics" (default: the analytic cycle time of
     # docs/method.md §1 as the cycle-time GP's prior mean, and a vibration prior, the response of
     # the commanded motion through a frame model, both on the cell identified from the trials so
     # far (docs/method.md §9.5) and refitted before every proposal, each kept only while it
-    # predicts the trials no worse than the plain GP (§9.6); proposals by
-    # agent/model/acquisition.py), "cycle_time" (the cycle-time
-    # prior alone, proposals by Ax) or "plain" (docs/method.md §5 as published, proposals by Ax).
-    # The priors need the fused acquisition. Unset: "physics" with the fused acquisition (chosen
-    # by the trials-to-target benchmark), "plain" with the constrained one.
+    # predicts the trials no worse than the plain GP (§9.6)), "cycle_time" (the cycle-time prior
+    # alone) or "plain" (docs/method.md §5 as published). Whichever, the proposals come from
+    # agent/model/acquisition.py on that surrogate. The priors need the fused acquisition. Unset:
+    # "physics" with the fused acquisition (chosen by the trials-to-target benchmark), "plain"
+    # with the constrained one.
     surrogate: Literal["plain", "cycle_time", "physics"] = "physics"
 
     @model_validator(mode="before")
@@ -100,7 +101,7 @@ class Campaign(_Table):
     def _priors_need_fused(self) -> Campaign:
         if self.surrogate != "plain" and self.acquisition != "fused":
             raise ValueError(f"surrogate = {self.surrogate!r} needs acquisition = 'fused' (the "
-                             "constrained mode's Ax constraint cannot see the prior mean)")
+                             "priors are tuned and benchmarked with the fused fitness only)")
         return self
 
 

@@ -1,15 +1,15 @@
 """Where a campaign's next trials come from: one small interface for every way of choosing them.
 
 A :class:`Proposer` turns the campaign as it stands into the next batch of candidates, each
-already a trial of the campaign's Ax experiment (Ax's own proposals, or points chosen here and
-attached), so that the ledger and Ax never disagree. The campaign's mode and ``[campaign]
-surrogate`` pick the proposer, in one place (:func:`proposer_for`):
+already a trial of the campaign's Ax experiment (Ax's Sobol trials, or points chosen here and
+attached), so that the ledger and Ax never disagree. The campaign's mode picks the proposer
+(:func:`proposer_for`):
 
 * grid mode: :class:`GridProposer`, the ``[grid]`` points in order (docs/method.md §8);
-* ``surrogate = "plain"`` or ``"cycle_time"``: :class:`AxProposer`, Ax's Sobol start, then its
-  BoTorch node (:mod:`agent.ax_engine`);
-* ``surrogate = "physics"``: :class:`PhysicsProposer`, Ax's Sobol start, then
-  :func:`agent.model.acquisition.propose` on the campaign's surrogate.
+* active mode: :class:`ModelProposer`, Ax's Sobol start (or, with ``run --from``, the
+  transfer's first proposals), then :func:`agent.model.acquisition.propose` on the campaign's
+  surrogate, whatever ``[campaign] surrogate``: that setting only chooses the surrogate's
+  priors (:func:`agent.ledger.physics_priors`, the one place it is read for the model).
 
 The GA optimum's confirmation trial is :func:`confirmation`, whatever the proposer.
 """
@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
-from agent.config import Config
 from agent.state import CampaignMode, TrialKind
 
 if TYPE_CHECKING:  # the campaign hands itself to the proposers; they need Ax only when asked
@@ -33,8 +32,8 @@ class Proposal:
     """One candidate, already a trial of the campaign's Ax experiment (or outside it).
 
     ``params`` is ``{"v": mm/s, "a": mm/s², "j": mm/s³}``; ``expected_improvement`` the
-    acquisition's value for a model trial (``None`` otherwise); ``surrogate`` which surrogate
-    chose it (:func:`surrogate_choice`; physics proposals only).
+    expected improvement for a model trial (``None`` otherwise); ``surrogate`` which surrogate
+    chose it (:func:`surrogate_choice`; model proposals only).
     """
 
     ax_index: int | None  # None: a trial Ax never sees (``quietframe check``)
@@ -77,18 +76,35 @@ def _grid_trials(campaign: Campaign) -> int:
     return sum(t.kind == "grid" for t in campaign.state.trials)
 
 
-class AxProposer:
-    """Ax's generation strategy: Sobol trials (``"initial"``), then its BoTorch node (``"model"``,
-    with Ax's acquisition value as the expected improvement)."""
+class ModelProposer:
+    """Ax's Sobol start until ``initial_trials`` trials are completed (``"initial"``), then
+    :func:`agent.model.acquisition.propose` on the campaign's surrogate (refitted to every
+    completed trial), its points attached to Ax (``"model"``, with their expected improvement).
+    A campaign started from earlier ones (``run --from``) replaces the Sobol start by the
+    transfer's proposals, one at a time, until ``campaign.model_from`` trials are completed
+    (:meth:`agent.transfer.Transfer.first_proposal`)."""
 
     def propose(self, campaign: Campaign, search_budget: int) -> list[Proposal]:
-        optimizer = campaign.optimizer
-        out = []
-        for index, params in optimizer.propose(_batch_size(campaign, search_budget)):
-            kind = optimizer.kind_of(index)
-            value = optimizer.expected_improvement(index) if kind == "model" else None
-            out.append(Proposal(index, params, kind, value))
-        return out
+        settings = campaign.config.campaign
+        n = len(campaign.state.counted())
+        q = _batch_size(campaign, search_budget)
+        if n < campaign.model_from and campaign.transfer is not None:
+            from agent.ledger import training_data
+
+            X, Y, _ = training_data(campaign.state)
+            params = campaign.transfer.first_proposal(X, Y, campaign.recordings())
+            return [Proposal(campaign.optimizer.attach(params), params, "transfer")]
+        if n < campaign.model_from:
+            return [Proposal(index, params, "initial")
+                    for index, params in campaign.optimizer.propose(min(q, campaign.model_from - n))]
+        from agent.model.acquisition import propose
+
+        gp = campaign.surrogate()
+        choice = surrogate_choice(gp)
+        found = propose(gp, campaign.td_s, q=q, seed=settings.seed + len(campaign.state.trials),
+                        objective=settings.acquisition)
+        return [Proposal(campaign.optimizer.attach(p.params), p.params, "model",
+                         p.expected_improvement, choice) for p in found]
 
     def done(self, campaign: Campaign, search_budget: int) -> bool:
         """The search budget is spent, or the optional early stop says the model expects no
@@ -96,47 +112,14 @@ class AxProposer:
         return len(campaign.state.counted()) >= search_budget or campaign.stopped_early()
 
 
-class PhysicsProposer(AxProposer):
-    """Ax's Sobol start until ``initial_trials`` trials are completed, then
-    :func:`agent.model.acquisition.propose` on the campaign's surrogate (refitted to every completed
-    trial), its points attached to Ax. A campaign started from earlier ones (``run --from``)
-    replaces the Sobol start by the transfer's proposals, one at a time, until
-    ``campaign.model_from`` trials are completed (:meth:`agent.transfer.Transfer.first_proposal`).
-    Done as :class:`AxProposer` is."""
-
-    def propose(self, campaign: Campaign, search_budget: int) -> list[Proposal]:
-        settings = campaign.config.campaign
-        n = len(campaign.state.counted())
-        if campaign.transfer is not None and n < campaign.model_from:
-            from agent.ledger import training_data
-
-            X, Y, _ = training_data(campaign.state)
-            params = campaign.transfer.first_proposal(X, Y, campaign.recordings())
-            return [Proposal(campaign.optimizer.attach(params), params, "transfer")]
-        if n < campaign.model_from:
-            return super().propose(campaign, search_budget)
-        from agent.model.acquisition import propose
-
-        gp = campaign.surrogate()
-        choice = surrogate_choice(gp)
-        found = propose(gp, campaign.td_s, q=_batch_size(campaign, search_budget),
-                        seed=settings.seed + len(campaign.state.trials))
-        return [Proposal(campaign.optimizer.attach(p.params), p.params, "model",
-                         p.expected_improvement, choice) for p in found]
-
-
 def _batch_size(campaign: Campaign, search_budget: int) -> int:
     """``q``: the batch size, or fewer when fewer trials are left in the search budget."""
     return min(campaign.config.campaign.batch_size, search_budget - len(campaign.state.counted()))
 
 
-def proposer_for(config: Config, mode: CampaignMode) -> Proposer:
-    """The proposer of a campaign in ``mode`` with ``config`` (see the module docstring)."""
-    if mode == "grid":
-        return GridProposer()
-    if config.campaign.surrogate == "physics":
-        return PhysicsProposer()
-    return AxProposer()
+def proposer_for(mode: CampaignMode) -> Proposer:
+    """The proposer of a campaign in ``mode`` (see the module docstring)."""
+    return GridProposer() if mode == "grid" else ModelProposer()
 
 
 def confirmation(campaign: Campaign, polished: Polished) -> Proposal:

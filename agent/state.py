@@ -43,7 +43,7 @@ TrialStatus = Literal["running", "completed", "failed", "abandoned"]
 # "transfer": proposed from earlier campaigns (agent.transfer); "check": a re-measurement by
 # ``quietframe check`` (agent.check), in the ledger but not in the model's data nor the budget.
 TrialKind = Literal["initial", "model", "grid", "confirm", "transfer", "check"]
-CampaignMode = Literal["active", "grid"]  # Ax chooses the trials, or the paper's full grid
+CampaignMode = Literal["active", "grid"]  # Sobol then the model chooses, or the paper's full grid
 
 
 class StateError(ValueError):
@@ -99,7 +99,7 @@ class Trial(_Data):
     note: str | None = None
     recordings: RecordingsRef | None = None
     predicted: dict[str, Any] | None = None  # the surrogate's view, for GA-polished trials
-    expected_improvement: float | None = None  # the acquisition's value when Ax proposed it
+    expected_improvement: float | None = None  # of a model trial (agent/model/acquisition.py)
     # The surrogate that chose a model trial, per output: {"used": "physics" | "plain", and the
     # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats)}.
     surrogate: dict[str, dict[str, Any]] | None = None

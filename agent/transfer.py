@@ -188,8 +188,8 @@ class Transfer:
             A source is unreadable or changed since the campaign started from it, or ``paths``
             differ from the ones a resumed campaign started from.
         ConfigError
-            ``[campaign] surrogate`` is not ``"physics"`` (transferred proposals are made
-            outside Ax, as the physics surrogate's are).
+            ``[campaign] surrogate`` is not ``"physics"`` (the transfer carries the vibration
+            prior over, which only the physics surrogate has).
         """
         recorded = [p for p in state.provenance if p.get("kind") == "campaign"]
         given = [str(Path(p).resolve()) for p in paths]

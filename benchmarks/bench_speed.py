@@ -14,8 +14,8 @@ folder, and times, on the default physics surrogate:
 * **search** — the physics-default search on the fitted GP (``agent.model.acquisition.propose``);
 * **proposal** — all of one physics-default proposal as the campaign makes it: cell, frame,
   GP fit and search (``fit_surrogate`` on the recordings held in memory, then ``propose``),
-  against **Ax** — one plain proposal through Ax's BoTorch node, its GP fit included
-  (:mod:`benchmarks.bench_proposal`);
+  against **plain** — one plain-surrogate proposal (GP fit and gradient search,
+  :mod:`benchmarks.bench_proposal`);
 * **GA** — polish of four targets side by side (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B
   cross-check; ``polish_many``, as ``quietframe polish --target …``) plus the 10-point
   trade-off curve, on the fitted surrogate;
@@ -128,15 +128,13 @@ def _cli_s(*args: str, repeats: int = REPEATS) -> Timing:
                      cpu=_children_cpu_s)
 
 
-def _ax_proposal_s(n: int) -> Timing:
-    """One plain proposal through Ax's BoTorch node at ``n`` trials, each on a freshly filled
-    client (as a resumed campaign rebuilds its own; :func:`benchmarks.bench_proposal.time_proposals`)."""
-    from agent import ax_engine
-    from benchmarks.bench_proposal import filled_client
+def _plain_proposal_s(n: int) -> Timing:
+    """One plain-surrogate proposal at ``n`` trials, its GP fit included
+    (:func:`benchmarks.bench_proposal.plain_proposal`)."""
+    from benchmarks.bench_proposal import plain_proposal
 
-    ax_engine.propose(filled_client("fused", n), 1)  # warm-up: first BoTorch proposal in the process
-    fresh = iter([filled_client("fused", n) for _ in range(REPEATS)])
-    return _median_s(lambda: ax_engine.propose(next(fresh), 1))
+    plain_proposal("fused", n)  # warm-up: the first gradient search in the process
+    return _median_s(lambda: plain_proposal("fused", n))
 
 
 def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
@@ -179,7 +177,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
         "proposal": _median_s(proposal),
-        "Ax": _ax_proposal_s(n),
+        "plain": _plain_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),
         "status": _cli_s("status", str(path)),
         **({"polish CLI": _cli_s("polish", str(path), "--target", *map(str, TARGETS_S),
@@ -219,8 +217,10 @@ def _save_lines(saves: dict[int, dict[str, float]], load: float) -> list[str]:
         "tens of milliseconds at 300 trials, three writes per trial. Schema 1 (a569c3f) added Ax's "
         "snapshot to every write: 0.127 / 1.131 / 3.379 s of snapshot + 0.016 / 0.044 / 0.104 s of "
         "write at 10 / 100 / 300 trials (same machine, load 7.6). The Ax work moved to the resume, "
-        "once per process: the rebuild goes through Ax's `Client.complete_trial`, which re-sorts "
-        "Ax's whole data table at every call, so it grows with the square of the trials. "
+        "once per process: the rebuild attaches every trial and then all completed trials' data in "
+        "one `Experiment.attach_data` call (`agent/ax_engine.py:complete_many`), so it is linear in "
+        "the trials (completing them one by one through `Client.complete_trial`, which re-combines "
+        "Ax's whole data table at every call, took 0.21 / 2.16 / 7.66 s, growing with their square). "
         f"Median of {REPEATS}; load average {load:.1f} when the saves were measured.",
     ]
 
@@ -276,8 +276,8 @@ def main(argv: list[str] | None = None) -> None:
         f"compared with); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates; "
         "search: the physics-default search on the fitted GP; proposal: all of one physics-default "
         "proposal (cell + frame + GP fit + search, recordings in memory as in a campaign); "
-        "Ax: one plain proposal through Ax's BoTorch node, GP fit included (bench_proposal's "
-        "client): the column to compare with proposal; GA: polish of "
+        "plain: one plain-surrogate proposal, GP fit and gradient search (bench_proposal's): "
+        "the column to compare with proposal; GA: polish of "
         f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) + the 10-point trade-off "
         "curve; "
         "status: the command in a fresh process, on a state holding the campaign's stored "

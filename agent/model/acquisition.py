@@ -1,96 +1,91 @@
-"""Expected improvement of the priority-fused fitness ``F`` (docs/method.md §6), two ways.
+"""Expected improvement of the fused fitness on the surrogate, and the search for its maximum.
 
-* For Ax's BoTorch node (``surrogate = "plain"`` / ``"cycle_time"``): the noisy expected
-  improvement of ``−F``, :class:`FusedFitnessAcquisition`.
-* For the physics-informed campaign (``surrogate = "physics"``): a Monte-Carlo expected
-  improvement on :class:`~agent.model.surrogate.TwoKernelGPR` and its gradient-free search,
-  :func:`propose` (second part of this docstring).
+Reference: docs/method.md §6 (the paper's eqs. 30-35) for the fitness ``F = h(T) + Â`` of
+:func:`objectives.fitness.fused_fitness`; Jones et al., "Efficient Global Optimization of
+Expensive Black-Box Functions", J. Global Optim. 13 (1998), for expected improvement; Ament
+et al., "Unexpected Improvements to Expected Improvement for Bayesian Optimization", NeurIPS
+2023, for its logarithm (BoTorch's ``qLogExpectedImprovement``).
 
-Reference: docs/method.md §6 (the paper's eqs. 30-35) for the fitness
-``F = h(T) + Â`` of :func:`objectives.fitness.fused_fitness`; Ament et al., "Unexpected
-Improvements to Expected Improvement for Bayesian Optimization", NeurIPS 2023, for
-``qLogNoisyExpectedImprovement``.
-
-The acquisition value of a batch ``X`` (``q x 3``) is::
-
-    log E[ max(0, max_j −F(T_j, A_j) − max_{x_b in X_baseline} −F(T_b, A_b)) ]
-
-with ``(T, A)`` joint posterior samples of cycle time and vibration at ``X`` and the
-observed points (both GPs, raw units). :class:`FusedFitnessObjective` is the MC objective
-``−F``; :class:`FusedFitnessAcquisition` plugs it into Ax.
-
-Why a custom Ax ``Acquisition`` (and not ``botorch_acqf_options={"objective": ...}``): Ax
-JSON-encodes a generation node's ``generator_kwargs`` and has no encoder for MC objectives or
-callables, so the objective must be *built* at generation time from plain options. This
-class reads them from ``acquisition_options`` (floats and lists only, so a saved Ax client
-round-trips) and overrides ``get_botorch_objective_and_transform``. It is registered by
-:func:`agent.ax_engine.register_with_ax`.
-
-Units: the campaign's BoTorch node runs with *no* Ax outcome transforms (no ``Winsorize``,
-``BilogY`` or ``StandardizeY``) and a BoTorch ``Standardize`` outcome transform inside each
-GP, so the model's posterior, its training data and hence the samples ``−F`` sees are in raw
-units (s, m/s²). ``tests/agent/model/test_acquisition.py`` checks ``F`` inside Ax against
-``fused_fitness`` on the raw data.
-
-Cycle-time prior (``[campaign] surrogate = "cycle_time"``, :mod:`agent.model.priors`): the
-``cycle_time`` metric Ax models is then the residual ``T − T_model(x)``, and the objective
-adds ``T_model`` of each point back to the cycle-time samples before ``F``. The points
-``X`` the objective receives are in Ax's unit cube (``UnitX``); they are mapped back to raw
-units over the search box passed as the ``bounds`` option. ``T_model`` is operator-only
-torch code, so the acquisition optimiser's gradients w.r.t. ``X`` include it.
-
-The physics-informed campaign's proposals (``[campaign] surrogate = "physics"``): Jones et
-al. (1998) for expected improvement.
-
-The next trial maximises the expected improvement of ``−F`` over the best trial so far::
+Every model-based proposal of a campaign is made here, whatever ``[campaign] surrogate``: the
+surrogate (:class:`~agent.model.surrogate.TwoKernelGPR`, with the priors its mode asks for)
+is refitted to the completed trials, and the next point maximises::
 
     EI(x) = E[ max(0, F_best − F(T(x), A(x))) ],   F_best = min_i F(μ_T(x_i), μ_A(x_i))
 
-with ``(T, A)`` drawn from the surrogate's posterior at ``x`` (:class:`~agent.model.surrogate.
-TwoKernelGPR` with both physics priors; ``F_best`` by the posterior means at the observed
-points, so a lucky noisy measurement is not the bar) and ``Â`` normalised over the observed
-vibration range widened as in the Ax acquisition (:func:`agent.model.acquisition.
-padded_vibration_range`).
+with ``(T, A)`` joint posterior samples of the surrogate's BoTorch model
+(:class:`~agent.model.surrogate.SurrogateModel`, raw units) at ``x``; ``F_best`` is taken at
+the posterior means of the trials, so a lucky noisy measurement is not the bar; ``Â`` is
+normalised over the observed vibration range widened by :data:`VIB_RANGE_PAD`. With
+``[campaign] acquisition = "constrained"`` the objective is ``−A`` under the constraint
+``T <= Td`` (BoTorch's smooth feasibility weighting) and ``best`` the least posterior-mean
+vibration of the trials whose posterior-mean cycle time meets Td. The acquisition is
+BoTorch's ``qLogExpectedImprovement`` on quasi-random base samples shared by every
+candidate (seeded: a point's value does not depend on the batch it is evaluated in, and a
+resumed campaign proposes the same point again); ``EI = exp`` of its value is what the
+ledger records and ``early_stop_ei`` compares.
 
-Why not Ax's BoTorch node: the vibration prior ``φ`` is refitted from the recordings before
-every proposal, while the data Ax stores for a trial are fixed; and ``φ`` is numpy code (the
-door path's commanded acceleration and an FFT), so the acquisition has no gradient in ``x``
-for L-BFGS-B. The search is therefore gradient-free: a scrambled Sobol set of the box plus
-Gaussian perturbations around the best trials, then Nelder-Mead from the best distinct
-candidates, all on the unit cube (the Nelder-Mead runs side by side, one posterior call per
-step for all of them: :func:`agent.model.search.run_in_lockstep`). The campaign attaches the point to Ax
-(``attach_trial``), so the ledger and the Ax experiment hold it like any other trial.
+One search entry, :func:`maximize`, picks the method from the model:
+
+* gradients where the model has them (no vibration prior: the GPs and ``T_model`` are torch
+  code end to end): BoTorch's ``optimize_acqf``, multi-start L-BFGS-B on the unit cube from
+  the best of :data:`RAW_SAMPLES` quasi-random points;
+* gradient-free where it does not (the vibration prior ``φ`` is numpy code: the door path's
+  commanded acceleration and an FFT): a scrambled Sobol set of the box plus Gaussian
+  perturbations around the best trials, then Nelder-Mead from the best distinct candidates,
+  side by side with one posterior call per step for all of them
+  (:func:`agent.model.search.run_in_lockstep`).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Literal
 
 import numpy as np
 import torch
-from ax.generators.torch.botorch_modular.acquisition import Acquisition
-from botorch.acquisition.acquisition import AcquisitionFunction
-from botorch.acquisition.objective import MCAcquisitionObjective, PosteriorTransform
-from botorch.models.model import Model
+from botorch.acquisition.logei import qLogExpectedImprovement
+from botorch.acquisition.objective import GenericMCObjective, MCAcquisitionObjective
+from botorch.exceptions.warnings import OptimizationWarning
+from botorch.optim import optimize_acqf
+from botorch.sampling import SobolQMCNormalSampler
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import qmc
 from torch import Tensor
 
-from agent.model.priors import CycleTimePrior
 from agent.model.search import BatchFitness, distinct_starts, nelder_mead_polish, run_in_lockstep
-from agent.model.surrogate import DTYPE, INPUTS, OUTPUTS, TwoKernelGPR, torch_threads
+from agent.model.surrogate import DTYPE, INPUTS, TwoKernelGPR, torch_threads
 from objectives.fitness import fused_fitness, vibration_range
 
-CYCLE_TIME = "cycle_time"  # metric names, shared with agent.ax_engine
-VIBRATION = "vibration"
+Objective = Literal["fused", "constrained"]
 # Tuned by us: the normalisation range of Â inside the acquisition is the observed vibration
 # range widened by this fraction of its span on both sides. F clips Â to [0, 1); without
 # the margin a sample quieter than the quietest observation would score exactly like it, and
 # when the quietest observation is also the incumbent the improvement (and its gradient)
 # would vanish. With 0.5 the observed data map into [0.25, 0.75].
 VIB_RANGE_PAD = 0.5
+# Ours, measured on the benchmark problems: posterior draws per point (quasi-random, shared).
+N_SAMPLES = 128
+# Gradient search (BoTorch optimize_acqf), chosen by the trials-to-target benchmark (BoTorch's
+# and Ax's defaults: 20 restarts from 1024 raw points, L-BFGS-B up to 2000 iterations with 20
+# line-search steps): robot time, not proposal time, is what a campaign spends. F jumps at
+# T = Td, so line searches end "ABNORMAL" now and then; the best point found is kept.
+NUM_RESTARTS = 10
+RAW_SAMPLES = 512
+MAXITER = 100
+MAXLS = 10
+# Ours (gradient-free search): Sobol points of the box, and perturbations (σ = LOCAL_STEP of
+# the box per input) around each of the LOCAL_CENTRES best trials by posterior-mean score.
+N_SOBOL_POINTS = 512
+LOCAL_CENTRES = 4
+N_LOCAL = 64
+LOCAL_STEP = 0.05
+# Ours: Nelder-Mead refinement from this many distinct best candidates, each this many calls.
+NM_STARTS = 3
+NM_MAXFEV = 40
+# Ours: points of one batch are at least this far apart (unit cube, Euclidean).
+BATCH_MIN_DISTANCE = 0.05
 
 
 class FusedFitnessObjective(MCAcquisitionObjective):
@@ -102,65 +97,25 @@ class FusedFitnessObjective(MCAcquisitionObjective):
         Required cycle time ``Td``, s.
     vib_lo, vib_hi : float
         Normalisation range of the vibration ``A``, m/s².
-    cycle_time_index, vibration_index : int
-        Columns of the model's outputs holding ``T`` (s) and ``A`` (m/s²).
-    cycle_time_prior : CycleTimePrior, optional
-        When given, the ``T`` column holds the residual ``T − T_model`` and ``T_model(x)``
-        is added back (needs ``X`` in :meth:`forward`).
-    bounds : array_like of shape (2, 3), optional
-        Search box (raw units) over which ``X`` was mapped to the unit cube; required with
-        ``cycle_time_prior``.
 
     Examples
     --------
-    >>> obj = FusedFitnessObjective(0.8, 2.0, 4.0, 0, 1)
+    >>> obj = FusedFitnessObjective(0.8, 2.0, 4.0)
     >>> obj(torch.tensor([[[0.7, 3.0]]]))
     tensor([[-0.5000]])
     """
 
-    def __init__(
-        self,
-        td_s: float,
-        vib_lo: float,
-        vib_hi: float,
-        cycle_time_index: int = 0,
-        vibration_index: int = 1,
-        cycle_time_prior: CycleTimePrior | None = None,
-        bounds: Any = None,
-    ) -> None:
+    def __init__(self, td_s: float, vib_lo: float, vib_hi: float) -> None:
         super().__init__()
-        self.td_s = float(td_s)
-        self.vib_lo = float(vib_lo)
-        self.vib_hi = float(vib_hi)
-        self.cycle_time_index = int(cycle_time_index)
-        self.vibration_index = int(vibration_index)
+        self.td_s, self.vib_lo, self.vib_hi = float(td_s), float(vib_lo), float(vib_hi)
         fused_fitness(self.td_s, self.vib_lo, self.td_s, self.vib_lo, self.vib_hi)  # validates
-        self.cycle_time_prior = cycle_time_prior
-        if cycle_time_prior is not None:
-            box = np.asarray(bounds, dtype=float)
-            if box.shape != (2, 3) or not np.all(box[1] > box[0]):
-                raise ValueError(f"bounds must be a (2, 3) box with hi > lo, got {bounds!r}")
-            self.register_buffer("_lo", torch.as_tensor(box[0], dtype=torch.float64))
-            self.register_buffer("_span", torch.as_tensor(box[1] - box[0], dtype=torch.float64))
 
     def forward(self, samples: Tensor, X: Tensor | None = None) -> Tensor:
-        """``−F`` of ``sample_shape x batch_shape x q x m`` samples -> ``... x q``.
-
-        ``X`` (``batch_shape x q x 3``, unit cube) is needed only with a cycle-time prior.
-        """
-        cycle_time = samples[..., self.cycle_time_index]
-        vibration = samples[..., self.vibration_index]
-        if self.cycle_time_prior is not None:
-            if X is None:
-                raise ValueError("FusedFitnessObjective with a cycle-time prior needs X")
-            raw = self._lo.to(X) + X * self._span.to(X)  # unit cube -> mm/s, mm/s², mm/s³
-            cycle_time = cycle_time + self.cycle_time_prior(raw)
-        return -fused_fitness(cycle_time, vibration, self.td_s, self.vib_lo, self.vib_hi)
+        """``−F`` of ``sample_shape x batch_shape x q x 2`` samples (T in s, A in m/s²) -> ``... x q``."""
+        return -fused_fitness(samples[..., 0], samples[..., 1], self.td_s, self.vib_lo, self.vib_hi)
 
 
-def padded_vibration_range(
-    vibration: Any, pad: float = VIB_RANGE_PAD
-) -> tuple[float, float]:
+def padded_vibration_range(vibration: ArrayLike, pad: float = VIB_RANGE_PAD) -> tuple[float, float]:
     """Observed vibration range ``(lo, hi)`` widened by ``pad × span`` each side, m/s².
 
     Parameters
@@ -177,194 +132,172 @@ def padded_vibration_range(
     return lo - pad * span, hi + pad * span
 
 
-class FusedFitnessAcquisition(Acquisition):
-    """Ax ``Acquisition`` whose MC objective is ``−F`` of :class:`FusedFitnessObjective`.
+@dataclass(frozen=True)
+class Acquisition:
+    """The acquisition of one proposal and what it was built from.
 
-    Use it with ``botorch_acqf_class=qLogNoisyExpectedImprovement``. The experiment's
-    optimization config stays "minimise vibration subject to ``cycle_time <= Td``" (so Ax's
-    bookkeeping, e.g. its best-point logic, means the same thing as in the constrained mode);
-    this class replaces Ax's objective and drops the outcome constraint, which ``F`` already
-    encodes as its penalty ``h(T)``.
-
-    ``options`` (Ax's ``acquisition_options``, plain JSON data):
-
-    ``td_s`` : float, required
-        Required cycle time, s.
-    ``vib_range`` : [float, float] or None, default None
-        Fixed normalisation range of the vibration, m/s². ``None``: the range of the observed
-        vibrations at generation time, widened by ``vib_range_pad``.
-    ``vib_range_pad`` : float, default :data:`VIB_RANGE_PAD`
-    ``cycle_time_prior`` : {"stroke_mm": mm, "dwell_s": s} or None, default None
-        The analytic cycle time the ``cycle_time`` metric is a residual against
-        (:meth:`agent.model.priors.CycleTimePrior.as_options`).
-    ``bounds`` : [[lo_v, lo_a, lo_j], [hi_v, hi_a, hi_j]], required with ``cycle_time_prior``
-        The search box, raw units (to map Ax's unit-cube points back).
+    Attributes
+    ----------
+    function : qLogExpectedImprovement
+        On the surrogate's :class:`~agent.model.surrogate.SurrogateModel` (unit-cube inputs).
+    trial_scores : ndarray of shape (n,)
+        Each completed trial's score by the posterior mean, lower is better (``F``, or the
+        vibration with ``inf`` where the cycle time misses Td): ranks the trials.
     """
 
-    def _subset_model(
-        self,
-        model: Model,
-        objective_weights: Tensor,
-        outcome_constraints: tuple[Tensor, Tensor] | None = None,
-    ) -> tuple[Model, Tensor, tuple[Tensor, Tensor] | None]:
-        # Both outputs enter F; keep the model whole and leave the constraint to h(T).
-        return model, objective_weights, None
-
-    def get_botorch_objective_and_transform(
-        self,
-        botorch_acqf_class: type[AcquisitionFunction],
-        model: Model,
-        objective_weights: Tensor,
-        outcome_constraints: tuple[Tensor, Tensor] | None = None,
-        X_observed: Tensor | None = None,
-        learned_objective_preference_model: Model | None = None,
-    ) -> tuple[MCAcquisitionObjective | None, PosteriorTransform | None]:
-        return self.fused_objective(), None
-
-    def fused_objective(self) -> FusedFitnessObjective:
-        """The objective ``−F`` for the current surrogate (its outcome order and data)."""
-        if "td_s" not in self.options:
-            raise ValueError("FusedFitnessAcquisition needs acquisition_options['td_s']")
-        outcomes = list(self.surrogate.outcomes)
-        for name in (CYCLE_TIME, VIBRATION):
-            if name not in outcomes:
-                raise ValueError(f"the surrogate models {outcomes}, missing {name!r}")
-        fixed = self.options.get("vib_range")
-        if fixed is not None:
-            vib_lo, vib_hi = (float(x) for x in fixed)
-        else:
-            vib_lo, vib_hi = padded_vibration_range(
-                self._observed(VIBRATION), self.options.get("vib_range_pad", VIB_RANGE_PAD)
-            )
-        prior = self.options.get("cycle_time_prior")
-        return FusedFitnessObjective(
-            td_s=self.options["td_s"],
-            vib_lo=vib_lo,
-            vib_hi=vib_hi,
-            cycle_time_index=outcomes.index(CYCLE_TIME),
-            vibration_index=outcomes.index(VIBRATION),
-            cycle_time_prior=None if prior is None else CycleTimePrior.from_options(prior),
-            bounds=self.options.get("bounds"),
-        )
-
-    def _observed(self, name: str) -> Tensor:
-        """Training observations of one metric, raw units, shape ``(n,)``."""
-        for dataset in self.surrogate.training_data:
-            if name in dataset.outcome_names:
-                return dataset.Y[..., dataset.outcome_names.index(name)].reshape(-1)
-        raise ValueError(f"no training data for metric {name!r}")
+    function: qLogExpectedImprovement
+    trial_scores: NDArray[np.float64]
 
 
-# -------------------------------------------------------------- the physics campaign's proposals
-# Ours, measured on the benchmark problems (a few seconds per proposal on 2 cores, most of it
-# in φ): posterior draws per point (common random numbers within one proposal).
-N_SAMPLES = 128
-# Ours: Sobol points of the box, and perturbations (σ = LOCAL_STEP of the box per input) around
-# each of the LOCAL_CENTRES best trials by posterior-mean fitness.
-N_SOBOL_POINTS = 512
-LOCAL_CENTRES = 4
-N_LOCAL = 64
-LOCAL_STEP = 0.05
-# Ours: Nelder-Mead refinement from this many distinct best candidates, each this many calls.
-NM_STARTS = 3
-NM_MAXFEV = 40
-# Ours: points of one batch are at least this far apart (unit cube, Euclidean).
-BATCH_MIN_DISTANCE = 0.05
+def build_acquisition(gp: TwoKernelGPR, td_s: float, *, objective: Objective = "fused",
+                      seed: int = 0) -> Acquisition:
+    """The log expected improvement of ``objective`` on the fitted ``gp`` (module docstring).
+
+    Parameters
+    ----------
+    gp : TwoKernelGPR
+        Fitted to the completed trials (``X_train_``, ``Y_train_``).
+    td_s : float
+        Required cycle time, s.
+    objective : {"fused", "constrained"}
+        ``−F``, or ``−A`` subject to ``T <= Td``.
+    seed : int
+        Seeds the quasi-random base samples.
+    """
+    mean, _ = gp.predict(gp.X_train_)
+    sampler = SobolQMCNormalSampler(sample_shape=torch.Size([N_SAMPLES]), seed=seed)
+    if objective == "fused":
+        vib_range = padded_vibration_range(gp.Y_train_[:, 1])
+        scores = np.asarray(fused_fitness(mean[:, 0], mean[:, 1], td_s, *vib_range), dtype=float)
+        function = qLogExpectedImprovement(gp.model_, best_f=-float(scores.min()), sampler=sampler,
+                                           objective=FusedFitnessObjective(td_s, *vib_range))
+    elif objective == "constrained":
+        scores = np.where(mean[:, 0] <= td_s, mean[:, 1], np.inf)
+        # None feasible yet: any feasible point improves on the loudest trial.
+        best = float(scores.min()) if np.isfinite(scores).any() else float(mean[:, 1].max())
+        function = qLogExpectedImprovement(
+            gp.model_, best_f=-best, sampler=sampler,
+            objective=GenericMCObjective(lambda samples, X=None: -samples[..., 1]),
+            constraints=[lambda samples: samples[..., 0] - td_s])
+    else:
+        raise ValueError(f"objective must be 'fused' or 'constrained', got {objective!r}")
+    return Acquisition(function, scores)
+
+
+def log_ei_of_unit(acquisition: Acquisition, unit: ArrayLike) -> NDArray[np.float64]:
+    """The log expected improvement of each point alone (``q = 1``) at unit-cube rows ``unit``
+    (m, 3) -> (m,); one posterior call."""
+    U = torch.as_tensor(np.asarray(unit, dtype=float).reshape(-1, 1, len(INPUTS)), dtype=DTYPE)
+    with torch.no_grad(), torch_threads():
+        return acquisition.function(U).numpy()
+
+
+def expected_improvement(gp: TwoKernelGPR, X: ArrayLike, td_s: float, *, objective: Objective = "fused",
+                         seed: int = 0) -> NDArray[np.float64]:
+    """``EI`` at raw points ``X`` (m, 3), mm/s, mm/s², mm/s³ -> (m,): dimensionless for the fused
+    fitness, m/s² for the constrained vibration; each point alone."""
+    lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
+    unit = (np.asarray(X, dtype=float).reshape(-1, len(INPUTS)) - lo) / span
+    return np.exp(log_ei_of_unit(build_acquisition(gp, td_s, objective=objective, seed=seed), unit))
+
+
+def maximize(acquisition: Acquisition, gp: TwoKernelGPR, q: int, seed: int) -> NDArray[np.float64]:
+    """``q`` distinct unit-cube points of high acquisition value, best first, shape (q, 3).
+
+    With gradients (``gp.model_.differentiable``) BoTorch's ``optimize_acqf`` (``q > 1``:
+    sequentially, each point given the ones before as pending); without, the gradient-free
+    search (module docstring), whose batch is the best local optima found from distinct starts,
+    at least :data:`BATCH_MIN_DISTANCE` apart.
+    """
+    if gp.model_.differentiable:
+        return _gradient_search(acquisition, q, seed)
+    return _gradient_free_search(acquisition, gp, q, seed)
+
+
+def _gradient_search(acquisition: Acquisition, q: int, seed: int) -> NDArray[np.float64]:
+    cube = torch.stack([torch.zeros(len(INPUTS), dtype=DTYPE), torch.ones(len(INPUTS), dtype=DTYPE)])
+    with torch_threads(), torch.random.fork_rng(), warnings.catch_warnings():
+        torch.manual_seed(seed)
+        # F's step at T = Td ends some line searches "ABNORMAL"; the best point found is kept,
+        # and a retry from fresh starts would only double the time.
+        warnings.simplefilter("ignore", OptimizationWarning)
+        candidates, _ = optimize_acqf(acquisition.function, bounds=cube, q=q, num_restarts=NUM_RESTARTS,
+                                      raw_samples=RAW_SAMPLES, sequential=q > 1,
+                                      options={"maxiter": MAXITER, "maxls": MAXLS},
+                                      retry_on_optimization_warning=False)
+    return candidates.detach().numpy().reshape(q, len(INPUTS))
+
+
+def _gradient_free_search(
+    acquisition: Acquisition, gp: TwoKernelGPR, q: int, seed: int
+) -> NDArray[np.float64]:
+    lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
+    rng = np.random.default_rng(seed)
+    sobol = qmc.Sobol(len(INPUTS), scramble=True, seed=rng).random(N_SOBOL_POINTS)
+    centres = (gp.X_train_[np.argsort(acquisition.trial_scores, kind="stable")[:LOCAL_CENTRES]] - lo) / span
+    local = np.clip(np.repeat(centres, N_LOCAL, axis=0)
+                    + LOCAL_STEP * rng.standard_normal((len(centres) * N_LOCAL, len(INPUTS))), 0.0, 1.0)
+    unit = np.vstack([sobol, local])
+
+    def value(u: NDArray[np.float64]) -> NDArray[np.float64]:
+        return log_ei_of_unit(acquisition, np.clip(u, 0.0, 1.0))
+
+    values = value(unit)
+    order = np.argsort(-values, kind="stable")
+
+    def refine(i: int) -> Callable[[BatchFitness], tuple[float, NDArray[np.float64]]]:
+        def task(request: BatchFitness) -> tuple[float, NDArray[np.float64]]:
+            u, neg, _ = nelder_mead_polish(lambda u: -float(request(u[None, :])[0]), unit[i],
+                                           -float(values[i]), maxfev=NM_MAXFEV)
+            return -neg, u
+        return task
+
+    # The searches run side by side, one pooled posterior call per step; each sees the values it
+    # would see alone (shared base samples), so the result is that of running them one by one.
+    starts = distinct_starts(unit, order, max(NM_STARTS, q), BATCH_MIN_DISTANCE)
+    found = run_in_lockstep(value, [refine(i) for i in starts])
+    found += [(float(values[i]), unit[i]) for i in order]  # fall-backs if the refined ones merge
+    found.sort(key=lambda item: -item[0])
+    chosen: list[NDArray[np.float64]] = []
+    for _, u in found:
+        if all(np.linalg.norm(u - c) >= BATCH_MIN_DISTANCE for c in chosen):
+            chosen.append(u)
+        if len(chosen) == q:
+            break
+    return np.array(chosen)
 
 
 @dataclass(frozen=True)
 class Proposal:
-    """The next trial: ``params`` {"v": mm/s, "a": mm/s², "j": mm/s³} and its expected
-    improvement of the fused fitness (dimensionless, >= 0)."""
+    """The next trial: ``params`` {"v": mm/s, "a": mm/s², "j": mm/s³} and the expected
+    improvement there (alone; dimensionless for the fused fitness, m/s² constrained; >= 0)."""
 
     params: dict[str, float]
     expected_improvement: float
 
 
-def fused_expected_improvement(
-    gp: TwoKernelGPR, X: ArrayLike, td_s: float, vib_range: tuple[float, float], best_f: float,
-    *, n_samples: int = N_SAMPLES, seed: int = 0, shared_draws: bool = False,
-) -> NDArray[np.float64]:
-    """Monte-Carlo ``EI`` of ``−F`` at rows ``X`` (m, 3), raw units -> (m,), dimensionless.
-
-    Each point's marginal posterior is sampled (``q = 1``) from standard-normal base samples
-    drawn after seeding torch with ``seed``: one independent set per row (``shared_draws =
-    False``; the same ``seed`` gives the same draws for the same number of points), or the one
-    set a lone point gets, for every row (``shared_draws``: a point's value then does not
-    depend on the batch it comes in, so local searches can pool their points).
-    """
-    X = np.asarray(X, dtype=float).reshape(-1, 3)
-    with torch.no_grad(), torch_threads(), torch.random.fork_rng():
-        torch.manual_seed(seed)
-        # What the posterior's own ``rsample`` draws: (points, outputs, samples) ...
-        base = torch.randn(1 if shared_draws else len(X), len(OUTPUTS), n_samples, dtype=DTYPE)
-        post = gp.posterior(torch.as_tensor(X[:, None, :], dtype=DTYPE))
-        # ... in the layout ``rsample_from_base_samples`` takes: (samples, points, q = 1, outputs).
-        base = base.expand(len(X), -1, -1).permute(2, 0, 1).unsqueeze(2)
-        draws = post.rsample_from_base_samples(torch.Size([n_samples]), base).numpy()[..., 0, :]  # (S, m, 2)
-    fitness = fused_fitness(draws[..., 0], draws[..., 1], td_s, *vib_range)
-    return np.maximum(best_f - fitness, 0.0).mean(axis=0)
-
-
-def propose(gp: TwoKernelGPR, td_s: float, *, q: int = 1, seed: int = 0) -> list[Proposal]:
-    """The ``q`` distinct points of greatest :func:`fused_expected_improvement` in the box.
+def propose(gp: TwoKernelGPR, td_s: float, *, q: int = 1, seed: int = 0,
+            objective: Objective = "fused") -> list[Proposal]:
+    """The ``q`` next trials on the fitted ``gp``: :func:`build_acquisition`, then :func:`maximize`.
 
     Parameters
     ----------
     gp : TwoKernelGPR
-        Fitted to the completed trials (its ``X_train_``, ``Y_train_`` are the observations).
+        Fitted to the completed trials.
     td_s : float
         Required cycle time, s.
     q : int
-        Points wanted (a batch for ``q`` identical cells): the best local optima of EI found
-        from distinct starts, at least :data:`BATCH_MIN_DISTANCE` apart, best first. (A
-        heuristic batch: EI is not recomputed as if the first points had been measured.)
+        Points wanted (a batch for ``q`` identical cells).
     seed : int
-        Seeds the Sobol set, the perturbations and the posterior draws (a resumed campaign
-        proposes the same points again).
+        Seeds the base samples and the search (a resumed campaign proposes the same points).
+    objective : {"fused", "constrained"}
+        ``[campaign] acquisition``.
     """
-    if q < 1:
-        raise ValueError(f"q must be >= 1, got {q!r}")
-    lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
-    vib_range = padded_vibration_range(gp.Y_train_[:, 1])
-    mean, _ = gp.predict(gp.X_train_)
-    observed_f = np.asarray(fused_fitness(mean[:, 0], mean[:, 1], td_s, *vib_range))
-    best_f = float(observed_f.min())
-
-    rng = np.random.default_rng(seed)
-    sobol = qmc.Sobol(3, scramble=True, seed=rng).random(N_SOBOL_POINTS)
-    centres = (gp.X_train_[np.argsort(observed_f)[:LOCAL_CENTRES]] - lo) / span
-    local = np.clip(np.repeat(centres, N_LOCAL, axis=0)
-                    + LOCAL_STEP * rng.standard_normal((len(centres) * N_LOCAL, 3)), 0.0, 1.0)
-    unit = np.vstack([sobol, local])
-
-    def ei_of_unit(u: NDArray[np.float64], shared_draws: bool = False) -> NDArray[np.float64]:
-        return fused_expected_improvement(gp, lo + np.clip(u, 0.0, 1.0) * span, td_s, vib_range,
-                                          best_f, seed=seed, shared_draws=shared_draws)
-
-    ei = ei_of_unit(unit)
-    if not np.any(ei > 0):  # nothing improves in any draw: rank by the posterior-mean fitness
-        ei = -np.asarray(fused_fitness(*gp.predict(lo + unit * span)[0].T, td_s, *vib_range))
-    order = np.argsort(-ei)
-
-    def refine(i: int) -> Callable[[BatchFitness], tuple[float, NDArray[np.float64]]]:
-        def task(request: BatchFitness) -> tuple[float, NDArray[np.float64]]:
-            u, neg_ei, _ = nelder_mead_polish(lambda u: -float(request(u[None, :])[0]), unit[i],
-                                              -float(ei[i]), maxfev=NM_MAXFEV)
-            return -neg_ei, u
-        return task
-
-    # The searches run side by side, one pooled posterior call per step; each sees the values it
-    # would see alone (shared draws), so the result is that of running them one after another.
-    starts = distinct_starts(unit, order, max(NM_STARTS, q), BATCH_MIN_DISTANCE)
-    found = run_in_lockstep(lambda u: ei_of_unit(u, shared_draws=True), [refine(i) for i in starts])
-    found += [(float(ei[i]), unit[i]) for i in order]  # fall-backs if the refined ones merge
-    found.sort(key=lambda item: -item[0])
-    chosen: list[tuple[float, NDArray[np.float64]]] = []
-    for value, u in found:
-        if all(np.linalg.norm(u - c) >= BATCH_MIN_DISTANCE for _, c in chosen):
-            chosen.append((value, u))
-        if len(chosen) == q:
-            break
-    return [Proposal({name: float(x) for name, x in zip(INPUTS, lo + u * span, strict=True)},
-                     max(value, 0.0)) for value, u in chosen]
+    if not (isinstance(q, int) and q >= 1):
+        raise ValueError(f"q must be a positive integer, got {q!r}")
+    acquisition = build_acquisition(gp, td_s, objective=objective, seed=seed)
+    unit = maximize(acquisition, gp, q, seed)
+    ei = np.exp(log_ei_of_unit(acquisition, unit))
+    raw = gp.bounds_[0] + np.clip(unit, 0.0, 1.0) * (gp.bounds_[1] - gp.bounds_[0])
+    return [Proposal({name: float(x) for name, x in zip(INPUTS, row, strict=True)}, float(value))
+            for row, value in zip(raw, ei, strict=True)]

@@ -11,16 +11,12 @@ vibration over the box, the second (``valley``) the narrow harmonic "valleys" wh
 residual-vibration zero of docs/method.md §2 lines up with the frame's mode.
 
 The kernel works on inputs normalised to the unit cube (the search box of the campaign maps
-to ``[0, 1]^3``, as both :mod:`agent.model.surrogate` and Ax's ``Normalize`` input transform do),
+to ``[0, 1]^3`` by :mod:`agent.model.surrogate`'s ``Normalize`` input transform),
 and on z-scored outputs; every default below is stated in those units.
 
-Why one class with plain arguments (not ``ScaleKernel(RBFKernel()) + ScaleKernel(...)``):
-Ax (1.3.1) stores a model configuration as ``covar_module_class`` + ``covar_module_options``
-in its JSON snapshot (``Client.save_to_json_file``; quietframe rebuilds Ax from its ledger
-instead, but a client stays savable for inspection); the class is encoded by name from a
-registry that has no ``ScaleKernel``, and kernel *instances* inside the options have no
-encoder. A single ``Kernel`` subclass whose constructor takes only ints/floats round-trips.
-:func:`agent.ax_engine.register_with_ax` registers it.
+One class with plain arguments (ints and floats), not ``ScaleKernel(RBFKernel()) +
+ScaleKernel(...)``: a model configuration that names it by class and options can be stored as
+plain data.
 """
 
 from __future__ import annotations
@@ -93,8 +89,7 @@ class TwoScaleRBFKernel(Kernel):
     Parameters
     ----------
     ard_num_dims : int
-        Number of inputs ``d`` (3 for ``(v, a, j)``). Ax does not fill it for a custom kernel;
-        :func:`agent.ax_engine.register_with_ax` registers an argument parser that does.
+        Number of inputs ``d`` (3 for ``(v, a, j)``).
     batch_shape : torch.Size, default ``torch.Size([])``
         Batch of independent kernels, e.g. ``torch.Size([2])`` for a multi-output
         ``SingleTaskGP`` with one GP per output (cycle time, vibration).

@@ -10,30 +10,22 @@ The cycle time of a jerk-limited PPM is nearly predictable from ``(v, a, j)``, t
 length ``L`` and the dwell: :class:`CycleTimePrior` is that prediction ``T_model(x)``. With
 the option on, the cycle-time GP is fitted to the *residual* ``r = T_measured − T_model(x)``
 (the controller's deviation from the time law plus measurement noise), and ``T_model(x)`` is
-added back wherever a cycle time is predicted:
-
-* in Ax (:mod:`agent.ax_engine`), the metric ``cycle_time`` is *reported* as the residual
-  (:func:`agent.ax_engine.complete` subtracts ``T_model``; :func:`~agent.ax_engine.
-  observations` adds it back), and :class:`agent.model.acquisition.FusedFitnessObjective`
-  adds ``T_model`` of the candidate to every posterior sample before the fused fitness;
-* in :class:`agent.model.surrogate.TwoKernelGPR` (polish, status, report), ``fit`` subtracts and
-  ``posterior`` / ``predict`` / ``sample`` add back.
+added back wherever a cycle time is predicted: in :class:`agent.model.surrogate.TwoKernelGPR`
+(proposals, polish, status, report), ``fit`` subtracts and its BoTorch model's ``posterior``
+(and so ``predict`` / ``sample``) adds back, with torch operators only (its gradient in ``x``
+reaches the acquisition's optimiser).
 
 This is a GP with the deterministic prior mean ``T_model`` (no learned parameters), written
 as a transformed output whose only parameters are two floats (``stroke_mm``, ``dwell_s``:
-:meth:`CycleTimePrior.as_options`), which the Ax generator's options carry. Only the fused
-acquisition supports it: the constrained mode's Ax outcome constraint ``cycle_time <= Td``
-would apply to the residual, so ``acquisition = "constrained"`` with either prior is a config
-error.
+:meth:`CycleTimePrior.as_options`). Only the fused acquisition takes it (a config rule).
 
 Vibration (``surrogate = "physics"`` only): :class:`VibrationPrior` predicts the vibration index
 as the peak of the frame's steady periodic response to the commanded platform acceleration
 (docs/method.md §2-3: the motion's harmonics weighted by the frame's FRF), with the frame a modal
 model identified from the recordings of the trials so far (:func:`objectives.frame.identify_frame`)
 and refitted before every proposal. The vibration GP learns ``log A − log φ(x)``; its constant
-mean is the learned scale. Because the identified frame changes as trials arrive and Ax's
-stored metric data cannot change with it, this mode's proposals are made outside Ax's
-generation node (:mod:`agent.model.acquisition`) and attached to the Ax experiment.
+mean is the learned scale. ``φ`` is numpy code, so the acquisition is searched without
+gradients in this mode (:func:`agent.model.acquisition.maximize`).
 """
 
 from __future__ import annotations

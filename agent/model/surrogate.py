@@ -4,12 +4,13 @@ Reference: docs/method.md §5 (the paper's §4.2-4.3, eqs. 20-29): one Gaussian-
 per output, inputs and outputs normalised, the two-scale squared-exponential ARD covariance of
 :mod:`agent.model.kernels`, hyperparameters by maximising the log marginal likelihood.
 
-This module is the surrogate for quietframe's own use (the grid baseline, the GA polish, the
-``status`` leave-one-out report). The Ax campaign (:mod:`agent.ax_engine`) builds the very
-same BoTorch models inside Ax (:func:`build_gp` is the recipe): one ``SingleTaskGP`` per
-output with :class:`~agent.model.kernels.TwoScaleRBFKernel`, inputs mapped to the unit cube over the
-search box (a ``Normalize`` input transform here, Ax's ``UnitX`` there) and a ``Standardize``
-outcome transform, collected in a ``ModelListGP``.
+This module is the one surrogate of a campaign: every model-based proposal
+(:mod:`agent.model.acquisition`), the GA polish, ``status`` and the report use it. Per output
+one ``SingleTaskGP`` (:func:`build_gp`) with :class:`~agent.model.kernels.TwoScaleRBFKernel`,
+inputs mapped to the unit cube over the search box by a ``Normalize`` input transform and a
+``Standardize`` outcome transform; both, with their priors, make one BoTorch ``Model``
+(:class:`SurrogateModel`) whose posterior is in raw units, for BoTorch's acquisition
+functions and optimisers.
 
 Plain data in and out::
 
@@ -37,8 +38,10 @@ from contextlib import contextmanager
 
 import numpy as np
 import torch
+from botorch.acquisition.objective import PosteriorTransform
 from botorch.fit import fit_gpytorch_mll
 from botorch.models import ModelListGP, SingleTaskGP
+from botorch.models.model import Model
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
 from botorch.posteriors import GPyTorchPosterior, Posterior, TransformedPosterior
@@ -188,6 +191,117 @@ def _loo_one(gp: SingleTaskGP) -> tuple[NDArray[np.float64], NDArray[np.float64]
         return (errors * scale).numpy(), (K_inv_diag.rsqrt() * scale).numpy()
 
 
+class SurrogateModel(Model):
+    """Both outputs' GPs with their priors as one BoTorch ``Model`` on the unit cube over the box.
+
+    Inputs ``U`` in ``[0, 1]^3`` are the search box's unit cube (``x = lo + U·(hi − lo)``), so
+    a gradient optimiser sees inputs of one scale (in raw units, 1e3..2.5e6, L-BFGS-B crawls);
+    outputs are raw units (s, m/s²), priors included (:meth:`posterior`). Built by
+    :meth:`TwoKernelGPR.fit`.
+
+    Parameters
+    ----------
+    gps : ModelListGP
+        The fitted cycle-time and vibration GPs, raw inputs (their ``Normalize`` maps the box).
+    bounds : Tensor of shape (2, 3)
+        The search box, raw units.
+    cycle_time_prior : CycleTimePrior, optional
+        The cycle-time GP models ``T − T_model(x)``; torch operators only, so differentiable.
+    vibration_prior : VibrationPrior, optional
+        The vibration GP models ``log(A/φ(x))``; ``φ`` is numpy code (no gradient in ``x``).
+    """
+
+    def __init__(
+        self,
+        gps: ModelListGP,
+        bounds: torch.Tensor,
+        cycle_time_prior: CycleTimePrior | None = None,
+        vibration_prior: VibrationPrior | None = None,
+    ) -> None:
+        super().__init__()
+        self.gps = gps
+        self.register_buffer("lo", bounds[0].clone())
+        self.register_buffer("span", (bounds[1] - bounds[0]).clone())
+        self.cycle_time_prior = cycle_time_prior
+        self.vibration_prior = vibration_prior
+
+    @property
+    def num_outputs(self) -> int:
+        return len(OUTPUTS)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return torch.Size([])
+
+    @property
+    def differentiable(self) -> bool:
+        """Whether the posterior has gradients in ``U`` (no numpy vibration prior in it)."""
+        return self.vibration_prior is None
+
+    def posterior(
+        self,
+        X: torch.Tensor,
+        output_indices: list[int] | None = None,
+        observation_noise: bool | torch.Tensor = False,
+        posterior_transform: PosteriorTransform | None = None,
+    ) -> Posterior:
+        """Joint posterior of both outputs at unit-cube points, raw units.
+
+        Parameters
+        ----------
+        X : Tensor of shape (batch..., q, 3)
+            Points in the box's unit cube, float64.
+        output_indices, observation_noise, posterior_transform
+            BoTorch's; only the defaults (both outputs, latent function) are supported, and
+            a ``posterior_transform`` is applied to the result.
+
+        Returns
+        -------
+        GPyTorchPosterior or TransformedPosterior
+            ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise);
+            with a cycle-time prior, the GP's posterior shifted by ``T_model(x)`` in column 0
+            (a deterministic shift: variances and sample spreads are unchanged); with a
+            vibration prior, column 1 is ``φ(x)·exp(z)`` of the log-ratio GP ``z``
+            (log-normal moments).
+        """
+        if output_indices not in (None, list(range(len(OUTPUTS)))) or observation_noise is not False:
+            raise NotImplementedError("SurrogateModel gives the latent posterior of both outputs only")
+        raw = self.lo.to(X) + X * self.span.to(X)  # unit cube -> mm/s, mm/s², mm/s³
+        post: Posterior = self.gps.posterior(raw)
+        if self.cycle_time_prior is not None or self.vibration_prior is not None:
+            post = self._with_priors(post, raw)
+        return post if posterior_transform is None else posterior_transform(post)
+
+    def _with_priors(self, post: GPyTorchPosterior, raw: torch.Tensor) -> TransformedPosterior:
+        shift = torch.zeros(raw.shape[:-1], dtype=raw.dtype)
+        if self.cycle_time_prior is not None:
+            shift = self.cycle_time_prior(raw)
+        if self.vibration_prior is None:
+            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
+                return z
+
+            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+                return v
+        else:
+            # φ is numpy code: a constant factor for autograd (no gradient w.r.t. X through it).
+            phi = torch.as_tensor(self.vibration_prior(raw.detach().numpy()), dtype=raw.dtype)
+
+            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
+                return phi * torch.exp(z if var is None else z + var / 2)  # sample / log-normal mean
+
+            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+                return phi**2 * torch.expm1(v) * torch.exp(2 * m + v)
+
+        return TransformedPosterior(
+            post,
+            sample_transform=lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
+            mean_transform=lambda m, v: torch.stack(
+                [m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
+            variance_transform=lambda m, v: torch.stack(
+                [v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1),
+        )
+
+
 class TwoKernelGPR:
     """One two-kernel GPR per output, fitted by maximum marginal likelihood (docs/method.md §5).
 
@@ -213,9 +327,9 @@ class TwoKernelGPR:
     Yvar_train_ : ndarray of shape (n, 2) or None
     bounds_ : ndarray of shape (2, 3)
         The search box as ``[[lo_v, lo_a, lo_j], [hi_v, hi_a, hi_j]]``.
-    model_ : botorch.models.ModelListGP
-        The two fitted ``SingleTaskGP`` (cycle time, vibration), for torch code inside
-        ``agent/`` only.
+    model_ : SurrogateModel
+        The fitted BoTorch model (unit-cube inputs; its ``gps`` the two ``SingleTaskGP``), for
+        torch code inside ``agent/`` only.
     cycle_time_prior_, vibration_prior_ : prior or None
         The priors the fitted GPs use: the given ones, or ``None`` where the data chose the
         plain GP (see :attr:`prior_choice_`).
@@ -315,7 +429,8 @@ class TwoKernelGPR:
         self.vibration_prior_ = used[1]
         self.X_train_, self.Y_train_, self.Yvar_train_ = X, Y, Yvar
         self.bounds_ = box
-        self.model_ = ModelListGP(*(models[k] for k in range(len(OUTPUTS)))).eval()
+        gps = ModelListGP(*(models[k] for k in range(len(OUTPUTS)))).eval()
+        self.model_ = SurrogateModel(gps, bounds_t, used[0], used[1]).eval()  # type: ignore[arg-type]
         return self
 
     def _check_fitted(self) -> None:
@@ -324,53 +439,13 @@ class TwoKernelGPR:
 
     # ---------------------------------------------------------------- predict
     def posterior(self, X: torch.Tensor) -> Posterior:
-        """Joint posterior of both outputs, raw units (torch, for code inside ``agent/``).
-
-        Parameters
-        ----------
-        X : Tensor of shape (batch..., q, 3)
-            Raw inputs, float64.
-
-        Returns
-        -------
-        GPyTorchPosterior or TransformedPosterior
-            ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise);
-            with a cycle-time prior, the GP's posterior shifted by ``T_model(X)`` in column 0
-            (a deterministic shift: variances and sample spreads are unchanged); with a
-            vibration prior, column 1 is ``φ(X)·exp(z)`` of the log-ratio GP ``z``
-            (log-normal moments).
-        """
+        """Joint posterior of both outputs at raw points, raw units (torch, for code inside
+        ``agent/``): :meth:`SurrogateModel.posterior` of ``X`` (``batch... x q x 3``, float64,
+        mm/s, mm/s², mm/s³) mapped to the unit cube."""
         self._check_fitted()
-        post: GPyTorchPosterior = self.model_.posterior(X)
-        if self.cycle_time_prior_ is None and self.vibration_prior_ is None:
-            return post
-        shift = torch.zeros(X.shape[:-1], dtype=X.dtype)
-        if self.cycle_time_prior_ is not None:
-            shift = self.cycle_time_prior_(X)
-        if self.vibration_prior_ is None:
-            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
-                return z
-
-            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-                return v
-        else:
-            # φ is numpy code: a constant factor for autograd (no gradient w.r.t. X through it).
-            phi = torch.as_tensor(self.vibration_prior_(X.detach().numpy()), dtype=X.dtype)
-
-            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
-                return phi * torch.exp(z if var is None else z + var / 2)  # sample / log-normal mean
-
-            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-                return phi**2 * torch.expm1(v) * torch.exp(2 * m + v)
-
-        return TransformedPosterior(
-            post,
-            sample_transform=lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
-            mean_transform=lambda m, v: torch.stack(
-                [m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
-            variance_transform=lambda m, v: torch.stack(
-                [v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1),
-        )
+        lo = torch.as_tensor(self.bounds_[0], dtype=X.dtype)
+        span = torch.as_tensor(self.bounds_[1] - self.bounds_[0], dtype=X.dtype)
+        return self.model_.posterior((X - lo) / span)
 
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean and standard deviation of both outputs, one batched call.
@@ -430,7 +505,7 @@ class TwoKernelGPR:
         std : ndarray of shape (n, 2), only if ``return_std``
         """
         self._check_fitted()
-        errors, std = zip(*(_loo_one(gp) for gp in self.model_.models), strict=True)
+        errors, std = zip(*(_loo_one(gp) for gp in self.model_.gps.models), strict=True)
         errors, std = np.stack(errors, axis=1), np.stack(std, axis=1)
         if self.vibration_prior_ is not None:  # log(A/φ) residuals e -> A − φ·exp(μ₋ᵢ) = A(1 − e^−e)
             predicted = self.Y_train_[:, 1] * np.exp(-errors[:, 1])
@@ -473,7 +548,7 @@ class TwoKernelGPR:
         """
         self._check_fitted()
         out = {}
-        for name, gp in zip(OUTPUTS, self.model_.models, strict=True):
+        for name, gp in zip(OUTPUTS, self.model_.gps.models, strict=True):
             kernel = gp.covar_module
             out[name] = {
                 "trend_lengthscale": kernel.trend.base_kernel.lengthscale[0].tolist(),

@@ -411,13 +411,13 @@ def _entries() -> list[Method]:
                "(surrogate = physics), 3 Sobol", quietframe(), quick=True),
         Method("qf-physics-i5", "quietframe's default with 5 Sobol initial trials",
                quietframe({"campaign": {"initial_trials": 5}})),
-        Method("qf-fused", "quietframe, plain surrogate: fused-fitness qLogNEI in Ax, 5 Sobol",
+        Method("qf-fused", "quietframe, plain surrogate: log-EI of the fused fitness, 5 Sobol",
                quietframe(PLAIN)),
         # Issue 13: the default with the prior switched off (the same campaign as qf-fused-i3),
         # the yardstick of "never worse than the plain surrogate".
         Method("qf-plain", "quietframe's default with the plain surrogate (fused, 3 Sobol)",
                quietframe({"campaign": {"surrogate": "plain"}}), default=False),
-        Method("qf-constrained", "quietframe, plain surrogate, constrained qLogNEI (campaign.acquisition)",
+        Method("qf-constrained", "quietframe, plain surrogate, constrained log-EI (campaign.acquisition)",
                quietframe({"campaign": {"acquisition": "constrained", "initial_trials": 5}})),
         Method("qf-cycle-time", "quietframe, fused, cycle-time prior only (surrogate = cycle_time)",
                quietframe({"campaign": {"surrogate": "cycle_time", "initial_trials": 5}})),
@@ -432,7 +432,7 @@ def _entries() -> list[Method]:
         Method("grid", "paper: 315-point grid, two-kernel GPR, GA, confirmation",
                quietframe(PLAIN, mode="grid"), grid=True),
         # Variants for choosing the default (issue 7 "What to act on"); not in the default list.
-        *[Method(f"qf-{acq}-i{n}", f"quietframe, plain surrogate, {acq} qLogNEI, {n} Sobol initial trials",
+        *[Method(f"qf-{acq}-i{n}", f"quietframe, plain surrogate, {acq} log-EI, {n} Sobol initial trials",
                  quietframe({"campaign": {"acquisition": acq, "initial_trials": n, "surrogate": "plain"}}),
                  default=False)
           for acq in ("fused", "constrained") for n in (3, 8, 12)],

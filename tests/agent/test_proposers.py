@@ -1,4 +1,4 @@
-"""The proposers: the mode switch in one place, the grid's order and end."""
+"""The proposers: one for the grid, one for every surrogate; the grid's order and end."""
 
 from __future__ import annotations
 
@@ -6,19 +6,33 @@ import pytest
 
 from agent.campaign import Campaign
 from agent.config import load_config
-from agent.proposers import AxProposer, GridProposer, PhysicsProposer, proposer_for
+from agent.proposers import GridProposer, ModelProposer, proposer_for
 
 GRID = "[grid]\nv = [1000.0, 3000.0, 1000.0]\na = [20000.0, 80000.0, 60000.0]\nj = [5e5, 2.5e6, 2e6]"
 
 
-@pytest.mark.parametrize(("surrogate", "expected"), [
-    ("physics", PhysicsProposer), ("cycle_time", AxProposer), ("plain", AxProposer)])
-def test_the_surrogate_picks_the_proposer_of_an_active_campaign(write_config, surrogate, expected):
-    path = write_config(budget=5)
+def test_the_mode_picks_the_proposer() -> None:
+    assert type(proposer_for("active")) is ModelProposer
+    assert type(proposer_for("grid")) is GridProposer
+
+
+@pytest.mark.parametrize("surrogate", ["plain", "cycle_time"])
+def test_every_surrogate_proposes_through_the_model_path(write_config, tmp_path, surrogate):
+    """Sobol trials until initial_trials are completed, then model trials chosen on the
+    campaign's surrogate (its priors by the mode) and attached to Ax."""
+    path = write_config(budget=4, initial=2)
     path.write_text(path.read_text().replace("[adapter]", f'surrogate = "{surrogate}"\n[adapter]'))
-    config = load_config(path)
-    assert type(proposer_for(config, "active")) is expected
-    assert type(proposer_for(config, "grid")) is GridProposer
+    campaign = Campaign(load_config(path), tmp_path / "S.json")
+    for index in range(2):
+        [proposal] = campaign.proposer.propose(campaign, search_budget=3)
+        assert (proposal.ax_index, proposal.kind) == (index, "initial")
+        campaign.execute(campaign._new_trial(proposal), repeats=2)
+    [model] = campaign.proposer.propose(campaign, search_budget=3)
+    assert model.kind == "model" and model.ax_index == 2 and model.expected_improvement >= 0
+    assert campaign.optimizer.ax.experiment.trials[2].arms[0].parameters == model.params
+    prior = {"plain": {"plain"}, "cycle_time": {"physics", "plain"}}[surrogate]  # the data may drop it
+    assert model.surrogate["cycle_time"]["used"] in prior
+    assert model.surrogate["vibration"]["used"] == "plain"
 
 
 def test_the_grid_proposes_its_points_in_batches_and_ends_when_all_were_tried(write_config, tmp_path):

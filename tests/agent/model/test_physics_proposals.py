@@ -12,11 +12,10 @@ from agent.campaign import Campaign
 from agent.config import Cell, ConfigError, load_config, parse_config
 from agent.ledger import fit_surrogate
 from agent.measure import trial_features
-from agent.model.acquisition import fused_expected_improvement, padded_vibration_range, propose
+from agent.model.acquisition import expected_improvement, propose
 from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior
 from agent.model.surrogate import TwoKernelGPR
 from agent.state import load_state
-from objectives.fitness import fused_fitness
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (500000.0, 2500000.0)}
 LO = np.array([1000.0, 20000.0, 500000.0])
@@ -43,13 +42,6 @@ def trials() -> dict[str, object]:
     X_test = _sobol(64, seed=11)
     return {"X": X, "Y": np.array(Y), "Yvar": np.array(Yvar), "recordings": recordings,
             "X_test": X_test, "A_test": cell.true_features_many(X_test)[1]}
-
-
-def _best_f(gp: TwoKernelGPR) -> float:
-    """``F_best`` as :func:`agent.model.acquisition.propose` computes it."""
-    mean, _ = gp.predict(gp.X_train_)
-    return float(fused_fitness(mean[:, 0], mean[:, 1], TD_S,
-                               *padded_vibration_range(gp.Y_train_[:, 1])).min())
 
 
 def _models(trials: dict) -> tuple[TwoKernelGPR, TwoKernelGPR]:
@@ -81,38 +73,31 @@ def test_physics_posterior_is_lognormal_in_vibration_and_loo_is_in_raw_units(tri
     assert errors.shape == (12, 2) and np.all(np.abs(errors[:, 1]) < trials["Y"][:, 1])
 
 
-def test_expected_improvement_is_deterministic_non_negative_and_maximised_by_propose(trials) -> None:
+def test_expected_improvement_is_deterministic_and_maximised_by_the_gradient_free_search(trials) -> None:
     _, physics = _models(trials)
+    assert not physics.model_.differentiable  # φ is numpy code: Sobol + Nelder-Mead
     X = _sobol(32, seed=2)
-    vib_range = (float(trials["Y"][:, 1].min()), float(trials["Y"][:, 1].max()))
-    ei = fused_expected_improvement(physics, X, TD_S, vib_range, 0.5, seed=4)
-    np.testing.assert_array_equal(ei, fused_expected_improvement(physics, X, TD_S, vib_range, 0.5, seed=4))
+    ei = expected_improvement(physics, X, TD_S, seed=4)
+    np.testing.assert_array_equal(ei, expected_improvement(physics, X, TD_S, seed=4))
     assert np.all(ei >= 0) and np.any(ei > 0)
-    # Points far slower than Td never improve: F >= 1 there.
+    # Points far slower than Td hardly ever improve: F >= 1 there.
     slow = np.array([[1000.0, 20000.0, 500000.0]])
-    assert fused_expected_improvement(physics, slow, TD_S, vib_range, 0.5)[0] == 0.0
+    assert expected_improvement(physics, slow, TD_S)[0] < 1e-4
     (proposal,) = propose(physics, TD_S, seed=1)
     x = np.array([proposal.params[k] for k in ("v", "a", "j")])
     assert np.all(x >= LO) and np.all(x <= HI)
     assert [proposal] == propose(physics, TD_S, seed=1)  # a resumed campaign proposes it again
     assert proposal.expected_improvement > 0
     # Its EI is at least that of every candidate tried at random.
-    assert proposal.expected_improvement >= fused_expected_improvement(
-        physics, _sobol(64, seed=9), TD_S, padded_vibration_range(trials["Y"][:, 1]),
-        _best_f(physics), seed=1).max() - 1e-12
+    others = expected_improvement(physics, _sobol(64, seed=9), TD_S, seed=1)
+    assert proposal.expected_improvement >= others.max() * (1 - 1e-9)
 
 
-def test_shared_draws_make_a_points_ei_independent_of_its_batch(trials) -> None:
+def test_a_points_expected_improvement_does_not_depend_on_its_batch(trials) -> None:
     _, physics = _models(trials)
     X = _sobol(5, seed=2)
-    vib_range = (float(trials["Y"][:, 1].min()), float(trials["Y"][:, 1].max()))
-    best_f = 1.2  # above the F >= 1 of points slightly too slow: most points improve on it
-    alone = [fused_expected_improvement(physics, x[None, :], TD_S, vib_range, best_f, seed=4)[0] for x in X]
-    pooled = fused_expected_improvement(physics, X, TD_S, vib_range, best_f, seed=4, shared_draws=True)
-    assert np.count_nonzero(alone) >= 3
-    np.testing.assert_allclose(pooled, alone, rtol=1e-12)
-    # Without sharing, each row has draws of its own: the batch's values are not the lone ones.
-    assert not np.allclose(fused_expected_improvement(physics, X, TD_S, vib_range, best_f, seed=4), alone)
+    alone = [expected_improvement(physics, x[None, :], TD_S, seed=4)[0] for x in X]
+    np.testing.assert_allclose(expected_improvement(physics, X, TD_S, seed=4), alone, rtol=1e-9)
 
 
 def test_a_batch_is_distinct_and_led_by_the_single_proposal(trials) -> None:

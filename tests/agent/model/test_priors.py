@@ -10,15 +10,13 @@ import torch
 from scipy.stats import qmc
 
 from adapters.simulated import SimulatedCell
-from agent import ax_engine
 from agent.campaign import Campaign
 from agent.config import Cell, Config, ConfigError, load_config, parse_config
 from agent.ledger import fit_surrogate
-from agent.model.acquisition import FusedFitnessAcquisition, FusedFitnessObjective
+from agent.model.acquisition import propose
 from agent.model.priors import CycleTimePrior, cycle_time_prior_for
 from agent.model.surrogate import TwoKernelGPR
 from agent.state import load_state
-from objectives.fitness import fused_fitness
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops, cycle_time_s, reached_peaks, reached_peaks_ops
 
@@ -86,8 +84,6 @@ def test_prior_is_on_by_default_with_the_fused_mode_and_needs_it() -> None:
     assert cycle_time_prior_for(config) == PRIOR
     with pytest.raises(ConfigError, match=r"surrogate.*fused"):
         parse_config({"campaign": {"surrogate": "cycle_time", "acquisition": "constrained"}})
-    with pytest.raises(ValueError, match="fused"):
-        ax_engine.make_client(BOX, TD_S, mode="constrained", cycle_time_prior=PRIOR)
 
 
 # ---------------------------------------------------------------- the GP on top
@@ -115,60 +111,27 @@ def test_prior_cuts_the_cycle_time_loo_error_on_ten_sobol_points() -> None:
     np.testing.assert_allclose(physics_gp.predict(X_new)[0][:, 1], plain_gp.predict(X_new)[0][:, 1])
 
 
-# ---------------------------------------------------------------- inside Ax
-def _client_after_bo_step(seed: int = 3) -> tuple[object, np.ndarray, np.ndarray]:
-    client = ax_engine.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=seed,
-                                     cycle_time_prior=PRIOR)
-    cell = SimulatedCell()
-    X, Y = [], []
-    for _ in range(6):  # 5 Sobol + 1 BoTorch
-        for index, params in ax_engine.propose(client).items():
-            x = [params["v"], params["a"], params["j"]]
-            T, A = cell.true_features(x)
-            ax_engine.complete(client, index, {"cycle_time": T, "vibration": A}, SEM)
-            X.append(x)
-            Y.append([T, A])
-    return client, np.array(X), np.array(Y)
-
-
-def test_ax_stores_residuals_and_the_fused_objective_adds_the_prior_back() -> None:
-    client, X, Y = _client_after_bo_step()
-    observed = ax_engine.observations(client)
-    np.testing.assert_allclose([observed[i]["cycle_time"][0] for i in range(6)], Y[:, 0], rtol=1e-12)
-    stored = client.experiment.lookup_data().df
-    residual = stored[stored.metric_name == "cycle_time"]["mean"].to_numpy()
-    assert np.max(np.abs(residual)) < 1e-9  # the simulated controller follows the time law
-    ax_engine.propose(client)  # fits the GPs on the 6 and builds the acquisition
-    acq = client.strategy._curr.generator_specs[0]._fitted_adapter.generator._acquisition
-    assert isinstance(acq, FusedFitnessAcquisition)
-    obj = acq.acqf.objective
-    assert isinstance(obj, FusedFitnessObjective) and obj.cycle_time_prior == PRIOR
-    X_train = acq.surrogate.Xs[0]  # Ax's unit cube
-    np.testing.assert_allclose(LO + X_train.numpy() * (HI - LO), X, rtol=1e-9)
-    with torch.no_grad():
-        mean = acq.surrogate.model.posterior(X_train).mean.unsqueeze(0)
-        f_inside = -obj(mean, X=X_train.unsqueeze(0))[0].numpy()
-    f_raw = fused_fitness(Y[:, 0], Y[:, 1], TD_S, obj.vib_lo, obj.vib_hi)
-    f_tol = 3 * SEM["vibration"] / (obj.vib_hi - obj.vib_lo) + 3 * SEM["cycle_time"] / TD_S
-    assert np.all(np.abs(f_inside - f_raw) < f_tol)
-    with pytest.raises(ValueError, match="needs X"):
-        obj(mean)
-
-
-def test_a_rebuild_from_the_raw_data_proposes_the_same_candidate_with_the_prior() -> None:
-    # As a campaign rebuilds Ax from its ledger: the raw cycle times go in, the residuals
-    # T - T_model are stored again.
-    client, X, Y = _client_after_bo_step(seed=4)
-    copy = ax_engine.make_client(BOX, TD_S, mode="fused", n_sobol=5, seed=4, cycle_time_prior=PRIOR,
-                                   sobol_drawn=5)
-    assert ax_engine.campaign_settings(copy)["cycle_time_prior"] == PRIOR.as_options()
-    for x, (T, A) in zip(X, Y, strict=True):
-        index = ax_engine.attach(copy, dict(zip("vaj", x, strict=True)))
-        ax_engine.complete(copy, index, {"cycle_time": T, "vibration": A}, SEM)
-    expected = ax_engine.propose(client)
-    again = ax_engine.propose(copy)
-    (i, p), (k, q) = next(iter(expected.items())), next(iter(again.items()))
-    assert i == k and all(p[n] == pytest.approx(q[n], rel=1e-6) for n in p)
+# ---------------------------------------------------------------- inside the BoTorch model
+def test_the_model_adds_the_prior_and_its_gradient_and_the_search_uses_it() -> None:
+    X = _sobol(6)
+    T, A = SimulatedCell().true_features_many(X)
+    Yvar = np.broadcast_to([SEM["cycle_time"] ** 2, SEM["vibration"] ** 2], (6, 2))
+    gp = TwoKernelGPR(BOX, cycle_time_prior=PRIOR, select_priors=False).fit(X, np.c_[T, A], Yvar)
+    assert gp.model_.differentiable  # T_model is torch operators: optimize_acqf's gradients
+    unit = torch.tensor([[0.3, 0.6, 0.4]], dtype=torch.float64, requires_grad=True)
+    mean = gp.model_.posterior(unit).mean[0, 0]
+    mean.backward()
+    raw = torch.as_tensor(LO) + unit.detach() * torch.as_tensor(HI - LO)
+    step = 1e-6
+    numeric = [(PRIOR(raw + step * torch.as_tensor(HI - LO) * torch.eye(3)[d])
+                - PRIOR(raw - step * torch.as_tensor(HI - LO) * torch.eye(3)[d])).item() / (2 * step)
+               for d in range(3)]
+    # The residual GP is flat (the simulated controller follows the time law): T_model's slope.
+    np.testing.assert_allclose(unit.grad[0].numpy(), numeric, rtol=0.05, atol=1e-4)
+    assert float(mean) == pytest.approx(float(PRIOR(raw)[0]), abs=3e-3)
+    (proposal,) = propose(gp, TD_S, seed=2)
+    x = np.array([proposal.params[k] for k in ("v", "a", "j")])
+    assert np.all(x >= LO) and np.all(x <= HI) and proposal.expected_improvement > 0
 
 
 # ---------------------------------------------------------------- end to end

@@ -82,7 +82,7 @@ def test_loo_matches_brute_force(fitted: TwoKernelGPR) -> None:
     errors, std = fitted.loo_errors(return_std=True)
     assert errors.shape == std.shape == (30, 2)
     # Brute force at fixed hyperparameters: condition on n-1 points, predict the left-out one.
-    for k, gp in enumerate(fitted.model_.models):
+    for k, gp in enumerate(fitted.model_.gps.models):
         gp.train()
         with torch.no_grad():
             x = gp.train_inputs[0]
