@@ -33,7 +33,7 @@ public stays in raw units (s, m/s²).
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 
 import numpy as np
@@ -45,7 +45,9 @@ from botorch.models.model import Model
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
 from botorch.posteriors import GPyTorchPosterior, Posterior, TransformedPosterior
+from gpytorch.distributions import MultitaskMultivariateNormal, MultivariateNormal
 from gpytorch.mlls import ExactMarginalLogLikelihood
+from linear_operator.operators import DiagLinearOperator
 from numpy.typing import ArrayLike, NDArray
 
 from agent.model.kernels import TwoScaleRBFKernel
@@ -65,6 +67,9 @@ TORCH_THREADS = 1
 # the sums by a nat or so, and on the cells the prior was built for, it is what makes 4-6
 # trials enough.
 PRIOR_LPD_MARGIN = 2.0
+# Ours: floor of a latent variance in the q = 1 posterior (GP output units², e.g. s² or
+# log-ratio²): 1e-18 is σ = 1 ns of cycle time, far below any trial's standard error.
+MIN_VARIANCE = 1e-18
 # Ours: below this many trials a leave-one-out score says nothing; the prior is kept.
 MIN_TRIALS_FOR_CHOICE = 3
 
@@ -191,6 +196,44 @@ def _loo_one(gp: SingleTaskGP) -> tuple[NDArray[np.float64], NDArray[np.float64]
         return (errors * scale).numpy(), (K_inv_diag.rsqrt() * scale).numpy()
 
 
+class LatentPredictor:
+    """Latent posterior mean and variance of one fitted output GP at new inputs, raw units.
+
+    Rasmussen & Williams (2006), Algorithm 2.1, with the factors of the training data computed
+    once: ``LLᵀ = K + Σ``, ``α = (K + Σ)⁻¹ (y − m(X))``; then ``μ(x) = m(x) + k(x, X) α`` and
+    ``σ²(x) = k(x, x) − |L⁻¹ k(X, x)|²`` in z-scored units, un-standardised by the GP's outcome
+    transform. The model's own kernel, mean, noise and transforms are used, so the numbers
+    are BoTorch's posterior's to rounding (tests/agent/model/test_surrogate.py); what is left
+    out is its per-call machinery (≈ 5 ms against ≈ 1 ms a call here), which the GA polish,
+    asking for one point at a time hundreds of times, paid on every call.
+
+    Parameters
+    ----------
+    gp : SingleTaskGP
+        Fitted, in eval mode (its ``train_inputs`` are then on the unit cube).
+    """
+
+    def __init__(self, gp: SingleTaskGP) -> None:
+        with torch.no_grad():
+            train_x = gp.train_inputs[0]  # (n, d), unit cube
+            noise = gp.likelihood.noise.reshape(-1).expand(train_x.shape[0])  # (n,), z-scored units²
+            K = gp.covar_module.forward(train_x, train_x).to_dense() + torch.diag(noise)
+            self.gp, self.train_x = gp, train_x
+            self.chol = torch.linalg.cholesky(K)
+            residual = (gp.train_targets - gp.mean_module(train_x)).unsqueeze(-1)  # (n, 1)
+            self.alpha = torch.cholesky_solve(residual, self.chol)  # (n, 1)
+
+    def __call__(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``X`` (m, d) raw inputs -> mean and variance, each (m, 1), the GP's output units."""
+        x = self.gp.transform_inputs(X)
+        cross = self.gp.covar_module.forward(x, self.train_x).to_dense()  # (m, n)
+        mean = self.gp.mean_module(x) + (cross @ self.alpha).squeeze(-1)
+        v = torch.linalg.solve_triangular(self.chol, cross.T, upper=False)  # (n, m)
+        var = self.gp.covar_module.forward(x, x, diag=True) - (v * v).sum(0)
+        raw_mean, raw_var = self.gp.outcome_transform.untransform(mean.unsqueeze(-1), var.unsqueeze(-1))
+        return raw_mean, raw_var
+
+
 class SurrogateModel(Model):
     """Both outputs' GPs with their priors as one BoTorch ``Model`` on the unit cube over the box.
 
@@ -224,6 +267,7 @@ class SurrogateModel(Model):
         self.register_buffer("span", (bounds[1] - bounds[0]).clone())
         self.cycle_time_prior = cycle_time_prior
         self.vibration_prior = vibration_prior
+        self.latent = [LatentPredictor(gp) for gp in gps.models]
 
     @property
     def num_outputs(self) -> int:
@@ -267,12 +311,39 @@ class SurrogateModel(Model):
         if output_indices not in (None, list(range(len(OUTPUTS)))) or observation_noise is not False:
             raise NotImplementedError("SurrogateModel gives the latent posterior of both outputs only")
         raw = self.lo.to(X) + X * self.span.to(X)  # unit cube -> mm/s, mm/s², mm/s³
-        post: Posterior = self.gps.posterior(raw)
+        post = self._latent_posterior(raw)
         if self.cycle_time_prior is not None or self.vibration_prior is not None:
-            post = self._with_priors(post, raw)
+            sample, mean, variance = self.raw_maps(raw)
+            post = TransformedPosterior(post, sample_transform=sample, mean_transform=mean,
+                                        variance_transform=variance)
         return post if posterior_transform is None else posterior_transform(post)
 
-    def _with_priors(self, post: GPyTorchPosterior, raw: torch.Tensor) -> TransformedPosterior:
+    def _latent_posterior(self, raw: torch.Tensor) -> GPyTorchPosterior:
+        """The GPs' latent posterior at raw ``batch... x q x 3``; for ``q = 1`` (rows
+        independent, covariance diagonal) from :meth:`latent_moments`, the numbers of
+        ``ModelListGP.posterior`` (same distribution type, so the same base samples give the
+        same draws) without its per-call machinery; joint (``q > 1``) from the GPs."""
+        if raw.shape[-2] != 1:
+            return self.gps.posterior(raw)
+        mean, var = self.latent_moments(raw.reshape(-1, len(INPUTS)))  # (m, 2) each
+        # Rounding leaves a variance a hair below 0 at a training point of a near-noiseless GP;
+        # the floor keeps the draws' σ = √var (and its gradient) finite.
+        var = var.clamp_min(MIN_VARIANCE)
+        batch = raw.shape[:-1]  # batch... x 1
+        mvns = [MultivariateNormal(mean[:, k].reshape(batch), DiagLinearOperator(var[:, k].reshape(batch)))
+                for k in range(len(OUTPUTS))]
+        return GPyTorchPosterior(MultitaskMultivariateNormal.from_independent_mvns(mvns))
+
+    def latent_moments(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both GPs' latent mean and variance at raw points ``raw`` (m, 3): (m, 2) each, the
+        GPs' units (before the priors)."""
+        mean, var = zip(*(latent(raw) for latent in self.latent), strict=True)
+        return torch.cat(mean, -1), torch.cat(var, -1)
+
+    def raw_maps(self, raw: torch.Tensor) -> tuple[Callable, Callable, Callable]:
+        """The maps from the GPs' latent samples / (mean, variance) at raw points ``raw`` to raw
+        units: the cycle-time prior added to column 0, column 1 ``φ(x)·exp(z)`` of the log-ratio
+        GP ``z`` (log-normal moments), each identity without its prior (see :meth:`posterior`)."""
         shift = torch.zeros(raw.shape[:-1], dtype=raw.dtype)
         if self.cycle_time_prior is not None:
             shift = self.cycle_time_prior(raw)
@@ -292,14 +363,9 @@ class SurrogateModel(Model):
             def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
                 return phi**2 * torch.expm1(v) * torch.exp(2 * m + v)
 
-        return TransformedPosterior(
-            post,
-            sample_transform=lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
-            mean_transform=lambda m, v: torch.stack(
-                [m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
-            variance_transform=lambda m, v: torch.stack(
-                [v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1),
-        )
+        return (lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
+                lambda m, v: torch.stack([m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
+                lambda m, v: torch.stack([v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1))
 
 
 class TwoKernelGPR:
@@ -450,6 +516,9 @@ class TwoKernelGPR:
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean and standard deviation of both outputs, one batched call.
 
+        The moments of :meth:`posterior`, from each GP's closed-form predictive
+        (:class:`LatentPredictor`) instead of BoTorch's posterior objects.
+
         Parameters
         ----------
         X : array_like of shape (m, 3)
@@ -462,10 +531,13 @@ class TwoKernelGPR:
             model's uncertainty about the mean response, without observation noise).
         """
         X = _as_inputs(X)
+        self._check_fitted()
         with torch.no_grad(), torch_threads():
-            post = self.posterior(torch.as_tensor(X, dtype=DTYPE))
-            mean = post.mean.numpy()
-            std = post.variance.clamp_min(0.0).sqrt().numpy()
+            X_t = torch.as_tensor(X, dtype=DTYPE)
+            latent_mean, latent_var = self.model_.latent_moments(X_t)
+            _, to_mean, to_variance = self.model_.raw_maps(X_t)
+            mean = to_mean(latent_mean, latent_var).numpy()
+            std = to_variance(latent_mean, latent_var).clamp_min(0.0).sqrt().numpy()
         return mean, std
 
     def sample(self, X: ArrayLike, n_samples: int, seed: int = 0) -> NDArray[np.float64]:
