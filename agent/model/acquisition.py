@@ -24,16 +24,16 @@ candidate (seeded: a point's value does not depend on the batch it is evaluated 
 resumed campaign proposes the same point again); ``EI = exp`` of its value is what the
 ledger records and ``early_stop_ei`` compares.
 
-One search entry, :func:`maximize`, picks the method from the model:
+One search entry, :func:`maximize`. Its candidates are the same in every mode
+(:func:`candidates`): a scrambled Sobol set of the box plus Gaussian perturbations around the
+best trials, where the fitness' narrow ridge along ``T = Td`` goes on; the best distinct ones
+start a local search that uses the model's gradients where it has them:
 
-* gradients where the model has them (no vibration prior: the GPs and ``T_model`` are torch
-  code end to end): BoTorch's ``optimize_acqf``, multi-start L-BFGS-B on the unit cube from
-  the best of :data:`RAW_SAMPLES` quasi-random points;
-* gradient-free where it does not (the vibration prior ``φ`` is numpy code: the door path's
-  commanded acceleration and an FFT): a scrambled Sobol set of the box plus Gaussian
-  perturbations around the best trials, then Nelder-Mead from the best distinct candidates,
-  side by side with one posterior call per step for all of them
-  (:func:`agent.model.search.run_in_lockstep`).
+* with gradients (no vibration prior: the GPs and ``T_model`` are torch code end to end):
+  BoTorch's ``optimize_acqf``, L-BFGS-B on the unit cube from those starts;
+* without (the vibration prior ``φ`` is numpy code: the door path's commanded acceleration
+  and an FFT): Nelder-Mead from them, side by side with one posterior call per step for all
+  of them (:func:`agent.model.search.run_in_lockstep`).
 """
 
 from __future__ import annotations
@@ -67,16 +67,18 @@ Objective = Literal["fused", "constrained"]
 VIB_RANGE_PAD = 0.5
 # Ours, measured on the benchmark problems: posterior draws per point (quasi-random, shared).
 N_SAMPLES = 128
-# Gradient search (BoTorch optimize_acqf), chosen by the trials-to-target benchmark (BoTorch's
-# and Ax's defaults: 20 restarts from 1024 raw points, L-BFGS-B up to 2000 iterations with 20
-# line-search steps): robot time, not proposal time, is what a campaign spends. F jumps at
-# T = Td, so line searches end "ABNORMAL" now and then; the best point found is kept.
+# Gradient search (BoTorch optimize_acqf): L-BFGS-B from this many of the best distinct
+# candidates, chosen by the trials-to-target benchmark (BoTorch's and Ax's defaults: 20
+# restarts, up to 2000 iterations with 20 line-search steps): robot time, not proposal time,
+# is what a campaign spends. F jumps at T = Td, so line searches end "ABNORMAL" now and then;
+# the best point found is kept. Starting from Sobol points alone (BoTorch's raw samples) the
+# plain surrogate needed 17 instead of 12.5 trials to 5 % on paper/hard (4 seeds): the starts
+# rarely lay on the ridge along T = Td that the local candidates follow.
 NUM_RESTARTS = 10
-RAW_SAMPLES = 512
 MAXITER = 100
 MAXLS = 10
-# Ours (gradient-free search): Sobol points of the box, and perturbations (σ = LOCAL_STEP of
-# the box per input) around each of the LOCAL_CENTRES best trials by posterior-mean score.
+# Ours (the candidates): Sobol points of the box, and perturbations (σ = LOCAL_STEP of the box
+# per input) around each of the LOCAL_CENTRES best trials by posterior-mean score.
 N_SOBOL_POINTS = 512
 LOCAL_CENTRES = 4
 N_LOCAL = 64
@@ -204,40 +206,59 @@ def expected_improvement(gp: TwoKernelGPR, X: ArrayLike, td_s: float, *, objecti
 def maximize(acquisition: Acquisition, gp: TwoKernelGPR, q: int, seed: int) -> NDArray[np.float64]:
     """``q`` distinct unit-cube points of high acquisition value, best first, shape (q, 3).
 
-    With gradients (``gp.model_.differentiable``) BoTorch's ``optimize_acqf`` (``q > 1``:
-    sequentially, each point given the ones before as pending); without, the gradient-free
-    search (module docstring), whose batch is the best local optima found from distinct starts,
-    at least :data:`BATCH_MIN_DISTANCE` apart.
+    Both searches start from the best of the same candidates (:func:`candidates`): with
+    gradients (``gp.model_.differentiable``) BoTorch's L-BFGS-B (``optimize_acqf``) from the
+    :data:`NUM_RESTARTS` best distinct ones (``q > 1``: one point at a time, each given the
+    ones before as pending); without, Nelder-Mead from the :data:`NM_STARTS` best, the batch
+    being the best local optima found, at least :data:`BATCH_MIN_DISTANCE` apart.
     """
     if gp.model_.differentiable:
-        return _gradient_search(acquisition, q, seed)
+        return _gradient_search(acquisition, gp, q, seed)
     return _gradient_free_search(acquisition, gp, q, seed)
 
 
-def _gradient_search(acquisition: Acquisition, q: int, seed: int) -> NDArray[np.float64]:
-    cube = torch.stack([torch.zeros(len(INPUTS), dtype=DTYPE), torch.ones(len(INPUTS), dtype=DTYPE)])
-    with torch_threads(), torch.random.fork_rng(), warnings.catch_warnings():
-        torch.manual_seed(seed)
-        # F's step at T = Td ends some line searches "ABNORMAL"; the best point found is kept,
-        # and a retry from fresh starts would only double the time.
-        warnings.simplefilter("ignore", OptimizationWarning)
-        candidates, _ = optimize_acqf(acquisition.function, bounds=cube, q=q, num_restarts=NUM_RESTARTS,
-                                      raw_samples=RAW_SAMPLES, sequential=q > 1,
-                                      options={"maxiter": MAXITER, "maxls": MAXLS},
-                                      retry_on_optimization_warning=False)
-    return candidates.detach().numpy().reshape(q, len(INPUTS))
-
-
-def _gradient_free_search(
-    acquisition: Acquisition, gp: TwoKernelGPR, q: int, seed: int
-) -> NDArray[np.float64]:
+def candidates(acquisition: Acquisition, gp: TwoKernelGPR, seed: int) -> NDArray[np.float64]:
+    """The search's candidate points on the unit cube, shape (N_SOBOL_POINTS + LOCAL_CENTRES *
+    N_LOCAL, 3): a scrambled Sobol set of the box and Gaussian perturbations (σ =
+    :data:`LOCAL_STEP` per input) around the :data:`LOCAL_CENTRES` best trials by
+    posterior-mean score, where the fitness' narrow ridge along ``T = Td`` is most likely to
+    continue (a space-filling set alone rarely lands on it)."""
     lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
     rng = np.random.default_rng(seed)
     sobol = qmc.Sobol(len(INPUTS), scramble=True, seed=rng).random(N_SOBOL_POINTS)
     centres = (gp.X_train_[np.argsort(acquisition.trial_scores, kind="stable")[:LOCAL_CENTRES]] - lo) / span
     local = np.clip(np.repeat(centres, N_LOCAL, axis=0)
                     + LOCAL_STEP * rng.standard_normal((len(centres) * N_LOCAL, len(INPUTS))), 0.0, 1.0)
-    unit = np.vstack([sobol, local])
+    return np.vstack([sobol, local])
+
+
+def _gradient_search(acquisition: Acquisition, gp: TwoKernelGPR, q: int, seed: int) -> NDArray[np.float64]:
+    unit = candidates(acquisition, gp, seed)
+    cube = torch.stack([torch.zeros(len(INPUTS), dtype=DTYPE), torch.ones(len(INPUTS), dtype=DTYPE)])
+    chosen: list[Tensor] = []
+    with torch_threads(), warnings.catch_warnings():
+        # F's step at T = Td ends some line searches "ABNORMAL"; the best point found is kept,
+        # and a retry from fresh starts would only double the time.
+        warnings.simplefilter("ignore", OptimizationWarning)
+        for _ in range(q):
+            acquisition.function.set_X_pending(torch.cat(chosen) if chosen else None)
+            values = log_ei_of_unit(acquisition, unit)
+            order = np.argsort(-values, kind="stable")
+            starts = distinct_starts(unit, order, NUM_RESTARTS, BATCH_MIN_DISTANCE)
+            initial = torch.as_tensor(unit[starts], dtype=DTYPE).unsqueeze(-2)  # (restarts, 1, 3)
+            point, _ = optimize_acqf(acquisition.function, bounds=cube, q=1, num_restarts=len(starts),
+                                     batch_initial_conditions=initial,
+                                     options={"maxiter": MAXITER, "maxls": MAXLS},
+                                     retry_on_optimization_warning=False)
+            chosen.append(point.detach())
+        acquisition.function.set_X_pending(None)
+    return torch.cat(chosen).numpy().reshape(q, len(INPUTS))
+
+
+def _gradient_free_search(
+    acquisition: Acquisition, gp: TwoKernelGPR, q: int, seed: int
+) -> NDArray[np.float64]:
+    unit = candidates(acquisition, gp, seed)
 
     def value(u: NDArray[np.float64]) -> NDArray[np.float64]:
         return log_ei_of_unit(acquisition, np.clip(u, 0.0, 1.0))

@@ -12,7 +12,9 @@ from agent.model.acquisition import (
     VIB_RANGE_PAD,
     FusedFitnessObjective,
     build_acquisition,
+    candidates,
     expected_improvement,
+    log_ei_of_unit,
     padded_vibration_range,
     propose,
 )
@@ -104,6 +106,16 @@ def test_the_gradient_search_beats_random_candidates_and_is_seeded(gp, objective
     assert [proposal] == propose(gp, TD_S, seed=1, objective=objective)
     others = expected_improvement(gp, _sobol(64, seed=9), TD_S, seed=1, objective=objective)
     assert proposal.expected_improvement >= others.max() * (1 - 1e-6)
+
+
+def test_the_gradient_search_starts_from_the_candidates_near_the_best_trials(gp) -> None:
+    # L-BFGS-B from the best of the shared candidates (Sobol + around the best trials) ends no
+    # lower than the best of them; a batch keeps its points apart (each pending for the next).
+    acquisition = build_acquisition(gp, TD_S, seed=1)
+    best = log_ei_of_unit(acquisition, candidates(acquisition, gp, seed=1)).max()
+    first, second = propose(gp, TD_S, q=2, seed=1)
+    assert np.log(first.expected_improvement) >= best - 1e-9
+    assert first.params != second.params and first == propose(gp, TD_S, seed=1)[0]
 
 
 def test_the_constrained_objective_is_vibration_under_the_cycle_time_constraint(gp) -> None:
