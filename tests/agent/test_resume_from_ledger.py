@@ -127,3 +127,28 @@ def test_a_file_of_a_newer_schema_is_refused_in_one_line_and_left_untouched(sche
     refused = capsys.readouterr().err
     assert refused.strip().count("\n") == 0 and f"schema {SCHEMA + 1}, this version reads {SCHEMA}" in refused
     assert state_path.read_bytes() == before
+
+
+# ---------------------------------------------------------------- files of main before one proposal path
+# tests/agent/data/main_3249cb0: a finished 5-trial default campaign written by quietframe at
+# 3249cb0 (schema 2, the physics proposals then made outside the acquisition of today).
+MAIN_3249CB0 = Path(__file__).parent / "data" / "main_3249cb0"
+
+
+@pytest.mark.timeout(600)
+def test_a_campaign_written_before_the_one_proposal_path_opens_and_goes_on(tmp_path):
+    folder = shutil.copytree(MAIN_3249CB0, tmp_path / "old")
+    state_path = folder / "main.json"
+    before = load_state(state_path)
+    assert [t.kind for t in before.trials] == ["initial"] * 3 + ["model", "confirm"]
+    shown = _cli("status", str(state_path), "--json")
+    assert shown.returncode == 0, shown.stderr
+    assert json.loads(shown.stdout)["counts"]["completed"] == 5
+    done = _cli("run", str(folder / "campaign.toml"), "--state", str(state_path), "--budget", "7", "--json")
+    assert done.returncode == 0, done.stderr
+    after = load_state(state_path)
+    assert [t.kind for t in after.trials] == [t.kind for t in before.trials] + ["model", "confirm"]
+    assert [t.status for t in after.trials] == ["completed"] * 7
+    for old, new in zip(before.trials, after.trials, strict=False):  # the old rows as they were
+        assert new.model_dump() == old.model_dump()
+    assert after.trials[5].expected_improvement > 0
