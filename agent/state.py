@@ -1,8 +1,10 @@
 """The campaign state file (docs/design.md "Campaign state"): one JSON file, written atomically.
 
 It holds the config and the ledger of trials; the ledger is enough to rebuild the Ax
-experiment (:meth:`agent.ax_engine.Optimizer.rebuild`), so nothing of Ax is stored and a save
-costs the same at trial 300 as at trial 3 but for the ledger's own rows. Raw recordings live
+experiment (:meth:`agent.ax_engine.Optimizer.rebuild`), so nothing of Ax is stored. A save
+serialises only the ledger rows that changed (:meth:`Trial.json_text`) and the campaign's
+other fields, so its CPU is the same at trial 300 as at trial 3; the bytes written grow by
+≈ 1 kB per trial (benchmarks/results/speed.md). Raw recordings live
 in ``.npz`` files beside it, named in the ledger with their sha256. State is data: JSON only
 (no pickle), validated on load; a truncated, hand-broken, newer-schema or hash-mismatched file
 is a one-line :class:`StateError` and is never overwritten.
@@ -30,7 +32,7 @@ from typing import Any, Literal
 
 import numpy as np
 from filelock import Timeout, UnixFileLock
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
 
 from adapters import Recording
 
@@ -44,6 +46,10 @@ TrialStatus = Literal["running", "completed", "failed", "abandoned"]
 # ``quietframe check`` (agent.check), in the ledger but not in the model's data nor the budget.
 TrialKind = Literal["initial", "model", "grid", "confirm", "transfer", "check"]
 CampaignMode = Literal["active", "grid"]  # Sobol then the model chooses, or the paper's full grid
+
+
+# Where the ledger's rows go in the state file's text (a string no JSON value of the state holds).
+_TRIALS_SLOT = "\x00trials\x00"
 
 
 class StateError(ValueError):
@@ -103,6 +109,29 @@ class Trial(_Data):
     # The surrogate that chose a model trial, per output: {"used": "physics" | "plain", and the
     # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats)}.
     surrogate: dict[str, dict[str, Any]] | None = None
+    # This row's JSON as the state file holds it (see :meth:`json_text`); cleared on assignment.
+    _json: str | None = PrivateAttr(default=None)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        super().__setattr__(name, value)
+        if not name.startswith("_"):
+            super().__setattr__("_json", None)
+
+    def json_text(self) -> str:
+        """This row as the state file writes it (``json.dumps(..., indent=1)`` of its plain data).
+
+        A finished row's text is kept until one of its fields is assigned again, so a save
+        serialises only the rows that changed: writing the campaign's 300th trial costs no
+        more CPU than its 3rd. The campaign changes a row by assigning its fields; the
+        containers inside it (attempts, features) are filled in place only while it runs,
+        and a running row is always serialised afresh.
+        """
+        text = self._json
+        if text is None:
+            text = json.dumps(self.model_dump(mode="json", by_alias=True), indent=1, allow_nan=False)
+            if self.status != "running":
+                super().__setattr__("_json", text)
+        return text
 
 
 class CampaignState(_Data):
@@ -171,8 +200,19 @@ def atomic_write_bytes(path: Path, payload: bytes) -> None:
 def save_state(path: str | Path, state: CampaignState) -> None:
     """Write the state atomically (temporary file, fsync, rename)."""
     state.updated_at = now_iso()
-    text = json.dumps(state.model_dump(mode="json", by_alias=True), indent=1, allow_nan=False)
-    atomic_write_bytes(Path(path), text.encode("utf-8"))
+    atomic_write_bytes(Path(path), state_json(state).encode("utf-8"))
+
+
+def state_json(state: CampaignState) -> str:
+    """The state file's text: ``json.dumps(state, indent=1)`` of its plain data, the same
+    characters, with each ledger row's text from :meth:`Trial.json_text` (kept for finished
+    rows), so a save re-serialises only the rows that changed and the campaign's other fields."""
+    rest = state.model_dump(mode="json", by_alias=True, exclude={"trials"})
+    plain = {(field.alias or name): _TRIALS_SLOT if name == "trials" else rest[field.alias or name]
+             for name, field in CampaignState.model_fields.items()}
+    text = json.dumps(plain, indent=1, allow_nan=False)
+    rows = ",\n".join("  " + row.json_text().replace("\n", "\n  ") for row in state.trials)
+    return text.replace(json.dumps(_TRIALS_SLOT), f"[\n{rows}\n ]" if rows else "[]", 1)
 
 
 def _sha256(path: Path) -> str:

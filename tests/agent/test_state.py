@@ -8,6 +8,7 @@ import pytest
 from adapters import Recording
 from agent.state import (
     SCHEMA,
+    Attempt,
     RecordingsRef,
     StateError,
     Trial,
@@ -16,6 +17,7 @@ from agent.state import (
     new_state,
     save_recordings,
     save_state,
+    state_json,
 )
 
 
@@ -100,3 +102,31 @@ def test_a_state_file_from_before_the_budget_was_kept_still_loads(saved):
     del data["budget"]  # as written before this field existed
     saved.write_text(json.dumps(data))
     assert load_state(saved).budget is None
+
+
+def _full_dump(state):
+    return json.dumps(state.model_dump(mode="json", by_alias=True), indent=1, allow_nan=False)
+
+
+def test_a_save_rewrites_only_changed_rows_and_writes_what_a_full_dump_would(tmp_path):
+    # The file's text is a full json.dumps of the state, whichever rows came from the cache.
+    path = tmp_path / "S.json"
+    state = new_state({"campaign": {"budget": 3}})
+    assert state_json(state) == _full_dump(state)
+    for index in range(3):
+        state.trials.append(Trial(index=index, kind="initial", params={"v": 1.0, "a": 2.0, "j": 3.0 + index},
+                                  status="completed", mean={"vibration": 1.5}))
+    running = Trial(index=3, kind="model", params={"v": 1.0, "a": 2.0, "j": 9.0}, status="running")
+    state.trials.append(running)
+    save_state(path, state)
+    assert path.read_text() == _full_dump(state)
+    kept = state.trials[0].json_text()
+    assert state.trials[0].json_text() is kept  # a finished row is serialised once
+    state.trials[1].note = "re-measured"  # an assignment renews the row's text
+    running.attempts.append(Attempt(started_at="now"))  # a running row is filled in place
+    running.mean["vibration"] = 2.5
+    save_state(path, state)
+    assert path.read_text() == _full_dump(state)
+    back = load_state(path, verify_recordings=False)
+    assert back.trials[1].note == "re-measured" and back.trials[3].mean == {"vibration": 2.5}
+    assert len(back.trials[3].attempts) == 1
