@@ -189,8 +189,9 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
 
 
 def time_saves(config: Config, folder: Path) -> dict[int, dict[str, float]]:
-    """Per ledger size: the state file's kB, seconds of its atomic write and of rebuilding the
-    Ax experiment from its ledger."""
+    """Per ledger size: the state file's kB, the wall and CPU seconds of a campaign's save (one
+    row changed since the last one, as after a trial; the atomic write included) and of
+    rebuilding the Ax experiment from its ledger."""
     from agent.ax_engine import Optimizer
 
     state = simulated_state(config, max(SAVE_SIZES), folder / "big.json")
@@ -198,13 +199,21 @@ def time_saves(config: Config, folder: Path) -> dict[int, dict[str, float]]:
     for n in SAVE_SIZES:
         part = state.model_copy(update={"trials": state.trials[:n]})
         path = folder / f"save{n}.json"
-        write_s = _median_s(lambda p=part, path=path: save_state(path, p)).wall_s
+
+        def save(p: CampaignState = part, path: Path = path) -> None:
+            p.trials[-1].duration_s = p.trials[-1].duration_s  # the row a campaign just changed
+            save_state(path, p)
+
+        save()  # every row's text as after the campaign's own earlier saves
+        save_s = _median_s(save)
         rebuild_s = _median_s(lambda p=part: Optimizer.rebuild(config, p.trials)).wall_s
-        out[n] = {"kB": path.stat().st_size / 1e3, "write": write_s, "rebuild": rebuild_s}
+        out[n] = {"kB": path.stat().st_size / 1e3, "write": save_s.wall_s, "cpu": save_s.cpu_s,
+                  "rebuild": rebuild_s}
     return out
 
 
-SAVES_HEADER = "| trials in the state | state kB | state write s | Ax rebuild s (once, on resume) |"
+SAVES_HEADER = ("| trials in the state | state kB | save s (wall) | save ms (CPU) "
+                "| Ax rebuild s (once, on resume) |")
 
 
 def _save_lines(saves: dict[int, dict[str, float]], load: float) -> list[str]:
@@ -212,14 +221,20 @@ def _save_lines(saves: dict[int, dict[str, float]], load: float) -> list[str]:
         max(SAVE_SIZES) - min(SAVE_SIZES))
     return [
         SAVES_HEADER,
-        "| ---: | ---: | ---: | ---: |",
-        *[f"| {n} | {s['kB']:.0f} | {s['write']:.3f} | {s['rebuild']:.2f} |" for n, s in saves.items()],
+        "| ---: | ---: | ---: | ---: | ---: |",
+        *[f"| {n} | {s['kB']:.0f} | {s['write']:.3f} | {1e3 * s['cpu']:.1f} | {s['rebuild']:.2f} |"
+          for n, s in saves.items()],
         "",
-        "The state holds the config and the ledger only (schema 2). A write is one JSON dump of the "
-        f"whole ledger, so it is still linear in the trials, at ≈ {per_trial_kb:.1f} kB per trial: "
-        "tens of milliseconds at 300 trials, three writes per trial. Schema 1 (a569c3f) added Ax's "
-        "snapshot to every write: 0.127 / 1.131 / 3.379 s of snapshot + 0.016 / 0.044 / 0.104 s of "
-        "write at 10 / 100 / 300 trials (same machine, load 7.6). The Ax work moved to the resume, "
+        "The state holds the config and the ledger only (schema 2). A save serialises only what "
+        "changed since the last one: each finished ledger row keeps its JSON text "
+        "(`agent/state.py:Trial.json_text`, renewed when a field is assigned), so its CPU barely "
+        "grows with the trials (what does is joining and writing the text); the bytes written grow "
+        f"by ≈ {per_trial_kb:.1f} kB per trial, in one atomic write (temporary file, fsync, rename) "
+        "whose wall time is mostly the fsync. Dumping the whole ledger at every save, as before, "
+        "took 0.5 / 4.5 / 21 ms of CPU at 10 / 100 / 300 trials (0.052 s wall at 300, load 10), "
+        "and schema 1 (a569c3f) "
+        "added Ax's snapshot to every write: 0.127 / 1.131 / 3.379 s of snapshot at 10 / 100 / 300 "
+        "trials, three writes per trial. The Ax work moved to the resume, "
         "once per process: the rebuild attaches every trial and then all completed trials' data in "
         "one `Experiment.attach_data` call (`agent/ax_engine.py:complete_many`), so it is linear in "
         "the trials (completing them one by one through `Client.complete_trial`, which re-combines "
