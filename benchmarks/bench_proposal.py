@@ -47,15 +47,17 @@ def plain_proposal(objective: str, n: int, seed: int = 0) -> None:
     propose(gp, config.objective.cycle_time_max_s, seed=seed, objective=objective)
 
 
-def time_proposals(objective: str, n: int) -> list[float]:
-    """Wall seconds of ``REPEATS`` proposals at ``n`` completed trials (first one warms up)."""
+def time_proposals(objective: str, n: int) -> tuple[list[float], list[float]]:
+    """Wall and CPU seconds of ``REPEATS`` proposals at ``n`` completed trials (first one warms
+    up); on a shared machine the CPU seconds are close to an idle machine's wall."""
     plain_proposal(objective, n)
-    times = []
+    walls, cpus = [], []
     for _ in range(REPEATS):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         plain_proposal(objective, n)
-        times.append(time.perf_counter() - start)
-    return times
+        walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - start_cpu)
+    return walls, cpus
 
 
 def main() -> None:
@@ -64,8 +66,9 @@ def main() -> None:
     for n in SIZES:
         row = [str(n)]
         for objective in ("fused", "constrained"):
-            times = time_proposals(objective, n)
-            row.append(f"{statistics.median(times):.2f} ({min(times):.2f}–{max(times):.2f})")
+            walls, cpus = time_proposals(objective, n)
+            row.append(f"{statistics.median(walls):.2f} ({min(walls):.2f}–{max(walls):.2f}) / "
+                       f"{statistics.median(cpus):.2f}")
         rows.append(row)
         print(f"{n:>4} trials: fused {row[1]} s, constrained {row[2]} s", flush=True)
     load = os.getloadavg()[0]
@@ -73,8 +76,10 @@ def main() -> None:
         "# Time to propose one candidate",
         "",
         f"`python -m benchmarks.bench_proposal`; {platform.python_version()}, {os.cpu_count()} cores, "
-        f"load average {load:.1f} when it ran. Median (min–max) of {REPEATS} proposals, seconds, "
-        "plain surrogate, the GP fit included (as a campaign refits before each proposal).",
+        f"load average {load:.1f} when it ran. Median (min–max) wall seconds of {REPEATS} proposals "
+        "/ median CPU seconds (close to an idle machine's wall); plain surrogate, the GP fit included "
+        "(as a campaign refits before each proposal), the search of agent/model/acquisition.py "
+        "(L-BFGS-B from the best of 768 candidates).",
         "",
         "| completed trials | fused (log-EI of −F) | constrained (log-EI of −A, T ≤ Td) |",
         "| ---: | ---: | ---: |",
