@@ -239,8 +239,9 @@ class SurrogateModel(Model):
 
     Inputs ``U`` in ``[0, 1]^3`` are the search box's unit cube (``x = lo + U·(hi − lo)``), so
     a gradient optimiser sees inputs of one scale (in raw units, 1e3..2.5e6, L-BFGS-B crawls);
-    outputs are raw units (s, m/s²), priors included (:meth:`posterior`). Built by
-    :meth:`TwoKernelGPR.fit`.
+    outputs are raw units (s, m/s²), priors included (:meth:`posterior`). A one-point
+    posterior (``q = 1``, what the searches ask for) comes from each GP's
+    :class:`LatentPredictor`; a joint one from the GPs. Built by :meth:`TwoKernelGPR.fit`.
 
     Parameters
     ----------
