@@ -14,8 +14,8 @@ folder, and times, on the default physics surrogate:
 * **search** — the physics-default search on the fitted GP (``agent.model.acquisition.propose``);
 * **proposal** — all of one physics-default proposal as the campaign makes it: cell, frame,
   GP fit and search (``fit_surrogate`` on the recordings held in memory, then ``propose``),
-  against **Ax** — one plain proposal through Ax's BoTorch node, its GP fit included
-  (:mod:`benchmarks.bench_proposal`);
+  against **plain** — one plain-surrogate proposal (GP fit and gradient search,
+  :mod:`benchmarks.bench_proposal`);
 * **GA** — polish of four targets side by side (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B
   cross-check; ``polish_many``, as ``quietframe polish --target …``) plus the 10-point
   trade-off curve, on the fitted surrogate;
@@ -129,15 +129,13 @@ def _cli_s(*args: str, repeats: int = REPEATS) -> Timing:
                      cpu=_children_cpu_s)
 
 
-def _ax_proposal_s(n: int) -> Timing:
-    """One plain proposal through Ax's BoTorch node at ``n`` trials, each on a freshly filled
-    client (as a resumed campaign rebuilds its own; :func:`benchmarks.bench_proposal.time_proposals`)."""
-    from agent import ax_engine
-    from benchmarks.bench_proposal import filled_client
+def _plain_proposal_s(n: int) -> Timing:
+    """One plain-surrogate proposal at ``n`` trials, its GP fit included
+    (:func:`benchmarks.bench_proposal.plain_proposal`)."""
+    from benchmarks.bench_proposal import plain_proposal
 
-    ax_engine.propose(filled_client("fused", n), 1)  # warm-up: first BoTorch proposal in the process
-    fresh = iter([filled_client("fused", n) for _ in range(REPEATS)])
-    return _median_s(lambda: ax_engine.propose(next(fresh), 1))
+    plain_proposal("fused", n)  # warm-up: the first gradient search in the process
+    return _median_s(lambda: plain_proposal("fused", n))
 
 
 def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
@@ -181,7 +179,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
         "proposal": _median_s(proposal),
-        "Ax": _ax_proposal_s(n),
+        "plain": _plain_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),
         "status": _cli_s("status", str(path)),
         "status, refit": status_refit,
@@ -191,8 +189,9 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
 
 
 def time_saves(config: Config, folder: Path) -> dict[int, dict[str, float]]:
-    """Per ledger size: the state file's kB, seconds of its atomic write and of rebuilding the
-    Ax experiment from its ledger."""
+    """Per ledger size: the state file's kB, the wall and CPU seconds of a campaign's save (one
+    row changed since the last one, as after a trial; the atomic write included) and of
+    rebuilding the Ax experiment from its ledger."""
     from agent.ax_engine import Optimizer
 
     state = simulated_state(config, max(SAVE_SIZES), folder / "big.json")
@@ -200,13 +199,21 @@ def time_saves(config: Config, folder: Path) -> dict[int, dict[str, float]]:
     for n in SAVE_SIZES:
         part = state.model_copy(update={"trials": state.trials[:n]})
         path = folder / f"save{n}.json"
-        write_s = _median_s(lambda p=part, path=path: save_state(path, p)).wall_s
+
+        def save(p: CampaignState = part, path: Path = path) -> None:
+            p.trials[-1].duration_s = p.trials[-1].duration_s  # the row a campaign just changed
+            save_state(path, p)
+
+        save()  # every row's text as after the campaign's own earlier saves
+        save_s = _median_s(save)
         rebuild_s = _median_s(lambda p=part: Optimizer.rebuild(config, p.trials)).wall_s
-        out[n] = {"kB": path.stat().st_size / 1e3, "write": write_s, "rebuild": rebuild_s}
+        out[n] = {"kB": path.stat().st_size / 1e3, "write": save_s.wall_s, "cpu": save_s.cpu_s,
+                  "rebuild": rebuild_s}
     return out
 
 
-SAVES_HEADER = "| trials in the state | state kB | state write s | Ax rebuild s (once, on resume) |"
+SAVES_HEADER = ("| trials in the state | state kB | save s (wall) | save ms (CPU) "
+                "| Ax rebuild s (once, on resume) |")
 
 
 def _save_lines(saves: dict[int, dict[str, float]], load: float) -> list[str]:
@@ -214,16 +221,24 @@ def _save_lines(saves: dict[int, dict[str, float]], load: float) -> list[str]:
         max(SAVE_SIZES) - min(SAVE_SIZES))
     return [
         SAVES_HEADER,
-        "| ---: | ---: | ---: | ---: |",
-        *[f"| {n} | {s['kB']:.0f} | {s['write']:.3f} | {s['rebuild']:.2f} |" for n, s in saves.items()],
+        "| ---: | ---: | ---: | ---: | ---: |",
+        *[f"| {n} | {s['kB']:.0f} | {s['write']:.3f} | {1e3 * s['cpu']:.1f} | {s['rebuild']:.2f} |"
+          for n, s in saves.items()],
         "",
-        "The state holds the config and the ledger only (schema 2). A write is one JSON dump of the "
-        f"whole ledger, so it is still linear in the trials, at ≈ {per_trial_kb:.1f} kB per trial: "
-        "tens of milliseconds at 300 trials, three writes per trial. Schema 1 (a569c3f) added Ax's "
-        "snapshot to every write: 0.127 / 1.131 / 3.379 s of snapshot + 0.016 / 0.044 / 0.104 s of "
-        "write at 10 / 100 / 300 trials (same machine, load 7.6). The Ax work moved to the resume, "
-        "once per process: the rebuild goes through Ax's `Client.complete_trial`, which re-sorts "
-        "Ax's whole data table at every call, so it grows with the square of the trials. "
+        "The state holds the config and the ledger only (schema 2). A save serialises only what "
+        "changed since the last one: each finished ledger row keeps its JSON text "
+        "(`agent/state.py:Trial.json_text`, renewed when a field is assigned), so its CPU barely "
+        "grows with the trials (what does is joining and writing the text); the bytes written grow "
+        f"by ≈ {per_trial_kb:.1f} kB per trial, in one atomic write (temporary file, fsync, rename) "
+        "whose wall time is mostly the fsync. Dumping the whole ledger at every save, as before, "
+        "took 0.5 / 4.5 / 21 ms of CPU at 10 / 100 / 300 trials (0.052 s wall at 300, load 10), "
+        "and schema 1 (a569c3f) "
+        "added Ax's snapshot to every write: 0.127 / 1.131 / 3.379 s of snapshot at 10 / 100 / 300 "
+        "trials, three writes per trial. The Ax work moved to the resume, "
+        "once per process: the rebuild attaches every trial and then all completed trials' data in "
+        "one `Experiment.attach_data` call (`agent/ax_engine.py:complete_many`), so it is linear in "
+        "the trials (completing them one by one through `Client.complete_trial`, which re-combines "
+        "Ax's whole data table at every call, took 0.21 / 2.16 / 7.66 s, growing with their square). "
         f"Median of {REPEATS}; load average {load:.1f} when the saves were measured.",
     ]
 
@@ -279,8 +294,8 @@ def main(argv: list[str] | None = None) -> None:
         f"compared with); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates; "
         "search: the physics-default search on the fitted GP; proposal: all of one physics-default "
         "proposal (cell + frame + GP fit + search, recordings in memory as in a campaign); "
-        "Ax: one plain proposal through Ax's BoTorch node, GP fit included (bench_proposal's "
-        "client): the column to compare with proposal; GA: polish of "
+        "plain: one plain-surrogate proposal, GP fit and gradient search (bench_proposal's): "
+        "the column to compare with proposal; GA: polish of "
         f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) + the 10-point trade-off "
         "curve; "
         "status: the command in a fresh process, on a state holding the campaign's stored "

@@ -4,12 +4,13 @@ Reference: docs/method.md §5 (the paper's §4.2-4.3, eqs. 20-29): one Gaussian-
 per output, inputs and outputs normalised, the two-scale squared-exponential ARD covariance of
 :mod:`agent.model.kernels`, hyperparameters by maximising the log marginal likelihood.
 
-This module is the surrogate for quietframe's own use (the grid baseline, the GA polish, the
-``status`` leave-one-out report). The Ax campaign (:mod:`agent.ax_engine`) builds the very
-same BoTorch models inside Ax (:func:`build_gp` is the recipe): one ``SingleTaskGP`` per
-output with :class:`~agent.model.kernels.TwoScaleRBFKernel`, inputs mapped to the unit cube over the
-search box (a ``Normalize`` input transform here, Ax's ``UnitX`` there) and a ``Standardize``
-outcome transform, collected in a ``ModelListGP``.
+This module is the one surrogate of a campaign: every model-based proposal
+(:mod:`agent.model.acquisition`), the GA polish, ``status`` and the report use it. Per output
+one ``SingleTaskGP`` (:func:`build_gp`) with :class:`~agent.model.kernels.TwoScaleRBFKernel`,
+inputs mapped to the unit cube over the search box by a ``Normalize`` input transform and a
+``Standardize`` outcome transform; both, with their priors, make one BoTorch ``Model``
+(:class:`SurrogateModel`) whose posterior is in raw units, for BoTorch's acquisition
+functions and optimisers.
 
 Plain data in and out::
 
@@ -37,12 +38,16 @@ from contextlib import contextmanager
 
 import numpy as np
 import torch
+from botorch.acquisition.objective import PosteriorTransform
 from botorch.fit import fit_gpytorch_mll
 from botorch.models import ModelListGP, SingleTaskGP
+from botorch.models.model import Model
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
 from botorch.posteriors import GPyTorchPosterior, Posterior, TransformedPosterior
+from gpytorch.distributions import MultitaskMultivariateNormal, MultivariateNormal
 from gpytorch.mlls import ExactMarginalLogLikelihood
+from linear_operator.operators import DiagLinearOperator
 from numpy.typing import ArrayLike, NDArray
 
 from agent.model.kernels import TwoScaleRBFKernel
@@ -62,6 +67,9 @@ TORCH_THREADS = 1
 # the sums by a nat or so, and on the cells the prior was built for, it is what makes 4-6
 # trials enough.
 PRIOR_LPD_MARGIN = 2.0
+# Ours: floor of a latent variance in the q = 1 posterior (GP output units², e.g. s² or
+# log-ratio²): 1e-18 is σ = 1 ns of cycle time, far below any trial's standard error.
+MIN_VARIANCE = 1e-18
 # Ours: below this many trials a leave-one-out score says nothing; the prior is kept.
 MIN_TRIALS_FOR_CHOICE = 3
 
@@ -188,7 +196,7 @@ def _loo_one(gp: SingleTaskGP) -> tuple[NDArray[np.float64], NDArray[np.float64]
         return (errors * scale).numpy(), (K_inv_diag.rsqrt() * scale).numpy()
 
 
-class _LatentPredictor:
+class LatentPredictor:
     """Latent posterior mean and variance of one fitted output GP at new inputs, raw units.
 
     Rasmussen & Williams (2006), Algorithm 2.1, with the factors of the training data computed
@@ -216,7 +224,7 @@ class _LatentPredictor:
             self.alpha = torch.cholesky_solve(residual, self.chol)  # (n, 1)
 
     def __call__(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``X`` (m, d) raw inputs -> mean and variance, each (m, 1), raw units."""
+        """``X`` (m, d) raw inputs -> mean and variance, each (m, 1), the GP's output units."""
         x = self.gp.transform_inputs(X)
         cross = self.gp.covar_module.forward(x, self.train_x).to_dense()  # (m, n)
         mean = self.gp.mean_module(x) + (cross @ self.alpha).squeeze(-1)
@@ -224,6 +232,141 @@ class _LatentPredictor:
         var = self.gp.covar_module.forward(x, x, diag=True) - (v * v).sum(0)
         raw_mean, raw_var = self.gp.outcome_transform.untransform(mean.unsqueeze(-1), var.unsqueeze(-1))
         return raw_mean, raw_var
+
+
+class SurrogateModel(Model):
+    """Both outputs' GPs with their priors as one BoTorch ``Model`` on the unit cube over the box.
+
+    Inputs ``U`` in ``[0, 1]^3`` are the search box's unit cube (``x = lo + U·(hi − lo)``), so
+    a gradient optimiser sees inputs of one scale (in raw units, 1e3..2.5e6, L-BFGS-B crawls);
+    outputs are raw units (s, m/s²), priors included (:meth:`posterior`). A one-point
+    posterior (``q = 1``, what the searches ask for) comes from each GP's
+    :class:`LatentPredictor`; a joint one from the GPs. Built by :meth:`TwoKernelGPR.fit`.
+
+    Parameters
+    ----------
+    gps : ModelListGP
+        The fitted cycle-time and vibration GPs, raw inputs (their ``Normalize`` maps the box).
+    bounds : Tensor of shape (2, 3)
+        The search box, raw units.
+    cycle_time_prior : CycleTimePrior, optional
+        The cycle-time GP models ``T − T_model(x)``; torch operators only, so differentiable.
+    vibration_prior : VibrationPrior, optional
+        The vibration GP models ``log(A/φ(x))``; ``φ`` is numpy code (no gradient in ``x``).
+    """
+
+    def __init__(
+        self,
+        gps: ModelListGP,
+        bounds: torch.Tensor,
+        cycle_time_prior: CycleTimePrior | None = None,
+        vibration_prior: VibrationPrior | None = None,
+    ) -> None:
+        super().__init__()
+        self.gps = gps
+        self.register_buffer("lo", bounds[0].clone())
+        self.register_buffer("span", (bounds[1] - bounds[0]).clone())
+        self.cycle_time_prior = cycle_time_prior
+        self.vibration_prior = vibration_prior
+        self.latent = [LatentPredictor(gp) for gp in gps.models]
+
+    @property
+    def num_outputs(self) -> int:
+        return len(OUTPUTS)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return torch.Size([])
+
+    @property
+    def differentiable(self) -> bool:
+        """Whether the posterior has gradients in ``U`` (no numpy vibration prior in it)."""
+        return self.vibration_prior is None
+
+    def posterior(
+        self,
+        X: torch.Tensor,
+        output_indices: list[int] | None = None,
+        observation_noise: bool | torch.Tensor = False,
+        posterior_transform: PosteriorTransform | None = None,
+    ) -> Posterior:
+        """Joint posterior of both outputs at unit-cube points, raw units.
+
+        Parameters
+        ----------
+        X : Tensor of shape (batch..., q, 3)
+            Points in the box's unit cube, float64.
+        output_indices, observation_noise, posterior_transform
+            BoTorch's; only the defaults (both outputs, latent function) are supported, and
+            a ``posterior_transform`` is applied to the result.
+
+        Returns
+        -------
+        GPyTorchPosterior or TransformedPosterior
+            ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise);
+            with a cycle-time prior, the GP's posterior shifted by ``T_model(x)`` in column 0
+            (a deterministic shift: variances and sample spreads are unchanged); with a
+            vibration prior, column 1 is ``φ(x)·exp(z)`` of the log-ratio GP ``z``
+            (log-normal moments).
+        """
+        if output_indices not in (None, list(range(len(OUTPUTS)))) or observation_noise is not False:
+            raise NotImplementedError("SurrogateModel gives the latent posterior of both outputs only")
+        raw = self.lo.to(X) + X * self.span.to(X)  # unit cube -> mm/s, mm/s², mm/s³
+        post = self._latent_posterior(raw)
+        if self.cycle_time_prior is not None or self.vibration_prior is not None:
+            sample, mean, variance = self.raw_maps(raw)
+            post = TransformedPosterior(post, sample_transform=sample, mean_transform=mean,
+                                        variance_transform=variance)
+        return post if posterior_transform is None else posterior_transform(post)
+
+    def _latent_posterior(self, raw: torch.Tensor) -> GPyTorchPosterior:
+        """The GPs' latent posterior at raw ``batch... x q x 3``; for ``q = 1`` (rows
+        independent, covariance diagonal) from :meth:`latent_moments`, the numbers of
+        ``ModelListGP.posterior`` (same distribution type, so the same base samples give the
+        same draws) without its per-call machinery; joint (``q > 1``) from the GPs."""
+        if raw.shape[-2] != 1:
+            return self.gps.posterior(raw)
+        mean, var = self.latent_moments(raw.reshape(-1, len(INPUTS)))  # (m, 2) each
+        # Rounding leaves a variance a hair below 0 at a training point of a near-noiseless GP;
+        # the floor keeps the draws' σ = √var (and its gradient) finite.
+        var = var.clamp_min(MIN_VARIANCE)
+        batch = raw.shape[:-1]  # batch... x 1
+        mvns = [MultivariateNormal(mean[:, k].reshape(batch), DiagLinearOperator(var[:, k].reshape(batch)))
+                for k in range(len(OUTPUTS))]
+        return GPyTorchPosterior(MultitaskMultivariateNormal.from_independent_mvns(mvns))
+
+    def latent_moments(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both GPs' latent mean and variance at raw points ``raw`` (m, 3): (m, 2) each, the
+        GPs' units (before the priors)."""
+        mean, var = zip(*(latent(raw) for latent in self.latent), strict=True)
+        return torch.cat(mean, -1), torch.cat(var, -1)
+
+    def raw_maps(self, raw: torch.Tensor) -> tuple[Callable, Callable, Callable]:
+        """The maps from the GPs' latent samples / (mean, variance) at raw points ``raw`` to raw
+        units: the cycle-time prior added to column 0, column 1 ``φ(x)·exp(z)`` of the log-ratio
+        GP ``z`` (log-normal moments), each identity without its prior (see :meth:`posterior`)."""
+        shift = torch.zeros(raw.shape[:-1], dtype=raw.dtype)
+        if self.cycle_time_prior is not None:
+            shift = self.cycle_time_prior(raw)
+        if self.vibration_prior is None:
+            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
+                return z
+
+            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+                return v
+        else:
+            # φ is numpy code: a constant factor for autograd (no gradient w.r.t. X through it).
+            phi = torch.as_tensor(self.vibration_prior(raw.detach().numpy()), dtype=raw.dtype)
+
+            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
+                return phi * torch.exp(z if var is None else z + var / 2)  # sample / log-normal mean
+
+            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+                return phi**2 * torch.expm1(v) * torch.exp(2 * m + v)
+
+        return (lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
+                lambda m, v: torch.stack([m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
+                lambda m, v: torch.stack([v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1))
 
 
 class TwoKernelGPR:
@@ -251,9 +394,9 @@ class TwoKernelGPR:
     Yvar_train_ : ndarray of shape (n, 2) or None
     bounds_ : ndarray of shape (2, 3)
         The search box as ``[[lo_v, lo_a, lo_j], [hi_v, hi_a, hi_j]]``.
-    model_ : botorch.models.ModelListGP
-        The two fitted ``SingleTaskGP`` (cycle time, vibration), for torch code inside
-        ``agent/`` only.
+    model_ : SurrogateModel
+        The fitted BoTorch model (unit-cube inputs; its ``gps`` the two ``SingleTaskGP``), for
+        torch code inside ``agent/`` only.
     cycle_time_prior_, vibration_prior_ : prior or None
         The priors the fitted GPs use: the given ones, or ``None`` where the data chose the
         plain GP (see :attr:`prior_choice_`).
@@ -353,8 +496,8 @@ class TwoKernelGPR:
         self.vibration_prior_ = used[1]
         self.X_train_, self.Y_train_, self.Yvar_train_ = X, Y, Yvar
         self.bounds_ = box
-        self.model_ = ModelListGP(*(models[k] for k in range(len(OUTPUTS)))).eval()
-        self._latent_ = [_LatentPredictor(gp) for gp in self.model_.models]
+        gps = ModelListGP(*(models[k] for k in range(len(OUTPUTS)))).eval()
+        self.model_ = SurrogateModel(gps, bounds_t, used[0], used[1]).eval()  # type: ignore[arg-type]
         return self
 
     def _check_fitted(self) -> None:
@@ -363,62 +506,19 @@ class TwoKernelGPR:
 
     # ---------------------------------------------------------------- predict
     def posterior(self, X: torch.Tensor) -> Posterior:
-        """Joint posterior of both outputs, raw units (torch, for code inside ``agent/``).
-
-        Parameters
-        ----------
-        X : Tensor of shape (batch..., q, 3)
-            Raw inputs, float64.
-
-        Returns
-        -------
-        GPyTorchPosterior or TransformedPosterior
-            ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise);
-            with a cycle-time prior, the GP's posterior shifted by ``T_model(X)`` in column 0
-            (a deterministic shift: variances and sample spreads are unchanged); with a
-            vibration prior, column 1 is ``φ(X)·exp(z)`` of the log-ratio GP ``z``
-            (log-normal moments).
-        """
+        """Joint posterior of both outputs at raw points, raw units (torch, for code inside
+        ``agent/``): :meth:`SurrogateModel.posterior` of ``X`` (``batch... x q x 3``, float64,
+        mm/s, mm/s², mm/s³) mapped to the unit cube."""
         self._check_fitted()
-        post: GPyTorchPosterior = self.model_.posterior(X)
-        if self.cycle_time_prior_ is None and self.vibration_prior_ is None:
-            return post
-        sample, mean, variance = self._to_raw(X)
-        return TransformedPosterior(post, sample_transform=sample, mean_transform=mean,
-                                    variance_transform=variance)
-
-    def _to_raw(self, X: torch.Tensor) -> tuple[Callable, Callable, Callable]:
-        """The maps from the GPs' latent samples / (mean, variance) at ``X`` to raw units: the
-        cycle-time prior added to column 0, column 1 ``φ(X)·exp(z)`` of the log-ratio GP ``z``
-        (log-normal moments), each identity without its prior (see :meth:`posterior`)."""
-        shift = torch.zeros(X.shape[:-1], dtype=X.dtype)
-        if self.cycle_time_prior_ is not None:
-            shift = self.cycle_time_prior_(X)
-        if self.vibration_prior_ is None:
-            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
-                return z
-
-            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-                return v
-        else:
-            # φ is numpy code: a constant factor for autograd (no gradient w.r.t. X through it).
-            phi = torch.as_tensor(self.vibration_prior_(X.detach().numpy()), dtype=X.dtype)
-
-            def raw_vibration(z: torch.Tensor, var: torch.Tensor | None = None) -> torch.Tensor:
-                return phi * torch.exp(z if var is None else z + var / 2)  # sample / log-normal mean
-
-            def vibration_var(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-                return phi**2 * torch.expm1(v) * torch.exp(2 * m + v)
-
-        return (lambda s: torch.stack([s[..., 0] + shift, raw_vibration(s[..., 1])], -1),
-                lambda m, v: torch.stack([m[..., 0] + shift, raw_vibration(m[..., 1], v[..., 1])], -1),
-                lambda m, v: torch.stack([v[..., 0], vibration_var(m[..., 1], v[..., 1])], -1))
+        lo = torch.as_tensor(self.bounds_[0], dtype=X.dtype)
+        span = torch.as_tensor(self.bounds_[1] - self.bounds_[0], dtype=X.dtype)
+        return self.model_.posterior((X - lo) / span)
 
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean and standard deviation of both outputs, one batched call.
 
         The moments of :meth:`posterior`, from each GP's closed-form predictive
-        (:class:`_LatentPredictor`) instead of BoTorch's posterior objects.
+        (:class:`LatentPredictor`) instead of BoTorch's posterior objects.
 
         Parameters
         ----------
@@ -432,43 +532,14 @@ class TwoKernelGPR:
             model's uncertainty about the mean response, without observation noise).
         """
         X = _as_inputs(X)
+        self._check_fitted()
         with torch.no_grad(), torch_threads():
             X_t = torch.as_tensor(X, dtype=DTYPE)
-            latent_mean, latent_var = self._latent_moments(X_t)
-            _, to_mean, to_variance = self._to_raw(X_t)
+            latent_mean, latent_var = self.model_.latent_moments(X_t)
+            _, to_mean, to_variance = self.model_.raw_maps(X_t)
             mean = to_mean(latent_mean, latent_var).numpy()
             std = to_variance(latent_mean, latent_var).clamp_min(0.0).sqrt().numpy()
         return mean, std
-
-    def marginal_draws(self, X: ArrayLike, base: torch.Tensor) -> NDArray[np.float64]:
-        """Draws of each row's own posterior (``q = 1``: rows uncorrelated), raw units.
-
-        Parameters
-        ----------
-        X : array_like of shape (m, 3)
-            Points ``(v, a, j)``, mm/s, mm/s², mm/s³.
-        base : Tensor of shape (n_samples, m, 2)
-            Standard-normal draws per sample, row and output.
-
-        Returns
-        -------
-        ndarray of shape (n_samples, m, 2)
-            Cycle time (s) and vibration (m/s²): each GP's latent mean + σ·``base``, through the
-            priors as :meth:`posterior`'s samples; what ``posterior(X[:, None, :])``'s
-            ``rsample_from_base_samples`` gives (to rounding), without its per-call machinery.
-        """
-        X = _as_inputs(X)
-        with torch.no_grad(), torch_threads():
-            X_t = torch.as_tensor(X, dtype=DTYPE)
-            latent_mean, latent_var = self._latent_moments(X_t)
-            to_sample, _, _ = self._to_raw(X_t)
-            return to_sample(latent_mean + latent_var.clamp_min(0.0).sqrt() * base).numpy()
-
-    def _latent_moments(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Both GPs' latent mean and variance at raw ``X`` (m, 3): (m, 2) each."""
-        self._check_fitted()
-        mean, var = zip(*(latent(X) for latent in self._latent_), strict=True)
-        return torch.cat(mean, -1), torch.cat(var, -1)
 
     def sample(self, X: ArrayLike, n_samples: int, seed: int = 0) -> NDArray[np.float64]:
         """Joint posterior samples of both outputs at ``X`` (for fitness under uncertainty).
@@ -507,7 +578,7 @@ class TwoKernelGPR:
         std : ndarray of shape (n, 2), only if ``return_std``
         """
         self._check_fitted()
-        errors, std = zip(*(_loo_one(gp) for gp in self.model_.models), strict=True)
+        errors, std = zip(*(_loo_one(gp) for gp in self.model_.gps.models), strict=True)
         errors, std = np.stack(errors, axis=1), np.stack(std, axis=1)
         if self.vibration_prior_ is not None:  # log(A/φ) residuals e -> A − φ·exp(μ₋ᵢ) = A(1 − e^−e)
             predicted = self.Y_train_[:, 1] * np.exp(-errors[:, 1])
@@ -550,7 +621,7 @@ class TwoKernelGPR:
         """
         self._check_fitted()
         out = {}
-        for name, gp in zip(OUTPUTS, self.model_.models, strict=True):
+        for name, gp in zip(OUTPUTS, self.model_.gps.models, strict=True):
             kernel = gp.covar_module
             out[name] = {
                 "trend_lengthscale": kernel.trend.base_kernel.lengthscale[0].tolist(),

@@ -72,7 +72,7 @@ def test_population_in_one_call_matches_pointwise(fitted: TwoKernelGPR) -> None:
 
 @pytest.mark.parametrize("noise", ["fixed", "learned"])
 @pytest.mark.parametrize("with_priors", [False, True])
-def test_predict_and_draws_give_the_botorch_posteriors_numbers(noise: str, with_priors: bool) -> None:
+def test_closed_form_gives_the_botorch_posteriors_numbers(noise: str, with_priors: bool) -> None:
     # The closed form (R&W Algorithm 2.1) must give the BoTorch posterior's numbers.
     X, Y = data(12, seed=2)
     priors = {"cycle_time_prior": CycleTimePrior(stroke_mm=457.08, dwell_s=0.05),
@@ -81,15 +81,19 @@ def test_predict_and_draws_give_the_botorch_posteriors_numbers(noise: str, with_
     gp = TwoKernelGPR(BOX, **priors).fit(X, Y, np.tile(SEM**2, (12, 1)) if noise == "fixed" else None)
     X_new = np.vstack([data(40, seed=9)[0], X[:3]])  # new points and training points
     mean, std = gp.predict(X_new)
-    base = torch.randn(64, len(X_new), 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     with torch.no_grad():
         post = gp.posterior(torch.as_tensor(X_new))
         np.testing.assert_allclose(mean, post.mean.numpy(), rtol=1e-10)
         np.testing.assert_allclose(std, post.variance.clamp_min(0.0).sqrt().numpy(), rtol=1e-6)
-        # Each row's own posterior (q = 1), drawn from the same standard-normal numbers.
-        alone = gp.posterior(torch.as_tensor(X_new[:, None, :])).rsample_from_base_samples(
-            torch.Size([64]), base.unsqueeze(2)).numpy()[..., 0, :]
-    np.testing.assert_allclose(gp.marginal_draws(X_new, base), alone, rtol=1e-9)
+        # Each row's own posterior (q = 1, the closed form) draws what the GPs' posterior
+        # through the same priors draws from the same standard-normal numbers.
+        rows = torch.as_tensor(X_new[:, None, :])
+        base = torch.randn(64, len(X_new), 1, 2, generator=torch.Generator().manual_seed(0),
+                           dtype=torch.float64)
+        alone = gp.posterior(rows).rsample_from_base_samples(torch.Size([64]), base)
+        to_sample, _, _ = gp.model_.raw_maps(rows)
+        reference = to_sample(gp.model_.gps.posterior(rows).rsample_from_base_samples(torch.Size([64]), base))
+    np.testing.assert_allclose(alone.numpy(), reference.numpy(), rtol=1e-9)
 
 
 def test_samples_are_joint_and_raw_units(fitted: TwoKernelGPR) -> None:
@@ -105,7 +109,7 @@ def test_loo_matches_brute_force(fitted: TwoKernelGPR) -> None:
     errors, std = fitted.loo_errors(return_std=True)
     assert errors.shape == std.shape == (30, 2)
     # Brute force at fixed hyperparameters: condition on n-1 points, predict the left-out one.
-    for k, gp in enumerate(fitted.model_.models):
+    for k, gp in enumerate(fitted.model_.gps.models):
         gp.train()
         with torch.no_grad():
             x = gp.train_inputs[0]
@@ -174,3 +178,14 @@ def test_bad_bounds_and_unfitted_raise() -> None:
         search_bounds({"v": (1, 2), "a": (1, 2), "j": (3, 2)})
     with pytest.raises(ValueError, match="not fitted"):
         TwoKernelGPR(BOX).predict(np.ones((1, 3)))
+
+
+def test_closed_form_gradients_are_the_gps(fitted: TwoKernelGPR) -> None:
+    # The gradient search (optimize_acqf, q = 1) differentiates the closed form.
+    rows = torch.as_tensor(data(6, seed=4)[0][:, None, :]).requires_grad_(True)
+    grads = []
+    for post in (lambda X: fitted.posterior(X), lambda X: fitted.model_.gps.posterior(X)):
+        (X,) = torch.autograd.grad(post(rows).rsample_from_base_samples(
+            torch.Size([8]), torch.ones(8, 6, 1, 2, dtype=torch.float64)).sum(), rows)
+        grads.append(X.numpy())
+    np.testing.assert_allclose(grads[0], grads[1], rtol=1e-7)
