@@ -496,17 +496,23 @@ class Campaign:
             and ``confirm_trial`` when confirmed), ``tradeoff``: the least predicted
             vibration per Td over the data's cycle-time range.
         """
-        from agent.polish import polish_many, tradeoff_curve
+        from agent.polish import polish_with_curve, tradeoff_curve
 
         rows = []
         targets = targets or [self.td_s]
         campaign = self.config.campaign
-        # Without confirmations every target sees the same surrogate: polish them side by side.
-        side_by_side = None if confirm else iter(polish_many(
-            self.surrogate(), targets, self._vibrations(), kappa=campaign.polish_kappa,
-            seed=campaign.seed, cross_check=True))
-        for td in targets:
-            polished = next(side_by_side) if side_by_side else self.polish(td, cross_check=True)
+        # Without confirmations every target and the curve see the same surrogate: polish them
+        # side by side. A confirmation refits the surrogate, so then each target and the curve
+        # are polished on the surrogate of their time.
+        curve = None
+        if confirm:
+            polished_rows = (self.polish(td, cross_check=True) for td in targets)
+        else:
+            polished_list, curve = polish_with_curve(
+                self.surrogate(), targets, self._vibrations(), curve_points=curve_points,
+                kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=True)
+            polished_rows = iter(polished_list)
+        for polished in polished_rows:
             row: dict[str, Any] = polished.as_dict()
             if confirm and polished.feasible:
                 trial = self.confirm(polished)
@@ -514,8 +520,9 @@ class Campaign:
                                     "vibration": trial.mean["vibration"]} if trial.mean else None)
                 row["confirm_trial"] = {"index": trial.index, "status": trial.status, "error": trial.error}
             rows.append(row)
-        curve = tradeoff_curve(self.surrogate(), self._vibrations(), n_points=curve_points,
-                               kappa=self.config.campaign.polish_kappa, seed=self.config.campaign.seed)
+        if curve is None:
+            curve = tradeoff_curve(self.surrogate(), self._vibrations(), n_points=curve_points,
+                                   kappa=campaign.polish_kappa, seed=campaign.seed)
         return {"targets": rows, "tradeoff": curve}
 
     def confirm(self, polished: Polished) -> Trial:

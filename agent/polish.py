@@ -206,6 +206,44 @@ def polish_many(
     Each result is that of :func:`polish` for its target alone, up to the last digits of the
     predictions (batched products round differently), which a GA's ranking can amplify.
     """
+    return _side_by_side(gp, [(float(td), settings, cross_check) for td in targets_s], vibration_data,
+                         kappa, seed)
+
+
+def polish_with_curve(
+    gp: TwoKernelGPR,
+    targets_s: Sequence[float],
+    vibration_data: Sequence[float],
+    *,
+    curve_points: int = 10,
+    kappa: float = 0.0,
+    settings: GASettings | None = None,
+    curve_settings: GASettings = TRADEOFF_GA,
+    seed: int = 0,
+    cross_check: bool = True,
+) -> tuple[list[Polished], list[dict[str, Any]]]:
+    """:func:`polish_many` of ``targets_s`` and :func:`tradeoff_curve` of ``curve_points``, every
+    search side by side: ``quietframe polish`` (the paper's Table 2 and the curve) pays the
+    surrogate's per-call cost once per round for all of them, not once for the targets and
+    again for the curve.
+
+    Returns
+    -------
+    polished, curve
+        One :class:`Polished` per target, and the curve as :func:`tradeoff_curve` returns it.
+    """
+    curve_td = _curve_targets(gp, curve_points)
+    runs = [(float(td), settings, cross_check) for td in targets_s]
+    runs += [(float(td), curve_settings, False) for td in curve_td]
+    results = _side_by_side(gp, runs, vibration_data, kappa, seed)
+    return results[: len(targets_s)], _monotone_curve(curve_td, results[len(targets_s):])
+
+
+def _side_by_side(
+    gp: TwoKernelGPR, runs: Sequence[tuple[float, GASettings | None, bool]], vibration_data: Sequence[float],
+    kappa: float, seed: int,
+) -> list[Polished]:
+    """One :func:`polish` per ``(td_s, settings, cross_check)`` of ``runs``, all in one lockstep."""
     lo, hi = vibration_range(vibration_data)
     predict = _remembering(gp.predict)
 
@@ -213,16 +251,16 @@ def polish_many(
         mean, std = predict(X)
         return np.hstack([mean, std])  # (n, 4): the columns each target splits back
 
-    def task(td: float) -> Callable[[BatchFitness], Polished]:
+    def task(td: float, settings: GASettings | None, cross_check: bool) -> Callable[[BatchFitness], Polished]:
         def run(request: BatchFitness) -> Polished:
             def predict(X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
                 both = request(X)
                 return both[:, :2], both[:, 2:]
 
-            return _polish_one(predict, gp, float(td), lo, hi, kappa, settings, seed, cross_check)
+            return _polish_one(predict, gp, td, lo, hi, kappa, settings, seed, cross_check)
         return run
 
-    return run_in_lockstep(pooled, [task(td) for td in targets_s])
+    return run_in_lockstep(pooled, [task(*spec) for spec in runs])
 
 
 def polish(
@@ -264,7 +302,7 @@ def tradeoff_curve(
 
     Td runs over ``n_points`` values between the least and the largest measured cycle time;
     one :func:`polish` each (GA alone by default, :data:`TRADEOFF_GA`), side by side
-    (:func:`polish_many`). A larger Td admits
+    (:func:`polish_with_curve`). A larger Td admits
     every point a smaller one did, so the least vibration cannot rise with Td: where a GA run
     came out worse than the previous Td's optimum, that optimum is kept.
 
@@ -273,11 +311,21 @@ def tradeoff_curve(
     list of dict
         ``{"td_s", "vibration", "cycle_time", "params", "feasible"}`` per Td (s, m/s², s).
     """
+    return polish_with_curve(gp, [], vibration_data, curve_points=n_points, kappa=kappa, seed=seed,
+                             curve_settings=settings)[1]
+
+
+def _curve_targets(gp: TwoKernelGPR, n_points: int) -> NDArray[np.float64]:
+    """The curve's Td values: ``n_points`` from the least to the largest measured cycle time, s."""
     cycle_times = gp.Y_train_[:, 0]
-    targets = np.linspace(cycle_times.min(), cycle_times.max(), n_points)
+    return np.linspace(cycle_times.min(), cycle_times.max(), n_points)
+
+
+def _monotone_curve(targets: NDArray[np.float64], results: Sequence[Polished]) -> list[dict[str, Any]]:
+    """The curve's points from its runs, each no louder than the previous Td's (see
+    :func:`tradeoff_curve`)."""
     curve: list[dict[str, Any]] = []
-    for td, best in zip(targets, polish_many(gp, list(targets), vibration_data, kappa=kappa, seed=seed,
-                                             cross_check=False, settings=settings), strict=True):
+    for td, best in zip(targets, results, strict=True):
         point = {"td_s": float(td), "vibration": best.predicted["vibration"],
                  "cycle_time": best.predicted["cycle_time"], "params": best.params,
                  "feasible": best.feasible}

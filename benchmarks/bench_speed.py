@@ -16,9 +16,9 @@ folder, and times, on the default physics surrogate:
   GP fit and search (``fit_surrogate`` on the recordings held in memory, then ``propose``),
   against **plain** — one plain-surrogate proposal (GP fit and gradient search,
   :mod:`benchmarks.bench_proposal`);
-* **GA** — polish of four targets side by side (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B
-  cross-check; ``polish_many``, as ``quietframe polish --target …``) plus the 10-point
-  trade-off curve, on the fitted surrogate;
+* **GA** — polish of four targets (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B cross-check)
+  and the 10-point trade-off curve, all side by side (``polish_with_curve``, as
+  ``quietframe polish --target …``), on the fitted surrogate;
 * **status** / **status, refit** / **polish CLI** — ``quietframe status`` (on a state holding
   the stored model fit, as a campaign leaves it; and on one without it, where it fits the
   surrogate itself) and ``quietframe polish --target …`` (at 10 trials) as a user
@@ -144,7 +144,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     from agent.model import acquisition as physics_search
     from agent.model.priors import CellEstimate, VibrationPrior, cycle_time_prior_for, identify_cell
     from agent.model.surrogate import TwoKernelGPR
-    from agent.polish import polish_many, tradeoff_curve
+    from agent.polish import polish_with_curve
 
     path = folder / f"S{n}.json"
     state = simulated_state(config, n, path)
@@ -166,8 +166,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
                      vibration_prior=gp.vibration_prior).fit(X, Y, Yvar)
 
     def ga() -> None:  # as `quietframe polish --target ...` does it
-        polish_many(gp, TARGETS_S, vib, kappa=kappa, seed=seed, cross_check=True)
-        tradeoff_curve(gp, vib, n_points=10, kappa=kappa, seed=seed)
+        polish_with_curve(gp, TARGETS_S, vib, curve_points=10, kappa=kappa, seed=seed, cross_check=True)
 
     def proposal() -> None:
         physics_search.propose(fit_surrogate(state, str(path), held), td, seed=seed)
@@ -296,8 +295,8 @@ def main(argv: list[str] | None = None) -> None:
         "proposal (cell + frame + GP fit + search, recordings in memory as in a campaign); "
         "plain: one plain-surrogate proposal, GP fit and gradient search (bench_proposal's): "
         "the column to compare with proposal; GA: polish of "
-        f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) + the 10-point trade-off "
-        "curve; "
+        f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) and the 10-point trade-off "
+        "curve side by side; "
         "status: the command in a fresh process, on a state holding the campaign's stored "
         "leave-one-out summary; status, refit: the same on a state without it (or with one from "
         "fewer trials), where status fits the surrogate itself; "

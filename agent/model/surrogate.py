@@ -45,6 +45,7 @@ from botorch.models.model import Model
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
 from botorch.posteriors import GPyTorchPosterior, Posterior, TransformedPosterior
+from gpytorch import settings as gpytorch_settings
 from gpytorch.distributions import MultitaskMultivariateNormal, MultivariateNormal
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from linear_operator.operators import DiagLinearOperator
@@ -226,10 +227,14 @@ class LatentPredictor:
     def __call__(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``X`` (m, d) raw inputs -> mean and variance, each (m, 1), the GP's output units."""
         x = self.gp.transform_inputs(X)
-        cross = self.gp.covar_module.forward(x, self.train_x).to_dense()  # (m, n)
+        # Kernels evaluated at once, not as lazy tensors: the same numbers with less per-call
+        # machinery (the GA polish makes hundreds of small calls).
+        with gpytorch_settings.lazily_evaluate_kernels(False):
+            cross = self.gp.covar_module.forward(x, self.train_x).to_dense()  # (m, n)
+            var = self.gp.covar_module.forward(x, x, diag=True)
         mean = self.gp.mean_module(x) + (cross @ self.alpha).squeeze(-1)
         v = torch.linalg.solve_triangular(self.chol, cross.T, upper=False)  # (n, m)
-        var = self.gp.covar_module.forward(x, x, diag=True) - (v * v).sum(0)
+        var = var - (v * v).sum(0)
         raw_mean, raw_var = self.gp.outcome_transform.untransform(mean.unsqueeze(-1), var.unsqueeze(-1))
         return raw_mean, raw_var
 

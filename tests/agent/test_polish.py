@@ -6,7 +6,15 @@ import pytest
 from adapters.simulated import SimulatedCell
 from agent.ga import GASettings
 from agent.model.surrogate import TwoKernelGPR
-from agent.polish import CROSS_CHECK_TOLERANCE, cross_check_fitness, polish, polish_many, surrogate_fitness
+from agent.polish import (
+    CROSS_CHECK_TOLERANCE,
+    cross_check_fitness,
+    polish,
+    polish_many,
+    polish_with_curve,
+    surrogate_fitness,
+    tradeoff_curve,
+)
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (5e5, 2.5e6)}
 
@@ -91,3 +99,17 @@ def test_targets_polished_side_by_side_match_one_at_a_time(fitted):
         assert both.fitness == pytest.approx(alone.fitness, abs=CROSS_CHECK_TOLERANCE)
         for name in ("v", "a", "j"):
             assert both.params[name] == pytest.approx(alone.params[name], rel=0.02)
+
+
+def test_targets_and_curve_in_one_lockstep_match_them_apart(fitted):
+    gp, A = fitted
+    targets, curve = polish_with_curve(gp, [0.8], A, curve_points=4, seed=0, cross_check=True)
+    alone = polish_many(gp, [0.8], A, seed=0, cross_check=True)[0]
+    assert targets[0].fitness == pytest.approx(alone.fitness, abs=CROSS_CHECK_TOLERANCE)
+    assert targets[0].cross_check["lbfgsb_fitness"] == pytest.approx(
+        alone.cross_check["lbfgsb_fitness"], abs=CROSS_CHECK_TOLERANCE)
+    apart = tradeoff_curve(gp, A, n_points=4, seed=0)
+    assert [p["td_s"] for p in curve] == [p["td_s"] for p in apart]
+    # The curve is a GA alone (no hybrid), so the pooled rounding moves it by a little more.
+    assert [p["vibration"] for p in curve] == pytest.approx([p["vibration"] for p in apart], rel=0.02)
+    assert [p["feasible"] for p in curve] == [p["feasible"] for p in apart]
