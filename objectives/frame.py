@@ -290,6 +290,34 @@ def _measured_model(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
     return np.abs(g / (1.0 + PLATFORM_SEES_FRAME * g))
 
 
+def _log_model_jacobian(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
+    """``∂ log(|M| + _TINY)/∂θ`` of ``M = G/(1 + s_p·G)`` (:func:`_measured_model`) at frequencies
+    ``f`` (n_freq,), Hz; shape (n_freq, 3·n_modes), columns ``(f_m, ζ_m, g_m)`` per mode as in ``θ``.
+
+    ``∂ log|M|/∂θ = Re(∂G/∂θ · (1/G − s_p/(1 + s_p·G)))``, times ``|M|/(|M| + _TINY)`` for the
+    floor. Each term of ``G`` (:func:`_modal_frf`) is ``T = g·t``, ``t = ω²/D``,
+    ``D = ω_m² − ω² + 2iζ ω_m ω``, so ``∂T/∂g = t``, ``∂T/∂D = −g t²/ω²``,
+    ``∂D/∂f_m = 4π(ω_m + iζ ω)`` and ``∂D/∂ζ = 2i ω_m ω``. Complex arithmetic: on these
+    (n_modes × n_freq) arrays it is faster than the real form of :func:`_modal_frf`.
+    """
+    freq, damping, gain = (column[:, None] for column in theta.reshape(-1, 3).T)
+    w = 2.0 * np.pi * np.asarray(f, dtype=float)
+    w2, wm = w * w, 2.0 * np.pi * freq
+    t = w2 / ((wm * wm - w2) + 1j * ((2.0 * damping * wm) * w))  # (n_modes, n_freq)
+    g = (gain * t).sum(axis=0)
+    dt_dd = (-gain / w2) * (t * t)
+    dg = np.empty((gain.size, 3, w.size), dtype=complex)  # ∂G/∂(f_m, ζ_m, g_m)
+    dg[:, 0] = dt_dd * ((4.0 * np.pi) * (wm + 1j * damping * w))
+    dg[:, 1] = dt_dd * (2j * wm * w)
+    dg[:, 2] = t
+    p = 1.0 + PLATFORM_SEES_FRAME * g
+    model = np.abs(g) / np.abs(p)
+    # 1/G is 0 where G = 0 exactly: a kink of |M|, with no derivative.
+    inv_g = np.divide(1.0, g, out=np.zeros_like(g), where=g != 0)
+    q = (model / (model + _TINY)) * (inv_g - PLATFORM_SEES_FRAME / p)
+    return (dg.reshape(theta.size, -1) * q).real.T
+
+
 def _start_points(f: NDArray, gain: NDArray, n_modes: int, band: tuple[float, float]) -> list[NDArray]:
     """Initial ``θ = (f, ζ, g) × n_modes``: combinations of the highest peaks of ``gain``, every
     damping of START_DAMPINGS, both signs of the gain of every mode but the first."""
@@ -325,13 +353,13 @@ def identify_frame(
        coherence (:func:`_pooled_gain`; constant biases and the common low-pass drop out).
     2. Usable frequencies: in ``band_hz``, input PSD ≥ MIN_INPUT_FRACTION of its maximum there,
        coherence ≥ MIN_COHERENCE (a single recording has coherence 1 everywhere: give several).
-    3. Least squares (:func:`scipy.optimize.least_squares`, bounds: ``f_m`` in the band, ``ζ_m``
-       in DAMPING_BOUNDS, ``|g_m|`` ≤ MAX_GAIN) of ``log|G/(1+G)|`` against ``log|H|``, multi-
-       started from the peaks of ``|H|``; the lowest cost wins. Magnitudes only: the clock
-       offset between the IMUs changes the phase from repeat to repeat, not the magnitude, and
-       log residuals weigh the weak upper mode like the main one. The overall sign of ``G`` is
-       not observable (it does not change any peak ``|·|``): the mode with the highest
-       resonance peak ``|g|/(2ζ)`` is returned with ``g > 0``.
+    3. Least squares (:func:`scipy.optimize.least_squares`, Jacobian :func:`_log_model_jacobian`,
+       bounds: ``f_m`` in the band, ``ζ_m`` in DAMPING_BOUNDS, ``|g_m|`` ≤ MAX_GAIN) of
+       ``log|G/(1+G)|`` against ``log|H|``, multi-started from the peaks of ``|H|``; the lowest
+       cost wins. Magnitudes only: the clock offset between the IMUs changes the phase from
+       repeat to repeat, not the magnitude, and log residuals weigh the weak upper mode like
+       the main one. The overall sign of ``G`` is not observable (it does not change any peak
+       ``|·|``): the mode with the highest resonance peak ``|g|/(2ζ)`` is returned with ``g > 0``.
 
     Fit fewer modes than the band holds (``n_modes=1`` over 1–40 Hz with a second mode in it)
     and the one mode widens to cover both (ζ 2–7× too high in our checks): narrow ``band_hz``
@@ -385,7 +413,8 @@ def identify_frame(
 
     def fit(theta0: NDArray, max_nfev: int | None) -> optimize.OptimizeResult:
         return optimize.least_squares(residuals, np.clip(theta0, lower, upper), bounds=(lower, upper),
-                                      x_scale="jac", max_nfev=max_nfev)
+                                      jac=lambda theta: _log_model_jacobian(f, theta), x_scale="jac",
+                                      max_nfev=max_nfev)
 
     trials = [fit(theta0, START_MAX_NFEV) for theta0 in _start_points(f, h, n_modes, (lo, hi))]
     best = fit(min(trials, key=lambda r: r.cost).x, None)

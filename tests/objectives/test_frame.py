@@ -182,6 +182,75 @@ def test_identify_remembers_each_recordings_spectra_by_content(cells, identified
     assert identify_frame(c["robot"], changed, FS_HZ) == remembered  # nothing kept: all computed
 
 
+# identify_frame at main 393cf21 with finite differences (scipy's 2-point Jacobian), on the
+# `cells` fixture's recordings: (freq_hz, damping, gain) per mode.
+FRAMES_AT_393CF21 = {
+    "paper": [(7.606381668439488, 0.021639123727155755, 0.010482916164714787),
+              (20.94445151927031, 0.03047143789579689, 0.00407592290329917)],
+    "soft_long": [(5.383572293483341, 0.03921053761425981, 0.012661284460360175),
+                  (13.956929869957403, 0.021658581274882904, 0.004994357385871431)],
+    "stiff_short": [(10.51251725575027, 0.01054933518852237, 0.00838096044901745),
+                    (28.958225655811475, 0.022342250181894667, 0.006172963843312125)],
+}
+PAPER_ONE_MODE_AT_393CF21 = [(7.589759543496313, 0.020622802622150677, 0.01010583997667433)]
+
+
+def test_identify_returns_the_frames_of_the_finite_difference_fit(cells, identified):
+    """The analytic Jacobian changes the fit's path by round-off only: the frames found with
+    finite differences, to 1e-5 (the spread between noisy trial sets is ≈ 1e-2)."""
+    for name, expected in FRAMES_AT_393CF21.items():
+        got = [(m.freq_hz, m.damping, m.gain) for m in identified[name].modes]
+        np.testing.assert_allclose(got, expected, rtol=1e-5, err_msg=name)
+    c = cells["paper"]
+    one = identify_frame(c["robot"], c["frame"], FS_HZ, n_modes=1, band_hz=(1.0, 12.0))
+    np.testing.assert_allclose([(m.freq_hz, m.damping, m.gain) for m in one.modes],
+                               PAPER_ONE_MODE_AT_393CF21, rtol=1e-5)
+
+
+def _random_theta(rng, n_modes):
+    """(f, ζ, g) per mode inside identify_frame's bounds over 1–40 Hz: f uniform, ζ and |g|
+    log-uniform, either sign."""
+    freq = rng.uniform(1.0, 40.0, n_modes)
+    damping = np.exp(rng.uniform(*np.log(frame_module.DAMPING_BOUNDS), n_modes))
+    gain = rng.choice((-1.0, 1.0), n_modes) * np.exp(rng.uniform(np.log(1e-4), np.log(1.0), n_modes))
+    return np.column_stack([freq, damping, gain]).ravel()
+
+
+THETAS = [
+    np.array([7.6, 0.02, 0.01, 21.0, 0.03, -0.004]),  # the paper's frame, a negative second gain
+    np.array([1.05, 0.002, 0.5, 39.6, 0.3, -2.0]),  # modes at the band's edges, large gains
+    np.array([12.0, 0.05, 3e-12]),  # |M| ≈ _TINY: the floor scales the derivatives by 0.02–0.97
+    *[_random_theta(np.random.default_rng(seed), n) for seed, n in ((0, 2), (1, 2), (2, 3), (3, 1))],
+]
+
+
+@pytest.mark.parametrize("theta", THETAS)
+def test_log_model_jacobian_matches_central_differences(theta):
+    """Each column against a central difference of log(|M| + _TINY) with a step of 1e-6 of the
+    parameter (error ∝ step², so ≈ 1e-10 of the column's scale; a wrong term is off by ≥ 1e-3)."""
+    f = np.linspace(1.0, 40.0, 400)
+
+    def log_model(th):
+        return np.log(frame_module._measured_model(f, th) + frame_module._TINY)
+
+    jac = frame_module._log_model_jacobian(f, theta)
+    assert jac.shape == (f.size, theta.size)
+    for k in range(theta.size):
+        step = 1e-6 * abs(theta[k])
+        up, down = theta.copy(), theta.copy()
+        up[k] += step
+        down[k] -= step
+        numeric = (log_model(up) - log_model(down)) / (2 * step)
+        np.testing.assert_allclose(jac[:, k], numeric, rtol=1e-6, atol=1e-6 * np.max(np.abs(numeric)),
+                                   err_msg=f"column {k} at θ = {theta}")
+
+
+def test_log_model_jacobian_is_finite_where_the_model_vanishes():
+    """A zero gain makes G = 0 exactly, the kink of |M|: finite derivatives, not 0/0."""
+    jac = frame_module._log_model_jacobian(np.linspace(1.0, 40.0, 50), np.array([7.6, 0.02, 0.0]))
+    assert np.all(np.isfinite(jac))
+
+
 # --------------------------------------------------------------------------- prediction
 
 
