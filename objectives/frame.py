@@ -294,9 +294,9 @@ def _log_model_jacobian(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
     """``∂ log(|M| + _TINY)/∂θ`` of ``M = G/(1 + s_p·G)`` (:func:`_measured_model`) at frequencies
     ``f`` (n_freq,), Hz; shape (n_freq, 3·n_modes), columns ``(f_m, ζ_m, g_m)`` per mode as in ``θ``.
 
-    ``∂ log|M|/∂θ = Re(∂G/∂θ · (1/G − s_p/(1 + s_p·G)))``, times ``|M|/(|M| + _TINY)`` for the
-    floor. Each term of ``G`` (:func:`_modal_frf`) is ``T = g·t``, ``t = ω²/D``,
-    ``D = ω_m² − ω² + 2iζ ω_m ω``, so ``∂T/∂g = t``, ``∂T/∂D = −g t²/ω²``,
+    ``∂ log M/∂θ = (∂G/∂θ)/(G·(1 + s_p·G))``, so ``∂ log|M|/∂θ`` is its real part, times
+    ``|M|/(|M| + _TINY)`` for the floor. Each term of ``G`` (:func:`_modal_frf`) is ``T = g·t``,
+    ``t = ω²/D``, ``D = ω_m² − ω² + 2iζ ω_m ω``, so ``∂T/∂g = t``, ``∂T/∂D = −g t²/ω²``,
     ``∂D/∂f_m = 4π(ω_m + iζ ω)`` and ``∂D/∂ζ = 2i ω_m ω``. Complex arithmetic: on these
     (n_modes × n_freq) arrays it is faster than the real form of :func:`_modal_frf`.
     """
@@ -312,9 +312,8 @@ def _log_model_jacobian(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
     dg[:, 2] = t
     p = 1.0 + PLATFORM_SEES_FRAME * g
     model = np.abs(g) / np.abs(p)
-    # 1/G is 0 where G = 0 exactly: a kink of |M|, with no derivative.
-    inv_g = np.divide(1.0, g, out=np.zeros_like(g), where=g != 0)
-    q = (model / (model + _TINY)) * (inv_g - PLATFORM_SEES_FRAME / p)
+    # 0 where G = 0 exactly: a kink of |M|, with no derivative.
+    q = np.divide(model / (model + _TINY), g * p, out=np.zeros_like(g), where=g != 0)
     return (dg.reshape(theta.size, -1) * q).real.T
 
 
