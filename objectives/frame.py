@@ -305,16 +305,17 @@ def _log_model_jacobian(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
     w2, wm = w * w, 2.0 * np.pi * freq
     t = w2 / ((wm * wm - w2) + 1j * ((2.0 * damping * wm) * w))  # (n_modes, n_freq)
     g = (gain * t).sum(axis=0)
-    dt_dd = (-gain / w2) * (t * t)
-    dg = np.empty((gain.size, 3, w.size), dtype=complex)  # ∂G/∂(f_m, ζ_m, g_m)
-    dg[:, 0] = dt_dd * ((4.0 * np.pi) * (wm + 1j * damping * w))
-    dg[:, 1] = dt_dd * (2j * wm * w)
-    dg[:, 2] = t
     p = 1.0 + PLATFORM_SEES_FRAME * g
     model = np.abs(g) / np.abs(p)
     # 0 where G = 0 exactly: a kink of |M|, with no derivative.
     q = np.divide(model / (model + _TINY), g * p, out=np.zeros_like(g), where=g != 0)
-    return (dg.reshape(theta.size, -1) * q).real.T
+    tq = t * q
+    dd = (-gain / w2) * (t * tq)  # ∂T/∂D · q
+    jac = np.empty((gain.size, 3, w.size))
+    jac[:, 0] = (4.0 * np.pi) * (wm * dd.real - (damping * w) * dd.imag)  # Re(dd · ∂D/∂f_m)
+    jac[:, 1] = (-2.0 * wm * w) * dd.imag  # Re(dd · ∂D/∂ζ)
+    jac[:, 2] = tq.real
+    return jac.reshape(theta.size, -1).T
 
 
 def _start_points(f: NDArray, gain: NDArray, n_modes: int, band: tuple[float, float]) -> list[NDArray]:
