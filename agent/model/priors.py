@@ -163,7 +163,7 @@ def _likeliest_path(
     def mismatch(path: DoorPath) -> float:
         measured, synthetic = [], []
         for recs, x in zip(recordings[:PATH_CHOICE_TRIALS], rows, strict=False):
-            ideal = synthetic_platform_acc(path, x, dwell_s, estimate.n_cycles, fs, estimate.lowpass_hz)
+            ideal = _synthetic_platform_acc(path, x, dwell_s, estimate.n_cycles, fs, estimate.lowpass_hz)
             measured += [r.robot_acc for r in recs]
             synthetic += [ideal] * len(recs)
         return profile_mismatch(measured, synthetic, fs)
@@ -174,6 +174,9 @@ def _likeliest_path(
 # The span's synthetic recordings are made again only when its inputs change: once the first
 # MAX_SPAN_TRIALS are in and the stroke and dwell stand, every proposal asks the same question.
 _identify_y_span = remembered(identify_y_span)
+# Likewise the ideal platform signals of the first trials, which the path's shape is chosen by
+# and the profile's bandwidth fitted against before every proposal.
+_synthetic_platform_acc = remembered(synthetic_platform_acc, MAX_SPAN_TRIALS + 2 * PATH_CHOICE_TRIALS)
 
 
 def identify_cell(
@@ -398,7 +401,7 @@ class VibrationPrior:
         frame = identify_frame([r.robot_acc for r in flat], [r.frame_acc for r in flat], fs)
         measured, synthetic = [], []
         for recs, x in zip(recordings[:MAX_SPAN_TRIALS], np.asarray(X, dtype=float), strict=False):
-            ideal = synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
+            ideal = _synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
             measured += [r.robot_acc for r in recs]
             synthetic += [ideal] * len(recs)
         fitted = fit_profile_bandwidth(measured, synthetic, fs, frame.frf)
