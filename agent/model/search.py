@@ -105,9 +105,12 @@ def multistart_lbfgsb(
 class _Lockstep:
     """Pools the points of tasks in threads: a round ends when every running task waits.
 
-    One lock; the serving thread and each task wait on their own condition of it, so a
-    request wakes only the server and an answer only its task (one shared condition woke
-    every waiting thread at every request: with tens of tasks, most of a polish's CPU).
+    One lock; each task waits on its own condition of it, so an answer wakes only its task
+    (one shared condition woke every waiting thread at every request: with tens of tasks, most
+    of a polish's CPU). The thread that completes a round (the last task to ask, or a task
+    that finishes while all the others wait) evaluates it itself: handing each round to a
+    serving thread and back cost about a millisecond of thread wake-ups per round, and the
+    tail of a polish is hundreds of rounds of one or two Nelder-Mead points.
     """
 
     def __init__(self, fitness: BatchFitness, n_tasks: int) -> None:
@@ -116,18 +119,32 @@ class _Lockstep:
         self.asked: dict[int, NDArray[np.float64]] = {}
         self.answers: dict[int, NDArray[np.float64]] = {}
         self.failed = False
+        self.error: BaseException | None = None  # the fitness's, raised to the caller
         self.lock = threading.Lock()
-        self.server = threading.Condition(self.lock)
         self.tasks = [threading.Condition(self.lock) for _ in range(n_tasks)]
 
-    def _wake_server_if_round_complete(self) -> None:
-        if len(self.asked) >= self.running:
-            self.server.notify()
+    def _evaluate_if_round_complete(self) -> None:
+        """With the lock held: evaluate the round when every running task has asked, and
+        wake the tasks it answers."""
+        if not self.asked or len(self.asked) < self.running:
+            return
+        tasks = sorted(self.asked)
+        points = [self.asked.pop(k) for k in tasks]
+        try:
+            values = np.asarray(self.fitness(np.vstack(points)), dtype=float)
+        except BaseException as exc:
+            self.failed, self.error = True, exc
+            for waiting in self.tasks:
+                waiting.notify()
+            raise
+        for k, part in zip(tasks, np.split(values, np.cumsum([len(x) for x in points])[:-1]), strict=True):
+            self.answers[k] = part
+            self.tasks[k].notify()
 
     def request(self, task: int, points: NDArray[np.float64]) -> NDArray[np.float64]:
         with self.lock:
             self.asked[task] = np.atleast_2d(points)
-            self._wake_server_if_round_complete()
+            self._evaluate_if_round_complete()
             while task not in self.answers and not self.failed:
                 self.tasks[task].wait()
             if self.failed:
@@ -137,42 +154,20 @@ class _Lockstep:
     def finished(self) -> None:
         with self.lock:
             self.running -= 1
-            self._wake_server_if_round_complete()
-
-    def serve(self) -> None:
-        """Evaluate rounds until every task has finished (the calling thread does all calls)."""
-        with self.lock:
-            while True:
-                while self.running and len(self.asked) < self.running:
-                    self.server.wait()
-                if not self.running:
-                    return
-                tasks = sorted(self.asked)
-                points = [self.asked.pop(k) for k in tasks]
-                try:
-                    values = np.asarray(self.fitness(np.vstack(points)), dtype=float)
-                except BaseException:
-                    self.failed = True
-                    for waiting in self.tasks:
-                        waiting.notify()
-                    raise
-                for k, part in zip(tasks, np.split(values, np.cumsum([len(x) for x in points])[:-1]),
-                                   strict=True):
-                    self.answers[k] = part
-                    self.tasks[k].notify()
+            self._evaluate_if_round_complete()
 
 
 def run_in_lockstep(fitness: BatchFitness, tasks: Sequence[Callable[[BatchFitness], T]]) -> list[T]:
     """Run sequential searches side by side, pooling the points they ask for.
 
-    Each task gets ``request(X) -> values`` (``X`` of shape (k, d); values of shape (k, ...), the
-    rows of ``fitness`` for its points) and calls it as
-    often as it likes, e.g. inside a scipy optimiser. The tasks run in threads; this thread waits
-    until every unfinished task is waiting for its values, evaluates all their points in one
-    ``fitness`` call, and answers. A task sees exactly the values it would see alone (for a
-    ``fitness`` whose value at a point does not depend on the batch), so results are those of
-    running the tasks one after the other, with one batched call per round instead of one call
-    per point: a surrogate's per-call overhead is paid once for all tasks.
+    Each task gets ``request(X) -> values`` (``X`` of shape (k, d); values of shape (k, ...),
+    the rows of ``fitness`` for its points) and calls it as often as it likes, e.g. inside a
+    scipy optimiser. The tasks run in threads; once every unfinished task is waiting for its
+    values, all their points are evaluated in one ``fitness`` call (by the thread that
+    completed the round) and answered. A task sees exactly the values it would see alone (for
+    a ``fitness`` whose value at a point does not depend on the batch), so results are those
+    of running the tasks one after the other, with one batched call per round instead of one
+    call per point: a surrogate's per-call overhead is paid once for all tasks.
 
     Returns
     -------
@@ -190,16 +185,18 @@ def run_in_lockstep(fitness: BatchFitness, tasks: Sequence[Callable[[BatchFitnes
         except BaseException as exc:  # re-raised in the caller's thread below
             errors.append(exc)
         finally:
-            pool.finished()
+            try:
+                pool.finished()  # may evaluate the round the others wait on
+            except BaseException as exc:
+                errors.append(exc)
 
     threads = [threading.Thread(target=work, args=(k, task), daemon=True) for k, task in enumerate(tasks)]
     for thread in threads:
         thread.start()
-    try:
-        pool.serve()
-    finally:
-        for thread in threads:
-            thread.join()
+    for thread in threads:
+        thread.join()
+    if pool.error is not None:
+        raise pool.error
     if errors:
         raise errors[0]
     return results  # type: ignore[return-value]
