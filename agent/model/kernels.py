@@ -22,6 +22,7 @@ plain data.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from copy import deepcopy
 from typing import Any
 
@@ -168,6 +169,33 @@ class TwoScaleRBFKernel(Kernel):
         if diag:
             return trend + valley
         return to_linear_operator(trend) + to_linear_operator(valley)
+
+    def frozen(self) -> Callable[[Tensor, Tensor], Tensor]:
+        """The covariance at the current hyperparameters without gpytorch's per-call machinery
+        (constraints, lazy tensors, modules: most of a small call's time), for the many
+        predictions after a fit (eq. 29, with each ``σ²`` and ``ℓ`` read once).
+
+        Returns ``k(x1, x2)``: ``x1`` (m, d) and ``x2`` (n, d) -> (m, n), z-scored output
+        units²; differentiable in the inputs (an acquisition's gradient), constant in the
+        hyperparameters. Each term is computed with the operations of gpytorch's scaled RBF, in
+        its order (scaled inputs, :meth:`~gpytorch.kernels.Kernel.covar_dist`, ``exp(−d²/2)``,
+        times ``σ²``), so the numbers and their gradients are :meth:`forward`'s to the bit.
+        """
+        if len(self.batch_shape) != 0:
+            raise ValueError("frozen() is for a kernel without batch dimensions")
+        with torch.no_grad():
+            terms = [(term.base_kernel, term.base_kernel.lengthscale.detach().clone(),
+                      term.outputscale.detach().clone().view(1, 1))
+                     for term in (self.trend, self.valley)]
+
+        def covariance(x1: Tensor, x2: Tensor) -> Tensor:
+            out = 0.0
+            for rbf, lengthscale, outputscale in terms:
+                d2 = rbf.covar_dist(x1.div(lengthscale), x2.div(lengthscale), square_dist=True)
+                out = out + d2.div_(-2).exp_().mul(outputscale)
+            return out  # type: ignore[return-value]
+
+        return covariance
 
     def num_outputs_per_input(self, x1: Tensor, x2: Tensor) -> int:
         return 1

@@ -45,7 +45,6 @@ from botorch.models.model import Model
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
 from botorch.posteriors import GPyTorchPosterior, Posterior, TransformedPosterior
-from gpytorch import settings as gpytorch_settings
 from gpytorch.distributions import MultitaskMultivariateNormal, MultivariateNormal
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from linear_operator.operators import DiagLinearOperator
@@ -203,9 +202,10 @@ class LatentPredictor:
     Rasmussen & Williams (2006), Algorithm 2.1, with the factors of the training data computed
     once: ``LLᵀ = K + Σ``, ``α = (K + Σ)⁻¹ (y − m(X))``; then ``μ(x) = m(x) + k(x, X) α`` and
     ``σ²(x) = k(x, x) − |L⁻¹ k(X, x)|²`` in z-scored units, un-standardised by the GP's outcome
-    transform. The model's own kernel, mean, noise and transforms are used, so the numbers
-    are BoTorch's posterior's to rounding (tests/agent/model/test_surrogate.py); what is left
-    out is its per-call machinery (≈ 5 ms against ≈ 1 ms a call here), which the GA polish,
+    transform. The model's own kernel (:meth:`~agent.model.kernels.TwoScaleRBFKernel.frozen`
+    at the fitted hyperparameters), mean, noise and transforms are used, so the numbers are
+    BoTorch's posterior's to rounding (tests/agent/model/test_surrogate.py); what is left out
+    is its per-call machinery (≈ 5 ms against ≈ 0.3 ms a call here), which the GA polish,
     asking for one point at a time hundreds of times, paid on every call.
 
     Parameters
@@ -220,6 +220,8 @@ class LatentPredictor:
             noise = gp.likelihood.noise.reshape(-1).expand(train_x.shape[0])  # (n,), z-scored units²
             K = gp.covar_module.forward(train_x, train_x).to_dense() + torch.diag(noise)
             self.gp, self.train_x = gp, train_x
+            self.covariance = gp.covar_module.frozen()
+            self.prior_variance = self.covariance(train_x[:1], train_x[:1]).reshape(())  # k(x, x), any x
             self.chol = torch.linalg.cholesky(K)
             residual = (gp.train_targets - gp.mean_module(train_x)).unsqueeze(-1)  # (n, 1)
             self.alpha = torch.cholesky_solve(residual, self.chol)  # (n, 1)
@@ -227,14 +229,10 @@ class LatentPredictor:
     def __call__(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``X`` (m, d) raw inputs -> mean and variance, each (m, 1), the GP's output units."""
         x = self.gp.transform_inputs(X)
-        # Kernels evaluated at once, not as lazy tensors: the same numbers with less per-call
-        # machinery (the GA polish makes hundreds of small calls).
-        with gpytorch_settings.lazily_evaluate_kernels(False):
-            cross = self.gp.covar_module.forward(x, self.train_x).to_dense()  # (m, n)
-            var = self.gp.covar_module.forward(x, x, diag=True)
+        cross = self.covariance(x, self.train_x)  # (m, n)
         mean = self.gp.mean_module(x) + (cross @ self.alpha).squeeze(-1)
         v = torch.linalg.solve_triangular(self.chol, cross.T, upper=False)  # (n, m)
-        var = var - (v * v).sum(0)
+        var = self.prior_variance - (v * v).sum(0)
         raw_mean, raw_var = self.gp.outcome_transform.untransform(mean.unsqueeze(-1), var.unsqueeze(-1))
         return raw_mean, raw_var
 

@@ -47,6 +47,30 @@ def test_matches_equation_29() -> None:
         )
 
 
+def test_frozen_covariance_is_the_kernel_and_its_input_gradient() -> None:
+    torch.manual_seed(1)
+    kernel = TwoScaleRBFKernel(ard_num_dims=3).double()
+    kernel.trend.base_kernel.lengthscale = torch.tensor([[0.7, 1.1, 2.4]], dtype=torch.float64)
+    kernel.valley.base_kernel.lengthscale = torch.tensor([[0.05, 0.3, 0.15]], dtype=torch.float64)
+    kernel.trend.outputscale = torch.tensor(1.2, dtype=torch.float64)
+    kernel.valley.outputscale = torch.tensor(0.45, dtype=torch.float64)
+    covariance = kernel.frozen()
+    x1 = torch.rand(6, 3, dtype=torch.float64, requires_grad=True)
+    x2 = torch.rand(9, 3, dtype=torch.float64)
+    got, want = covariance(x1, x2), kernel(x1, x2).to_dense()
+    # gpytorch's operations in its order: the same bits, so a gradient search takes the same path.
+    np.testing.assert_array_equal(got.detach().numpy(), want.detach().numpy())
+    weights = torch.rand(6, 9, dtype=torch.float64)
+    (grad_got,) = torch.autograd.grad((got * weights).sum(), x1)
+    (grad_want,) = torch.autograd.grad((want * weights).sum(), x1)
+    np.testing.assert_array_equal(grad_got.numpy(), grad_want.numpy())
+    # Frozen: a later change of the hyperparameters does not reach it.
+    kernel.valley.outputscale = torch.tensor(2.0, dtype=torch.float64)
+    np.testing.assert_allclose(covariance(x1, x2).detach().numpy(), got.detach().numpy(), rtol=0)
+    with pytest.raises(ValueError, match="batch"):
+        TwoScaleRBFKernel(ard_num_dims=3, batch_shape=torch.Size([2])).frozen()
+
+
 def test_initial_scales_separate_trend_from_valleys() -> None:
     kernel = TwoScaleRBFKernel(ard_num_dims=3)
     trend = kernel.trend.base_kernel.lengthscale.detach()
