@@ -26,13 +26,21 @@ def test_eight_hyperparameters_per_output(batch_shape: torch.Size) -> None:
     assert len(list(kernel.named_priors())) == 4
 
 
+def _kernel(
+    trend: list[float], trend_scale: float, valley: list[float], valley_scale: float
+) -> TwoScaleRBFKernel:
+    """A float64 kernel with these length-scales (unit cube) and output scales."""
+    kernel = TwoScaleRBFKernel(ard_num_dims=3).double()
+    kernel.trend.base_kernel.lengthscale = torch.tensor([trend], dtype=torch.float64)
+    kernel.valley.base_kernel.lengthscale = torch.tensor([valley], dtype=torch.float64)
+    kernel.trend.outputscale = torch.tensor(trend_scale, dtype=torch.float64)
+    kernel.valley.outputscale = torch.tensor(valley_scale, dtype=torch.float64)
+    return kernel
+
+
 def test_matches_equation_29() -> None:
     torch.manual_seed(0)
-    kernel = TwoScaleRBFKernel(ard_num_dims=3).double()
-    kernel.trend.base_kernel.lengthscale = torch.tensor([[0.9, 1.3, 2.0]], dtype=torch.float64)
-    kernel.valley.base_kernel.lengthscale = torch.tensor([[0.1, 0.2, 0.3]], dtype=torch.float64)
-    kernel.trend.outputscale = torch.tensor(1.7, dtype=torch.float64)
-    kernel.valley.outputscale = torch.tensor(0.3, dtype=torch.float64)
+    kernel = _kernel([0.9, 1.3, 2.0], 1.7, [0.1, 0.2, 0.3], 0.3)
     x1, x2 = torch.rand(4, 3, dtype=torch.float64), torch.rand(5, 3, dtype=torch.float64)
 
     def rbf(ell: np.ndarray) -> np.ndarray:
@@ -49,11 +57,7 @@ def test_matches_equation_29() -> None:
 
 def test_frozen_covariance_is_the_kernel_and_its_input_gradient() -> None:
     torch.manual_seed(1)
-    kernel = TwoScaleRBFKernel(ard_num_dims=3).double()
-    kernel.trend.base_kernel.lengthscale = torch.tensor([[0.7, 1.1, 2.4]], dtype=torch.float64)
-    kernel.valley.base_kernel.lengthscale = torch.tensor([[0.05, 0.3, 0.15]], dtype=torch.float64)
-    kernel.trend.outputscale = torch.tensor(1.2, dtype=torch.float64)
-    kernel.valley.outputscale = torch.tensor(0.45, dtype=torch.float64)
+    kernel = _kernel([0.7, 1.1, 2.4], 1.2, [0.05, 0.3, 0.15], 0.45)
     covariance = kernel.frozen()
     x1 = torch.rand(6, 3, dtype=torch.float64, requires_grad=True)
     x2 = torch.rand(9, 3, dtype=torch.float64)
