@@ -345,8 +345,10 @@ def _cmd_polish(args: argparse.Namespace) -> int:
         if r["message"]:
             _out.print(f"Td = {r['td_s']:g} s: {r['message']}")
         check = r["cross_check"]
-        if check and not check["ga_not_beaten"]:
-            _out.print(f"Td = {r['td_s']:g} s: L-BFGS-B found fitness {check['lbfgsb_fitness']:.5f} < GA")
+        if check and check["chosen"] == "lbfgsb":
+            _out.print(f"Td = {r['td_s']:g} s: the L-BFGS-B cross-check reached fitness "
+                       f"{check['lbfgsb_fitness']:.5f} < the GA's {check['ga_fitness']:.5f}; "
+                       "its point is shown")
     _out.print(_table("trade-off: least predicted vibration per required cycle time",
                       ["Td s", "A pred m/s²", "T pred s", "feasible"],
                       [[f"{c['td_s']:.3f}", f"{c['vibration']:.3f}", f"{c['cycle_time']:.4f}",

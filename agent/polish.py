@@ -3,7 +3,9 @@
 The GA minimises the priority-fused fitness ``F = h(T) + Â`` (the very function of
 :mod:`objectives.fitness`) of the surrogate's posterior mean. With ``kappa > 0`` the cycle
 time that enters ``h`` is ``T_mean + κ·σ_T``, so the recommendation meets Td with margin.
-A multi-start L-BFGS-B on the same function cross-checks the GA (:func:`cross_check_fitness`).
+A multi-start L-BFGS-B on the same function cross-checks the GA (:func:`cross_check_search`);
+where it reaches a lower ``F`` by more than :data:`CROSS_CHECK_TOLERANCE`, its point is the
+optimum returned (``quietframe polish``). A campaign's own final polish is the GA alone.
 """
 
 from __future__ import annotations
@@ -42,7 +44,8 @@ TRADEOFF_GA = GASettings(stall_generations=10, hybrid=False)
 
 @dataclass(frozen=True)
 class Polished:
-    """The GA's optimum for one required cycle time, in plain data.
+    """The surrogate's optimum for one required cycle time, in plain data: the GA's, or its
+    cross-check's where that is lower (``cross_check["chosen"]``).
 
     Attributes
     ----------
@@ -61,8 +64,9 @@ class Polished:
     ga : dict
         ``generations``, ``evaluations``, ``stop_reason``.
     cross_check : dict or None
-        ``lbfgsb_fitness`` and ``ga_not_beaten`` (L-BFGS-B no better by more than
-        :data:`CROSS_CHECK_TOLERANCE`).
+        ``lbfgsb_fitness``, ``ga_fitness``, ``ga_not_beaten`` (L-BFGS-B no better by more than
+        :data:`CROSS_CHECK_TOLERANCE`) and ``chosen`` (``"ga"``, or ``"lbfgsb"`` where it was
+        better: then ``params`` and ``fitness`` are its point's).
     """
 
     td_s: float
@@ -125,20 +129,23 @@ def _remembering(predict: Predict) -> Predict:
     return cached
 
 
-def cross_check_fitness(fitness: BatchFitness, bounds: NDArray, seed: int = 0) -> float:
-    """Least ``fitness`` that multi-start L-BFGS-B reaches in the box (the GA's cross-check).
+def cross_check_search(
+    fitness: BatchFitness, bounds: NDArray, seed: int = 0
+) -> tuple[NDArray[np.float64], float]:
+    """The point and the least ``fitness`` that multi-start L-BFGS-B reaches in the box (the
+    GA's cross-check).
 
     ``fitness`` maps ``X`` (n, 3), paper units, to (n,); ``bounds`` (2, 3). One call with
     :data:`CROSS_CHECK_RAW` Sobol points (seeded by ``seed``), then L-BFGS-B from the best
     :data:`CROSS_CHECK_STARTS` of them that lie :data:`CROSS_CHECK_SPACING` apart
-    (:func:`agent.model.search.multistart_lbfgsb`).
+    (:func:`agent.model.search.multistart_lbfgsb`). Returns ``(x (3,), F)``.
     """
     lo, width = bounds[0], bounds[1] - bounds[0]
     unit = qmc.Sobol(len(INPUTS), scramble=True, seed=seed).random(CROSS_CHECK_RAW)
     values = np.asarray(fitness(lo + unit * width), dtype=float)
     order = np.argsort(np.where(np.isfinite(values), values, np.inf), kind="stable")
     starts = unit[distinct_starts(unit, order, CROSS_CHECK_STARTS, CROSS_CHECK_SPACING)]
-    return multistart_lbfgsb(fitness, bounds, starts=lo + starts * width)[1]
+    return multistart_lbfgsb(fitness, bounds, starts=lo + starts * width)
 
 
 def _infeasible_message(predict: Predict, bounds: NDArray, td_s: float, kappa: float, seed: int) -> str:
@@ -164,23 +171,28 @@ def _polish_one(
     def ga(request: BatchFitness) -> GAResult:
         return minimize_ga(request, gp.bounds_, settings, seed=seed, initial=seeds)
 
-    def lbfgsb(request: BatchFitness) -> float:
-        return cross_check_fitness(request, gp.bounds_, seed)
+    def lbfgsb(request: BatchFitness) -> tuple[NDArray[np.float64], float]:
+        return cross_check_search(request, gp.bounds_, seed)
 
     # The cross-check runs beside the GA (one surrogate call per round for both), not after it.
     result, *checked = run_in_lockstep(fitness, [ga, lbfgsb] if cross_check else [ga])
-    mean, std = predict(result.x[None, :])
+    x, best = result.x, result.fitness
     check = None
     if cross_check:
-        check = {"lbfgsb_fitness": checked[0],
-                 "ga_not_beaten": bool(result.fitness <= checked[0] + CROSS_CHECK_TOLERANCE)}
-    feasible = result.fitness < 1.0
+        lbfgsb_x, lbfgsb_f = checked[0]
+        beaten = result.fitness > lbfgsb_f + CROSS_CHECK_TOLERANCE
+        check = {"lbfgsb_fitness": lbfgsb_f, "ga_fitness": result.fitness, "ga_not_beaten": not beaten,
+                 "chosen": "lbfgsb" if beaten else "ga"}
+        if beaten:  # the same function, minimised better: its point is the optimum
+            x, best = np.asarray(lbfgsb_x, dtype=float), lbfgsb_f
+    mean, std = predict(x[None, :])
+    feasible = best < 1.0
     return Polished(
         td_s=td_s,
-        params={n: float(x) for n, x in zip(INPUTS, result.x, strict=True)},
+        params={n: float(v) for n, v in zip(INPUTS, x, strict=True)},
         predicted={"cycle_time": float(mean[0, 0]), "cycle_time_std": float(std[0, 0]),
                    "vibration": float(mean[0, 1]), "vibration_std": float(std[0, 1])},
-        fitness=result.fitness,
+        fitness=best,
         feasible=feasible,
         message="" if feasible else _infeasible_message(predict, gp.bounds_, td_s, kappa, seed),
         ga={"generations": result.generations, "evaluations": result.evaluations,
@@ -288,7 +300,8 @@ def polish(
     settings, seed
         GA settings (paper defaults) and seed.
     cross_check : bool
-        Also run :func:`cross_check_fitness` on the same function.
+        Also run :func:`cross_check_search` on the same function, and return its point where
+        it is better.
     """
     lo, hi = vibration_range(vibration_data)
     return _polish_one(_remembering(gp.predict), gp, td_s, lo, hi, kappa, settings, seed, cross_check)

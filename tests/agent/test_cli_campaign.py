@@ -52,7 +52,9 @@ def test_polish_json_per_target_with_cross_check_and_tradeoff(finished, capsys):
     infeasible, feasible = out["targets"]
     assert not infeasible["feasible"] and "no parameters" in infeasible["message"]
     assert feasible["feasible"] and feasible["predicted"]["cycle_time"] <= 0.8
-    assert feasible["cross_check"]["ga_not_beaten"] in (True, False)
+    check = feasible["cross_check"]
+    assert check["chosen"] == ("ga" if check["ga_not_beaten"] else "lbfgsb")
+    assert feasible["fitness"] == min(check["ga_fitness"], check["lbfgsb_fitness"]) or check["ga_not_beaten"]
     assert len(out["tradeoff"]) == 3
 
 

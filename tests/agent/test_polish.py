@@ -8,13 +8,14 @@ from agent.ga import GASettings
 from agent.model.surrogate import TwoKernelGPR
 from agent.polish import (
     CROSS_CHECK_TOLERANCE,
-    cross_check_fitness,
+    cross_check_search,
     polish,
     polish_many,
     polish_with_curve,
     surrogate_fitness,
     tradeoff_curve,
 )
+from objectives.fitness import vibration_range
 
 BOX = {"v": (1000.0, 3000.0), "a": (20000.0, 80000.0), "j": (5e5, 2.5e6)}
 
@@ -47,9 +48,27 @@ def test_cross_check_flags_a_ga_result_that_is_not_the_optimum(fitted):
     # One generation of four: the GA stops far from the optimum the full GA finds.
     crippled = GASettings(population=4, elite_count=1, max_generations=1, stall_generations=1, hybrid=False)
     result = polish(gp, 0.8, A, seed=0, settings=crippled)
-    assert result.fitness > full.fitness + 10 * CROSS_CHECK_TOLERANCE
+    assert result.cross_check["ga_fitness"] > full.fitness + 10 * CROSS_CHECK_TOLERANCE
     assert not result.cross_check["ga_not_beaten"]
     assert result.cross_check["lbfgsb_fitness"] <= full.fitness + CROSS_CHECK_TOLERANCE
+
+
+def test_polish_returns_the_cross_checks_point_where_it_beats_the_ga(fitted):
+    gp, A = fitted
+    crippled = GASettings(population=4, elite_count=1, max_generations=1, stall_generations=1, hybrid=False)
+    result = polish(gp, 0.8, A, seed=0, settings=crippled)
+    check = result.cross_check
+    assert check["chosen"] == "lbfgsb"
+    assert check["ga_fitness"] > check["lbfgsb_fitness"] + CROSS_CHECK_TOLERANCE
+    assert result.fitness == check["lbfgsb_fitness"] and result.feasible
+    x = np.array([[result.params[k] for k in ("v", "a", "j")]])
+    lo, hi = vibration_range(A)
+    assert surrogate_fitness(gp, 0.8, lo, hi)(x)[0] == pytest.approx(result.fitness, abs=1e-12)
+    mean, _ = gp.predict(x)
+    assert result.predicted["cycle_time"] == pytest.approx(mean[0, 0]) and mean[0, 0] <= 0.8
+    # Where the GA is not beaten, its own point stays the optimum.
+    full = polish(gp, 0.8, A, seed=0)
+    assert full.cross_check["chosen"] == "ga" and full.fitness == full.cross_check["ga_fitness"]
 
 
 def test_cross_check_finds_a_narrow_well_away_from_a_broad_basin():
@@ -61,7 +80,8 @@ def test_cross_check_finds_a_narrow_well_away_from_a_broad_basin():
         return bowl - 0.3 * np.exp(-np.sum((X - well) ** 2, axis=1) / 0.005)
 
     assert surface(np.full((1, 3), 0.5))[0] == pytest.approx(0.5, abs=1e-6)
-    assert cross_check_fitness(surface, box, seed=0) <= surface(well[None, :])[0] + 1e-4
+    x, f = cross_check_search(surface, box, seed=0)
+    assert f <= surface(well[None, :])[0] + 1e-4 and f == pytest.approx(surface(x[None, :])[0])
 
 
 def test_kappa_margin_keeps_the_recommendation_inside_td(fitted):
