@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -505,14 +505,13 @@ class Campaign:
         # side by side. A confirmation refits the surrogate, so then each target and the curve
         # are polished on the surrogate of their time.
         curve = None
-        if confirm:
-            polished_rows = (self.polish(td, cross_check=True) for td in targets)
+        if confirm:  # lazily: each target's polish follows the previous confirmation
+            each: Iterable[Polished] = (self.polish(td, cross_check=True) for td in targets)
         else:
-            polished_list, curve = polish_with_curve(
+            each, curve = polish_with_curve(
                 self.surrogate(), targets, self._vibrations(), curve_points=curve_points,
                 kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=True)
-            polished_rows = iter(polished_list)
-        for polished in polished_rows:
+        for polished in each:
             row: dict[str, Any] = polished.as_dict()
             if confirm and polished.feasible:
                 trial = self.confirm(polished)

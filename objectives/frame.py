@@ -292,7 +292,9 @@ def _measured_model(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
 
 def _log_model_jacobian(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
     """``∂ log(|M| + _TINY)/∂θ`` of ``M = G/(1 + s_p·G)`` (:func:`_measured_model`) at frequencies
-    ``f`` (n_freq,), Hz; shape (n_freq, 3·n_modes), columns ``(f_m, ζ_m, g_m)`` per mode as in ``θ``.
+    ``f`` (n_freq,), Hz, of the modal model of docs/method.md §3 (eq. 14); shape
+    (n_freq, 3·n_modes), columns ``∂/∂f_m`` (1/Hz), ``∂/∂ζ_m`` and ``∂/∂g_m`` (dimensionless)
+    per mode, in the order of ``θ``.
 
     ``∂ log M/∂θ = (∂G/∂θ)/(G·(1 + s_p·G))``, so ``∂ log|M|/∂θ`` is its real part, times
     ``|M|/(|M| + _TINY)`` for the floor. Each term of ``G`` (:func:`_modal_frf`) is ``T = g·t``,

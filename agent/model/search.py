@@ -118,8 +118,7 @@ class _Lockstep:
         self.running = n_tasks
         self.asked: dict[int, NDArray[np.float64]] = {}
         self.answers: dict[int, NDArray[np.float64]] = {}
-        self.failed = False
-        self.error: BaseException | None = None  # the fitness's, raised to the caller
+        self.error: BaseException | None = None  # the fitness's: answers no task, raised to the caller
         self.lock = threading.Lock()
         self.tasks = [threading.Condition(self.lock) for _ in range(n_tasks)]
 
@@ -133,7 +132,7 @@ class _Lockstep:
         try:
             values = np.asarray(self.fitness(np.vstack(points)), dtype=float)
         except BaseException as exc:
-            self.failed, self.error = True, exc
+            self.error = exc
             for waiting in self.tasks:
                 waiting.notify()
             raise
@@ -145,9 +144,9 @@ class _Lockstep:
         with self.lock:
             self.asked[task] = np.atleast_2d(points)
             self._evaluate_if_round_complete()
-            while task not in self.answers and not self.failed:
+            while task not in self.answers and self.error is None:
                 self.tasks[task].wait()
-            if self.failed:
+            if self.error is not None:
                 raise RuntimeError("the pooled fitness evaluation failed")
             return self.answers.pop(task)
 
