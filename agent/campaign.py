@@ -45,6 +45,7 @@ from agent.ledger import (
     incumbent,
     is_feasible,
     physics_priors,
+    training_data,
     trial_recordings,
 )
 from agent.measure import trial_features
@@ -449,6 +450,16 @@ class Campaign:
                                     "trials": [t.index for t in self.state.counted()],
                                     "vibration_mean": [float(m) for m in mean[:, 1]]}
         return self._surrogate[1]
+
+    def surrogate_without_vibration_prior(self) -> TwoKernelGPR:
+        """The surrogate of the completed trials with the cycle-time prior the campaign's
+        surrogate uses but no vibration prior (the vibration GP learns from the data alone),
+        for the exploring proposals of ``[campaign] explore_every``."""
+        from agent.model.surrogate import TwoKernelGPR
+
+        X, Y, Yvar = training_data(self.state)
+        return TwoKernelGPR(self.config.search.bounds(), seed=self.config.campaign.seed,
+                            cycle_time_prior=self.surrogate().cycle_time_prior_).fit(X, Y, Yvar)
 
     @property
     def model_from(self) -> int:

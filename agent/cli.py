@@ -278,12 +278,18 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _model_used(trial: dict[str, Any]) -> str:
-    """``physics/plain``: the surrogate that chose a model trial, cycle time / vibration."""
+    """``phys/plain``: the surrogate that chose a model trial, cycle time / vibration
+    (``explore``: the vibration prior left out on purpose, ``[campaign] explore_every``)."""
     choice = trial.get("surrogate")
     if not choice:
         return ""
     short = {"physics": "phys", "plain": "plain", "transfer": "from"}
-    return "/".join(short.get(choice.get(name, {}).get("used"), "?") for name in ("cycle_time", "vibration"))
+
+    def label(name: str) -> str:
+        entry = choice.get(name, {})
+        return "explore" if entry.get("explore") else short.get(entry.get("used"), "?")
+
+    return "/".join(label(name) for name in ("cycle_time", "vibration"))
 
 
 def _provenance_line(source: dict[str, Any]) -> str:

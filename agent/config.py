@@ -79,6 +79,11 @@ class Campaign(_Table):
     # default: the budget is the engineer's to spend.
     early_stop_ei: float | None = Field(None, gt=0)
     early_stop_trials: int = Field(3, ge=1)
+    # Ours: every `explore_every`-th model trial after the first `explore_every` ones is proposed
+    # on the surrogate without the vibration prior (agent/proposers.py), where the data alone
+    # expect improvement: the leave-one-out check sees the prior only where trials are, and a
+    # prior that misplaces the optimum far from them goes unnoticed. 0: never. 3 was benchmarked.
+    explore_every: int = Field(3, ge=0)
     # Surrogates (agent/model/priors.py): "physics" (default: the analytic cycle time of
     # docs/method.md §1 as the cycle-time GP's prior mean, and a vibration prior, the response of
     # the commanded motion through a frame model, both on the cell identified from the trials so

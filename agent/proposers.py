@@ -9,7 +9,8 @@ attached), so that the ledger and Ax never disagree. The campaign's mode picks t
 * active mode: :class:`ModelProposer`, Ax's Sobol start (or, with ``run --from``, the
   transfer's first proposals), then :func:`agent.model.acquisition.propose` on the campaign's
   surrogate, whatever ``[campaign] surrogate``: that setting only chooses the surrogate's
-  priors (:func:`agent.ledger.physics_priors`, the one place it is read for the model).
+  priors (:func:`agent.ledger.physics_priors`, the one place it is read for the model), and
+  ``[campaign] explore_every`` which model trials leave the vibration prior out (:func:`explores`).
 
 The GA optimum's confirmation trial is :func:`confirmation`, whatever the proposer.
 """
@@ -79,7 +80,9 @@ def _grid_trials(campaign: Campaign) -> int:
 class ModelProposer:
     """Ax's Sobol start until ``initial_trials`` trials are completed (``"initial"``), then
     :func:`agent.model.acquisition.propose` on the campaign's surrogate (refitted to every
-    completed trial), its points attached to Ax (``"model"``, with their expected improvement).
+    completed trial), its points attached to Ax (``"model"``, with their expected improvement);
+    the model trials that :func:`explores` picks on the surrogate without its vibration prior
+    (``Trial.surrogate``: ``"explore": true``).
     A campaign started from earlier ones (``run --from``) replaces the Sobol start by the
     transfer's proposals, one at a time, until ``campaign.model_from`` trials are completed
     (:meth:`agent.transfer.Transfer.first_proposal`)."""
@@ -100,7 +103,13 @@ class ModelProposer:
         from agent.model.acquisition import propose
 
         gp = campaign.surrogate()
+        model_trial = sum(t.kind == "model" for t in campaign.state.trials) + 1
+        explore = explores(model_trial, settings.explore_every) and gp.vibration_prior_ is not None
+        if explore:
+            gp = campaign.surrogate_without_vibration_prior()
         choice = surrogate_choice(gp)
+        if explore:
+            choice["vibration"]["explore"] = True
         found = propose(gp, campaign.td_s, q=q, seed=settings.seed + len(campaign.state.trials),
                         objective=settings.acquisition)
         return [Proposal(campaign.optimizer.attach(p.params), p.params, "model",
@@ -110,6 +119,12 @@ class ModelProposer:
         """The search budget is spent, or the optional early stop says the model expects no
         more improvement."""
         return len(campaign.state.counted()) >= search_budget or campaign.stopped_early()
+
+
+def explores(model_trial: int, every: int) -> bool:
+    """Whether the ``model_trial``-th model trial (1-based) is proposed without the vibration
+    prior (``[campaign] explore_every``): every ``every``-th after the first ``every``."""
+    return every > 0 and model_trial > every and model_trial % every == 0
 
 
 def _batch_size(campaign: Campaign, search_budget: int) -> int:
@@ -128,7 +143,8 @@ def confirmation(campaign: Campaign, polished: Polished) -> Proposal:
 
 
 def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
-    """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``)."""
+    """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``); the
+    proposer adds ``"explore": True`` to the vibration's where it left the prior out."""
     from agent.model.surrogate import OUTPUTS
 
     out: dict[str, dict[str, Any]] = {}

@@ -107,7 +107,8 @@ class Trial(_Data):
     predicted: dict[str, Any] | None = None  # the surrogate's view, for GA-polished trials
     expected_improvement: float | None = None  # of a model trial (agent/model/acquisition.py)
     # The surrogate that chose a model trial, per output: {"used": "physics" | "plain", and the
-    # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats)}.
+    # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats)};
+    # "explore": true where [campaign] explore_every left the vibration prior out.
     surrogate: dict[str, dict[str, Any]] | None = None
     # This row's JSON as the state file holds it (see :meth:`json_text`); cleared on assignment.
     _json: str | None = PrivateAttr(default=None)

@@ -6,7 +6,8 @@ import pytest
 
 from agent.campaign import Campaign
 from agent.config import load_config
-from agent.proposers import GridProposer, ModelProposer, proposer_for
+from agent.model.acquisition import propose
+from agent.proposers import GridProposer, ModelProposer, explores, proposer_for
 
 GRID = "[grid]\nv = [1000.0, 3000.0, 1000.0]\na = [20000.0, 80000.0, 60000.0]\nj = [5e5, 2.5e6, 2e6]"
 
@@ -50,3 +51,31 @@ def test_the_grid_proposes_its_points_in_batches_and_ends_when_all_were_tried(wr
     assert [p.params for p in proposed] == campaign.grid_points
     assert [p.ax_index for p in proposed] == list(range(12)) and {p.kind for p in proposed} == {"grid"}
     assert proposer.propose(campaign, search_budget=1) == []
+
+
+def test_explores_every_nth_model_trial_after_the_first_n() -> None:
+    assert [m for m in range(1, 16) if explores(m, 3)] == [6, 9, 12, 15]
+    assert [m for m in range(1, 6) if explores(m, 1)] == [2, 3, 4, 5]
+    assert not any(explores(m, 0) for m in range(1, 30))
+
+
+def test_an_exploring_trial_is_proposed_without_the_vibration_prior(write_config, tmp_path):
+    """With explore_every = 1 the second model trial leaves the vibration prior out: the ledger
+    says so, and the point is the one the surrogate without it proposes, not the physics one."""
+    path = write_config(budget=6, initial=3)
+    path.write_text(path.read_text().replace("[adapter]", "explore_every = 1\n[adapter]"))
+    campaign = Campaign(load_config(path), tmp_path / "S.json")
+    for _ in range(4):
+        [proposal] = campaign.proposer.propose(campaign, search_budget=5)
+        campaign.execute(campaign._new_trial(proposal), repeats=2)
+    [proposal] = campaign.proposer.propose(campaign, search_budget=5)
+    assert [t.kind for t in campaign.state.trials] == ["initial"] * 3 + ["model"]
+    assert proposal.kind == "model"
+    first = campaign.state.trials[3].surrogate["vibration"]
+    assert "explore" not in first and first["used"] == "physics"
+    assert proposal.surrogate["vibration"] == {"used": "plain", "explore": True}
+    assert campaign.surrogate().vibration_prior_ is not None  # the campaign's own still has it
+    seed = campaign.config.campaign.seed + len(campaign.state.trials)
+    [without] = propose(campaign.surrogate_without_vibration_prior(), campaign.td_s, seed=seed)
+    [physics] = propose(campaign.surrogate(), campaign.td_s, seed=seed)
+    assert proposal.params == without.params != physics.params

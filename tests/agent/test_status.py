@@ -49,3 +49,13 @@ def test_a_stale_stored_fit_is_not_shown(state_path):
     save_state(state_path, state)
     loo = campaign_status(state_path)["model"]["loo"]
     assert loo["cycle_time"]["rmse"] > 0  # fitted afresh for the 5 completed trials
+
+
+def test_the_model_column_names_each_outputs_surrogate() -> None:
+    from agent.cli import _model_used
+
+    assert _model_used({"surrogate": None}) == ""
+    assert _model_used({"surrogate": {"cycle_time": {"used": "plain"}, "vibration": {"used": "physics"}}}) \
+        == "plain/phys"
+    exploring = {"cycle_time": {"used": "physics"}, "vibration": {"used": "plain", "explore": True}}
+    assert _model_used({"surrogate": exploring}) == "phys/explore"
