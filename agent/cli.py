@@ -279,7 +279,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 def _model_used(trial: dict[str, Any]) -> str:
     """``phys/plain``: the surrogate that chose a model trial, cycle time / vibration
-    (``explore``: the vibration prior left out on purpose, ``[campaign] explore_every``)."""
+    (``expl``: the vibration prior left out on purpose, ``[campaign] explore_every``)."""
     choice = trial.get("surrogate")
     if not choice:
         return ""
@@ -287,7 +287,7 @@ def _model_used(trial: dict[str, Any]) -> str:
 
     def label(name: str) -> str:
         entry = choice.get(name, {})
-        return "explore" if entry.get("explore") else short.get(entry.get("used"), "?")
+        return "expl" if entry.get("explore") else short.get(entry.get("used"), "?")
 
     return "/".join(label(name) for name in ("cycle_time", "vibration"))
 

@@ -58,4 +58,4 @@ def test_the_model_column_names_each_outputs_surrogate() -> None:
     assert _model_used({"surrogate": {"cycle_time": {"used": "plain"}, "vibration": {"used": "physics"}}}) \
         == "plain/phys"
     exploring = {"cycle_time": {"used": "physics"}, "vibration": {"used": "plain", "explore": True}}
-    assert _model_used({"surrogate": exploring}) == "phys/explore"
+    assert _model_used({"surrogate": exploring}) == "phys/expl"
