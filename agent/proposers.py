@@ -107,9 +107,7 @@ class ModelProposer:
         explore = explores(model_trial, settings.explore_every) and gp.vibration_prior_ is not None
         if explore:
             gp = campaign.surrogate_without_vibration_prior()
-        choice = surrogate_choice(gp)
-        if explore:
-            choice["vibration"]["explore"] = True
+        choice = surrogate_choice(gp, explore=explore)
         found = propose(gp, campaign.td_s, q=q, seed=settings.seed + len(campaign.state.trials),
                         objective=settings.acquisition)
         return [Proposal(campaign.optimizer.attach(p.params), p.params, "model",
@@ -142,9 +140,10 @@ def confirmation(campaign: Campaign, polished: Polished) -> Proposal:
     return Proposal(campaign.optimizer.attach(polished.params), polished.params, "confirm")
 
 
-def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
-    """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``); the
-    proposer adds ``"explore": True`` to the vibration's where it left the prior out."""
+def surrogate_choice(gp: TwoKernelGPR, *, explore: bool = False) -> dict[str, dict[str, Any]]:
+    """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``);
+    ``explore``: the vibration's prior was left out on purpose (:func:`explores`), marked
+    ``"explore": True``."""
     from agent.model.surrogate import OUTPUTS
 
     out: dict[str, dict[str, Any]] = {}
@@ -154,4 +153,6 @@ def surrogate_choice(gp: TwoKernelGPR) -> dict[str, dict[str, Any]]:
         out[name] = {"used": "plain" if prior is None else getattr(prior, "label", "physics")}
         if choice is not None:
             out[name].update(lpd_physics=choice["lpd_prior"], lpd_plain=choice["lpd_plain"])
+    if explore:
+        out["vibration"]["explore"] = True
     return out
