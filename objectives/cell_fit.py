@@ -19,7 +19,6 @@ config's ``[cell]`` says what the engineer believes; the trials measure the trut
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -327,21 +326,31 @@ def servo_lowpass(freq_hz: ArrayLike, bandwidth_hz: float) -> NDArray[np.complex
     return 1.0 / (1.0 + 1j * np.asarray(freq_hz, dtype=float) / float(bandwidth_hz)) ** 2
 
 
+def executed_platform_acc(
+    synthetic: ArrayLike, fs_hz: float, bandwidth_hz: float | None
+) -> NDArray[np.float64]:
+    """The synthetic platform signal (:func:`synthetic_platform_acc`) of the executed profile:
+    through :func:`servo_lowpass` at ``bandwidth_hz`` (None: the ideal S-curve, unchanged), m/s²,
+    same shape. Both filters are linear and time-invariant, so the order does not matter."""
+    signal = as_signal("synthetic", synthetic)
+    if bandwidth_hz is None:
+        return signal
+    n_fft = 2 * signal.size  # zero-padded: the filter's lag must not wrap round to the start
+    freq = np.fft.rfftfreq(n_fft, 1.0 / check_fs(fs_hz))
+    return np.fft.irfft(np.fft.rfft(signal, n_fft) * servo_lowpass(freq, bandwidth_hz), n_fft)[: signal.size]
+
+
 def _log_spectral_ratio(
-    measured: list[ArrayLike],
-    synthetic: list[ArrayLike],
-    fs_hz: float,
-    frame_frf: Callable[[NDArray[np.float64]], NDArray[np.complex128]] | None,
+    measured: list[ArrayLike], synthetic: list[ArrayLike], fs_hz: float,
 ) -> tuple[NDArray, NDArray, NDArray]:
-    """``log(|R|/(|S|·|1 + G|))``, its weights ``|S|²`` and frequencies (Hz), pooled over the
-    pairs, where the synthetic spectrum matters (see :func:`fit_profile_bandwidth`)."""
+    """``log(|R|/|S|)``, its weights ``|S|²`` and frequencies (Hz), pooled over the pairs, where
+    the synthetic spectrum matters (see :func:`fit_profile_bandwidth`)."""
     if len(measured) != len(synthetic) or not measured:
         raise ValueError("give one synthetic recording per measured one, at least one pair")
     fs = check_fs(fs_hz)
     n_fft = 2 * max(max(np.size(r), np.size(s)) for r, s in zip(measured, synthetic, strict=True))
     freq = np.fft.rfftfreq(n_fft, 1.0 / fs)
     band = (freq >= PROFILE_BAND_HZ[0]) & (freq <= min(PROFILE_BAND_HZ[1], 0.45 * fs))
-    frame = np.ones_like(freq) if frame_frf is None else np.abs(1.0 + frame_frf(freq))
     logs, weights, freqs = [], [], []
     for r, s in zip(measured, synthetic, strict=True):
         r = as_signal("measured", r)
@@ -349,7 +358,7 @@ def _log_spectral_ratio(
         R = np.abs(np.fft.rfft(r - np.median(r), n_fft))
         S = np.abs(np.fft.rfft(s - np.median(s), n_fft))
         use = band & (PROFILE_MIN_FRACTION * S[band].max() <= S) & (R > 0)
-        logs.append(np.log(R[use] / (S[use] * frame[use])))
+        logs.append(np.log(R[use] / S[use]))
         weights.append(S[use] ** 2)
         freqs.append(freq[use])
     return tuple(np.concatenate(x) for x in (logs, weights, freqs))  # type: ignore[return-value]
@@ -362,7 +371,7 @@ def profile_mismatch(
     """Weighted mean square of the log spectral ratio measured/synthetic platform signals
     (:func:`fit_profile_bandwidth`'s residual with no filter): 0 when the model's motion has
     the measured harmonics; used to tell candidate paths apart."""
-    log_ratio, w, _ = _log_spectral_ratio(measured, synthetic, fs_hz, None)
+    log_ratio, w, _ = _log_spectral_ratio(measured, synthetic, fs_hz)
     return float(np.sum(w * log_ratio**2) / np.sum(w))
 
 
@@ -401,22 +410,18 @@ def blended_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> Do
     return DoorPath(points, optimize.brentq(length, 0.0, hi, xtol=1e-6))
 
 
-def fit_profile_bandwidth(
-    measured: list[ArrayLike],
-    synthetic: list[ArrayLike],
-    fs_hz: float,
-    frame_frf: Callable[[NDArray[np.float64]], NDArray[np.complex128]] | None = None,
-) -> float:
+def fit_profile_bandwidth(measured: list[ArrayLike], synthetic: list[ArrayLike], fs_hz: float) -> float:
     """Bandwidth ``f_b`` of the low-pass between the commanded and the executed profile, Hz
     (docs/method.md §9.5).
 
     Each measured platform recording and the synthetic one of its trial
     (:func:`synthetic_platform_acc`, the ideal S-curve through the sensor's filter) are both
     bursts of the same cycles, so their magnitude spectra differ by ``|H(f)|·|1 + G(f)|``: the
-    executed profile's filter and the frame's motion the platform sensor also reads
-    (``frame_frf`` = ``G``, e.g. :meth:`objectives.frame.ModalFrame.frf`). ``log|H_{f_b}|`` of
-    :func:`servo_lowpass` is fitted to ``log(|R|/(|S|·|1 + G|))`` over ``PROFILE_BAND_HZ``
-    where ``|S|`` reaches ``PROFILE_MIN_FRACTION`` of its peak, weighted by ``|S|²``.
+    executed profile's filter and the frame's motion the platform sensor also reads. ``G`` is
+    left out (it is fitted against the executed motion this returns, and the weights sit on the
+    low harmonics, below the frame's modes): ``log|H_{f_b}|`` of :func:`servo_lowpass` is fitted
+    to ``log(|R|/|S|)`` over ``PROFILE_BAND_HZ`` where ``|S|`` reaches ``PROFILE_MIN_FRACTION``
+    of its peak, weighted by ``|S|²``.
 
     Parameters
     ----------
@@ -424,15 +429,13 @@ def fit_profile_bandwidth(
         Pairs of platform Y accelerations, m/s², at ``fs_hz`` (lengths may differ).
     fs_hz : float
         Sampling rate, Hz.
-    frame_frf : callable, optional
-        ``G(f)`` of the frame, dimensionless; None: the platform sensor reads no frame motion.
 
     Returns
     -------
     float
         ``f_b`` in Hz, within ``PROFILE_BANDWIDTH_BOUNDS_HZ`` (the upper bound: no filter seen).
     """
-    log_ratio, w, f = _log_spectral_ratio(measured, synthetic, fs_hz, frame_frf)
+    log_ratio, w, f = _log_spectral_ratio(measured, synthetic, fs_hz)
 
     def cost(log_fb: float) -> float:
         model = np.log(np.abs(servo_lowpass(f, math.exp(log_fb))))

@@ -8,7 +8,8 @@ sum of lightly damped modes, frame acceleration per commanded platform accelerat
 (``g_m`` dimensionless, ``g_m/(2ζ_m)`` at resonance, ``−g_m`` far above it).
 
 * :func:`identify_frame` fits ``(f_m, ζ_m, g_m)`` to the magnitude of the measured response
-  robot IMU → frame IMU, pooled over every recording of every trial run so far (different
+  platform motion → frame IMU (the platform IMU, or the modelled executed motion that the
+  physics prior uses), pooled over every recording of every trial run so far (different
   cycle times put their harmonics at different frequencies, so pooling trials covers more
   of the band than repeats of one trial do).
 * :func:`steady_state_peaks` predicts the vibration of candidate limits ``(v, a, j)``: the peak
@@ -43,9 +44,6 @@ from objectives.cell_fit import servo_lowpass
 from objectives.features import as_signal, check_band, check_fs, frequency_response
 from objectives.path import DoorPath, interval_mean_acc, sample_cycles
 
-# Physics: the robot hangs from the frame, so the platform IMU reads the commanded acceleration
-# plus the frame's own: robot = u + G·u, frame = G·u, and the measured ratio is G/(1 + G).
-PLATFORM_SEES_FRAME = 1.0
 # Ours: fit bounds of the damping ratio (lightly damped steel frames: 0.2 %–30 %).
 DAMPING_BOUNDS = (0.002, 0.3)
 # Ours: bound of |g|: a platform of a few kg on a frame of tens of kg at the very least.
@@ -283,14 +281,16 @@ def _pooled_gain(
     return freq, gain, np.clip(coh, 0.0, 1.0), np.asarray(sum_p)
 
 
-def _measured_model(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
-    """``|G/(1 + s_p·G)|``: the model of what the two IMUs see (see PLATFORM_SEES_FRAME)."""
+def _measured_model(f: NDArray, theta: NDArray, s_p: float) -> NDArray[np.float64]:
+    """``|G/(1 + s_p·G)|``: the model of the measured ratio input → frame IMU; ``s_p`` 1 when the
+    input is the platform IMU, which reads the frame's motion too, 0 for the executed motion
+    (see :func:`identify_frame`)."""
     freq, damping, gain = theta.reshape(-1, 3).T
     g = _modal_frf(f, freq, damping, gain)
-    return np.abs(g / (1.0 + PLATFORM_SEES_FRAME * g))
+    return np.abs(g / (1.0 + s_p * g))
 
 
-def _log_model_jacobian(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
+def _log_model_jacobian(f: NDArray, theta: NDArray, s_p: float) -> NDArray[np.float64]:
     """``∂ log(|M| + _TINY)/∂θ`` of ``M = G/(1 + s_p·G)`` (:func:`_measured_model`) at frequencies
     ``f`` (n_freq,), Hz, of the modal model of docs/method.md §3 (eq. 14); shape
     (n_freq, 3·n_modes), columns ``∂/∂f_m`` (1/Hz), ``∂/∂ζ_m`` and ``∂/∂g_m`` (dimensionless)
@@ -307,7 +307,7 @@ def _log_model_jacobian(f: NDArray, theta: NDArray) -> NDArray[np.float64]:
     w2, wm = w * w, 2.0 * np.pi * freq
     t = w2 / ((wm * wm - w2) + 1j * ((2.0 * damping * wm) * w))  # (n_modes, n_freq)
     g = (gain * t).sum(axis=0)
-    p = 1.0 + PLATFORM_SEES_FRAME * g
+    p = 1.0 + s_p * g
     model = np.abs(g) / np.abs(p)
     # 0 where G = 0 exactly: a kink of |M|, with no derivative.
     q = np.divide(model / (model + _TINY), g * p, out=np.zeros_like(g), where=g != 0)
@@ -348,20 +348,26 @@ def identify_frame(
     *,
     n_modes: int = 2,
     band_hz: tuple[float, float] = (1.0, 40.0),
+    input_sees_frame: bool = True,
 ) -> ModalFrame:
     """Fit a modal frame model (docs/method.md §3, eq. 14) to the recordings (one or many repeats/trials).
 
-    1. Measured ``|H(f)|`` robot IMU → frame IMU pooled over all recordings, and its magnitude
+    The robot hangs from the frame, so the platform IMU reads the executed acceleration ``u``
+    plus the frame's own: ``robot = u + G·u``, ``frame = G·u``. Measured over the platform IMU
+    (``input_sees_frame``) the ratio is ``G/(1 + G)``; over ``u`` itself, e.g. the modelled
+    executed motion of each trial, it is ``G``.
+
+    1. Measured ``|H(f)|`` input → frame IMU pooled over all recordings, and its magnitude
        coherence (:func:`_pooled_gain`; constant biases and the common low-pass drop out).
     2. Usable frequencies: in ``band_hz``, input PSD ≥ MIN_INPUT_FRACTION of its maximum there,
        coherence ≥ MIN_COHERENCE (a single recording has coherence 1 everywhere: give several).
     3. Least squares (:func:`scipy.optimize.least_squares`, Jacobian :func:`_log_model_jacobian`,
        bounds: ``f_m`` in the band, ``ζ_m`` in DAMPING_BOUNDS, ``|g_m|`` ≤ MAX_GAIN) of
-       ``log|G/(1+G)|`` against ``log|H|``, multi-started from the peaks of ``|H|``; the lowest
-       cost wins. Magnitudes only: the clock offset between the IMUs changes the phase from
-       repeat to repeat, not the magnitude, and log residuals weigh the weak upper mode like
-       the main one. The overall sign of ``G`` is not observable (it does not change any peak
-       ``|·|``): the mode with the highest resonance peak ``|g|/(2ζ)`` is returned with ``g > 0``.
+       ``log|G/(1+G)|`` (or ``log|G|``) against ``log|H|``, multi-started from the peaks of
+       ``|H|``; the lowest cost wins. Magnitudes only: the clock offset between the IMUs changes the
+       phase from repeat to repeat, not the magnitude, and log residuals weigh the weak upper mode like
+       the main one. The overall sign of ``G`` is not observable (it does not change any peak ``|·|``):
+       the mode with the highest resonance peak ``|g|/(2ζ)`` is returned with ``g > 0``.
 
     Fit fewer modes than the band holds (``n_modes=1`` over 1–40 Hz with a second mode in it)
     and the one mode widens to cover both (ζ 2–7× too high in our checks): narrow ``band_hz``
@@ -370,14 +376,18 @@ def identify_frame(
     Parameters
     ----------
     robot_acc, frame_acc : sequence of array_like of shape (n_samples_r,)
-        Platform and frame Y accelerations, m/s², one pair per recording (:class:`adapters.Recording`
-        fields); the two of a pair have equal length, recordings may differ.
+        Input (platform IMU, or the executed motion) and frame Y accelerations, m/s², one pair
+        per recording (:class:`adapters.Recording` fields); the two of a pair have equal length,
+        recordings may differ.
     fs_hz : float
         Sampling rate of all recordings, Hz.
     n_modes : int
         Modes to fit, >= 1.
     band_hz : (lo, hi)
         Band of the fit and of the modal frequencies, Hz, ``0 < lo < hi ≤ fs/2``.
+    input_sees_frame : bool
+        True: ``robot_acc`` is the platform IMU's, which reads the frame's motion too; False: it
+        is the executed motion alone.
 
     Returns
     -------
@@ -397,6 +407,7 @@ def identify_frame(
         raise ValueError(f"band_hz must start above 0 Hz, got {band_hz!r}")
     if isinstance(n_modes, bool) or not isinstance(n_modes, int | np.integer) or n_modes < 1:
         raise ValueError(f"n_modes must be an integer >= 1, got {n_modes!r}")
+    s_p = 1.0 if input_sees_frame else 0.0
     freq, gain, coh, psd = _pooled_gain(xs, ys, fs)
     in_band = (freq >= lo) & (freq <= hi)
     peak_psd = float(psd[in_band].max()) if np.any(in_band) else 0.0
@@ -411,11 +422,11 @@ def identify_frame(
     upper = np.tile([hi, DAMPING_BOUNDS[1], MAX_GAIN], n_modes)
 
     def residuals(theta: NDArray) -> NDArray:
-        return np.log(_measured_model(f, theta) + _TINY) - log_h
+        return np.log(_measured_model(f, theta, s_p) + _TINY) - log_h
 
     def fit(theta0: NDArray, max_nfev: int | None) -> optimize.OptimizeResult:
         return optimize.least_squares(residuals, np.clip(theta0, lower, upper), bounds=(lower, upper),
-                                      jac=lambda theta: _log_model_jacobian(f, theta), x_scale="jac",
+                                      jac=lambda theta: _log_model_jacobian(f, theta, s_p), x_scale="jac",
                                       max_nfev=max_nfev)
 
     trials = [fit(theta0, START_MAX_NFEV) for theta0 in _start_points(f, h, n_modes, (lo, hi))]

@@ -43,6 +43,7 @@ from agent.memo import remembered
 from objectives.cell_fit import (
     blended_path,
     effective_path,
+    executed_platform_acc,
     fit_profile_bandwidth,
     fit_time_law,
     identify_y_span,
@@ -174,9 +175,19 @@ def _likeliest_path(
 # The span's synthetic recordings are made again only when its inputs change: once the first
 # MAX_SPAN_TRIALS are in and the stroke and dwell stand, every proposal asks the same question.
 _identify_y_span = remembered(identify_y_span)
-# Likewise the ideal platform signals of the first trials, which the path's shape is chosen by
-# and the profile's bandwidth fitted against before every proposal.
-_synthetic_platform_acc = remembered(synthetic_platform_acc, MAX_SPAN_TRIALS + 2 * PATH_CHOICE_TRIALS)
+# Likewise the ideal platform signals of the trials, which the path's shape is chosen by and the
+# profile and the frame are fitted against before every proposal (~6 kB each).
+SYNTHETIC_SIGNALS_KEPT = 1024
+_synthetic_platform_acc = remembered(synthetic_platform_acc, SYNTHETIC_SIGNALS_KEPT)
+
+
+def _fitted_to(signal: NDArray[np.float64], n_samples: int) -> NDArray[np.float64]:
+    """``signal`` cut or zero-padded to ``n_samples``: the modelled motion beside a recording of
+    that length (both start at rest; only magnitude spectra are compared, so an offset between
+    their starts does not matter)."""
+    out = np.zeros(n_samples)
+    out[: min(n_samples, signal.size)] = signal[:n_samples]
+    return out
 
 
 def identify_cell(
@@ -378,18 +389,24 @@ class VibrationPrior:
     def identify(
         cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike
     ) -> VibrationPrior:
-        """Identify the frame, the executed profile's low-pass and the vertical drive from the trials.
+        """Identify the executed profile's low-pass, the frame and the vertical drive from the trials.
 
         ``cell`` is the modelled cell (:func:`identify_cell`, or :meth:`CellEstimate.from_config`
         of the config's ``[cell]``); ``recordings`` each trial's repeats and ``X`` (n, 3) its
         ``(v, a, j)``; ``vibrations`` the trials' measured vibration indices (m/s²), whose
-        median sets the floor (:data:`VIBRATION_FLOOR_FRACTION`). The frame comes from every
-        repeat (:func:`objectives.frame.identify_frame`: the frame/platform ratio, whatever
-        the profile); the profile's bandwidth from the platform signals of the first
-        :data:`MAX_SPAN_TRIALS` trials against the ideal S-curve
-        (:func:`objectives.cell_fit.fit_profile_bandwidth`), kept when below
-        :data:`PROFILE_FILTER_MAX_HZ`; the vertical drive from the trials' vibrations
-        (:func:`objectives.frame.fit_z_gain`).
+        median sets the floor (:data:`VIBRATION_FLOOR_FRACTION`).
+
+        1. The profile's bandwidth from the platform signals of the first
+           :data:`MAX_SPAN_TRIALS` trials against the ideal S-curve
+           (:func:`objectives.cell_fit.fit_profile_bandwidth`), kept when below
+           :data:`PROFILE_FILTER_MAX_HZ`.
+        2. The frame from every repeat's frame IMU against its trial's modelled executed motion
+           (:func:`objectives.cell_fit.executed_platform_acc`; :func:`objectives.frame.
+           identify_frame` with ``input_sees_frame=False``): ``φ`` drives the frame with that
+           motion, so whatever the model of the motion misses (a robot whose executed motion
+           is not the S-curve near the modes, docs/method.md §9.2) goes into the frame that
+           ``φ`` uses, not into a frame that ``φ`` then drives with the wrong motion.
+        3. The vertical drive from the trials' vibrations (:func:`objectives.frame.fit_z_gain`).
         """
         flat = [r for recs in recordings for r in recs]
         if not flat:
@@ -398,14 +415,19 @@ class VibrationPrior:
         if len(rates) != 1:
             raise ValueError(f"the recordings mix sampling rates {sorted(rates)} Hz")
         fs = rates.pop()
-        frame = identify_frame([r.robot_acc for r in flat], [r.frame_acc for r in flat], fs)
-        measured, synthetic = [], []
-        for recs, x in zip(recordings[:MAX_SPAN_TRIALS], np.asarray(X, dtype=float), strict=False):
-            ideal = _synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
-            measured += [r.robot_acc for r in recs]
-            synthetic += [ideal] * len(recs)
-        fitted = fit_profile_bandwidth(measured, synthetic, fs, frame.frf)
+        ideal = [_synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
+                 for x in np.asarray(X, dtype=float)[: len(recordings)]]
+        first = list(zip(recordings[:MAX_SPAN_TRIALS], ideal, strict=False))
+        fitted = fit_profile_bandwidth([r.robot_acc for recs, _ in first for r in recs],
+                                       [signal for recs, signal in first for _ in recs], fs)
         bandwidth = fitted if fitted < PROFILE_FILTER_MAX_HZ else None
+        executed, frame_acc = [], []
+        for recs, signal in zip(recordings, ideal, strict=True):
+            signal = executed_platform_acc(signal, fs, bandwidth)
+            for r in recs:
+                executed.append(_fitted_to(signal, r.frame_acc.size))
+                frame_acc.append(r.frame_acc)
+        frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain(cell.path, X, vibrations, cell.dwell_s, frame, n_cycles=cell.n_cycles,
                             lowpass_hz=cell.lowpass_hz, profile_bandwidth_hz=bandwidth)

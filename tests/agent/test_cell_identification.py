@@ -203,3 +203,43 @@ def test_status_says_the_mismatch_as_the_warning_does() -> None:
     line = Text.from_markup(markup).plain  # as the console prints it
     assert stroke in line
     assert line.endswith("differs from the config's [cell]; the prior uses the measured one")
+
+
+# --------------------------------------------------------------------------- executed profile
+# A controller's set-point smoothing and a servo's lag (the servo_lag_filter benchmark cell).
+LAGGED = {"executed": {"smoothing_ms": 30.0, "servo_bandwidth_hz": 15.0}}
+LO, HI = (np.array([BOX[k][i] for k in "vaj"]) for i in (0, 1))
+
+
+def test_the_executed_profile_is_the_modelled_one_through_the_servo_low_pass() -> None:
+    from objectives.cell_fit import SYNTHETIC_FS_HZ, executed_platform_acc, servo_lowpass
+
+    fs, f0 = SYNTHETIC_FS_HZ, 12.5
+    t = np.arange(0.0, 4.0, 1.0 / fs)
+    burst = np.where(t < 2.0, np.sin(2 * np.pi * f0 * t), 0.0)  # 25 cycles, then rest
+    out = executed_platform_acc(burst, fs, 10.0)
+    steady = (t > 1.0) & (t < 2.0)  # the filter's transient (τ ≈ 16 ms) long gone
+    assert np.abs(out[steady]).max() == pytest.approx(abs(servo_lowpass(f0, 10.0)), rel=2e-3)
+    assert np.abs(out[t > 3.0]).max() < 1e-6  # the lag rings out in the rest, not wrapped round
+    np.testing.assert_array_equal(executed_platform_acc(burst, fs, None), burst)
+
+
+def test_the_frame_is_fitted_against_the_motion_the_prior_drives_it_with() -> None:
+    """On a cell whose executed motion lags the S-curve, the prior fits the profile's low-pass and
+    the frame against the filtered S-curve; φ then ranks the better half of the box as the cell's
+    true vibration does. Measured over cell seeds 3–5: Spearman 0.90–0.95; with the frame fitted
+    over the unfiltered S-curve (the low-pass counted twice) 0.73–0.76."""
+    from scipy.stats import qmc, spearmanr
+
+    cell = SimulatedCell(LAGGED, seed=3)
+    X = LO + qmc.Sobol(3, seed=5).random_base2(4)[:10] * (HI - LO)
+    recordings = [cell.run_trial(MotionParams(*x), repeats=2) for x in X]
+    vibrations = [trial_features(r).mean["vibration"] for r in recordings]
+    prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), recordings, X, vibrations)
+    assert prior.profile_bandwidth_hz == pytest.approx(12.2, abs=1.5)  # the FIR and servo as one
+    main = prior.frame.modes[0]
+    assert main.freq_hz == pytest.approx(7.6, rel=0.02) and 0.5 < main.damping / 0.02 < 1.5
+    X_test = LO + qmc.Sobol(3, seed=11).random_base2(8) * (HI - LO)
+    truth = cell.true_features_many(X_test)[1]
+    better = truth <= np.median(truth)
+    assert spearmanr(prior(X_test[better]), truth[better]).statistic > 0.85

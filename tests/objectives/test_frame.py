@@ -224,16 +224,17 @@ THETAS = [
 ]
 
 
+@pytest.mark.parametrize("s_p", [1.0, 0.0])  # over the platform IMU, over the executed motion
 @pytest.mark.parametrize("theta", THETAS)
-def test_log_model_jacobian_matches_central_differences(theta):
+def test_log_model_jacobian_matches_central_differences(theta, s_p):
     """Each column against a central difference of log(|M| + _TINY) with a step of 1e-6 of the
     parameter (error ∝ step², so ≈ 1e-10 of the column's scale; a wrong term is off by ≥ 1e-3)."""
     f = np.linspace(1.0, 40.0, 400)
 
     def log_model(th):
-        return np.log(frame_module._measured_model(f, th) + frame_module._TINY)
+        return np.log(frame_module._measured_model(f, th, s_p) + frame_module._TINY)
 
-    jac = frame_module._log_model_jacobian(f, theta)
+    jac = frame_module._log_model_jacobian(f, theta, s_p)
     assert jac.shape == (f.size, theta.size)
     for k in range(theta.size):
         step = 1e-6 * abs(theta[k])
@@ -247,8 +248,9 @@ def test_log_model_jacobian_matches_central_differences(theta):
 
 def test_log_model_jacobian_is_finite_where_the_model_vanishes():
     """A zero gain makes G = 0 exactly, the kink of |M|: finite derivatives, not 0/0."""
-    jac = frame_module._log_model_jacobian(np.linspace(1.0, 40.0, 50), np.array([7.6, 0.02, 0.0]))
-    assert np.all(np.isfinite(jac))
+    for s_p in (1.0, 0.0):
+        jac = frame_module._log_model_jacobian(np.linspace(1.0, 40.0, 50), np.array([7.6, 0.02, 0.0]), s_p)
+        assert np.all(np.isfinite(jac))
 
 
 # --------------------------------------------------------------------------- prediction
