@@ -3,6 +3,8 @@ search with gradients where the model has them (docs/method.md §6)."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import torch
@@ -116,6 +118,18 @@ def test_the_gradient_search_starts_from_the_candidates_near_the_best_trials(gp)
     first, second = propose(gp, TD_S, q=2, seed=1)
     assert np.log(first.expected_improvement) >= best - 1e-9
     assert first.params != second.params and first == propose(gp, TD_S, seed=1)[0]
+
+
+def test_the_candidates_hold_the_box_vertices_and_the_search_takes_a_vertex_it_prefers(gp) -> None:
+    # A thin feasible sliver at a corner holds no Sobol point; the vertices are always tried.
+    acquisition = build_acquisition(gp, TD_S, seed=1)
+    unit = candidates(acquisition, gp, seed=1)
+    vertices = {tuple(map(float, row)) for row in unit if np.all((row == 0.0) | (row == 1.0))}
+    assert vertices == set(itertools.product((0.0, 1.0), repeat=3))
+    # Where a vertex is the best of them, no proposal is worse than it.
+    values = log_ei_of_unit(acquisition, np.array(sorted(vertices)))
+    (proposal,) = propose(gp, TD_S, seed=1)
+    assert np.log(proposal.expected_improvement) >= values.max() - 1e-9
 
 
 def test_the_constrained_objective_is_vibration_under_the_cycle_time_constraint(gp) -> None:
