@@ -329,9 +329,11 @@ def servo_lowpass(freq_hz: ArrayLike, bandwidth_hz: float) -> NDArray[np.complex
 def executed_platform_acc(
     synthetic: ArrayLike, fs_hz: float, bandwidth_hz: float | None
 ) -> NDArray[np.float64]:
-    """The synthetic platform signal (:func:`synthetic_platform_acc`) of the executed profile:
-    through :func:`servo_lowpass` at ``bandwidth_hz`` (None: the ideal S-curve, unchanged), m/s²,
-    same shape. Both filters are linear and time-invariant, so the order does not matter."""
+    """The synthetic platform Y acceleration (:func:`synthetic_platform_acc`, m/s², shape
+    (n_samples,), at ``fs_hz``) of the executed profile: through :func:`servo_lowpass` at
+    ``bandwidth_hz`` (Hz; None: the ideal S-curve, unchanged); m/s², the same shape
+    (docs/method.md §9.2, §9.5). The IMU's filter is already in ``synthetic``; both filters are
+    linear and time-invariant, so their order does not matter."""
     signal = as_signal("synthetic", synthetic)
     if bandwidth_hz is None:
         return signal

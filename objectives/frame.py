@@ -364,8 +364,9 @@ def identify_frame(
     3. Least squares (:func:`scipy.optimize.least_squares`, Jacobian :func:`_log_model_jacobian`,
        bounds: ``f_m`` in the band, ``ζ_m`` in DAMPING_BOUNDS, ``|g_m|`` ≤ MAX_GAIN) of
        ``log|G/(1+G)|`` (or ``log|G|``) against ``log|H|``, multi-started from the peaks of
-       ``|H|``; the lowest cost wins. Magnitudes only: the clock offset between the IMUs changes the
-       phase from repeat to repeat, not the magnitude, and log residuals weigh the weak upper mode like
+       ``|H|``; the lowest cost wins. Magnitudes only: the clock offset between the two signals
+       (the IMUs', or a recording's start against the model's) changes the phase from repeat to
+       repeat, not the magnitude, and log residuals weigh the weak upper mode like
        the main one. The overall sign of ``G`` is not observable (it does not change any peak ``|·|``):
        the mode with the highest resonance peak ``|g|/(2ζ)`` is returned with ``g > 0``.
 

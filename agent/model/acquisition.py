@@ -89,6 +89,8 @@ NM_STARTS = 3
 NM_MAXFEV = 40
 # Ours: points of one batch are at least this far apart (unit cube, Euclidean).
 BATCH_MIN_DISTANCE = 0.05
+# The unit cube's 2³ vertices, always among the candidates (see candidates).
+VERTICES = np.array(list(itertools.product((0.0, 1.0), repeat=len(INPUTS))))
 
 
 class FusedFitnessObjective(MCAcquisitionObjective):
@@ -223,19 +225,17 @@ def candidates(acquisition: Acquisition, gp: TwoKernelGPR, seed: int) -> NDArray
     N_LOCAL + 2³, 3): a scrambled Sobol set of the box, Gaussian perturbations (σ =
     :data:`LOCAL_STEP` per input) around the :data:`LOCAL_CENTRES` best trials by
     posterior-mean score, where the fitness' narrow ridge along ``T = Td`` is most likely to
-    continue (a space-filling set alone rarely lands on it), and the box's vertices. A limit's
-    optimum often sits at its bounds (full jerk, least acceleration, top speed), and where the
-    cycle-time constraint leaves only a thin sliver of a corner feasible no Sobol point lands in
-    it (the stiff MuJoCo cell at the loose Td: the optimum is the vertex (3000, 20000, 2.5e6), and
-    after 10 trials its expected improvement was 3.7× that of the best of 768 candidates)."""
+    continue (a space-filling set alone rarely lands on it), and the box's vertices
+    (:data:`VERTICES`): a limit's optimum often sits at its bounds (full jerk, least
+    acceleration, top speed), and where the cycle-time constraint leaves only a thin sliver of a
+    corner feasible no Sobol point lands in it (the stiff MuJoCo cell at the loose Td, README)."""
     lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
     rng = np.random.default_rng(seed)
     sobol = qmc.Sobol(len(INPUTS), scramble=True, seed=rng).random(N_SOBOL_POINTS)
     centres = (gp.X_train_[np.argsort(acquisition.trial_scores, kind="stable")[:LOCAL_CENTRES]] - lo) / span
     local = np.clip(np.repeat(centres, N_LOCAL, axis=0)
                     + LOCAL_STEP * rng.standard_normal((len(centres) * N_LOCAL, len(INPUTS))), 0.0, 1.0)
-    vertices = np.array(list(itertools.product((0.0, 1.0), repeat=len(INPUTS))))
-    return np.vstack([sobol, local, vertices])
+    return np.vstack([sobol, local, VERTICES])
 
 
 def _gradient_search(acquisition: Acquisition, gp: TwoKernelGPR, q: int, seed: int) -> NDArray[np.float64]:

@@ -423,9 +423,9 @@ class VibrationPrior:
         bandwidth = fitted if fitted < PROFILE_FILTER_MAX_HZ else None
         executed, frame_acc = [], []
         for recs, signal in zip(recordings, ideal, strict=True):
-            signal = executed_platform_acc(signal, fs, bandwidth)
+            motion = executed_platform_acc(signal, fs, bandwidth)
             for r in recs:
-                executed.append(_fitted_to(signal, r.frame_acc.size))
+                executed.append(_fitted_to(motion, r.frame_acc.size))
                 frame_acc.append(r.frame_acc)
         frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
