@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -41,6 +42,8 @@ STRAIGHT_FRACTION = 0.05
 # rest simulated around the motion, s.
 SYNTHETIC_FS_HZ = 1000.0
 SYNTHETIC_REST_S = 0.5
+# The columns of the path's (x, y, z) acceleration that synthetic_platform_acc reads.
+_AXES = {"y": 1, "z": 2}
 # Ours: fixed-point passes of identify_y_span (the estimator's bias depends on the path's shape;
 # two passes settle it to < 0.1 % on the door path and on straight strokes).
 SPAN_PASSES = 3
@@ -237,9 +240,12 @@ def effective_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> 
 
 
 def synthetic_platform_acc(
-    path: DoorPath, params: ArrayLike, dwell_s: float, n_cycles: int, fs_hz: float, lowpass_hz: float
+    path: DoorPath, params: ArrayLike, dwell_s: float, n_cycles: int, fs_hz: float, lowpass_hz: float,
+    axis: Literal["y", "z"] = "y",
 ) -> NDArray[np.float64]:
-    """The platform Y acceleration a trial of ``params`` would record, noise-free, m/s².
+    """The platform Y acceleration a trial of ``params`` would record, noise-free, m/s²; with
+    ``axis="z"`` its vertical acceleration on the same clock (no sensor reads it: the drive of
+    the frame's ``κ``, docs/method.md §3).
 
     ``n_cycles`` cycles along ``path`` (docs/method.md §1) between ``SYNTHETIC_REST_S`` of rest,
     computed at ``SYNTHETIC_FS_HZ``, through a 2nd-order Butterworth low-pass at
@@ -251,7 +257,7 @@ def synthetic_platform_acc(
     t = np.arange(-SYNTHETIC_REST_S, span_s + 2 * SYNTHETIC_REST_S, 1.0 / SYNTHETIC_FS_HZ)
     acc = np.zeros_like(t)
     moving = (t >= 0.0) & (t < span_s)
-    acc[moving] = cycle.mean_acc_mm_s2(t[moving], 1.0 / SYNTHETIC_FS_HZ)[:, 1] * 1e-3
+    acc[moving] = cycle.mean_acc_mm_s2(t[moving], 1.0 / SYNTHETIC_FS_HZ)[:, _AXES[axis]] * 1e-3
     b, a_coef = sps.butter(2, min(lowpass_hz, 0.45 * SYNTHETIC_FS_HZ), fs=SYNTHETIC_FS_HZ)
     filtered = sps.lfilter(b, a_coef, acc)
     return np.interp(np.arange(0.0, t[-1] - t[0], 1.0 / fs_hz) + t[0], t, filtered)

@@ -82,8 +82,9 @@ _TINY = 1e-12
 # seen by a sensor above the mount, adds up to ≈ ±0.3 with the platform's Y position. Beyond ±0.5
 # a spread of the trials is not a vertical drive, and is left to the residual GP.
 Z_GAIN_BOUNDS = (-0.5, 0.5)
-# Ours: grid points over Z_GAIN_BOUNDS (0.05 apart) before the bounded polish, and its tolerance.
-Z_GAIN_GRID = 21
+# Ours: the grid step over the bounds searched (21 points over Z_GAIN_BOUNDS) before the bounded
+# polish, and its tolerance.
+Z_GAIN_STEP = 0.05
 Z_GAIN_XTOL = 0.005
 # Ours: κ is fitted from three trials (the Sobol start): one parameter against the spread of three.
 MIN_TRIALS_FOR_Z_GAIN = 3
@@ -612,6 +613,8 @@ def fit_z_gain(
     n_cycles: int | None = None,
     lowpass_hz: float | None = None,
     profile_bandwidth_hz: float | None = None,
+    bounds: tuple[float, float] = Z_GAIN_BOUNDS,
+    min_nats: float = Z_GAIN_MIN_NATS,
 ) -> float:
     """The vertical drive ``κ`` that best explains the trials' vibrations (docs/method.md §3).
 
@@ -622,7 +625,12 @@ def fit_z_gain(
     variance of ``log(A / φ_κ)`` over the trials. A variance, not a sum of squares: a constant
     factor between ``φ`` and ``A`` (a gain identified a few per cent off) is the residual GP's
     to learn, the shape is κ's. ``κ`` is kept only where it raises the residuals' Gaussian
-    log-likelihood by :data:`Z_GAIN_MIN_NATS`; else 0.
+    log-likelihood by ``min_nats`` (default :data:`Z_GAIN_MIN_NATS`); else 0.
+
+    The peaks tell the sign of ``κ`` poorly: the return move's drive is ``−a_Y + κ·a_Z``, so
+    ``κ`` and ``−κ`` give the two moves' peaks swapped, and only the ringing carried from one
+    move into the next tells them apart. ``bounds`` (within :data:`Z_GAIN_BOUNDS`) restricts
+    the search to one sign, for :func:`waveform_agreement` to choose between the two.
 
     Parameters
     ----------
@@ -632,6 +640,10 @@ def fit_z_gain(
         The trials' ``(v, a, j)``, mm/s, mm/s², mm/s³.
     vibration_m_s2 : array_like of shape (n,)
         Their measured vibration indices, m/s², positive.
+    bounds : (lo, hi)
+        The values of ``κ`` searched, ``Z_GAIN_BOUNDS[0] ≤ lo < hi ≤ Z_GAIN_BOUNDS[1]``.
+    min_nats : float
+        The log-likelihood gain over ``κ = 0`` that ``κ`` must bring, nats.
 
     Returns
     -------
@@ -644,6 +656,10 @@ def fit_z_gain(
     if vibration.shape != (rows.shape[0],) or not np.all(np.isfinite(vibration)) or np.any(vibration <= 0):
         raise ValueError(f"vibration_m_s2 must be {rows.shape[0]} positive finite values, "
                          f"got shape {np.shape(vibration_m_s2)}")
+    lo, hi = (float(b) for b in bounds)
+    if not Z_GAIN_BOUNDS[0] <= lo < hi <= Z_GAIN_BOUNDS[1]:
+        raise ValueError(f"bounds must satisfy {Z_GAIN_BOUNDS[0]} <= lo < hi <= {Z_GAIN_BOUNDS[1]}, "
+                         f"got {bounds!r}")
     if rows.shape[0] < MIN_TRIALS_FOR_Z_GAIN:
         return 0.0
     log_a = np.log(vibration)
@@ -660,12 +676,12 @@ def fit_z_gain(
 
     # The spread is not convex in κ (a peak moves from one part of the cycle to another), so a
     # coarse grid picks the basin and a bounded scalar search polishes it.
-    grid = np.linspace(*Z_GAIN_BOUNDS, Z_GAIN_GRID)
+    grid = np.linspace(lo, hi, max(2, round((hi - lo) / Z_GAIN_STEP) + 1))
     spreads = [spread(k) for k in grid]
     best = int(np.argmin(spreads))
     step = grid[1] - grid[0]
-    lo, hi = max(grid[0], grid[best] - step), min(grid[-1], grid[best] + step)
-    found = optimize.minimize_scalar(spread, bounds=(lo, hi), method="bounded",
+    near = (max(grid[0], grid[best] - step), min(grid[-1], grid[best] + step))
+    found = optimize.minimize_scalar(spread, bounds=near, method="bounded",
                                      options={"xatol": Z_GAIN_XTOL})
     if found.fun <= spreads[best]:
         z_gain, least = float(found.x), float(found.fun)
@@ -673,4 +689,45 @@ def fit_z_gain(
         z_gain, least = float(grid[best]), spreads[best]
     # The log-likelihood gain of the Gaussian residuals, n/2·ln(var₀/var_κ), must pay for κ.
     gain_nats = 0.5 * rows.shape[0] * math.log(max(spread(0.0), _TINY) / max(least, _TINY))
-    return z_gain if gain_nats >= Z_GAIN_MIN_NATS else 0.0
+    return z_gain if gain_nats >= min_nats else 0.0
+
+
+def waveform_agreement(
+    frame: ModalFrame, drive_acc: Sequence[ArrayLike], frame_acc: Sequence[ArrayLike], fs_hz: float
+) -> float:
+    """How well the frame's modelled response matches the frame IMU's waveforms (docs/method.md §3).
+
+    For each recording, the modelled frame signal ``G·u`` of its drive ``u`` (zero-padded FFT,
+    no wrap-round) against the frame IMU's reading (median removed): the peak of their
+    normalised cross-correlation over all lags (the two start at different times). The mean
+    over the recordings: 1 when every modelled waveform is a delayed, scaled copy of the
+    measured one. Every sample counts, not only the peak that the vibration index keeps, so it
+    tells apart drives whose peaks are alike (the two signs of ``κ`` in :func:`fit_z_gain`).
+
+    Parameters
+    ----------
+    frame : ModalFrame
+        The frame model ``G``.
+    drive_acc, frame_acc : sequence of array_like of shape (n_samples_r,)
+        Per recording: the modelled drive (e.g. the executed ``a_Y + κ·a_Z``) and the frame IMU's
+        Y reading, m/s², sampled at ``fs_hz``; the two of a pair have equal length.
+    fs_hz : float
+        Sampling rate, Hz.
+
+    Returns
+    -------
+    float
+        Mean peak correlation, in [−1, 1].
+    """
+    drives, readings = _check_recordings(drive_acc, frame_acc)
+    fs = check_fs(fs_hz)
+    peaks = []
+    for u, y in zip(drives, readings, strict=True):
+        n_fft = sp_fft.next_fast_len(2 * u.size, real=True)
+        transfer = frame.frf(sp_fft.rfftfreq(n_fft, 1.0 / fs))
+        model = sp_fft.irfft(sp_fft.rfft(u, n_fft) * transfer, n_fft)[: u.size]
+        model, y = model - model.mean(), y - np.median(y)
+        norm = float(np.linalg.norm(model) * np.linalg.norm(y))
+        xcorr = sp_fft.irfft(sp_fft.rfft(y, n_fft) * np.conj(sp_fft.rfft(model, n_fft)), n_fft)
+        peaks.append(float(xcorr.max()) / norm if norm > 0 else 0.0)
+    return float(np.mean(peaks))

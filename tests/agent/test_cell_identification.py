@@ -205,6 +205,34 @@ def test_status_says_the_mismatch_as_the_warning_does() -> None:
     assert line.endswith("differs from the config's [cell]; the prior uses the measured one")
 
 
+# --------------------------------------------------------------------------- vertical drive's sign
+SHORT_DOOR = ((0.0, -100.0, -960.0), (0.0, -100.0, -860.0), (0.0, 100.0, -860.0), (0.0, 100.0, -960.0))
+STIFF_SHORT = {"frame": {"modes": [{"freq_hz": 10.5, "damping": 0.012, "gain": 0.008},
+                                   {"freq_hz": 29.0, "damping": 0.02, "gain": 0.006}]}}
+# The first six trials of a campaign on that cell (benchmark stiff_short, loose Td, seed 5): the
+# later ones crowd the ridge T = Td, where the peaks of κ and −κ are nearly alike.
+CROWDED = np.array([[1961.0, 27036.0, 747979.0], [2823.0, 72120.0, 1578157.0], [2070.0, 36291.0, 1115734.0],
+                    [2132.0, 30705.0, 943600.0], [2125.0, 27340.0, 1154859.0], [2122.0, 26994.0, 1200950.0]])
+
+
+def test_the_frame_imu_waveforms_choose_the_sign_of_the_vertical_drive() -> None:
+    """The simulator pushes the frame with +0.1·a_Z through the mount (plus the mode shapes'
+    own Z part): κ > 0. On these trials the peaks alone prefer −κ (on 5 of 6 cell seeds); the
+    waveforms choose +κ (on all 6: 0.16–0.19)."""
+    from objectives.frame import fit_z_gain
+
+    cell = SimulatedCell(STIFF_SHORT, path_mm=SHORT_DOOR, seed=0)
+    recordings = [cell.run_trial(MotionParams(*x), repeats=4) for x in CROWDED]
+    vibrations = [trial_features(r).mean["vibration"] for r in recordings]
+    prior = VibrationPrior.identify(CellEstimate.from_config(Cell(path_mm=SHORT_DOOR)), recordings, CROWDED,
+                                    vibrations)
+    peaks_only = fit_z_gain(prior.path, CROWDED, vibrations, prior.dwell_s, prior.frame,
+                            n_cycles=prior.n_cycles, lowpass_hz=prior.lowpass_hz,
+                            profile_bandwidth_hz=prior.profile_bandwidth_hz)
+    assert peaks_only < 0.0  # the case the waveforms are for
+    assert 0.05 < prior.z_gain < 0.3
+
+
 # --------------------------------------------------------------------------- executed profile
 # A controller's set-point smoothing and a servo's lag (the servo_lag_filter benchmark cell).
 LAGGED = {"executed": {"smoothing_ms": 30.0, "servo_bandwidth_hz": 15.0}}

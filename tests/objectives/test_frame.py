@@ -18,6 +18,7 @@ import objectives.frame as frame_module
 from adapters import MotionParams
 from adapters.simulated import SimulatedCell
 from benchmarks.ttt.problems import all_problems
+from objectives.cell_fit import synthetic_platform_acc
 from objectives.frame import (
     BURST_RINGING_S,
     Z_GAIN_BOUNDS,
@@ -26,8 +27,9 @@ from objectives.frame import (
     fit_z_gain,
     identify_frame,
     steady_state_peaks,
+    waveform_agreement,
 )
-from objectives.path import pick_place_cycle
+from objectives.path import DoorPath, pick_place_cycle
 
 FS_HZ = 200.0
 GROUND_TRUTH = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "ground_truth.json"
@@ -322,6 +324,42 @@ def test_fit_z_gain_finds_a_negative_drive_and_stays_in_bounds():
     assert fit_z_gain(cell.path, X, 1.3 * made, cell.dwell_s, frame, **kw) == pytest.approx(-0.25, abs=0.01)
     far = steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=3.0, **kw)
     assert Z_GAIN_BOUNDS[0] <= fit_z_gain(cell.path, X, far, cell.dwell_s, frame, **kw) <= Z_GAIN_BOUNDS[1]
+
+
+def test_fit_z_gain_searches_only_within_its_bounds():
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 8, seed=2)
+    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
+    made = 1.3 * steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=-0.25, **kw)
+    assert fit_z_gain(cell.path, X, made, cell.dwell_s, frame, bounds=(-0.5, 0.0), **kw) == pytest.approx(
+        -0.25, abs=0.01)
+    other_sign = fit_z_gain(cell.path, X, made, cell.dwell_s, frame, bounds=(0.0, 0.5), min_nats=0.0, **kw)
+    assert 0.0 <= other_sign <= 0.5
+    with pytest.raises(ValueError, match="bounds"):
+        fit_z_gain(cell.path, X, made, cell.dwell_s, frame, bounds=(0.2, 0.1), **kw)
+    with pytest.raises(ValueError, match="bounds"):
+        fit_z_gain(cell.path, X, made, cell.dwell_s, frame, bounds=(-1.0, 0.0), **kw)
+
+
+def test_waveform_agreement_tells_the_sign_of_the_vertical_drive():
+    """A frame IMU that reads ``G·(a_Y − 0.2·a_Z)``, 35 ms late and noisy: the modelled waveform
+    with κ = −0.2 matches it, the one with +0.2 (whose peaks the return move mirrors) less."""
+    frame = ModalFrame((FrameMode(7.6, 0.02, 0.01), FrameMode(21.0, 0.03, 0.004)))
+    params = (2200.0, 40000.0, 1.5e6)
+    u_y, u_z = (synthetic_platform_acc(DoorPath(), params, 0.05, 2, FS_HZ, DLPF_HZ, axis) for axis in "yz")
+    n_fft = 4 * u_y.size
+    transfer = frame.frf(sp_fft.rfftfreq(n_fft, 1.0 / FS_HZ))
+    reading = sp_fft.irfft(sp_fft.rfft(u_y - 0.2 * u_z, n_fft) * transfer, n_fft)[: u_y.size]
+    reading = np.roll(reading, 7) + 0.4 + np.random.default_rng(0).normal(0.0, 0.02, u_y.size)
+
+    def agreement(z_gain: float) -> float:
+        return waveform_agreement(frame, [u_y + z_gain * u_z], [reading], FS_HZ)
+
+    assert agreement(-0.2) > 0.98
+    assert agreement(-0.2) > agreement(0.0) > agreement(0.2)
+    with pytest.raises(ValueError, match="samples"):
+        waveform_agreement(frame, [u_y], [reading[:-1]], FS_HZ)
 
 
 def test_fit_z_gain_keeps_no_drive_that_does_not_pay_for_itself():
