@@ -369,13 +369,13 @@ class Transfer:
     def _with_earlier_drive(self, phi: VibrationPrior) -> VibrationPrior:
         """The new frame's ``φ`` with the earlier campaign's vertical drive ``κ``.
 
-        One trial cannot fit ``κ`` (:data:`~objectives.frame.MIN_TRIALS_FOR_Z_GAIN`), and
-        without it ``φ`` misplaces the optimum even with the true frame: on the sister cell of
+        Without ``κ``, ``φ`` misplaces the optimum even with the true frame: on the sister cell of
         modes +10 % and damping ×0.7 the optimum of ``φ`` with the simulator's frame and
         ``κ = 0`` is 6.5 % above the true one, with its ``κ`` 4.4 %. ``κ`` is how the lift pushes
         the frame through the mount, the robot's and the mount's more than the frame's modes,
-        so the earlier cell's estimate is the better guess than none; the new campaign's own
-        surrogate fits its own from its third trial on.
+        so at the second trial the earlier cell's estimate, from all its trials, stands in for
+        the one of the new campaign's first; its own surrogate fits its own from the third trial
+        on.
         """
         earlier = self.fitted(0).vibration_prior_
         if not isinstance(earlier, VibrationPrior):

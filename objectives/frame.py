@@ -21,8 +21,9 @@ sum of lightly damped modes, frame acceleration per commanded platform accelerat
   simulator's true vibration over the feasible part of the benchmark boxes, frame identified
   from 5 trials: 0.78–0.97 steady state, 0.84–0.99 burst + low-pass
   (tests/objectives/test_frame.py).
-* :func:`fit_z_gain` fits the vertical drive ``κ``: the frame driven by ``a_Y + κ·a_Z`` of the
-  commanded path, since the lift and the lower push the frame too (docs/method.md §3).
+* :func:`fit_z_gain_to_waveforms` fits the vertical drive ``κ``: the frame driven by
+  ``a_Y + κ·a_Z`` of the executed motion, since the lift and the lower push the frame too
+  (docs/method.md §3).
 """
 
 from __future__ import annotations
@@ -77,22 +78,15 @@ BURST_RINGING_S = 3.0
 RESPONSE_CACHE_SIZE = 1024
 # Ours: floor of the model gain inside the log, so a mode whose gain crosses 0 stays finite.
 _TINY = 1e-12
-# Physics: the vertical drive κ of fit_z_gain, equivalent Y drive per unit of commanded Z
+# Physics: the vertical drive κ of fit_z_gain_to_waveforms, equivalent Y drive per unit of Z
 # acceleration. The modal simulator couples 0.1 through the mount; a mode rocking about the floor,
 # seen by a sensor above the mount, adds up to ≈ ±0.3 with the platform's Y position. Beyond ±0.5
-# a spread of the trials is not a vertical drive, and is left to the residual GP.
+# a misfit of the waveforms is not a vertical drive, and is left to the residual GP.
 Z_GAIN_BOUNDS = (-0.5, 0.5)
 # Ours: the grid step over the bounds searched (21 points over Z_GAIN_BOUNDS) before the bounded
 # polish, and its tolerance.
 Z_GAIN_STEP = 0.05
 Z_GAIN_XTOL = 0.005
-# Ours: κ is fitted from three trials (the Sobol start): one parameter against the spread of three.
-MIN_TRIALS_FOR_Z_GAIN = 3
-# Ours: κ is kept only when it explains the trials better by this log-likelihood gain: 1 nat for
-# its parameter (AIC) plus the 2-nat margin a prior must win by (agent.model.surrogate). On a
-# rocking frame it passes from the fourth trial on (4–15 nats); on a nonlinear frame, whose
-# misfit a vertical drive only mimics, it stays below (0.7–2.7 nats over 12 trials).
-Z_GAIN_MIN_NATS = 3.0
 
 
 @dataclass(frozen=True)
@@ -561,7 +555,7 @@ def steady_state_peaks(
         The executed profile's low-pass against the ideal S-curve, Hz; None: the ideal S-curve.
     z_gain : float
         The vertical drive ``κ`` (docs/method.md §3): the frame is driven by ``a_Y + κ·a_Z`` of
-        the commanded path (:func:`fit_z_gain`); 0: by ``a_Y`` alone.
+        the commanded path (:func:`fit_z_gain_to_waveforms`); 0: by ``a_Y`` alone.
 
     Returns
     -------
@@ -603,131 +597,76 @@ def _responses(
                              lowpass_hz, profile_bandwidth_hz)
             yield lo + np.flatnonzero(same), np.split(both, len(z_gains))
 
-def fit_z_gain(
-    path: DoorPath,
-    X: ArrayLike,
-    vibration_m_s2: ArrayLike,
-    dwell_s: float,
+def fit_z_gain_to_waveforms(
     frame: ModalFrame,
-    *,
-    n_cycles: int | None = None,
-    lowpass_hz: float | None = None,
-    profile_bandwidth_hz: float | None = None,
+    drive_y: Sequence[ArrayLike],
+    drive_z: Sequence[ArrayLike],
+    frame_acc: Sequence[ArrayLike],
+    fs_hz: float,
     bounds: tuple[float, float] = Z_GAIN_BOUNDS,
-    min_nats: float = Z_GAIN_MIN_NATS,
 ) -> float:
-    """The vertical drive ``κ`` that best explains the trials' vibrations (docs/method.md §3).
+    """The vertical drive ``κ`` whose modelled frame waveforms match the frame IMU's best
+    (docs/method.md §3).
 
-    The platform IMU measures Y only, so :func:`identify_frame` sees the frame's response to
-    the platform's Y acceleration; but the lift and the lower push the frame too (through the
-    mount, and about the floor when a mode rocks). ``κ`` is the frame's equivalent Y drive per
-    unit of commanded Z acceleration: the one of :data:`Z_GAIN_BOUNDS` that minimises the
-    variance of ``log(A / φ_κ)`` over the trials. A variance, not a sum of squares: a constant
-    factor between ``φ`` and ``A`` (a gain identified a few per cent off) is the residual GP's
-    to learn, the shape is κ's. ``κ`` is kept only where it raises the residuals' Gaussian
-    log-likelihood by ``min_nats`` (default :data:`Z_GAIN_MIN_NATS`); else 0.
+    For each recording, the modelled frame signal ``G·(a_Y + κ·a_Z)`` of its drives (zero-padded
+    FFT, no wrap-round; mean removed) against the frame IMU's reading (median removed): the
+    peak of their normalised cross-correlation over all lags (the two start at different
+    times). ``κ`` maximises the mean over the recordings, a grid of :data:`Z_GAIN_STEP` then a
+    bounded scalar search. Every sample counts, not only the peak the vibration index keeps:
+    fitted to the trials' peaks, ``κ`` and ``−κ`` fit alike (the return move's drive is
+    ``−a_Y + κ·a_Z``, which swaps the two moves' peaks), and a frame whose misfit is not a
+    vertical drive (a nonlinear joint) pulls ``κ`` far off.
 
-    The peaks tell the sign of ``κ`` poorly: the return move's drive is ``−a_Y + κ·a_Z``, so
-    ``κ`` and ``−κ`` give the two moves' peaks swapped, and only the ringing carried from one
-    move into the next tells them apart. ``bounds`` (within :data:`Z_GAIN_BOUNDS`) restricts
-    the search to one sign, for :func:`waveform_agreement` to choose between the two.
-
-    Parameters
-    ----------
-    path, dwell_s, frame, n_cycles, lowpass_hz, profile_bandwidth_hz
-        As :func:`steady_state_peaks`.
-    X : array_like of shape (n, 3)
-        The trials' ``(v, a, j)``, mm/s, mm/s², mm/s³.
-    vibration_m_s2 : array_like of shape (n,)
-        Their measured vibration indices, m/s², positive.
-    bounds : (lo, hi)
-        The values of ``κ`` searched, ``Z_GAIN_BOUNDS[0] ≤ lo < hi ≤ Z_GAIN_BOUNDS[1]``.
-    min_nats : float
-        The log-likelihood gain over ``κ = 0`` that ``κ`` must bring, nats.
-
-    Returns
-    -------
-    float
-        ``κ``, dimensionless; 0 with fewer than :data:`MIN_TRIALS_FOR_Z_GAIN` trials, or when
-        it does not pay for itself.
-    """
-    rows = _as_rows(X)
-    vibration = np.asarray(vibration_m_s2, dtype=float).reshape(-1)
-    if vibration.shape != (rows.shape[0],) or not np.all(np.isfinite(vibration)) or np.any(vibration <= 0):
-        raise ValueError(f"vibration_m_s2 must be {rows.shape[0]} positive finite values, "
-                         f"got shape {np.shape(vibration_m_s2)}")
-    lo, hi = (float(b) for b in bounds)
-    if not Z_GAIN_BOUNDS[0] <= lo < hi <= Z_GAIN_BOUNDS[1]:
-        raise ValueError(f"bounds must satisfy {Z_GAIN_BOUNDS[0]} <= lo < hi <= {Z_GAIN_BOUNDS[1]}, "
-                         f"got {bounds!r}")
-    if rows.shape[0] < MIN_TRIALS_FOR_Z_GAIN:
-        return 0.0
-    log_a = np.log(vibration)
-    # G is linear: the response to a_Y + κ·a_Z is Y + κ·(Z), from two FFTs per trial.
-    groups = [(index, y, y_and_z - y) for index, (y, y_and_z) in
-              _responses(path, rows, dwell_s, frame, N_SAMPLES, n_cycles, lowpass_hz, profile_bandwidth_hz,
-                         (0.0, 1.0))]
-
-    def spread(z_gain: float) -> float:
-        phi = np.empty(rows.shape[0])
-        for index, y_response, z_response in groups:
-            phi[index] = np.max(np.abs(y_response + z_gain * z_response), axis=1)
-        return float(np.var(log_a - np.log(np.maximum(phi, _TINY))))
-
-    # The spread is not convex in κ (a peak moves from one part of the cycle to another), so a
-    # coarse grid picks the basin and a bounded scalar search polishes it.
-    grid = np.linspace(lo, hi, max(2, round((hi - lo) / Z_GAIN_STEP) + 1))
-    spreads = [spread(k) for k in grid]
-    best = int(np.argmin(spreads))
-    step = grid[1] - grid[0]
-    near = (max(grid[0], grid[best] - step), min(grid[-1], grid[best] + step))
-    found = optimize.minimize_scalar(spread, bounds=near, method="bounded",
-                                     options={"xatol": Z_GAIN_XTOL})
-    if found.fun <= spreads[best]:
-        z_gain, least = float(found.x), float(found.fun)
-    else:
-        z_gain, least = float(grid[best]), spreads[best]
-    # The log-likelihood gain of the Gaussian residuals, n/2·ln(var₀/var_κ), must pay for κ.
-    gain_nats = 0.5 * rows.shape[0] * math.log(max(spread(0.0), _TINY) / max(least, _TINY))
-    return z_gain if gain_nats >= min_nats else 0.0
-
-
-def waveform_agreement(
-    frame: ModalFrame, drive_acc: Sequence[ArrayLike], frame_acc: Sequence[ArrayLike], fs_hz: float
-) -> float:
-    """How well the frame's modelled response matches the frame IMU's waveforms (docs/method.md §3).
-
-    For each recording, the modelled frame signal ``G·u`` of its drive ``u`` (zero-padded FFT,
-    no wrap-round) against the frame IMU's reading (median removed): the peak of their
-    normalised cross-correlation over all lags (the two start at different times). The mean
-    over the recordings: 1 when every modelled waveform is a delayed, scaled copy of the
-    measured one. Every sample counts, not only the peak that the vibration index keeps, so it
-    tells apart drives whose peaks are alike (the two signs of ``κ`` in :func:`fit_z_gain`).
+    ``G`` is linear, so a recording's modelled signal is ``G·a_Y + κ·G·a_Z``: its spectra and the
+    reading's are computed once, and each ``κ`` costs one inverse FFT per recording.
 
     Parameters
     ----------
     frame : ModalFrame
         The frame model ``G``.
-    drive_acc, frame_acc : sequence of array_like of shape (n_samples_r,)
-        Per recording: the modelled drive (e.g. the executed ``a_Y + κ·a_Z``) and the frame IMU's
-        Y reading, m/s², sampled at ``fs_hz``; the two of a pair have equal length.
+    drive_y, drive_z, frame_acc : sequence of array_like of shape (n_samples_r,)
+        Per recording: the modelled executed Y and Z accelerations and the frame IMU's Y
+        reading, m/s², sampled at ``fs_hz``; the three of a recording have equal length.
     fs_hz : float
         Sampling rate, Hz.
+    bounds : (lo, hi)
+        The values of ``κ`` searched, ``Z_GAIN_BOUNDS[0] ≤ lo < hi ≤ Z_GAIN_BOUNDS[1]``.
 
     Returns
     -------
     float
-        Mean peak correlation, in [−1, 1].
+        ``κ``, dimensionless.
     """
-    drives, readings = _check_recordings(drive_acc, frame_acc)
+    ys, readings = _check_recordings(drive_y, frame_acc)
+    zs, _ = _check_recordings(drive_z, frame_acc)
     fs = check_fs(fs_hz)
-    peaks = []
-    for u, y in zip(drives, readings, strict=True):
-        n_fft = sp_fft.next_fast_len(2 * u.size, real=True)
+    lo, hi = (float(b) for b in bounds)
+    if not Z_GAIN_BOUNDS[0] <= lo < hi <= Z_GAIN_BOUNDS[1]:
+        raise ValueError(f"bounds must satisfy {Z_GAIN_BOUNDS[0]} <= lo < hi <= {Z_GAIN_BOUNDS[1]}, "
+                         f"got {bounds!r}")
+    parts = []  # per recording: reading and both model spectra, and the model's Gram terms
+    for u_y, u_z, reading in zip(ys, zs, readings, strict=True):
+        n_fft = sp_fft.next_fast_len(2 * u_y.size, real=True)
         transfer = frame.frf(sp_fft.rfftfreq(n_fft, 1.0 / fs))
-        model = sp_fft.irfft(sp_fft.rfft(u, n_fft) * transfer, n_fft)[: u.size]
-        model, y = model - model.mean(), y - np.median(y)
-        norm = float(np.linalg.norm(model) * np.linalg.norm(y))
-        xcorr = sp_fft.irfft(sp_fft.rfft(y, n_fft) * np.conj(sp_fft.rfft(model, n_fft)), n_fft)
-        peaks.append(float(xcorr.max()) / norm if norm > 0 else 0.0)
-    return float(np.mean(peaks))
+        models = [sp_fft.irfft(sp_fft.rfft(u, n_fft) * transfer, n_fft)[: u.size] for u in (u_y, u_z)]
+        m_y, m_z = (m - m.mean() for m in models)
+        y = reading - np.median(reading)
+        parts.append((n_fft, sp_fft.rfft(y, n_fft), sp_fft.rfft(m_y, n_fft), sp_fft.rfft(m_z, n_fft),
+                      float(m_y @ m_y), float(m_y @ m_z), float(m_z @ m_z), float(np.linalg.norm(y))))
+
+    def agreement(z_gain: float) -> float:
+        peaks = []
+        for n_fft, spec_y, spec_my, spec_mz, yy, yz, zz, norm_y in parts:
+            norm = math.sqrt(max(yy + 2.0 * z_gain * yz + z_gain * z_gain * zz, 0.0)) * norm_y
+            xcorr = sp_fft.irfft(spec_y * np.conj(spec_my + z_gain * spec_mz), n_fft)
+            peaks.append(float(xcorr.max()) / norm if norm > 0 else 0.0)
+        return float(np.mean(peaks))
+
+    grid = np.linspace(lo, hi, max(2, round((hi - lo) / Z_GAIN_STEP) + 1))
+    values = [agreement(k) for k in grid]
+    best = int(np.argmax(values))
+    step = grid[1] - grid[0]
+    near = (max(grid[0], grid[best] - step), min(grid[-1], grid[best] + step))
+    found = optimize.minimize_scalar(lambda k: -agreement(k), bounds=near, method="bounded",
+                                     options={"xatol": Z_GAIN_XTOL})
+    return float(found.x) if -found.fun >= values[best] else float(grid[best])

@@ -52,13 +52,10 @@ from objectives.cell_fit import (
     y_excursion_mm,
 )
 from objectives.frame import (
-    Z_GAIN_BOUNDS,
-    Z_GAIN_MIN_NATS,
     ModalFrame,
-    fit_z_gain,
+    fit_z_gain_to_waveforms,
     identify_frame,
     steady_state_peaks,
-    waveform_agreement,
 )
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops
@@ -379,7 +376,7 @@ class VibrationPrior:
         controller's set-point smoothing), Hz; None: the ideal S-curve.
     z_gain : float
         The vertical drive ``κ``: the frame's equivalent Y drive per unit of commanded Z
-        acceleration (:func:`objectives.frame.fit_z_gain`, docs/method.md §3); 0: Y alone.
+        acceleration (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); 0: Y alone.
     """
 
     path: DoorPath
@@ -429,11 +426,9 @@ class VibrationPrior:
            motion, so whatever the model of the motion misses (a robot whose executed motion
            is not the S-curve near the modes, docs/method.md §9.2) goes into the frame that
            ``φ`` uses, not into a frame that ``φ`` then drives with the wrong motion.
-        3. The vertical drive ``κ`` from the trials' vibrations (:func:`objectives.frame.fit_z_gain`).
-           The peaks tell its sign poorly (``κ`` and ``−κ`` swap the two moves' peaks): when the
-           other sign's best also beats ``κ = 0``, the one whose modelled frame waveforms
-           ``G·(a_Y + κ·a_Z)`` of the executed motion match the frame IMU's better
-           (:func:`objectives.frame.waveform_agreement`) is kept (docs/method.md §3).
+        3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
+           of the executed motion match every repeat's frame IMU best
+           (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
         """
         flat = [r for recs in recordings for r in recs]
         if not flat:
@@ -457,17 +452,6 @@ class VibrationPrior:
         frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
 
-        def z_gain_within(bounds: tuple[float, float], min_nats: float = Z_GAIN_MIN_NATS) -> float:
-            return fit_z_gain(cell.path, X, vibrations, cell.dwell_s, frame, n_cycles=cell.n_cycles,
-                              lowpass_hz=cell.lowpass_hz, profile_bandwidth_hz=bandwidth, bounds=bounds,
-                              min_nats=min_nats)
-
-        z_gain = z_gain_within(Z_GAIN_BOUNDS)
-        other_sign = (Z_GAIN_BOUNDS[0], 0.0) if z_gain > 0 else (0.0, Z_GAIN_BOUNDS[1])
-        # The twin: the other sign's best, if any beats κ = 0 (it need not pay on the peaks).
-        twin = 0.0 if z_gain == 0.0 else z_gain_within(other_sign, min_nats=0.0)
-        if twin != 0.0:
-            vertical = _executed_vertical_acc(cell, X, recordings, fs, bandwidth)
-            z_gain = max((z_gain, twin), key=lambda k: waveform_agreement(
-                frame, [y + k * z for y, z in zip(executed, vertical, strict=True)], frame_acc, fs))
+        vertical = _executed_vertical_acc(cell, X, recordings, fs, bandwidth)
+        z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, bandwidth, z_gain)

@@ -215,22 +215,16 @@ CROWDED = np.array([[1961.0, 27036.0, 747979.0], [2823.0, 72120.0, 1578157.0], [
                     [2132.0, 30705.0, 943600.0], [2125.0, 27340.0, 1154859.0], [2122.0, 26994.0, 1200950.0]])
 
 
-def test_the_frame_imu_waveforms_choose_the_sign_of_the_vertical_drive() -> None:
-    """The simulator pushes the frame with +0.1·a_Z through the mount (plus the mode shapes'
-    own Z part): κ > 0. On these trials the peaks alone prefer −κ (on 5 of 6 cell seeds); the
-    waveforms choose +κ (on all 6: 0.16–0.19)."""
-    from objectives.frame import fit_z_gain
-
+def test_the_frame_imu_waveforms_give_the_vertical_drive_on_crowded_trials() -> None:
+    """The simulator pushes the frame with +0.1·a_Z through the mount. On these trials the peaks
+    of the vibration index alone fitted κ < 0 (−0.16 on 5 of 6 cell seeds: κ and −κ swap the two
+    moves' peaks); the frame IMU's waveforms give the mount's coupling."""
     cell = SimulatedCell(STIFF_SHORT, path_mm=SHORT_DOOR, seed=0)
     recordings = [cell.run_trial(MotionParams(*x), repeats=4) for x in CROWDED]
     vibrations = [trial_features(r).mean["vibration"] for r in recordings]
     prior = VibrationPrior.identify(CellEstimate.from_config(Cell(path_mm=SHORT_DOOR)), recordings, CROWDED,
                                     vibrations)
-    peaks_only = fit_z_gain(prior.path, CROWDED, vibrations, prior.dwell_s, prior.frame,
-                            n_cycles=prior.n_cycles, lowpass_hz=prior.lowpass_hz,
-                            profile_bandwidth_hz=prior.profile_bandwidth_hz)
-    assert peaks_only < 0.0  # the case the waveforms are for
-    assert 0.05 < prior.z_gain < 0.3
+    assert prior.z_gain == pytest.approx(0.1, abs=0.03)
 
 
 # --------------------------------------------------------------------------- executed profile

@@ -191,8 +191,9 @@ def test_a_new_td_on_the_same_cell_costs_one_trial(campaigns, tmp_path):
 
 
 def test_the_second_proposal_drives_the_new_frame_with_the_earlier_vertical_drive(campaigns):
-    """One trial cannot fit the vertical drive κ: the frame identified from it takes the earlier
-    campaign's κ, and keeps everything else the new cell's recordings say."""
+    """At the second trial the frame identified from the first takes the earlier campaign's
+    vertical drive κ (fitted from all its trials), and keeps everything else the new cell's
+    recordings say."""
     from dataclasses import replace
 
     from agent.config import parse_config
@@ -208,7 +209,7 @@ def test_the_second_proposal_drives_the_new_frame_with_the_earlier_vertical_driv
     X, Y, _ = training_data(state)
     phi = VibrationPrior.identify(CellEstimate.from_config(config.cell), trial_recordings(state, new)[:1],
                                   X[:1], Y[:1, 1])
-    assert phi.z_gain == 0.0  # too few trials for a κ of its own
+    assert abs(phi.z_gain - 0.1) > 0.05  # its own, from one trial's repeats
     driven = Transfer([source], config)._with_earlier_drive(phi)
     assert driven.z_gain == 0.1 and driven == replace(phi, z_gain=0.1)
     assert not np.allclose(driven(X), phi(X))  # the lift and the lower push the frame too

@@ -21,13 +21,11 @@ from benchmarks.ttt.problems import all_problems
 from objectives.cell_fit import synthetic_platform_acc
 from objectives.frame import (
     BURST_RINGING_S,
-    Z_GAIN_BOUNDS,
     FrameMode,
     ModalFrame,
-    fit_z_gain,
+    fit_z_gain_to_waveforms,
     identify_frame,
     steady_state_peaks,
-    waveform_agreement,
 )
 from objectives.path import DoorPath, pick_place_cycle
 
@@ -305,46 +303,43 @@ def test_vertical_drive_reproduces_the_simulators_z_coupling():
     assert np.max(np.abs(y_only / truth - 1)) > 0.1
 
 
+def _drives(cell, X):
+    """Per repeat of _recordings: the modelled Y and Z drives (the ideal S-curve through the IMU's
+    low-pass), cut to each recording's length."""
+    ys, zs = [], []
+    for x in X:
+        y, z = (synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, FS_HZ, DLPF_HZ, axis)
+                for axis in "yz")
+        ys += [y] * 4
+        zs += [z] * 4
+    return ys, zs
+
+
+def _cut(signals, lengths):
+    out = []
+    for s, n in zip(signals, lengths, strict=True):
+        padded = np.zeros(n)
+        padded[: min(n, s.size)] = s[:n]
+        out.append(padded)
+    return out
+
+
 @pytest.mark.parametrize("z_coupling", [0.0, 0.1, 0.3])
-def test_fit_z_gain_recovers_the_simulators_coupling_from_three_trials(z_coupling):
-    cell = SimulatedCell({"frame": {"z_coupling": z_coupling}})
+def test_the_waveforms_recover_the_simulators_coupling_from_three_trials(z_coupling):
+    """Recordings of three Sobol trials (IMU noise, clock offsets, frequency jitter and all),
+    the simulator's true frame: κ within 0.03 of its mount coupling."""
+    cell = SimulatedCell({"frame": {"z_coupling": z_coupling}}, seed=2)
     frame = ModalFrame.from_options(cell.options.frame.modes)
     X = _sobol(all_problems()["paper"], 4, seed=1)[:3]
-    got = fit_z_gain(cell.path, X, cell.true_features_many(X)[1], cell.dwell_s, frame,
-                     n_cycles=cell.n_cycles, lowpass_hz=DLPF_HZ)
-    assert got == pytest.approx(z_coupling, abs=0.01)
+    _, frame_acc = _recordings(cell, X)
+    lengths = [y.size for y in frame_acc]
+    ys, zs = (_cut(d, lengths) for d in _drives(cell, X))
+    assert fit_z_gain_to_waveforms(frame, ys, zs, frame_acc, FS_HZ) == pytest.approx(z_coupling, abs=0.03)
 
 
-def test_fit_z_gain_finds_a_negative_drive_and_stays_in_bounds():
-    cell = SimulatedCell()
-    frame = ModalFrame.from_options(cell.options.frame.modes)
-    X = _sobol(all_problems()["paper"], 8, seed=2)
-    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
-    made = steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=-0.25, **kw)
-    assert fit_z_gain(cell.path, X, 1.3 * made, cell.dwell_s, frame, **kw) == pytest.approx(-0.25, abs=0.01)
-    far = steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=3.0, **kw)
-    assert Z_GAIN_BOUNDS[0] <= fit_z_gain(cell.path, X, far, cell.dwell_s, frame, **kw) <= Z_GAIN_BOUNDS[1]
-
-
-def test_fit_z_gain_searches_only_within_its_bounds():
-    cell = SimulatedCell()
-    frame = ModalFrame.from_options(cell.options.frame.modes)
-    X = _sobol(all_problems()["paper"], 8, seed=2)
-    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
-    made = 1.3 * steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=-0.25, **kw)
-    assert fit_z_gain(cell.path, X, made, cell.dwell_s, frame, bounds=(-0.5, 0.0), **kw) == pytest.approx(
-        -0.25, abs=0.01)
-    other_sign = fit_z_gain(cell.path, X, made, cell.dwell_s, frame, bounds=(0.0, 0.5), min_nats=0.0, **kw)
-    assert 0.0 <= other_sign <= 0.5
-    with pytest.raises(ValueError, match="bounds"):
-        fit_z_gain(cell.path, X, made, cell.dwell_s, frame, bounds=(0.2, 0.1), **kw)
-    with pytest.raises(ValueError, match="bounds"):
-        fit_z_gain(cell.path, X, made, cell.dwell_s, frame, bounds=(-1.0, 0.0), **kw)
-
-
-def test_waveform_agreement_tells_the_sign_of_the_vertical_drive():
-    """A frame IMU that reads ``G·(a_Y − 0.2·a_Z)``, 35 ms late and noisy: the modelled waveform
-    with κ = −0.2 matches it, the one with +0.2 (whose peaks the return move mirrors) less."""
+def test_the_waveforms_tell_a_negative_drive_and_the_fit_keeps_its_bounds():
+    """A frame IMU that reads ``G·(a_Y − 0.2·a_Z)``, 35 ms late, biased and noisy: κ = −0.2,
+    which the peaks tell poorly (the return move's ``−a_Y + κ·a_Z`` swaps the moves' peaks)."""
     frame = ModalFrame((FrameMode(7.6, 0.02, 0.01), FrameMode(21.0, 0.03, 0.004)))
     params = (2200.0, 40000.0, 1.5e6)
     u_y, u_z = (synthetic_platform_acc(DoorPath(), params, 0.05, 2, FS_HZ, DLPF_HZ, axis) for axis in "yz")
@@ -352,34 +347,20 @@ def test_waveform_agreement_tells_the_sign_of_the_vertical_drive():
     transfer = frame.frf(sp_fft.rfftfreq(n_fft, 1.0 / FS_HZ))
     reading = sp_fft.irfft(sp_fft.rfft(u_y - 0.2 * u_z, n_fft) * transfer, n_fft)[: u_y.size]
     reading = np.roll(reading, 7) + 0.4 + np.random.default_rng(0).normal(0.0, 0.02, u_y.size)
-
-    def agreement(z_gain: float) -> float:
-        return waveform_agreement(frame, [u_y + z_gain * u_z], [reading], FS_HZ)
-
-    assert agreement(-0.2) > 0.98
-    assert agreement(-0.2) > agreement(0.0) > agreement(0.2)
+    assert fit_z_gain_to_waveforms(frame, [u_y], [u_z], [reading], FS_HZ) == pytest.approx(-0.2, abs=0.01)
+    assert fit_z_gain_to_waveforms(frame, [u_y], [u_z], [reading], FS_HZ, bounds=(0.0, 0.5)) < 0.01
+    with pytest.raises(ValueError, match="bounds"):
+        fit_z_gain_to_waveforms(frame, [u_y], [u_z], [reading], FS_HZ, bounds=(0.2, 0.1))
+    with pytest.raises(ValueError, match="bounds"):
+        fit_z_gain_to_waveforms(frame, [u_y], [u_z], [reading], FS_HZ, bounds=(-1.0, 0.0))
     with pytest.raises(ValueError, match="samples"):
-        waveform_agreement(frame, [u_y], [reading[:-1]], FS_HZ)
+        fit_z_gain_to_waveforms(frame, [u_y], [u_z], [reading[:-1]], FS_HZ)
 
 
-def test_fit_z_gain_keeps_no_drive_that_does_not_pay_for_itself():
-    """Trials that φ without a vertical drive explains up to a 3 % scatter: κ stays 0."""
-    cell = SimulatedCell()
-    frame = ModalFrame.from_options(cell.options.frame.modes)
-    X = _sobol(all_problems()["paper"], 16, seed=4)[:12]
-    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
-    scatter = np.exp(0.03 * np.random.default_rng(0).standard_normal(len(X)))
-    A = scatter * steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kw)
-    assert fit_z_gain(cell.path, X, A, cell.dwell_s, frame, **kw) == 0.0
-
-
-def test_fit_z_gain_needs_three_trials_and_positive_vibrations():
+def test_steady_state_peaks_rejects_a_non_finite_drive():
     cell = SimulatedCell()
     frame = ModalFrame.from_options(cell.options.frame.modes)
     X = _sobol(all_problems()["paper"], 4, seed=1)
-    assert fit_z_gain(cell.path, X[:2], [1.0, 2.0], cell.dwell_s, frame) == 0.0
-    with pytest.raises(ValueError, match="vibration_m_s2 must be 4 positive"):
-        fit_z_gain(cell.path, X, [1.0, 2.0, -1.0, 1.0], cell.dwell_s, frame)
     with pytest.raises(ValueError, match="z_gain must be finite"):
         steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=float("nan"))
 
