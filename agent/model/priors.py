@@ -195,21 +195,6 @@ def _fitted_to(signal: NDArray[np.float64], n_samples: int) -> NDArray[np.float6
     return out
 
 
-def _executed_vertical_acc(
-    cell: CellEstimate, X: ArrayLike, recordings: list[list[Recording]], fs_hz: float,
-    bandwidth_hz: float | None,
-) -> list[NDArray[np.float64]]:
-    """The modelled executed Z acceleration beside every repeat (trial-major, as the recordings),
-    m/s²: the drive of ``κ`` (docs/method.md §3)."""
-    out = []
-    for x, recs in zip(np.asarray(X, dtype=float), recordings, strict=False):
-        ideal = _synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs_hz, cell.lowpass_hz,
-                                        "z")
-        motion = executed_platform_acc(ideal, fs_hz, bandwidth_hz)
-        out += [_fitted_to(motion, r.frame_acc.size) for r in recs]
-    return out
-
-
 def identify_cell(
     cell: Any, X: ArrayLike, cycle_time_s: ArrayLike, cycle_time_sem_s: ArrayLike,
     recordings: list[list[Recording]],
@@ -443,15 +428,17 @@ class VibrationPrior:
         fitted = fit_profile_bandwidth([r.robot_acc for recs, _ in first for r in recs],
                                        [signal for recs, signal in first for _ in recs], fs)
         bandwidth = fitted if fitted < PROFILE_FILTER_MAX_HZ else None
-        executed, frame_acc = [], []
-        for recs, signal in zip(recordings, ideal, strict=True):
+        executed, vertical, frame_acc = [], [], []  # per repeat: the modelled Y and Z motion, the frame IMU
+        for x, recs, signal in zip(np.asarray(X, dtype=float), recordings, ideal, strict=False):
             motion = executed_platform_acc(signal, fs, bandwidth)
+            ideal_z = _synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz,
+                                              "z")
+            lift = executed_platform_acc(ideal_z, fs, bandwidth)
             for r in recs:
                 executed.append(_fitted_to(motion, r.frame_acc.size))
+                vertical.append(_fitted_to(lift, r.frame_acc.size))
                 frame_acc.append(r.frame_acc)
         frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
-
-        vertical = _executed_vertical_acc(cell, X, recordings, fs, bandwidth)
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, bandwidth, z_gain)
