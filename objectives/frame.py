@@ -617,8 +617,9 @@ def fit_z_gain_to_waveforms(
     ``−a_Y + κ·a_Z``, which swaps the two moves' peaks), and a frame whose misfit is not a
     vertical drive (a nonlinear joint) pulls ``κ`` far off.
 
-    ``G`` is linear, so a recording's modelled signal is ``G·a_Y + κ·G·a_Z``: its spectra and the
-    reading's are computed once, and each ``κ`` costs one inverse FFT per recording.
+    ``G`` is linear, so a recording's modelled signal is ``G·a_Y + κ·G·a_Z`` and its
+    cross-correlation with the reading ``xcorr_y + κ·xcorr_z``: two inverse FFTs per recording,
+    then each ``κ`` of the grid and the polish costs a weighted sum and a maximum.
 
     Parameters
     ----------
@@ -644,29 +645,33 @@ def fit_z_gain_to_waveforms(
     if not Z_GAIN_BOUNDS[0] <= lo < hi <= Z_GAIN_BOUNDS[1]:
         raise ValueError(f"bounds must satisfy {Z_GAIN_BOUNDS[0]} <= lo < hi <= {Z_GAIN_BOUNDS[1]}, "
                          f"got {bounds!r}")
-    parts = []  # per recording: reading and both model spectra, and the model's Gram terms
+    parts = []  # per recording: the reading's cross-correlations with both model signals, the Gram terms
     for u_y, u_z, reading in zip(ys, zs, readings, strict=True):
         n_fft = sp_fft.next_fast_len(2 * u_y.size, real=True)
         transfer = frame.frf(sp_fft.rfftfreq(n_fft, 1.0 / fs))
         models = [sp_fft.irfft(sp_fft.rfft(u, n_fft) * transfer, n_fft)[: u.size] for u in (u_y, u_z)]
         m_y, m_z = (m - m.mean() for m in models)
         y = reading - np.median(reading)
-        parts.append((n_fft, sp_fft.rfft(y, n_fft), sp_fft.rfft(m_y, n_fft), sp_fft.rfft(m_z, n_fft),
-                      float(m_y @ m_y), float(m_y @ m_z), float(m_z @ m_z), float(np.linalg.norm(y))))
+        spec = sp_fft.rfft(y, n_fft)
+        xcorr_y, xcorr_z = (sp_fft.irfft(spec * np.conj(sp_fft.rfft(m, n_fft)), n_fft) for m in (m_y, m_z))
+        parts.append((xcorr_y, xcorr_z, float(m_y @ m_y), float(m_y @ m_z), float(m_z @ m_z),
+                      float(np.linalg.norm(y))))
 
-    def agreement(z_gain: float) -> float:
-        peaks = []
-        for n_fft, spec_y, spec_my, spec_mz, yy, yz, zz, norm_y in parts:
-            norm = math.sqrt(max(yy + 2.0 * z_gain * yz + z_gain * z_gain * zz, 0.0)) * norm_y
-            xcorr = sp_fft.irfft(spec_y * np.conj(spec_my + z_gain * spec_mz), n_fft)
-            peaks.append(float(xcorr.max()) / norm if norm > 0 else 0.0)
-        return float(np.mean(peaks))
+    def agreement(z_gains: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Mean peak normalised cross-correlation per ``κ`` of ``z_gains`` (k,): the model
+        signal is linear in ``κ``, so its cross-correlation is ``xcorr_y + κ·xcorr_z``."""
+        peaks = np.zeros(z_gains.size)
+        for xcorr_y, xcorr_z, yy, yz, zz, norm_y in parts:
+            norm = np.sqrt(np.maximum(yy + 2.0 * z_gains * yz + z_gains * z_gains * zz, 0.0)) * norm_y
+            peak = (xcorr_y[None, :] + z_gains[:, None] * xcorr_z[None, :]).max(axis=1)
+            peaks += np.divide(peak, norm, out=np.zeros_like(peak), where=norm > 0)
+        return peaks / len(parts)
 
     grid = np.linspace(lo, hi, max(2, round((hi - lo) / Z_GAIN_STEP) + 1))
-    values = [agreement(k) for k in grid]
+    values = agreement(grid)
     best = int(np.argmax(values))
     step = grid[1] - grid[0]
     near = (max(grid[0], grid[best] - step), min(grid[-1], grid[best] + step))
-    found = optimize.minimize_scalar(lambda k: -agreement(k), bounds=near, method="bounded",
-                                     options={"xatol": Z_GAIN_XTOL})
+    found = optimize.minimize_scalar(lambda k: -float(agreement(np.array([k]))[0]), bounds=near,
+                                     method="bounded", options={"xatol": Z_GAIN_XTOL})
     return float(found.x) if -found.fun >= values[best] else float(grid[best])
