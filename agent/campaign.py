@@ -483,9 +483,9 @@ class Campaign:
         if priors.cell is None:
             return
         mismatches = list(priors.cell.mismatches)
-        bandwidth = None if priors.vibration is None else priors.vibration.profile_bandwidth_hz
-        if bandwidth is not None:
-            mismatches.append(f"the executed profile is the S-curve through a {bandwidth:.0f} Hz low-pass")
+        profile = None if priors.vibration is None else priors.vibration.profile
+        if profile is not None:
+            mismatches.append(f"the executed profile is the S-curve through {profile.describe()}")
         warned = bool(self.state.cell and self.state.cell.get("warned"))
         if mismatches and not warned:
             self.warn(f"the trials measure another cell than [cell] says: {', '.join(mismatches)}; "
@@ -493,7 +493,8 @@ class Campaign:
             warned = True
         z_gain = None if priors.vibration is None else priors.vibration.z_gain
         self.state.cell = {**priors.cell.as_record(), "mismatches": mismatches,
-                           "profile_bandwidth_hz": bandwidth, "z_gain": z_gain, "warned": warned}
+                           "profile": None if profile is None else profile.as_record(), "z_gain": z_gain,
+                           "warned": warned}
 
     def polish_targets(
         self, targets: list[float] | None, *, confirm: bool = False, curve_points: int = 10

@@ -35,7 +35,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -46,6 +46,7 @@ from adapters import Recording
 from agent.config import Config, ConfigError, parse_config
 from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior
 from agent.state import CampaignState, StateError, load_state
+from objectives.cell_fit import ProfileFilter
 from objectives.frame import ModalFrame
 from objectives.path import DoorPath
 
@@ -187,17 +188,28 @@ class Source:
 
 def _vibration_record(prior: VibrationPrior) -> dict[str, Any]:
     """A :class:`~agent.model.priors.VibrationPrior` as plain JSON data: its fields, the path
-    as ``path_mm`` and ``blend_radius_mm``, the frame as its modes."""
-    record = {f.name: getattr(prior, f.name) for f in fields(prior) if f.name not in ("path", "frame")}
+    as ``path_mm`` and ``blend_radius_mm``, the frame as its modes, the profile's filter as its
+    fields."""
+    record = {f.name: getattr(prior, f.name) for f in fields(prior)
+              if f.name not in ("path", "frame", "profile")}
     return {**record, "path_mm": np.asarray(prior.path.points_mm, dtype=float).tolist(),
-            "blend_radius_mm": float(prior.path.blend_radius_mm), "frame": prior.frame.as_options()}
+            "blend_radius_mm": float(prior.path.blend_radius_mm), "frame": prior.frame.as_options(),
+            "profile": None if prior.profile is None else asdict(prior.profile)}
 
 
 def _vibration_from_record(data: dict[str, Any]) -> VibrationPrior:
-    """The inverse of :func:`_vibration_record`."""
-    rest = {k: v for k, v in data.items() if k not in ("path_mm", "blend_radius_mm", "frame")}
+    """The inverse of :func:`_vibration_record`; a record of before the profile's shape was
+    fitted keeps its critically damped low-pass (``profile_bandwidth_hz``)."""
+    rest = {k: v for k, v in data.items()
+            if k not in ("path_mm", "blend_radius_mm", "frame", "profile", "profile_bandwidth_hz")}
     path = DoorPath(np.asarray(data["path_mm"], dtype=float), float(data["blend_radius_mm"]))
-    return VibrationPrior(path=path, frame=ModalFrame.from_options(data["frame"]), **rest)
+    if data.get("profile") is not None:
+        profile: ProfileFilter | None = ProfileFilter(**data["profile"])
+    elif data.get("profile_bandwidth_hz") is not None:
+        profile = ProfileFilter(0.0, float(data["profile_bandwidth_hz"]), 1.0)
+    else:
+        profile = None
+    return VibrationPrior(path=path, frame=ModalFrame.from_options(data["frame"]), profile=profile, **rest)
 
 
 class TransferredPrior:
@@ -326,7 +338,7 @@ class Transfer:
         if not isinstance(old, VibrationPrior):
             return None
         moved = VibrationPrior(cell.path, cell.dwell_s, old.frame, old.floor_m_s2, cell.n_cycles,
-                               cell.lowpass_hz, old.profile_bandwidth_hz, old.z_gain)
+                               cell.lowpass_hz, old.profile, old.z_gain)
         return TransferredPrior(moved, floor, str(source.path))
 
     # -- proposals ----------------------------------------------------------------------------

@@ -53,6 +53,17 @@ SPAN_PASSES = 3
 PROFILE_BAND_HZ = (2.0, 40.0)
 PROFILE_MIN_FRACTION = 0.05
 PROFILE_BANDWIDTH_BOUNDS_HZ = (2.0, 500.0)
+# Ours: the shapes searched once a filter is seen (fit_profile_filter): moving averages up to
+# 200 ms (a controller's jerk filter; longer would be the profile itself), servo damping from
+# a resonant loop to one that acts as a first-order lag; grid points per parameter (T by 5 ms,
+# the servo's frequency and damping log-spaced) and the frequency bins the spectra are pooled in.
+PROFILE_SMOOTHING_BOUNDS_S = (0.0, 0.2)
+PROFILE_DAMPING_BOUNDS = (0.3, 5.0)
+PROFILE_GRID_POINTS = (41, 40, 12)
+PROFILE_BIN_HZ = 0.25
+# Ours: the least |H| the fit compares in logs (a moving average's zeros; −60 dB is below
+# what the platform IMU resolves).
+PROFILE_MIN_GAIN = 1e-3
 
 
 @dataclass(frozen=True)
@@ -332,20 +343,78 @@ def servo_lowpass(freq_hz: ArrayLike, bandwidth_hz: float) -> NDArray[np.complex
     return 1.0 / (1.0 + 1j * np.asarray(freq_hz, dtype=float) / float(bandwidth_hz)) ** 2
 
 
+@dataclass(frozen=True)
+class ProfileFilter:
+    """The filter between the commanded and the executed profile (docs/method.md §9.5): a
+    controller's moving-average set-point smoothing of ``smoothing_s`` followed by a servo's
+    2nd-order position loop, ``H(f) = sinc(f·T)·e^{−iπfT} · ω²/(s² + 2ζωs + ω²)``,
+    ``s = 2πif``, ``ω = 2π·servo_hz``. Unit DC gain, so the period of the cycle is kept.
+
+    Attributes
+    ----------
+    smoothing_s : float
+        Length ``T`` of the moving average, s, >= 0 (0: none).
+    servo_hz : float
+        The servo loop's natural frequency, Hz, > 0.
+    servo_damping : float
+        Its damping ratio ``ζ``, > 0 (1: critically damped, :func:`servo_lowpass`; large: a
+        first-order lag).
+    """
+
+    smoothing_s: float
+    servo_hz: float
+    servo_damping: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.smoothing_s) and self.smoothing_s >= 0):
+            raise ValueError(f"smoothing_s must be finite and >= 0, got {self.smoothing_s!r}")
+        for name in ("servo_hz", "servo_damping"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive and finite, got {value!r}")
+
+    def response(self, freq_hz: ArrayLike) -> NDArray[np.complex128]:
+        """``H(f)`` at ``freq_hz`` (Hz, any shape), dimensionless, the same shape."""
+        return _profile_response(np.asarray(freq_hz, dtype=float), self.smoothing_s, self.servo_hz,
+                                 self.servo_damping)
+
+    def as_record(self) -> dict[str, float]:
+        """Plain data for the state file: ms, Hz, ratio."""
+        return {"smoothing_ms": round(1e3 * self.smoothing_s, 2), "servo_hz": round(self.servo_hz, 2),
+                "servo_damping": round(self.servo_damping, 3)}
+
+    def describe(self) -> str:
+        """One phrase for messages, e.g. ``a 30 ms moving average and a 15 Hz servo (ζ 0.70)``."""
+        servo = f"a {self.servo_hz:.0f} Hz servo (ζ {self.servo_damping:.2f})"
+        if self.smoothing_s == 0:
+            return servo
+        return f"a {1e3 * self.smoothing_s:.0f} ms moving average and {servo}"
+
+
+def _profile_response(
+    freq_hz: NDArray, smoothing_s: float | NDArray, servo_hz: float | NDArray, damping: float | NDArray
+) -> NDArray[np.complex128]:
+    """:meth:`ProfileFilter.response`, broadcast over the parameters as well."""
+    s = 2j * np.pi * freq_hz
+    w = 2.0 * np.pi * servo_hz
+    smoothing = np.sinc(freq_hz * smoothing_s) * np.exp(-1j * np.pi * freq_hz * smoothing_s)
+    return smoothing * w * w / (s * s + 2.0 * damping * w * s + w * w)
+
+
 def executed_platform_acc(
-    synthetic: ArrayLike, fs_hz: float, bandwidth_hz: float | None
+    synthetic: ArrayLike, fs_hz: float, profile: ProfileFilter | None
 ) -> NDArray[np.float64]:
-    """The synthetic platform Y acceleration (:func:`synthetic_platform_acc`, m/s², shape
-    (n_samples,), at ``fs_hz``) of the executed profile: through :func:`servo_lowpass` at
-    ``bandwidth_hz`` (Hz; None: the ideal S-curve, unchanged); m/s², the same shape
+    """The synthetic platform acceleration (:func:`synthetic_platform_acc`, m/s², shape
+    (n_samples,), at ``fs_hz``) of the executed profile: through ``profile``'s
+    :meth:`ProfileFilter.response` (None: the ideal S-curve, unchanged); m/s², the same shape
     (docs/method.md §9.2, §9.5). The IMU's filter is already in ``synthetic``; both filters are
     linear and time-invariant, so their order does not matter."""
     signal = as_signal("synthetic", synthetic)
-    if bandwidth_hz is None:
+    if profile is None:
         return signal
     n_fft = 2 * signal.size  # zero-padded: the filter's lag must not wrap round to the start
     freq = np.fft.rfftfreq(n_fft, 1.0 / check_fs(fs_hz))
-    return np.fft.irfft(np.fft.rfft(signal, n_fft) * servo_lowpass(freq, bandwidth_hz), n_fft)[: signal.size]
+    return np.fft.irfft(np.fft.rfft(signal, n_fft) * profile.response(freq), n_fft)[: signal.size]
 
 
 def _log_spectral_ratio(
@@ -452,3 +521,65 @@ def fit_profile_bandwidth(measured: list[ArrayLike], synthetic: list[ArrayLike],
     lo, hi = (math.log(b) for b in PROFILE_BANDWIDTH_BOUNDS_HZ)
     best = optimize.minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
     return float(math.exp(best.x))
+
+
+def fit_profile_filter(
+    measured: list[ArrayLike], synthetic: list[ArrayLike], fs_hz: float
+) -> ProfileFilter:
+    """The shape of the executed profile's filter, once :func:`fit_profile_bandwidth` has seen
+    one (docs/method.md §9.5).
+
+    The critically damped low-pass of :func:`servo_lowpass` tells that a filter is there, not
+    its shape: a set-point moving average and a servo of another damping keep the low harmonics
+    and cut the high ones far more steeply (the servo cell's 30 ms moving average and 15 Hz servo
+    pass 15 % of 20–25 Hz where the 12 Hz low-pass that fits them passes 23 %, and 4 % of
+    25–30 Hz against 16 %), and those are the harmonics with which the high-jerk candidates
+    drive the frame's upper modes and its feed-through. ``log|H|`` of :class:`ProfileFilter` is
+    fitted to the same weighted ``log(|R|/|S|)`` as the bandwidth, pooled in
+    :data:`PROFILE_BIN_HZ` bins: a grid over :data:`PROFILE_SMOOTHING_BOUNDS_S`,
+    :data:`PROFILE_BANDWIDTH_BOUNDS_HZ` and :data:`PROFILE_DAMPING_BOUNDS` (the moving
+    average's zeros make the misfit ripple in ``T``), then a bounded polish of the best point.
+
+    Parameters
+    ----------
+    measured, synthetic : list of array_like of shape (n_samples_r,)
+        Pairs of platform Y accelerations, m/s², at ``fs_hz`` (lengths may differ).
+    fs_hz : float
+        Sampling rate, Hz.
+
+    Returns
+    -------
+    ProfileFilter
+    """
+    log_ratio, w, f = _log_spectral_ratio(measured, synthetic, fs_hz)
+    index = np.floor(f / PROFILE_BIN_HZ).astype(int)
+    weight = np.bincount(index, w)
+    used = weight > 0
+    freq = (np.bincount(index, w * f)[used] / weight[used])
+    target = (np.bincount(index, w * log_ratio)[used] / weight[used])
+    weight = weight[used]
+
+    def log_gain(smoothing_s: NDArray, log_hz: NDArray, log_damping: NDArray) -> NDArray:
+        """``log|H|`` at ``freq``, the parameters' shapes + (n_bins,); |H| is a product, so the
+        grid needs the moving averages' and the servos' gains apart."""
+        smoothing = np.abs(np.sinc(freq * smoothing_s[..., None]))
+        servo = np.abs(_profile_response(freq, 0.0, np.exp(log_hz)[..., None],
+                                         np.exp(log_damping)[..., None]))
+        return np.log(np.maximum(smoothing * servo, PROFILE_MIN_GAIN))
+
+    def misfit(log_h: NDArray) -> NDArray:
+        return np.sum(weight * (target - np.maximum(log_h, math.log(PROFILE_MIN_GAIN))) ** 2, axis=-1)
+
+    lo, hi = zip(PROFILE_SMOOTHING_BOUNDS_S, *(np.log(b) for b in (PROFILE_BANDWIDTH_BOUNDS_HZ,
+                                                                    PROFILE_DAMPING_BOUNDS)), strict=True)
+    axes = [np.linspace(a, b, n) for a, b, n in zip(lo, hi, PROFILE_GRID_POINTS, strict=True)]
+    smoothing = np.log(np.maximum(np.abs(np.sinc(freq * axes[0][:, None])), PROFILE_MIN_GAIN))  # (T, bins)
+    log_hz, log_damping = np.meshgrid(axes[1], axes[2], indexing="ij")
+    servo = log_gain(np.zeros(log_hz.shape), log_hz, log_damping)  # (f_s, ζ, bins)
+    costs = misfit(smoothing[:, None, None, :] + servo[None])
+    i, k, m = np.unravel_index(int(np.argmin(costs)), costs.shape)
+    start = np.array([axes[0][i], axes[1][k], axes[2][m]])
+    best = optimize.minimize(lambda p: float(misfit(log_gain(*(np.asarray(v) for v in p)))), start,
+                             method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)))
+    x = best.x if best.fun <= costs.min() else start
+    return ProfileFilter(float(x[0]), math.exp(x[1]), math.exp(x[2]))

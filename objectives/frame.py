@@ -41,7 +41,7 @@ from scipy import fft as sp_fft
 from scipy import optimize
 from scipy import signal as sps
 
-from objectives.cell_fit import servo_lowpass
+from objectives.cell_fit import ProfileFilter
 from objectives.features import as_signal, check_band, check_fs, frequency_response
 from objectives.path import DoorPath, interval_mean_acc, sample_cycles
 
@@ -475,7 +475,7 @@ def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:
 
 def _response(
     acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
-    frame: ModalFrame, lowpass_hz: float | None, profile_bandwidth_hz: float | None = None,
+    frame: ModalFrame, lowpass_hz: float | None, profile: ProfileFilter | None = None,
 ) -> NDArray[np.float64]:
     """``G·u`` (n, n_fft), m/s², of rows ``acc`` (n, n_samples), repeated ``n_cycles`` times and
     zero-padded to ``n_fft`` samples (``n_fft = n_samples``: the periodic steady state)."""
@@ -487,8 +487,8 @@ def _response(
     transfer = frame.frf(freq)
     if lowpass_hz is not None:
         transfer = transfer * _butterworth2(freq, float(lowpass_hz))
-    if profile_bandwidth_hz is not None:
-        transfer = transfer * servo_lowpass(freq, profile_bandwidth_hz)
+    if profile is not None:
+        transfer = transfer * profile.response(freq)
     return sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
 
 
@@ -514,7 +514,7 @@ def steady_state_peaks(
     n_samples: int = N_SAMPLES,
     n_cycles: int | None = None,
     lowpass_hz: float | None = None,
-    profile_bandwidth_hz: float | None = None,
+    profile: ProfileFilter | None = None,
     z_gain: float = 0.0,
 ) -> NDArray[np.float64]:
     """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
@@ -551,8 +551,8 @@ def steady_state_peaks(
     lowpass_hz : float, optional
         −3 dB frequency of the frame sensor's low-pass, Hz (simulator/MPU9250 default 44.8);
         None: no sensor filter.
-    profile_bandwidth_hz : float, optional
-        The executed profile's low-pass against the ideal S-curve, Hz; None: the ideal S-curve.
+    profile : ProfileFilter, optional
+        The executed profile's filter against the ideal S-curve; None: the ideal S-curve.
     z_gain : float
         The vertical drive ``κ`` (docs/method.md §3): the frame is driven by ``a_Y + κ·a_Z`` of
         the commanded path (:func:`fit_z_gain_to_waveforms`); 0: by ``a_Y`` alone.
@@ -567,14 +567,14 @@ def steady_state_peaks(
     rows = _as_rows(X)
     out = np.empty(rows.shape[0])
     for index, (response,) in _responses(path, rows, dwell_s, frame, n_samples, n_cycles, lowpass_hz,
-                                         profile_bandwidth_hz, (z_gain,)):
+                                         profile, (z_gain,)):
         out[index] = np.max(np.abs(response), axis=1)
     return out
 
 
 def _responses(
     path: DoorPath, rows: NDArray[np.float64], dwell_s: float, frame: ModalFrame, n_samples: int,
-    n_cycles: int | None, lowpass_hz: float | None, profile_bandwidth_hz: float | None,
+    n_cycles: int | None, lowpass_hz: float | None, profile: ProfileFilter | None,
     z_gains: Sequence[float],
 ) -> Iterator[tuple[NDArray[np.intp], list[NDArray[np.float64]]]]:
     """The frame's responses to the drives ``a_Y + κ·a_Z`` of :func:`steady_state_peaks`, one
@@ -594,7 +594,7 @@ def _responses(
             same = n_fft == size
             drives = np.concatenate([acc[same, :, 0] + k * acc[same, :, 1] for k in z_gains])
             both = _response(drives, np.tile(period[same], len(z_gains)), int(size), n_cycles or 1, frame,
-                             lowpass_hz, profile_bandwidth_hz)
+                             lowpass_hz, profile)
             yield lo + np.flatnonzero(same), np.split(both, len(z_gains))
 
 def fit_z_gain_to_waveforms(

@@ -41,10 +41,12 @@ from numpy.typing import ArrayLike, NDArray
 from adapters import Recording
 from agent.memo import remembered
 from objectives.cell_fit import (
+    ProfileFilter,
     blended_path,
     effective_path,
     executed_platform_acc,
     fit_profile_bandwidth,
+    fit_profile_filter,
     fit_time_law,
     identify_y_span,
     profile_mismatch,
@@ -180,6 +182,7 @@ def _likeliest_path(
 # The span's synthetic recordings are made again only when its inputs change: once the first
 # MAX_SPAN_TRIALS are in and the stroke and dwell stand, every proposal asks the same question.
 _identify_y_span = remembered(identify_y_span)
+_fit_profile_filter = remembered(fit_profile_filter)  # the first trials' recordings: fixed after them
 # Likewise the ideal platform signals of the trials, which the path's shape is chosen by and the
 # profile and the frame are fitted against before every proposal (~6 kB each).
 SYNTHETIC_SIGNALS_KEPT = 1024
@@ -356,9 +359,9 @@ class VibrationPrior:
     lowpass_hz : float
         The frame sensor's bandwidth (``[cell] frame_sensor_bandwidth_hz``), Hz: unfiltered,
         the acceleration steps at the path's blends would inflate the predicted peak.
-    profile_bandwidth_hz : float, optional
-        The executed profile's low-pass against the ideal S-curve (a servo's following lag, a
-        controller's set-point smoothing), Hz; None: the ideal S-curve.
+    profile : ProfileFilter, optional
+        The executed profile's filter against the ideal S-curve (a controller's set-point
+        smoothing, a servo's following lag); None: the ideal S-curve.
     z_gain : float
         The vertical drive ``κ``: the frame's equivalent Y drive per unit of commanded Z
         acceleration (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); 0: Y alone.
@@ -370,7 +373,7 @@ class VibrationPrior:
     floor_m_s2: float
     n_cycles: int = 4
     lowpass_hz: float = 44.8
-    profile_bandwidth_hz: float | None = None
+    profile: ProfileFilter | None = None
     z_gain: float = 0.0
 
     def __post_init__(self) -> None:
@@ -386,7 +389,7 @@ class VibrationPrior:
         flat = rows.reshape(-1, 3)
         unique, inverse = np.unique(flat, axis=0, return_inverse=True)
         peaks = steady_state_peaks(self.path, unique, self.dwell_s, self.frame, n_cycles=self.n_cycles,
-                                   lowpass_hz=self.lowpass_hz, profile_bandwidth_hz=self.profile_bandwidth_hz,
+                                   lowpass_hz=self.lowpass_hz, profile=self.profile,
                                    z_gain=self.z_gain)
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
 
@@ -401,10 +404,11 @@ class VibrationPrior:
         ``(v, a, j)``; ``vibrations`` the trials' measured vibration indices (m/s²), whose
         median sets the floor (:data:`VIBRATION_FLOOR_FRACTION`).
 
-        1. The profile's bandwidth from the platform signals of the first
-           :data:`MAX_SPAN_TRIALS` trials against the ideal S-curve
-           (:func:`objectives.cell_fit.fit_profile_bandwidth`), kept when below
-           :data:`PROFILE_FILTER_MAX_HZ`.
+        1. The executed profile's filter from the platform signals of the first
+           :data:`MAX_SPAN_TRIALS` trials against the ideal S-curve: its bandwidth
+           (:func:`objectives.cell_fit.fit_profile_bandwidth`) says whether there is one (below
+           :data:`PROFILE_FILTER_MAX_HZ`), then its shape is fitted
+           (:func:`objectives.cell_fit.fit_profile_filter`).
         2. The frame from every repeat's frame IMU against its trial's modelled executed motion
            (:func:`objectives.cell_fit.executed_platform_acc`; :func:`objectives.frame.
            identify_frame` with ``input_sees_frame=False``): ``φ`` drives the frame with that
@@ -425,15 +429,17 @@ class VibrationPrior:
         ideal = [_synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
                  for x in np.asarray(X, dtype=float)[: len(recordings)]]
         first = list(zip(recordings[:MAX_SPAN_TRIALS], ideal, strict=False))
-        fitted = fit_profile_bandwidth([r.robot_acc for recs, _ in first for r in recs],
-                                       [signal for recs, signal in first for _ in recs], fs)
-        bandwidth = fitted if fitted < PROFILE_FILTER_MAX_HZ else None
+        measured = [r.robot_acc for recs, _ in first for r in recs]
+        commanded = [signal for recs, signal in first for _ in recs]
+        bandwidth = fit_profile_bandwidth(measured, commanded, fs)
+        profile = (_fit_profile_filter(measured, commanded, fs) if bandwidth < PROFILE_FILTER_MAX_HZ
+                   else None)
         executed, vertical, frame_acc = [], [], []  # per repeat: the modelled Y and Z motion, the frame IMU
         for x, recs, signal in zip(np.asarray(X, dtype=float), recordings, ideal, strict=False):
-            motion = executed_platform_acc(signal, fs, bandwidth)
+            motion = executed_platform_acc(signal, fs, profile)
             ideal_z = _synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz,
                                               "z")
-            lift = executed_platform_acc(ideal_z, fs, bandwidth)
+            lift = executed_platform_acc(ideal_z, fs, profile)
             for r in recs:
                 executed.append(_fitted_to(motion, r.frame_acc.size))
                 vertical.append(_fitted_to(lift, r.frame_acc.size))
@@ -441,4 +447,4 @@ class VibrationPrior:
         frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
-        return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, bandwidth, z_gain)
+        return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)

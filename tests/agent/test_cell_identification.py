@@ -233,24 +233,98 @@ LAGGED = {"executed": {"smoothing_ms": 30.0, "servo_bandwidth_hz": 15.0}}
 LO, HI = (np.array([BOX[k][i] for k in "vaj"]) for i in (0, 1))
 
 
-def test_the_executed_profile_is_the_modelled_one_through_the_servo_low_pass() -> None:
-    from objectives.cell_fit import SYNTHETIC_FS_HZ, executed_platform_acc, servo_lowpass
+def test_the_executed_profile_is_the_modelled_one_through_its_filter() -> None:
+    from objectives.cell_fit import SYNTHETIC_FS_HZ, ProfileFilter, executed_platform_acc
 
     fs, f0 = SYNTHETIC_FS_HZ, 12.5
     t = np.arange(0.0, 4.0, 1.0 / fs)
     burst = np.where(t < 2.0, np.sin(2 * np.pi * f0 * t), 0.0)  # 25 cycles, then rest
-    out = executed_platform_acc(burst, fs, 10.0)
-    steady = (t > 1.0) & (t < 2.0)  # the filter's transient (τ ≈ 16 ms) long gone
-    assert np.abs(out[steady]).max() == pytest.approx(abs(servo_lowpass(f0, 10.0)), rel=2e-3)
+    profile = ProfileFilter(0.03, 10.0, 0.7)
+    out = executed_platform_acc(burst, fs, profile)
+    steady = (t > 1.0) & (t < 2.0)  # the filter's transient (< 0.1 s) long gone
+    assert np.abs(out[steady]).max() == pytest.approx(abs(profile.response(f0)), rel=2e-3)
     assert np.abs(out[t > 3.0]).max() < 1e-6  # the lag rings out in the rest, not wrapped round
     np.testing.assert_array_equal(executed_platform_acc(burst, fs, None), burst)
 
 
+def test_the_profile_filter_is_the_simulators_and_the_critically_damped_low_pass() -> None:
+    """ProfileFilter's response against scipy's discretised filters of the simulator
+    (adapters/sim_effects.py) and against servo_lowpass at ζ = 1, T = 0."""
+    from scipy import signal as sps
+
+    from adapters.sim_effects import ExecutedOptions, profile_filters
+    from objectives.cell_fit import ProfileFilter, servo_lowpass
+
+    fs = 2000.0
+    f = np.array([1.0, 5.0, 10.0, 20.0, 30.0])
+    h = np.ones(f.size, dtype=complex)
+    for b, a in profile_filters(ExecutedOptions(smoothing_ms=30.0, servo_bandwidth_hz=15.0), fs):
+        h *= sps.freqz(b, a, worN=f, fs=fs)[1]
+    np.testing.assert_allclose(np.abs(ProfileFilter(0.03, 15.0, 0.7).response(f)), np.abs(h),
+                               rtol=0.02, atol=1e-3)
+    np.testing.assert_allclose(ProfileFilter(0.0, 12.0, 1.0).response(f), servo_lowpass(f, 12.0), rtol=1e-12)
+    for bad in ((-0.01, 10.0, 0.7), (0.0, 0.0, 0.7), (0.0, 10.0, float("nan"))):
+        with pytest.raises(ValueError, match=r"smoothing_s|servo_hz|servo_damping"):
+            ProfileFilter(*bad)
+
+
+def _profile_pairs(shape: object, seed: int = 0) -> tuple[list, list, float]:
+    """Ideal S-curve platform signals of three trials and the same through ``shape`` (a
+    ProfileFilter or scipy's (b, a) at the signals' rate), with the platform IMU's noise."""
+    from scipy import signal as sps
+
+    from objectives.cell_fit import executed_platform_acc, synthetic_platform_acc
+
+    fs, rng, cell = 200.0, np.random.default_rng(seed), CellEstimate.from_config(Cell())
+    commanded = [synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
+                 for x in THREE]
+    if isinstance(shape, tuple):
+        executed = [sps.lfilter(*shape, s) for s in commanded]
+    else:
+        executed = [executed_platform_acc(s, fs, shape) for s in commanded]
+    return [e + rng.normal(0.0, 0.02, e.size) for e in executed], commanded, fs
+
+
+@pytest.mark.parametrize("truth", [(0.03, 15.0, 0.7), (0.0, 9.0, 0.4), (0.06, 40.0, 0.7), (0.0, 6.0, 3.0)])
+def test_the_profile_filters_shape_is_recovered_from_three_trials(truth: tuple[float, float, float]) -> None:
+    """A set-point moving average and a servo (the simulator's), a resonant servo, a long moving
+    average alone, an overdamped servo that acts as a first-order lag: the fitted magnitude
+    within 5 % of the true one up to 25 Hz, where the harmonics that drive the frame lie."""
+    from objectives.cell_fit import ProfileFilter, fit_profile_filter
+
+    measured, commanded, fs = _profile_pairs(ProfileFilter(*truth))
+    fitted = fit_profile_filter(measured, commanded, fs)
+    f = np.linspace(1.0, 25.0, 49)
+    true_gain = np.abs(ProfileFilter(*truth).response(f))
+    np.testing.assert_allclose(np.abs(fitted.response(f)), true_gain, rtol=0.0, atol=0.05 * true_gain.max())
+
+
+def test_a_filter_outside_the_family_is_fitted_closer_than_the_critically_damped_low_pass() -> None:
+    """A 4th-order Butterworth at 12 Hz (no moving average, no 2nd-order servo): the fitted
+    shape's magnitude within 0.15 of the true one up to 25 Hz (0.11, a 10 % bump at 9 Hz
+    bought for the steep fall after 12 Hz), less than half the error of the critically damped
+    low-pass of the bandwidth fit alone (0.35)."""
+    from scipy import signal as sps
+
+    from objectives.cell_fit import fit_profile_bandwidth, fit_profile_filter, servo_lowpass
+
+    b, a = sps.butter(4, 12.0, fs=200.0)
+    measured, commanded, fs = _profile_pairs((b, a))
+    bandwidth = fit_profile_bandwidth(measured, commanded, fs)
+    fitted = fit_profile_filter(measured, commanded, fs)
+    f = np.linspace(1.0, 25.0, 49)
+    true_gain = np.abs(sps.freqz(b, a, worN=f, fs=fs)[1])
+    shape_error = np.abs(np.abs(fitted.response(f)) - true_gain).max()
+    assert shape_error < 0.15
+    assert shape_error < 0.5 * np.abs(np.abs(servo_lowpass(f, bandwidth)) - true_gain).max()
+
+
 def test_the_frame_is_fitted_against_the_motion_the_prior_drives_it_with() -> None:
-    """On a cell whose executed motion lags the S-curve, the prior fits the profile's low-pass and
+    """On a cell whose executed motion lags the S-curve, the prior fits the profile's filter and
     the frame against the filtered S-curve; φ then ranks the better half of the box as the cell's
-    true vibration does. Measured over cell seeds 3–5: Spearman 0.90–0.95; with the frame fitted
-    over the unfiltered S-curve (the low-pass counted twice) 0.73–0.76."""
+    true vibration does. Measured over cell seeds 3–5: Spearman 0.98–0.996; with the critically
+    damped low-pass of the bandwidth alone 0.90–0.95, with the frame fitted over the unfiltered
+    S-curve (the low-pass counted twice) 0.73–0.76."""
     from scipy.stats import qmc, spearmanr
 
     cell = SimulatedCell(LAGGED, seed=3)
@@ -258,10 +332,13 @@ def test_the_frame_is_fitted_against_the_motion_the_prior_drives_it_with() -> No
     recordings = [cell.run_trial(MotionParams(*x), repeats=2) for x in X]
     vibrations = [trial_features(r).mean["vibration"] for r in recordings]
     prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), recordings, X, vibrations)
-    assert prior.profile_bandwidth_hz == pytest.approx(12.2, abs=1.5)  # the FIR and servo as one
+    assert prior.profile is not None  # the FIR and the servo (30 ms, 15 Hz, ζ 0.7)
+    assert prior.profile.smoothing_s == pytest.approx(0.03, abs=0.005)
+    assert prior.profile.servo_hz == pytest.approx(15.0, rel=0.1)
+    assert prior.profile.servo_damping == pytest.approx(0.7, rel=0.15)
     main = prior.frame.modes[0]
     assert main.freq_hz == pytest.approx(7.6, rel=0.02) and 0.5 < main.damping / 0.02 < 1.5
     X_test = LO + qmc.Sobol(3, seed=11).random_base2(8) * (HI - LO)
     truth = cell.true_features_many(X_test)[1]
     better = truth <= np.median(truth)
-    assert spearmanr(prior(X_test[better]), truth[better]).statistic > 0.85
+    assert spearmanr(prior(X_test[better]), truth[better]).statistic > 0.95  # low-pass alone: 0.90

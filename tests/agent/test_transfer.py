@@ -31,6 +31,29 @@ def test_transferred_prior_broadcasts_and_floors():
     assert out.shape == (3, 2) and out[0, 0] == 500.0 and out[0, 1] == 0.1
 
 
+def test_a_vibration_prior_survives_the_state_file_and_older_records_keep_their_low_pass():
+    """The identified profile filter goes through JSON as its fields; a record of before the
+    filter's shape was fitted (``profile_bandwidth_hz``) gives the critically damped low-pass."""
+    from agent.config import Cell
+    from agent.model.priors import CellEstimate, VibrationPrior
+    from agent.transfer import _vibration_from_record, _vibration_record
+    from objectives.cell_fit import ProfileFilter
+    from objectives.frame import FrameMode, ModalFrame
+
+    cell = CellEstimate.from_config(Cell())
+    frame = ModalFrame((FrameMode(7.6, 0.02, 0.012), FrameMode(21.0, 0.03, 0.003)))
+    prior = VibrationPrior(cell.path, cell.dwell_s, frame, 0.05, cell.n_cycles, cell.lowpass_hz,
+                           ProfileFilter(0.03, 15.0, 0.7), 0.1)
+    X = np.array([[2000.0, 4e4, 1.5e6], [2800.0, 7e4, 2.4e6]])
+    back = _vibration_from_record(json.loads(json.dumps(_vibration_record(prior))))
+    assert back.profile == prior.profile and np.array_equal(back(X), prior(X))
+    old = {**_vibration_record(prior), "profile_bandwidth_hz": 12.0}
+    del old["profile"]
+    assert _vibration_from_record(old).profile == ProfileFilter(0.0, 12.0, 1.0)
+    del old["profile_bandwidth_hz"]
+    assert _vibration_from_record(old).profile is None
+
+
 def test_prior_surrogate_predicts_time_law_plus_offset_and_scaled_vibration():
     law = CycleTimePrior(stroke_mm=457.08, dwell_s=0.05)
     box = np.array([[1000.0, 2e4, 5e5], [3000.0, 8e4, 2.5e6]])
