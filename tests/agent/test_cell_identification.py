@@ -319,6 +319,29 @@ def test_a_filter_outside_the_family_is_fitted_closer_than_the_critically_damped
     assert shape_error < 0.5 * np.abs(np.abs(servo_lowpass(f, bandwidth)) - true_gain).max()
 
 
+def test_a_lagged_cells_filter_is_said_once_and_kept_in_the_state(tmp_path) -> None:
+    """The campaign names the fitted filter in its one mismatch line and stores its shape."""
+    import re
+    import warnings as _warnings
+
+    from agent.campaign import Campaign
+    from agent.state import load_state
+
+    config = parse_config({"campaign": {"budget": 4, "repeats": 2, "confirm_repeats": 2, "seed": 0},
+                           "objective": {"cycle_time_max_s": 0.8}})
+    said: list[str] = []
+    with _warnings.catch_warnings():
+        _warnings.simplefilter("ignore")
+        Campaign(config, tmp_path / "S.json", adapter_factory=lambda _: SimulatedCell(LAGGED, seed=0),
+                 warn=said.append).run()
+    assert len(said) == 1, said
+    assert re.search(r"through a (29|30|31) ms moving average and a 1[45] Hz servo \(ζ 0\.[67]\d\)", said[0])
+    profile = load_state(tmp_path / "S.json").cell["profile"]
+    assert profile["smoothing_ms"] == pytest.approx(30.0, abs=3.0)
+    assert profile["servo_hz"] == pytest.approx(15.0, rel=0.1)
+    assert profile["servo_damping"] == pytest.approx(0.7, rel=0.15)
+
+
 def test_the_frame_is_fitted_against_the_motion_the_prior_drives_it_with() -> None:
     """On a cell whose executed motion lags the S-curve, the prior fits the profile's filter and
     the frame against the filtered S-curve; φ then ranks the better half of the box as the cell's
