@@ -555,13 +555,13 @@ def fit_profile_filter(
     index = np.floor(f / PROFILE_BIN_HZ).astype(int)
     weight = np.bincount(index, w)
     used = weight > 0
-    freq = (np.bincount(index, w * f)[used] / weight[used])
-    target = (np.bincount(index, w * log_ratio)[used] / weight[used])
+    freq = np.bincount(index, w * f)[used] / weight[used]
+    target = np.bincount(index, w * log_ratio)[used] / weight[used]
     weight = weight[used]
 
     def log_gain(smoothing_s: NDArray, log_hz: NDArray, log_damping: NDArray) -> NDArray:
-        """``log|H|`` at ``freq``, the parameters' shapes + (n_bins,); |H| is a product, so the
-        grid needs the moving averages' and the servos' gains apart."""
+        """``log|H|`` at the bins' ``freq``, floored at ``PROFILE_MIN_GAIN``; the parameters
+        broadcast, shape theirs + (n_bins,)."""
         smoothing = np.abs(np.sinc(freq * smoothing_s[..., None]))
         servo = np.abs(_profile_response(freq, 0.0, np.exp(log_hz)[..., None],
                                          np.exp(log_damping)[..., None]))
@@ -573,6 +573,7 @@ def fit_profile_filter(
     lo, hi = zip(PROFILE_SMOOTHING_BOUNDS_S, *(np.log(b) for b in (PROFILE_BANDWIDTH_BOUNDS_HZ,
                                                                     PROFILE_DAMPING_BOUNDS)), strict=True)
     axes = [np.linspace(a, b, n) for a, b, n in zip(lo, hi, PROFILE_GRID_POINTS, strict=True)]
+    # |H| is the product of the two stages' gains: on the grid their logs are made apart and summed.
     smoothing = np.log(np.maximum(np.abs(np.sinc(freq * axes[0][:, None])), PROFILE_MIN_GAIN))  # (T, bins)
     log_hz, log_damping = np.meshgrid(axes[1], axes[2], indexing="ij")
     servo = log_gain(np.zeros(log_hz.shape), log_hz, log_damping)  # (f_s, ζ, bins)
