@@ -319,6 +319,17 @@ def test_a_filter_outside_the_family_is_fitted_closer_than_the_critically_damped
     assert shape_error < 0.5 * np.abs(np.abs(servo_lowpass(f, bandwidth)) - true_gain).max()
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_cell_that_runs_the_s_curve_gets_no_profile_filter(seed: int) -> None:
+    """The bandwidth gate: the simulator's ideal profile (only the IMUs' own filters and noise)
+    gives no filter, so φ drives the frame with the S-curve itself."""
+    cell = SimulatedCell(seed=seed)
+    recordings = [cell.run_trial(MotionParams(*x), repeats=2) for x in THREE]
+    vibrations = [trial_features(r).mean["vibration"] for r in recordings]
+    prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), recordings, THREE, vibrations)
+    assert prior.profile is None
+
+
 def test_a_lagged_cells_filter_is_said_once_and_kept_in_the_state(tmp_path) -> None:
     """The campaign names the fitted filter in its one mismatch line and stores its shape."""
     import re
