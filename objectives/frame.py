@@ -31,7 +31,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -565,24 +565,10 @@ def steady_state_peaks(
     if not math.isfinite(z_gain):
         raise ValueError(f"z_gain must be finite, got {z_gain!r}")
     rows = _as_rows(X)
-    out = np.empty(rows.shape[0])
-    for index, (response,) in _responses(path, rows, dwell_s, frame, n_samples, n_cycles, lowpass_hz,
-                                         profile, (z_gain,)):
-        out[index] = np.max(np.abs(response), axis=1)
-    return out
-
-
-def _responses(
-    path: DoorPath, rows: NDArray[np.float64], dwell_s: float, frame: ModalFrame, n_samples: int,
-    n_cycles: int | None, lowpass_hz: float | None, profile: ProfileFilter | None,
-    z_gains: Sequence[float],
-) -> Iterator[tuple[NDArray[np.intp], list[NDArray[np.float64]]]]:
-    """The frame's responses to the drives ``a_Y + κ·a_Z`` of :func:`steady_state_peaks`, one
-    per ``κ`` of ``z_gains``, by groups of rows of equal FFT length: ``(the rows' indices (k,),
-    [response (k, n_fft) per κ])``, m/s²; ``rows`` (n, 3) as :func:`_as_rows` returns them."""
     _check_options(n_samples, n_cycles, lowpass_hz)
     if not isinstance(frame, ModalFrame):
         raise ValueError(f"frame must be a ModalFrame, got {type(frame).__name__}")
+    out = np.empty(rows.shape[0])
     for lo in range(0, rows.shape[0], CHUNK_ROWS):
         acc, period = _one_period(path, rows[lo : lo + CHUNK_ROWS], dwell_s, n_samples)
         if n_cycles is None:
@@ -590,12 +576,15 @@ def _responses(
         else:  # each row's own rest, so a row's φ does not depend on the rows batched with it
             rest = np.ceil(BURST_RINGING_S * n_samples / period).astype(int)
             n_fft = np.array([sp_fft.next_fast_len(n_cycles * n_samples + int(r), real=True) for r in rest])
-        for size in np.unique(n_fft):
+        for size in np.unique(n_fft):  # rows of equal FFT length at once
             same = n_fft == size
-            drives = np.concatenate([acc[same, :, 0] + k * acc[same, :, 1] for k in z_gains])
-            both = _response(drives, np.tile(period[same], len(z_gains)), int(size), n_cycles or 1, frame,
-                             lowpass_hz, profile)
-            yield lo + np.flatnonzero(same), np.split(both, len(z_gains))
+            response = _response(acc[same, :, 0] + z_gain * acc[same, :, 1], period[same], int(size),
+                                 n_cycles or 1, frame, lowpass_hz, profile)
+            out[lo + np.flatnonzero(same)] = np.max(np.abs(response), axis=1)
+    return out
+
+
+
 
 def fit_z_gain_to_waveforms(
     frame: ModalFrame,
