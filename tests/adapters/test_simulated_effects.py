@@ -47,10 +47,14 @@ def test_defaults_reproduce_mains_recordings_bit_for_bit():
     recs = cell.run_trial(CASE_B, repeats=2)
     assert np.array_equal(np.stack([r.robot_acc for r in recs]), main["robot_acc"])
     assert np.array_equal(np.stack([r.frame_acc for r in recs]), main["frame_acc"])
+    # The noise-free frame response agrees to the last digits only: numpy's vectorised kernels
+    # round differently on different CPUs (AVX-512 or AVX2: 1.5e-14 m/s² seen); the recordings
+    # above are quantised to the IMUs' steps, which hides that, and come out bit for bit.
     cycle_time, vibration = cell.true_features_many(main["points"])
-    assert np.array_equal(cycle_time, main["cycle_time_s"]) and np.array_equal(vibration, main["vibration"])
+    assert np.array_equal(cycle_time, main["cycle_time_s"])
+    np.testing.assert_allclose(vibration, main["vibration"], rtol=1e-12, atol=0)
     truth = cell.true_signals(main["points"][0])
-    assert np.array_equal(truth.frame_acc, main["true_frame"])
+    np.testing.assert_allclose(truth.frame_acc, main["true_frame"], rtol=0, atol=1e-12)
     assert np.array_equal(truth.platform_acc, main["true_platform"])
     short = SimulatedCell(seed=4, path_mm=[[0, -100, -960], [0, -100, -860], [0, 100, -860], [0, 100, -960]],
                           dwell_s=0.1, n_cycles=3)

@@ -117,7 +117,11 @@ def test_the_gradient_search_starts_from_the_candidates_near_the_best_trials(gp)
     best = log_ei_of_unit(acquisition, candidates(acquisition, gp, seed=1)).max()
     first, second = propose(gp, TD_S, q=2, seed=1)
     assert np.log(first.expected_improvement) >= best - 1e-9
-    assert first.params != second.params and first == propose(gp, TD_S, seed=1)[0]
+    alone = propose(gp, TD_S, seed=1)[0]
+    assert first.params != second.params and first.params == alone.params
+    # The batch's EI is computed for both points in one call: equal to the last digits (how a
+    # CPU's vectorised kernels split a batch moves the last bit).
+    assert first.expected_improvement == pytest.approx(alone.expected_improvement, rel=1e-12)
 
 
 def test_the_candidates_hold_the_box_vertices_and_the_search_takes_a_vertex_it_prefers(gp) -> None:
