@@ -43,7 +43,7 @@ from scipy import signal as sps
 
 from objectives.cell_fit import ProfileFilter
 from objectives.features import as_signal, check_band, check_fs, frequency_response
-from objectives.path import DoorPath, interval_mean_acc, sample_cycles
+from objectives.path import DoorPath, cycle_velocities, interval_mean_acc
 
 # Ours: fit bounds of the damping ratio (lightly damped steel frames: 0.2 %–30 %).
 DAMPING_BOUNDS = (0.002, 0.3)
@@ -456,10 +456,10 @@ def _one_period(
     (:func:`objectives.path.interval_mean_acc`: point samples would make ``φ`` jump where a
     blend's centripetal step crosses a sample), and ``T`` (n,), s.
     """
-    edges, period = sample_cycles(path, rows[:, 0], rows[:, 1], rows[:, 2], dwell_s,
-                                  (np.arange(n_samples + 1) - 0.5) / n_samples)
+    edges, period = cycle_velocities(path, rows[:, 0], rows[:, 1], rows[:, 2], dwell_s,
+                                     (np.arange(n_samples + 1) - 0.5) / n_samples)
     dt_s = (period / n_samples)[:, None, None]
-    return interval_mean_acc(edges.vel_mm_s, dt_s)[..., 1:] * 1e-3, period
+    return interval_mean_acc(edges, dt_s)[..., 1:] * 1e-3, period
 
 
 def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:

@@ -17,7 +17,14 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from objectives.profiles import JerkLimitedMove, MoveSamples, jerk_limited_move, move_segments_s, sample_moves
+from objectives.profiles import (
+    JerkLimitedMove,
+    MoveSamples,
+    jerk_limited_move,
+    move_position_velocity,
+    move_segments_s,
+    sample_moves,
+)
 
 # The paper's cell (docs/method.md §1), mm in the robot base frame: 100 mm lift, 300 mm along Y,
 # 100 mm lower.
@@ -149,25 +156,50 @@ class DoorPath:
         pos_mm, dpos_ds, d2pos_ds2 : ndarray of shape (n, 3)
             Position (mm), unit tangent (1) and curvature vector (1/mm).
         """
+        at = self._locate(s_mm)
+        table: _PieceTable = self._table  # type: ignore[attr-defined]
+        # Every sample as on a line, then the samples on arcs replaced: gathers, not one masked
+        # assignment per piece (φ samples tens of thousands of arc lengths per call).
+        pos, d1, d2 = table.start[at.index] + at.ds * at.tangent, at.tangent, np.zeros((len(at.ds), 3))
+        if at.on_arc.size:
+            k = at.index[at.on_arc]
+            r = table.radius_mm[k][:, None]
+            outward, along = table.outward[k], at.tangent[at.on_arc]
+            pos[at.on_arc] = table.center[k] + r * (at.cos * outward + at.sin * along)
+            d1[at.on_arc] = -at.sin * outward + at.cos * along
+            d2[at.on_arc] = -(at.cos * outward + at.sin * along) / r
+        return pos, d1, d2
+
+    def tangent(self, s_mm: ArrayLike) -> NDArray[np.float64]:
+        """The unit tangent ``dpos/ds`` of :meth:`geometry` alone, shape (n, 3) (what a velocity
+        ``ṗ = p'(s)·ṡ`` needs; φ asks for it at ~10⁵ arc lengths per call)."""
+        at = self._locate(s_mm)
+        d1 = at.tangent
+        if at.on_arc.size:
+            outward = self._table.outward[at.index[at.on_arc]]  # type: ignore[attr-defined]
+            d1[at.on_arc] = -at.sin * outward + at.cos * d1[at.on_arc]
+        return d1
+
+    def _locate(self, s_mm: ArrayLike) -> _Location:
+        """The piece holding each arc length (clipped to the path) and the angles on arcs."""
         s = np.clip(np.atleast_1d(np.asarray(s_mm, dtype=float)), 0.0, self.length_mm)
         table: _PieceTable = self._table  # type: ignore[attr-defined]
         index = np.clip(np.searchsorted(table.s0_mm, s, side="right") - 1, 0, len(table.s0_mm) - 1)
         ds = (s - table.s0_mm[index])[:, None]
-        tangent = table.tangent[index]
-        # Every sample as on a line, then the samples on arcs replaced: gathers, not one masked
-        # assignment per piece (φ samples tens of thousands of arc lengths per call).
-        pos, d1, d2 = table.start[index] + ds * tangent, tangent, np.zeros((len(s), 3))
         on_arc = np.flatnonzero(table.radius_mm[index] > 0.0)
-        if on_arc.size:
-            k = index[on_arc]
-            r = table.radius_mm[k][:, None]
-            theta = ds[on_arc] / r
-            outward, along = table.outward[k], tangent[on_arc]
-            cos, sin = np.cos(theta), np.sin(theta)
-            pos[on_arc] = table.center[k] + r * (cos * outward + sin * along)
-            d1[on_arc] = -sin * outward + cos * along
-            d2[on_arc] = -(cos * outward + sin * along) / r
-        return pos, d1, d2
+        theta = ds[on_arc] / table.radius_mm[index[on_arc]][:, None]
+        return _Location(index, ds, table.tangent[index], on_arc, np.cos(theta), np.sin(theta))
+
+
+class _Location(NamedTuple):
+    """Arc lengths located on a path's pieces (:meth:`DoorPath._locate`), n samples."""
+
+    index: NDArray[np.intp]  # (n,) piece
+    ds: NDArray[np.float64]  # (n, 1) mm into it
+    tangent: NDArray[np.float64]  # (n, 3) the piece's start tangent (a fresh array)
+    on_arc: NDArray[np.intp]  # (k,) samples on arcs
+    cos: NDArray[np.float64]  # (k, 1) of the angle turned on the arc
+    sin: NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -222,6 +254,24 @@ class PickPlaceCycle:
         return interval_mean_acc(edges.swapaxes(0, 1), dt_s)[:, 0, :]
 
 
+def _move_times(t_s: NDArray, period_s: NDArray) -> tuple[NDArray, NDArray]:
+    """Whether each time (n, m) of ``n`` cycles is on the way back, and the time into its move."""
+    half = period_s[:, None] / 2.0
+    phase = np.mod(t_s, period_s[:, None])
+    back = phase >= half
+    return back, np.where(back, phase - half, phase)
+
+
+def _into_cycle(back: NDArray, t_s: NDArray, stroke_mm: NDArray, pos: NDArray, *rates: NDArray
+                ) -> tuple[NDArray, ...]:
+    """A move's position and its time derivatives as the cycle's: mirrored on the way back,
+    rest at 0 before 0."""
+    before = t_s < 0.0
+    pos = np.where(back, stroke_mm[:, None] - pos, pos)
+    sign = np.where(back, -1.0, 1.0)
+    return (np.where(before, 0.0, pos), *(np.where(before, 0.0, sign * rate) for rate in rates))
+
+
 def _arc_motions(
     durations_s: NDArray, jerk_mm_s3: NDArray, stroke_mm: NDArray, period_s: NDArray, t_s: NDArray
 ) -> MoveSamples:
@@ -230,19 +280,9 @@ def _arc_motions(
     Moves as :func:`objectives.profiles.sample_moves` (``durations_s`` (n, 7), the rest (n,));
     ``period_s`` (n,) is each cycle's period. Fields of shape (n, m); rest at 0 before 0.
     """
-    half = period_s[:, None] / 2.0
-    phase = np.mod(t_s, period_s[:, None])
-    back = phase >= half
-    f = sample_moves(durations_s, jerk_mm_s3, stroke_mm, np.where(back, phase - half, phase))
-    sign = np.where(back, -1.0, 1.0)
-    pos = np.where(back, stroke_mm[:, None] - f.pos_mm, f.pos_mm)
-    before = t_s < 0.0
-    return MoveSamples(
-        np.where(before, 0.0, pos),
-        np.where(before, 0.0, sign * f.vel_mm_s),
-        np.where(before, 0.0, sign * f.acc_mm_s2),
-        np.where(before, 0.0, sign * f.jerk_mm_s3),
-    )
+    back, t_move = _move_times(t_s, period_s)
+    f = sample_moves(durations_s, jerk_mm_s3, stroke_mm, t_move)
+    return MoveSamples(*_into_cycle(back, t_s, stroke_mm, *f))
 
 
 def _cartesian(path: DoorPath, arc: MoveSamples) -> CartesianSamples:
@@ -276,10 +316,11 @@ def _check_dwell(dwell_s: float) -> None:
         raise ValueError(f"dwell_s must be >= 0, got {dwell_s!r}")
 
 
-def sample_cycles(
+def cycle_velocities(
     path: DoorPath, v: ArrayLike, a: ArrayLike, j: ArrayLike, dwell_s: float, phase: ArrayLike
-) -> tuple[CartesianSamples, NDArray[np.float64]]:
-    """Many PPM cycles at once: the batched :func:`pick_place_cycle` + :meth:`PickPlaceCycle.sample`.
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Platform velocity of many PPM cycles at once: the batched :func:`pick_place_cycle` +
+    ``PickPlaceCycle.sample(t).vel_mm_s`` (φ's input, docs/method.md §1).
 
     Parameters
     ----------
@@ -294,8 +335,8 @@ def sample_cycles(
 
     Returns
     -------
-    samples : CartesianSamples
-        Fields of shape (n, m, 3): mm, mm/s, mm/s².
+    vel_mm_s : ndarray of shape (n, m, 3)
+        ``p'(s)·ṡ``, mm/s.
     period_s : ndarray of shape (n,)
         Cycle times ``T``, s.
     """
@@ -304,8 +345,11 @@ def sample_cycles(
     durations = move_segments_s(stroke, v, a, j)
     period = 2.0 * (np.cumsum(durations, axis=1)[:, -1] + float(dwell_s))  # summed as duration_s
     t = np.asarray(phase, dtype=float)[None, :] * period[:, None]
-    arc = _arc_motions(durations, np.asarray(j, dtype=float), stroke, period, t)
-    return _cartesian(path, arc), period
+    back, t_move = _move_times(t, period)
+    pos, vel = move_position_velocity(durations, np.asarray(j, dtype=float), stroke, t_move)
+    pos, vel = _into_cycle(back, t, stroke, pos, vel)
+    tangent = path.tangent(pos.reshape(-1)).reshape(*pos.shape, 3)
+    return tangent * vel[..., None], period
 
 
 def pick_place_cycle(path: DoorPath, v: float, a: float, j: float, dwell_s: float) -> PickPlaceCycle:

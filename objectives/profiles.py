@@ -182,6 +182,58 @@ def _segment_durations(stroke_mm: ArrayLike, v_peak: NDArray, a_peak: NDArray, j
     return np.stack([t_jerk, t_const_acc, t_jerk, t_cruise, t_jerk, t_const_acc, t_jerk], axis=-1)
 
 
+class _SegmentStates(NamedTuple):
+    """Where each sample of ``n`` 7-segment moves lies: fields of shape (n, m)."""
+
+    tau_s: NDArray[np.float64]  # time into the segment holding the sample, s
+    jerk_mm_s3: NDArray[np.float64]  # that segment's jerk
+    acc0: NDArray[np.float64]  # the state at its start: mm/s², mm/s, mm
+    vel0: NDArray[np.float64]
+    pos0: NDArray[np.float64]
+    before: NDArray[np.bool_]  # t < 0
+    moving: NDArray[np.bool_]  # 0 <= t <= the move's end
+    after: NDArray[np.bool_]  # t > the move's end
+
+
+def _segment_states(durations_s: NDArray[np.float64], jerk_mm_s3: NDArray[np.float64],
+                    t_s: NDArray[np.float64]) -> _SegmentStates:
+    """Each sample's segment and the exactly integrated state at the segment's start."""
+    n = durations_s.shape[0]
+    starts = np.concatenate([np.zeros((n, 1)), np.cumsum(durations_s, axis=1)], axis=1)  # (n, 8)
+    jerks = jerk_mm_s3[:, None] * _JERK_SIGNS  # (n, 7)
+    # State (p, v, a) at each segment start, integrated exactly segment by segment.
+    p0, v0, a0 = np.zeros((n, 8)), np.zeros((n, 8)), np.zeros((n, 8))
+    for k in range(7):
+        dt, jk = durations_s[:, k], jerks[:, k]
+        a0[:, k + 1] = a0[:, k] + jk * dt
+        v0[:, k + 1] = v0[:, k] + a0[:, k] * dt + jk * dt**2 / 2
+        p0[:, k + 1] = p0[:, k] + v0[:, k] * dt + a0[:, k] * dt**2 / 2 + jk * dt**3 / 6
+    end = starts[:, -1:]
+    # The segment holding t: the last whose start is <= t (searchsorted "right", per row),
+    # counted one boundary at a time (no (n, m, 8) comparison array: φ asks for ~10⁵ samples).
+    count = np.zeros(t_s.shape, dtype=np.intp)
+    for k in range(starts.shape[1]):
+        count += starts[:, k : k + 1] <= t_s
+    seg = np.clip(count - 1, 0, 6)
+
+    def at_seg(table: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.take_along_axis(table, seg, axis=1)
+
+    tau = np.clip(t_s, 0.0, end) - at_seg(starts)
+    return _SegmentStates(tau, at_seg(jerks), at_seg(a0), at_seg(v0), at_seg(p0),
+                          t_s < 0.0, (t_s >= 0.0) & (t_s <= end), t_s > end)
+
+
+def _position_velocity(states: _SegmentStates, stroke_mm: NDArray[np.float64]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Position (mm) and velocity (mm/s) at the samples of :func:`_segment_states`."""
+    tau, jk, a_s, v_s, p_s = states.tau_s, states.jerk_mm_s3, states.acc0, states.vel0, states.pos0
+    vel = v_s + a_s * tau + jk * tau**2 / 2
+    pos = p_s + v_s * tau + a_s * tau**2 / 2 + jk * tau**3 / 6
+    pos = np.where(states.after, stroke_mm[:, None], np.where(states.before, 0.0, pos))
+    return pos, np.where(states.moving, vel, 0.0)
+
+
 def sample_moves(
     durations_s: NDArray[np.float64], jerk_mm_s3: NDArray[np.float64], stroke_mm: NDArray[np.float64],
     t_s: NDArray[np.float64],
@@ -203,32 +255,20 @@ def sample_moves(
     MoveSamples
         Fields of shape (n, m): mm, mm/s, mm/s², mm/s³.
     """
-    n = durations_s.shape[0]
-    starts = np.concatenate([np.zeros((n, 1)), np.cumsum(durations_s, axis=1)], axis=1)  # (n, 8)
-    jerks = jerk_mm_s3[:, None] * _JERK_SIGNS  # (n, 7)
-    # State (p, v, a) at each segment start, integrated exactly segment by segment.
-    p0, v0, a0 = np.zeros((n, 8)), np.zeros((n, 8)), np.zeros((n, 8))
-    for k in range(7):
-        dt, jk = durations_s[:, k], jerks[:, k]
-        a0[:, k + 1] = a0[:, k] + jk * dt
-        v0[:, k + 1] = v0[:, k] + a0[:, k] * dt + jk * dt**2 / 2
-        p0[:, k + 1] = p0[:, k] + v0[:, k] * dt + a0[:, k] * dt**2 / 2 + jk * dt**3 / 6
-    end = starts[:, -1:]
-    # The segment holding t: the last whose start is <= t (searchsorted "right", per row).
-    seg = np.clip(np.sum(starts[:, None, :] <= t_s[:, :, None], axis=2) - 1, 0, 6)
+    states = _segment_states(durations_s, jerk_mm_s3, t_s)
+    pos, vel = _position_velocity(states, stroke_mm)
+    acc = states.acc0 + states.jerk_mm_s3 * states.tau_s
+    return MoveSamples(pos, vel, np.where(states.moving, acc, 0.0),
+                       np.where(states.moving, states.jerk_mm_s3, 0.0))
 
-    def at_seg(table: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.take_along_axis(table, seg, axis=1)
 
-    tau = np.clip(t_s, 0.0, end) - at_seg(starts)
-    jk, a_s, v_s, p_s = at_seg(jerks), at_seg(a0), at_seg(v0), at_seg(p0)
-    acc = a_s + jk * tau
-    vel = v_s + a_s * tau + jk * tau**2 / 2
-    pos = p_s + v_s * tau + a_s * tau**2 / 2 + jk * tau**3 / 6
-    moving = (t_s >= 0.0) & (t_s <= end)
-    pos = np.where(t_s > end, stroke_mm[:, None], np.where(t_s < 0.0, 0.0, pos))
-    return MoveSamples(pos, np.where(moving, vel, 0.0), np.where(moving, acc, 0.0),
-                       np.where(moving, jk, 0.0))
+def move_position_velocity(
+    durations_s: NDArray[np.float64], jerk_mm_s3: NDArray[np.float64], stroke_mm: NDArray[np.float64],
+    t_s: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Position (mm) and velocity (mm/s) of :func:`sample_moves`, shape (n, m) each, without the
+    acceleration and jerk (what :func:`objectives.path.cycle_velocities` needs)."""
+    return _position_velocity(_segment_states(durations_s, jerk_mm_s3, t_s), stroke_mm)
 
 
 # ---------------------------------------------------------------- operator-only twins

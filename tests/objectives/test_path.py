@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from objectives.path import PAPER_PATH_MM, DoorPath, pick_place_cycle, sample_cycles
+from objectives.path import PAPER_PATH_MM, DoorPath, cycle_velocities, pick_place_cycle
 from objectives.profiles import reached_peaks
 
 
@@ -30,6 +30,12 @@ def test_arc_length_parameterisation_is_exact():
     # Numerical derivative of position agrees with the tangent.
     numeric = np.gradient(pos, s, axis=0)
     assert np.allclose(numeric[1:-1], tangent[1:-1], atol=1e-3)
+
+
+def test_tangent_alone_is_the_geometry_tangent():
+    for path in (DoorPath(blend_radius_mm=30.0), DoorPath(blend_radius_mm=0.0)):
+        s = np.linspace(-10.0, path.length_mm + 10.0, 5001)  # clipped at both ends
+        np.testing.assert_array_equal(path.tangent(s), path.geometry(s)[1])
 
 
 def test_sharp_corners_and_too_large_blend():
@@ -90,21 +96,20 @@ def test_batched_cycles_match_one_cycle_at_a_time():
     assert np.any(v_peak < X[:, 0]) and np.any(a_peak < X[:, 1])  # both short regimes covered
     assert np.any((v_peak < X[:, 0]) & (a_peak < X[:, 1]))
     phase = np.linspace(0.0, 1.0, 301, endpoint=False)
-    samples, period = sample_cycles(path, *X.T, 0.05, phase)
-    assert samples.acc_mm_s2.shape == (len(X), phase.size, 3) and period.shape == (len(X),)
+    vel, period = cycle_velocities(path, *X.T, 0.05, phase)
+    assert vel.shape == (len(X), phase.size, 3) and period.shape == (len(X),)
     for i, row in enumerate(X):
         cycle = pick_place_cycle(path, *row, 0.05)
         assert period[i] == pytest.approx(cycle.period_s, rel=1e-15)
-        one = cycle.sample(phase * cycle.period_s)
-        for got, want in zip(samples, one, strict=True):
-            np.testing.assert_allclose(got[i], want, rtol=1e-12, atol=1e-9 * np.abs(want).max())
+        want = cycle.sample(phase * cycle.period_s).vel_mm_s
+        np.testing.assert_allclose(vel[i], want, rtol=1e-12, atol=1e-9 * np.abs(want).max())
 
 
 def test_batched_cycles_refuse_bad_limits_and_dwell():
     with pytest.raises(ValueError, match="dwell_s"):
-        sample_cycles(DoorPath(), [2000.0], [5e4], [1e6], -0.1, [0.0])
+        cycle_velocities(DoorPath(), [2000.0], [5e4], [1e6], -0.1, [0.0])
     with pytest.raises(ValueError, match="a must be positive"):
-        sample_cycles(DoorPath(), [2000.0], [-5e4], [1e6], 0.05, [0.0])
+        cycle_velocities(DoorPath(), [2000.0], [-5e4], [1e6], 0.05, [0.0])
 
 
 def test_interval_mean_acceleration_is_the_velocity_change_and_smooths_only_the_blend_steps():
