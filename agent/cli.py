@@ -22,6 +22,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from adapters import AdapterError
+from agent.allocator import keep_freed_memory
 from agent.config import Config, ConfigError, load_config
 from agent.logs import quiet_libraries
 from agent.state import CampaignError, StateError, StateLock
@@ -587,6 +588,7 @@ def _one_line(exc: BaseException) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quietframe`` console script."""
     debug = False
+    keep_freed_memory()  # fewer page faults in φ and the GA; numbers unchanged (agent.allocator)
     try:
         args = build_parser().parse_args(argv)
         debug = getattr(args, "debug", False)

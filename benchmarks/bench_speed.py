@@ -248,12 +248,14 @@ def _replace_saves(text: str, lines: list[str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
+    from agent.allocator import keep_freed_memory
     from agent.logs import quiet_libraries
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--saves", action="store_true", help="measure the saves only")
     args = parser.parse_args(argv)
     quiet_libraries(load_ax=True)
+    keep_freed_memory()  # as the quietframe command does (agent.allocator)
     config = Config()
     if args.saves:
         with tempfile.TemporaryDirectory() as tmp:

@@ -106,9 +106,11 @@ def init_worker() -> None:
         torch.set_num_threads(1)
     except ImportError:
         pass
+    from agent.allocator import keep_freed_memory
     from benchmarks.ttt.methods import quiet_libraries
 
     quiet_libraries()
+    keep_freed_memory()  # as the quietframe command does
 
 
 def run_task(task: Task) -> dict[str, Any]:
