@@ -106,6 +106,12 @@ def init_worker() -> None:
         torch.set_num_threads(1)
     except ImportError:
         pass
+    # numpy's and scipy's OpenBLAS were loaded with the worker's imports, before the variables
+    # above: limit their pools now. Two threads per worker on a machine the other worker keeps
+    # busy made the frame fit's small SVDs twice as slow (60 against 31 µs, 200 × 6).
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
     from agent.allocator import keep_freed_memory
     from benchmarks.ttt.methods import quiet_libraries
 
