@@ -25,17 +25,12 @@ import numpy as np
 
 from adapters import Recording
 from agent.config import Config, parse_config
-from agent.model.priors import (
-    CellEstimate,
-    CycleTimePrior,
-    VibrationPrior,
-    cycle_time_prior_for,
-    identify_cell,
-)
 from agent.state import CampaignError, CampaignState, Trial, load_recordings
 from objectives.fitness import fused_fitness, vibration_range
 
-if TYPE_CHECKING:  # torch: imported where a surrogate is fitted
+if TYPE_CHECKING:  # torch: imported where a surrogate is fitted; scipy's signal and optimize
+    # (the priors' fits): where priors are made. `status` on a stored fit needs neither.
+    from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior
     from agent.model.surrogate import TwoKernelGPR
     from agent.transfer import Transfer
 
@@ -133,6 +128,8 @@ def physics_priors(
     -> repeats, filled as read) holds them. Without readable recordings, or when they do not
     show the frame, there is no vibration prior (logged as a warning).
     """
+    from agent.model.priors import CycleTimePrior, VibrationPrior, cycle_time_prior_for, identify_cell
+
     config = load_campaign_config(state, source)
     if config.campaign.surrogate != "physics":
         return Priors(cycle_time_prior_for(config), None, None)

@@ -26,3 +26,30 @@ def test_status_and_report_do_not_import_ax(tmp_path):
     assert seen["codes"] == [0, 0]
     assert (tmp_path / "report" / "index.html").is_file()
     assert seen["ax"] == []
+
+
+# status in a fresh process, then which of the heavy libraries that process imported.
+STATUS_IMPORTS = """
+import json, sys
+from agent.cli import main
+code = main(["status", sys.argv[1]])
+heavy = ("torch", "scipy.signal", "scipy.optimize", "scipy.stats")
+print(json.dumps({"code": code, "imported": [m for m in heavy if m in sys.modules]}))
+"""
+
+
+def test_status_on_a_stored_fit_imports_no_torch_and_no_scipy_fits(tmp_path):
+    # The campaign stores its surrogate's leave-one-out summary; status then reads the ledger
+    # and prints it: torch and scipy's signal, optimize and stats (the priors' fits, the
+    # features) cost seconds of imports it does not need (issue 16: status <= 1.5 s).
+    from agent.ledger import fit_surrogate
+    from agent.state import save_state
+
+    state_path = tmp_path / "S.json"
+    state = simulated_state(Config(), 5, state_path)
+    state.model_fit = {"completed": 5, "loo": fit_surrogate(state, str(state_path)).loo_summary()}
+    save_state(state_path, state)
+    out = subprocess.run([sys.executable, "-c", STATUS_IMPORTS, str(state_path)],
+                         check=True, capture_output=True, text=True)
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    assert seen == {"code": 0, "imported": []}
