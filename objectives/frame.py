@@ -459,7 +459,7 @@ def _one_period(
     edges, period = cycle_velocities(path, rows[:, 0], rows[:, 1], rows[:, 2], dwell_s,
                                      (np.arange(n_samples + 1) - 0.5) / n_samples)
     dt_s = (period / n_samples)[:, None, None]
-    return interval_mean_acc(edges, dt_s)[..., 1:] * 1e-3, period
+    return interval_mean_acc(edges[..., 1:], dt_s) * 1e-3, period  # Y and Z only
 
 
 def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:

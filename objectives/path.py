@@ -171,8 +171,9 @@ class DoorPath:
         return pos, d1, d2
 
     def tangent(self, s_mm: ArrayLike) -> NDArray[np.float64]:
-        """The unit tangent ``dpos/ds`` of :meth:`geometry` alone, shape (n, 3) (what a velocity
-        ``ṗ = p'(s)·ṡ`` needs; φ asks for it at ~10⁵ arc lengths per call)."""
+        """The unit tangent ``dpos/ds`` (dimensionless) of :meth:`geometry` alone at arc lengths
+        ``s_mm`` (n,), mm, shape (n, 3): what a velocity ``ṗ = p'(s)·ṡ`` needs (docs/method.md §1;
+        φ asks for it at ~10⁵ arc lengths per call)."""
         at = self._locate(s_mm)
         d1 = at.tangent
         if at.on_arc.size:

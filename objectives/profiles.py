@@ -228,8 +228,9 @@ def _position_velocity(states: _SegmentStates, stroke_mm: NDArray[np.float64]
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Position (mm) and velocity (mm/s) at the samples of :func:`_segment_states`."""
     tau, jk, a_s, v_s, p_s = states.tau_s, states.jerk_mm_s3, states.acc0, states.vel0, states.pos0
-    vel = v_s + a_s * tau + jk * tau**2 / 2
-    pos = p_s + v_s * tau + a_s * tau**2 / 2 + jk * tau**3 / 6
+    tau2 = tau**2
+    vel = v_s + a_s * tau + jk * tau2 / 2
+    pos = p_s + v_s * tau + a_s * tau2 / 2 + jk * tau**3 / 6
     pos = np.where(states.after, stroke_mm[:, None], np.where(states.before, 0.0, pos))
     return pos, np.where(states.moving, vel, 0.0)
 
@@ -266,8 +267,8 @@ def move_position_velocity(
     durations_s: NDArray[np.float64], jerk_mm_s3: NDArray[np.float64], stroke_mm: NDArray[np.float64],
     t_s: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Position (mm) and velocity (mm/s) of :func:`sample_moves`, shape (n, m) each, without the
-    acceleration and jerk (what :func:`objectives.path.cycle_velocities` needs)."""
+    """Position (mm) and velocity (mm/s) of :func:`sample_moves` (docs/method.md §1), shape (n, m)
+    each, without the acceleration and jerk (what :func:`objectives.path.cycle_velocities` needs)."""
     return _position_velocity(_segment_states(durations_s, jerk_mm_s3, t_s), stroke_mm)
 
 
