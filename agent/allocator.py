@@ -5,8 +5,8 @@ and free arrays of 1–20 MB thousands of times per proposal or polish. glibc's 
 such sizes from fresh ``mmap`` pages, or trims the top of its heap back to the system when
 they are freed, so every new array's pages fault in (and are zeroed by the kernel) again:
 about 30 000 minor page faults per physics proposal and 200 000 per polish of four targets,
-10–17 % of their wall time (benchmarks/results/speed.md). :func:`keep_freed_memory` keeps freed
-memory in the process for reuse instead. The numbers computed do not change, only where
+about a tenth of their wall time (benchmarks/results/speed_history.md). :func:`keep_freed_memory`
+keeps freed memory in the process for reuse instead. The numbers computed do not change, only where
 their arrays live; a campaign's memory stays at its peak instead of shrinking between calls
 (tens of MB).
 """
