@@ -491,10 +491,20 @@ class Campaign:
             self.warn(f"the trials measure another cell than [cell] says: {', '.join(mismatches)}; "
                       "the physics prior follows the measured one")
             warned = True
+        law = priors.frame_law
+        nonlinear = law is not None and law.significant
+        law_warned = bool(self.state.cell and self.state.cell.get("frame_law_warned"))
+        if nonlinear and not law_warned:
+            self.warn(f"the frame's main mode changes with its amplitude ({law.describe()}): bolted joints "
+                      "that slip? The physics prior models the frame as linear and ranks its quiet points "
+                      "less well")
+            law_warned = True
         z_gain = None if priors.vibration is None else priors.vibration.z_gain
         self.state.cell = {**priors.cell.as_record(), "mismatches": mismatches,
                            "profile": None if profile is None else profile.as_record(), "z_gain": z_gain,
-                           "warned": warned}
+                           "frame_law": None if law is None else {**law.as_record(), "significant": nonlinear,
+                                                                   "summary": law.describe()},
+                           "warned": warned, "frame_law_warned": law_warned}
 
     def polish_targets(
         self, targets: list[float] | None, *, confirm: bool = False, curve_points: int = 10

@@ -310,8 +310,10 @@ def _cell_line(cell: dict[str, Any]) -> str:
     z_gain = cell.get("z_gain")  # absent in states written before the vertical drive was fitted
     sign = "+" if (z_gain or 0.0) >= 0 else "−"
     drive = "" if z_gain is None else f"; frame driven by a_Y {sign} {abs(z_gain):.2f}·a_Z"
+    law = cell.get("frame_law")  # absent in states written before the ringing was read
+    nonlinear = f"; main frame mode not linear: {law['summary']}" if law and law["significant"] else ""
     measured = ", ".join(parts) or "not yet measured"
-    return escape(f"cell, configured vs measured: {measured} — {verdict}{drive}")
+    return escape(f"cell, configured vs measured: {measured} — {verdict}{drive}{nonlinear}")
 
 
 def _add_status(sub: argparse._SubParsersAction) -> None:

@@ -33,6 +33,7 @@ if TYPE_CHECKING:  # torch: imported where a surrogate is fitted; scipy's signal
     from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior
     from agent.model.surrogate import TwoKernelGPR
     from agent.transfer import Transfer
+    from objectives.backbone import AmplitudeLaw
 
 log = logging.getLogger(__name__)
 
@@ -109,11 +110,13 @@ def trial_recordings(
 
 @dataclass(frozen=True)
 class Priors:
-    """The physics priors of a campaign's surrogate and the cell they model (any may be None)."""
+    """The physics priors of a campaign's surrogate and the cell they model (any may be None),
+    with the main frame mode's amplitude law (:func:`~agent.model.priors.frame_amplitude_law`)."""
 
     cycle_time: CycleTimePrior | None
     vibration: VibrationPrior | None
     cell: CellEstimate | None
+    frame_law: AmplitudeLaw | None = None
 
 
 def physics_priors(
@@ -128,7 +131,13 @@ def physics_priors(
     -> repeats, filled as read) holds them. Without readable recordings, or when they do not
     show the frame, there is no vibration prior (logged as a warning).
     """
-    from agent.model.priors import CycleTimePrior, VibrationPrior, cycle_time_prior_for, identify_cell
+    from agent.model.priors import (
+        CycleTimePrior,
+        VibrationPrior,
+        cycle_time_prior_for,
+        frame_amplitude_law,
+        identify_cell,
+    )
 
     config = load_campaign_config(state, source)
     if config.campaign.surrogate != "physics":
@@ -145,7 +154,8 @@ def physics_priors(
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None
-    return Priors(CycleTimePrior.from_estimate(cell), vibration, cell)
+    law = None if vibration is None else frame_amplitude_law(vibration.frame, per_trial)
+    return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law)
 
 
 def fit_surrogate(

@@ -30,6 +30,7 @@ gradients in this mode (:func:`agent.model.acquisition.maximize`).
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
 from agent.memo import remembered
+from objectives.backbone import AmplitudeLaw, DecayWindows, fit_amplitude_law, free_decay_windows
 from objectives.cell_fit import (
     ProfileFilter,
     blended_path,
@@ -88,6 +90,10 @@ SPAN_ACCURACY = 0.01
 # Ours: the Y span is measured on the first trials only: it is a property of the cell, and each
 # trial costs a synthetic recording per pass of objectives.cell_fit.identify_y_span.
 MAX_SPAN_TRIALS = 6
+# Ours: frame_amplitude_law's band-pass centre grid (relative; the band is ±25 % wide) and the
+# recordings whose windows it remembers (256 trials of 4 repeats, a few kB each).
+BAND_CENTRE_STEP = 0.01
+DECAY_CACHE_SIZE = 1024
 
 
 @dataclass(frozen=True)
@@ -448,3 +454,31 @@ class VibrationPrior:
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
+
+
+def frame_amplitude_law(frame: ModalFrame, recordings: list[list[Recording]]) -> AmplitudeLaw | None:
+    """How the main mode of ``frame`` (its highest resonance peak ``|g|/2ζ``) changes with its
+    amplitude, from the free ringing after every repeat of ``recordings`` (one list per trial):
+    :func:`objectives.backbone.fit_amplitude_law`; None with too little ringing to tell
+    (docs/method.md §9.8).
+
+    The band-pass is centred on the mode's frequency rounded to a :data:`BAND_CENTRE_STEP` grid,
+    and each recording's windows are remembered by its content and that centre: the identified
+    mode moves by less than the step between proposals, so each is computed about once."""
+    main = max(frame.modes, key=lambda m: abs(m.gain) / (2.0 * m.damping))
+    step = math.log1p(BAND_CENTRE_STEP)
+    centre = math.exp(step * round(math.log(main.freq_hz) / step))
+    windows = []
+    for r in (r for recs in recordings for r in recs):
+        key = (hashlib.blake2b(r.frame_acc.tobytes() + b"|" + r.robot_acc.tobytes(), digest_size=16).digest(),
+               float(r.fs), centre)
+        found = _DECAY_WINDOWS.get(key)
+        if found is None:
+            found = free_decay_windows(r.frame_acc, r.robot_acc, r.fs, centre)
+            if len(_DECAY_WINDOWS) < DECAY_CACHE_SIZE:
+                _DECAY_WINDOWS[key] = found
+        windows.append(found)
+    return fit_amplitude_law(windows)
+
+
+_DECAY_WINDOWS: dict[tuple[bytes, float, float], DecayWindows] = {}

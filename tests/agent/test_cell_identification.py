@@ -154,6 +154,7 @@ def test_the_mismatch_line_appears_once_lands_in_the_state_and_the_ledger_record
     assert state.cell["warned"] and any(m.startswith("dwell 50 ms vs 80") for m in state.cell["mismatches"])
     assert state.cell["measured"]["stroke_mm"]["value"] == pytest.approx(512.0, rel=0.01)
     assert -0.5 <= state.cell["z_gain"] <= 0.5  # the vertical drive the prior used (0: none)
+    assert not state.cell["frame_law"]["significant"]  # a linear frame: nothing said of it
     model_trials = [t for t in state.trials if t.kind == "model"]
     assert model_trials and all(t.surrogate and t.surrogate["cycle_time"]["used"] in ("physics", "plain")
                                 for t in model_trials)
@@ -376,3 +377,52 @@ def test_the_frame_is_fitted_against_the_motion_the_prior_drives_it_with() -> No
     truth = cell.true_features_many(X_test)[1]
     better = truth <= np.median(truth)
     assert spearmanr(prior(X_test[better]), truth[better]).statistic > 0.95  # low-pass alone: 0.90
+
+
+# --------------------------------------------------------------------------- a frame that is not linear
+# The bolted-joint frame of the benchmark (benchmarks/ttt/problems.py, nonlinear_frame).
+BOLTED = {"frame": {"modes": [{"freq_hz": 7.6, "damping": 0.02, "gain": 0.01, "stiffness_ratio": 0.7,
+                               "damping_growth": 0.02, "ref_amplitude_m_s2": 0.5},
+                              {"freq_hz": 21.0, "damping": 0.03, "gain": 0.004}]}}
+
+
+def _frame_campaign(tmp_path: Path, budget: int, options: dict, said: list[str]):
+    from agent.campaign import Campaign
+
+    config = parse_config({"campaign": {"budget": budget, "repeats": 2, "confirm_repeats": 2, "seed": 0},
+                           "objective": {"cycle_time_max_s": 0.8}})
+    return Campaign(config, tmp_path / "S.json", adapter_factory=lambda _: SimulatedCell(options, seed=0),
+                    warn=said.append)
+
+
+def test_a_bolted_joint_frame_is_said_once_kept_in_the_state_and_shown_by_status(tmp_path) -> None:
+    """The ringing after the stops shows the main mode softening: one line, across a resume."""
+    from rich.text import Text
+
+    from agent.cli import _cell_line
+    from agent.state import load_state
+
+    said: list[str] = []
+    _frame_campaign(tmp_path, 4, BOLTED, said).run()
+    _frame_campaign(tmp_path, 5, BOLTED, said).run()  # resumed with a larger budget
+    assert len(said) == 1 and "\n" not in said[0], said
+    assert "the frame's main mode changes with its amplitude (7.6" in said[0]
+    law = load_state(tmp_path / "S.json").cell["frame_law"]
+    assert law["significant"] and law["freq_hz"][0] == pytest.approx(7.6, abs=0.1)
+    assert -0.09 < law["freq_hz"][-1] / law["freq_hz"][0] - 1 < -0.03
+    cell = load_state(tmp_path / "S.json").cell
+    assert Text.from_markup(_cell_line(cell)).plain.endswith(f"main frame mode not linear: {law['summary']}")
+
+
+
+def test_the_ringing_of_each_recording_is_read_once_while_the_mode_moves_little() -> None:
+    from agent.model import priors
+
+    cell = SimulatedCell(BOLTED, seed=0)
+    _, _, recordings = _measure(cell, THREE)
+    frame = ModalFrame((FrameMode(7.0, 0.05, 0.01), FrameMode(21.0, 0.03, 0.004)))
+    law = priors.frame_amplitude_law(frame, recordings)
+    assert law is not None and law.significant
+    known = len(priors._DECAY_WINDOWS)
+    moved = ModalFrame((FrameMode(7.01, 0.05, 0.01), FrameMode(21.0, 0.03, 0.004)))
+    assert priors.frame_amplitude_law(moved, recordings) == law and len(priors._DECAY_WINDOWS) == known

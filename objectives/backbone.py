@@ -1,0 +1,240 @@
+"""The main frame mode's frequency and damping against its amplitude, from the free ringing.
+
+docs/method.md §3 models the frame as linear modes. A frame held by bolted joints is not: the
+joints stick at small amplitude and slip at large, so the frame softens and damps more the
+harder it shakes. A linear mode fitted to such trials takes their average frequency and
+damping (the nonlinear benchmark cell: ζ 0.06 where the joint has 0.02 when quiet), and
+places the quiet valleys that a campaign looks for where they are not (docs/method.md §9.8).
+
+Every recording shows the law directly: after the robot stops, the frame rings freely for
+≈ 3 s (docs/method.md §4), through every amplitude from its last peak down to the noise. Cut
+into windows, the main mode's ringing gives one (amplitude, frequency, damping) sample per
+window — the mode's *backbone*:
+
+* :func:`free_decay_windows`: one recording's samples. The frame IMU after the stop,
+  band-passed around the mode, its analytic signal (Hilbert; both in one FFT pair); per window
+  the frequency is the slope of the unwrapped phase, the damping that of the log-envelope, the amplitude the
+  envelope's geometric mean, and the phase fit's residual says whether the window is one clean
+  decaying tone (noise or a neighbouring mode's beating make it wander).
+* :func:`fit_amplitude_law`: straight lines ``f(A) = f₀ + f₁·A`` and ``ζ(A) = ζ₀ + ζ₁·A``
+  fitted to the clean windows of all recordings (ordinary least squares), used only within the
+  amplitudes the windows cover. :attr:`AmplitudeLaw.significant` is the gate: a frequency that
+  changes by at least :data:`MIN_FREQUENCY_CHANGE` over that range with a slope
+  :data:`MIN_T_STATISTIC` standard errors from zero. On the linear benchmark cells (the
+  project's modes, rocking, heavy noise and knocks, MuJoCo's frame) the change is below 1 %
+  with |t| < 2; on the bolted-joint cell 6 % with |t| ≈ 15.
+
+The physics prior's frame stays linear (docs/method.md §9.8 says why); a campaign reports a
+significant law, since a prior built on linear modes ranks the quiet points of such a frame
+less well (docs/method.md §9.8).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import fft as sp_fft
+
+from objectives.features import as_signal, check_fs, motion_bounds
+
+# Ours: the ringing is read from this long after the platform IMU's motion ends (the arm's own
+# settling), in windows of this length (4–5 periods of a 7 Hz mode: a phase slope to ≈ 0.1 %).
+SETTLE_S = 0.15
+WINDOW_S = 0.6
+# Ours: the band-pass around the mode, as fractions of its frequency: wide enough for a
+# softening or stiffening of ±20 %, narrow enough to leave out modes 40 % away.
+BAND = (0.75, 1.3)
+# Ours: the analytic signal's last samples, where the band-pass and the Hilbert transform
+# wrap round, are left out.
+EDGE_S = 0.1
+# Ours: a window is one clean decaying tone when its phase departs from a straight line by less
+# than this RMS, rad (noise over a weak tail, or beating with a neighbouring mode, exceed it).
+MAX_PHASE_RMS_RAD = 0.1
+# Ours: a law needs this many clean windows (a few recordings' tails).
+MIN_WINDOWS = 12
+# Ours: the gate (module docstring): a relative frequency change over the windows' amplitudes
+# and the slope's t-statistic.
+MIN_FREQUENCY_CHANGE = 0.03
+MIN_T_STATISTIC = 5.0
+# Ours: the damping the law may give, as objectives.frame.DAMPING_BOUNDS.
+DAMPING_LIMITS = (0.002, 0.3)
+
+
+def _band_analytic(x: NDArray[np.float64], fs_hz: float, freq_hz: float) -> NDArray[np.complex128]:
+    """The analytic signal of ``x`` band-passed around ``freq_hz`` (:data:`BAND`), shape of ``x``.
+
+    One FFT pair: the positive frequencies doubled (Hilbert) times the zero-phase magnitude
+    ``1/(1 + q⁴)``, ``q = (f² − f_l f_h)/(f (f_h − f_l))``, of a 2nd-order Butterworth band-pass
+    run forward and back; zero-padded to twice the length against wrap-round.
+    """
+    n = x.size
+    n_fft = sp_fft.next_fast_len(2 * n)
+    f = sp_fft.fftfreq(n_fft, 1.0 / fs_hz)
+    lo, hi = BAND[0] * freq_hz, BAND[1] * freq_hz
+    gain = np.zeros(n_fft)
+    pos = f > 0
+    q = (f[pos] ** 2 - lo * hi) / (f[pos] * (hi - lo))
+    gain[pos] = 2.0 / (1.0 + q**4)
+    return sp_fft.ifft(sp_fft.fft(x, n_fft) * gain)[:n]
+
+
+@dataclass(frozen=True)
+class DecayWindows:
+    """The free-decay samples of one recording (:func:`free_decay_windows`), one per window.
+
+    Attributes
+    ----------
+    amplitude_m_s2, freq_hz, damping, phase_rms_rad : ndarray of shape (k,)
+        The envelope's geometric mean (m/s²), the frequency (Hz), the damping ratio and the
+        phase fit's RMS residual (rad) of each window.
+    """
+
+    amplitude_m_s2: NDArray[np.float64]
+    freq_hz: NDArray[np.float64]
+    damping: NDArray[np.float64]
+    phase_rms_rad: NDArray[np.float64]
+
+    @property
+    def clean(self) -> NDArray[np.bool_]:
+        """Windows that are one clean decaying tone (:data:`MAX_PHASE_RMS_RAD`)."""
+        return self.phase_rms_rad < MAX_PHASE_RMS_RAD
+
+
+def free_decay_windows(
+    frame_acc: ArrayLike, platform_acc: ArrayLike, fs_hz: float, freq_hz: float, *,
+    window_s: float = WINDOW_S,
+) -> DecayWindows:
+    """The main mode's free ringing in one recording, window by window (module docstring).
+
+    Parameters
+    ----------
+    frame_acc, platform_acc : array_like of shape (n,)
+        The frame IMU and the platform IMU of one repeat, m/s², one clock.
+    fs_hz : float
+        Their sampling rate, Hz.
+    freq_hz : float
+        The mode's frequency (e.g. the identified linear frame's), Hz: the band-pass's centre.
+    window_s : float
+        Window length, s.
+
+    Returns
+    -------
+    DecayWindows
+        Empty when the recording has no motion or no whole window of ringing after it.
+    """
+    frame = as_signal("frame_acc", frame_acc)
+    platform = as_signal("platform_acc", platform_acc)
+    fs = check_fs(fs_hz)
+    if frame.size != platform.size:
+        raise ValueError(f"frame_acc has {frame.size} samples, platform_acc {platform.size}")
+    if not (math.isfinite(freq_hz) and 0 < BAND[1] * freq_hz < fs / 2):
+        raise ValueError(f"freq_hz must be positive and below {fs / 2 / BAND[1]:.3g} Hz, got {freq_hz!r}")
+    empty = DecayWindows(*(np.zeros(0) for _ in range(4)))
+    try:
+        stop = motion_bounds(platform, fs)[1]
+    except ValueError:  # no motion: nothing rings after it
+        return empty
+    n = round(window_s * fs)
+    starts = np.arange(stop + round(SETTLE_S * fs), frame.size - round(EDGE_S * fs) - n + 1, n)
+    if n < 8 or starts.size == 0:
+        return empty
+    analytic = _band_analytic(frame - np.median(frame), fs, freq_hz)
+    index = starts[:, None] + np.arange(n)
+    phase = np.unwrap(np.angle(analytic))[index]
+    log_env = np.log(np.maximum(np.abs(analytic), 1e-12))[index]
+    t = (np.arange(n) - (n - 1) / 2) / fs  # centred: slopes and intercepts decouple
+    tt = float(t @ t)
+    phase_slope = (phase - phase.mean(axis=1, keepdims=True)) @ t / tt
+    residual = phase - phase.mean(axis=1, keepdims=True) - phase_slope[:, None] * t
+    freq = phase_slope / (2.0 * np.pi)
+    decay = -(log_env @ t) / tt
+    with np.errstate(divide="ignore", invalid="ignore"):
+        damping = np.where(freq > 0, decay / (2.0 * np.pi * freq), np.nan)
+    return DecayWindows(np.exp(log_env.mean(axis=1)), freq, damping,
+                        np.sqrt(np.mean(residual**2, axis=1)))
+
+
+@dataclass(frozen=True)
+class AmplitudeLaw:
+    """A mode's frequency and damping against its amplitude, piecewise linear between knots.
+
+    :func:`fit_amplitude_law` gives two knots: the ends of the ringing's straight lines.
+
+    Attributes
+    ----------
+    amplitude_m_s2, freq_hz, damping : tuple of float
+        The knots (amplitudes increasing, m/s²) and the frequency (Hz) and damping ratio at
+        each; outside them the law holds its end values.
+    freq_slope_hz, freq_t : float
+        The ringing's frequency slope (Hz per m/s²) and that slope over its standard error.
+    n_windows : int
+        Clean windows fitted.
+    """
+
+    amplitude_m_s2: tuple[float, ...]
+    freq_hz: tuple[float, ...]
+    damping: tuple[float, ...]
+    freq_slope_hz: float
+    freq_t: float
+    n_windows: int
+
+    def at(self, amplitude_m_s2: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Frequency (Hz) and damping ratio at amplitudes (m/s², any shape), each of that shape."""
+        amp = np.asarray(amplitude_m_s2, dtype=float)
+        return np.interp(amp, self.amplitude_m_s2, self.freq_hz), np.interp(amp, self.amplitude_m_s2,
+                                                                             self.damping)
+
+    @property
+    def frequency_change(self) -> float:
+        """Relative frequency change from the least to the greatest amplitude."""
+        return float((self.freq_hz[-1] - self.freq_hz[0]) / self.freq_hz[0])
+
+    @property
+    def significant(self) -> bool:
+        """The gate of the module docstring: a change large and clear enough to model."""
+        return abs(self.frequency_change) >= MIN_FREQUENCY_CHANGE and abs(self.freq_t) >= MIN_T_STATISTIC
+
+    def describe(self) -> str:
+        """One line: the frequency and damping at the least and the greatest amplitude."""
+        ends = [f"{self.freq_hz[k]:.2f} Hz, ζ {self.damping[k]:.3f} at {self.amplitude_m_s2[k]:.2g} m/s²"
+                for k in (0, -1)]
+        return f"{ends[0]} → {ends[1]} ({100 * self.frequency_change:+.1f} %)"
+
+    def as_record(self) -> dict[str, Any]:
+        """Plain JSON data; :meth:`from_record` is its inverse."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_record(cls, data: dict[str, Any]) -> AmplitudeLaw:
+        return cls(**{k: tuple(float(x) for x in v) if isinstance(v, list) else v for k, v in data.items()})
+
+
+def fit_amplitude_law(windows: Sequence[DecayWindows]) -> AmplitudeLaw | None:
+    """``f(A)`` and ``ζ(A)`` fitted to the clean windows of ``windows`` (module docstring).
+
+    Returns None with fewer than :data:`MIN_WINDOWS` clean windows or amplitudes that do not
+    spread (nothing to fit a slope to).
+    """
+    clean = [w for w in windows if w.amplitude_m_s2.size]
+    if not clean:
+        return None
+    amp, freq, damping, ok = (np.concatenate(c) for c in zip(
+        *((w.amplitude_m_s2, w.freq_hz, w.damping, w.clean & np.isfinite(w.damping)) for w in clean),
+        strict=True))
+    amp, freq, damping = amp[ok], freq[ok], damping[ok]
+    if amp.size < MIN_WINDOWS or not np.ptp(amp) > 0:
+        return None
+    design = np.column_stack([np.ones_like(amp), amp])
+    (f0, f1), *_ = np.linalg.lstsq(design, freq, rcond=None)
+    (z0, z1), *_ = np.linalg.lstsq(design, damping, rcond=None)
+    sigma2 = float(np.sum((freq - design @ np.array([f0, f1])) ** 2) / (amp.size - 2))
+    se = math.sqrt(sigma2 / float(np.sum((amp - amp.mean()) ** 2)))
+    t = float(f1 / se) if se > 0 else math.copysign(math.inf, f1)
+    ends = np.array([amp.min(), amp.max()])
+    return AmplitudeLaw(tuple(ends.tolist()), tuple((f0 + f1 * ends).tolist()),
+                        tuple(np.clip(z0 + z1 * ends, *DAMPING_LIMITS).tolist()), float(f1), t, int(amp.size))

@@ -1,0 +1,107 @@
+"""The main mode's amplitude law from its free ringing (objectives.backbone, docs/method.md §9.8).
+
+The gate is tested on the real simulated cells: the bolted-joint benchmark cell (a softening
+main mode integrated in time) against linear ones with noise, knocks and a rocking mode.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from adapters import MotionParams
+from benchmarks.ttt.problems import all_problems
+from objectives.backbone import (
+    MIN_WINDOWS,
+    AmplitudeLaw,
+    DecayWindows,
+    fit_amplitude_law,
+    free_decay_windows,
+)
+
+FS_HZ = 200.0
+
+
+def _ringing(freq_of_amplitude, amp0: float = 0.8, damping: float = 0.02, seconds: float = 3.5,
+             noise: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A platform burst of 1 s, then rest; the frame rings after it with its frequency a function
+    of the envelope (integrated phase), exponentially decaying."""
+    rng = np.random.default_rng(seed)
+    n_move, n_ring = int(FS_HZ), int(seconds * FS_HZ)
+    t = np.arange(n_ring) / FS_HZ
+    env = amp0 * np.exp(-2 * np.pi * 7.5 * damping * t)
+    phase = 2 * np.pi * np.cumsum(freq_of_amplitude(env)) / FS_HZ
+    platform = np.concatenate([3.0 * np.sin(2 * np.pi * 1.5 * np.arange(n_move) / FS_HZ), np.zeros(n_ring)])
+    frame = np.concatenate([np.zeros(n_move), env * np.cos(phase)])
+    return frame + noise * rng.standard_normal(frame.size), platform + noise * rng.standard_normal(frame.size)
+
+
+def test_a_linear_mode_rings_at_its_frequency_and_damping_and_passes_no_gate():
+    frame, platform = _ringing(lambda a: np.full_like(a, 7.5), noise=0.002)
+    w = free_decay_windows(frame, platform, FS_HZ, 7.6)
+    assert w.amplitude_m_s2.size >= 4 and np.all(w.clean)
+    assert np.all(np.diff(w.amplitude_m_s2) < 0)  # a decay, window by window
+    assert np.allclose(w.freq_hz, 7.5, rtol=2e-3)
+    assert np.allclose(w.damping, 0.02, rtol=0.1)
+    law = fit_amplitude_law([w] * 4)
+    assert law is not None and abs(law.frequency_change) < 0.005 and not law.significant
+
+
+def test_a_softening_mode_gives_its_slope_and_passes_the_gate():
+    """f = 7.6 − 0.8·A Hz: the fitted slope within 5 %, the change over 0.05–0.7 m/s² ≈ −7 %."""
+    records = [_ringing(lambda a: 7.6 - 0.8 * a, amp0=a0, seed=k)
+               for k, a0 in enumerate((0.7, 0.5, 0.3, 0.6))]
+    law = fit_amplitude_law([free_decay_windows(f, p, FS_HZ, 7.3) for f, p in records])
+    assert law is not None and law.n_windows >= MIN_WINDOWS
+    assert law.freq_slope_hz == pytest.approx(-0.8, rel=0.05)
+    assert law.significant and law.frequency_change < -0.03
+    f, _ = law.at([0.0, 10.0])  # held at the ends of the amplitudes fitted
+    assert f[0] == law.freq_hz[0] and f[1] == law.freq_hz[-1]
+
+
+def test_no_motion_or_no_ringing_gives_no_windows_and_too_few_windows_no_law():
+    quiet = np.zeros(600)
+    assert free_decay_windows(quiet, quiet, FS_HZ, 7.6).amplitude_m_s2.size == 0
+    frame, platform = _ringing(lambda a: np.full_like(a, 7.5), seconds=0.5)  # shorter than a window
+    assert free_decay_windows(frame, platform, FS_HZ, 7.6).amplitude_m_s2.size == 0
+    one = DecayWindows(np.array([0.5, 0.3]), np.array([7.0, 7.2]), np.array([0.02, 0.02]), np.zeros(2))
+    assert fit_amplitude_law([one]) is None and fit_amplitude_law([]) is None
+    with pytest.raises(ValueError, match="freq_hz must be positive"):
+        free_decay_windows(frame, platform, FS_HZ, 90.0)
+    with pytest.raises(ValueError, match="samples"):
+        free_decay_windows(frame, platform[:-1], FS_HZ, 7.6)
+
+
+def test_the_law_goes_through_json_and_says_its_ends_in_one_line():
+    law = AmplitudeLaw((0.02, 0.4), (7.6, 7.2), (0.02, 0.035), -1.0, -15.0, 60)
+    assert AmplitudeLaw.from_record(json.loads(json.dumps(law.as_record()))) == law
+    f, z = law.at([0.0, 0.21, 2.0])
+    assert np.allclose(f, [7.6, 7.4, 7.2]) and np.allclose(z, [0.02, 0.0275, 0.035])
+    assert law.describe() == "7.60 Hz, ζ 0.020 at 0.02 m/s² → 7.20 Hz, ζ 0.035 at 0.4 m/s² (-5.3 %)"
+
+
+@pytest.fixture(scope="module")
+def laws():
+    """The fitted law of four random trials (4 repeats) per benchmark cell, seed 0."""
+    out = {}
+    for name, freq_hz in (("nonlinear_frame", 7.6), ("paper", 7.6), ("coupled_rocking", 7.6),
+                          ("noisy_outliers", 8.4)):
+        problem = all_problems()[name]
+        cell, box = problem.simulator(0), problem.bounds()
+        units = np.random.default_rng(1).random((4, 3))
+        windows = [free_decay_windows(r.frame_acc, r.robot_acc, r.fs, freq_hz)
+                   for u in units for r in cell.run_trial(MotionParams(*(box[0] + u * np.ptp(box, 0))),
+                                                          repeats=4)]
+        out[name] = fit_amplitude_law(windows)
+    return out
+
+
+def test_the_gate_opens_on_the_bolted_joint_cell_only(laws):
+    """The simulator's joint (ρ = 0.7 reached half-way at 0.5 m/s²) softens 7.6 → ≈ 7.1 Hz over
+    the ringing's amplitudes; the linear cells' main modes move by well under 1 %."""
+    nonlinear = laws.pop("nonlinear_frame")
+    assert nonlinear.significant and -0.09 < nonlinear.frequency_change < -0.03
+    assert nonlinear.freq_hz[0] == pytest.approx(7.6, abs=0.1)
+    assert nonlinear.damping[-1] > nonlinear.damping[0]  # the joint damps more when it slips
+    for name, law in laws.items():
+        assert law is not None and abs(law.frequency_change) < 0.015 and not law.significant, name
