@@ -496,8 +496,7 @@ class Campaign:
         law_warned = bool(self.state.cell and self.state.cell.get("frame_law_warned"))
         if nonlinear and not law_warned:
             self.warn(f"the frame's main mode changes with its amplitude ({law.describe()}): bolted joints "
-                      "that slip? The physics prior models the frame as linear and ranks its quiet points "
-                      "less well")
+                      "that slip? The physics prior follows the measured law")
             law_warned = True
         z_gain = None if priors.vibration is None else priors.vibration.z_gain
         self.state.cell = {**priors.cell.as_record(), "mismatches": mismatches,

@@ -143,7 +143,8 @@ def confirmation(campaign: Campaign, polished: Polished) -> Proposal:
 def surrogate_choice(gp: TwoKernelGPR, *, explore: bool = False) -> dict[str, dict[str, Any]]:
     """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``);
     ``explore``: the vibration's prior was left out on purpose (:func:`explores`), marked
-    ``"explore": True``."""
+    ``"explore": True``; a vibration prior whose main mode follows the measured amplitude law
+    is marked ``"amplitude_law": True``."""
     from agent.model.surrogate import OUTPUTS
 
     out: dict[str, dict[str, Any]] = {}
@@ -153,6 +154,8 @@ def surrogate_choice(gp: TwoKernelGPR, *, explore: bool = False) -> dict[str, di
         out[name] = {"used": "plain" if prior is None else getattr(prior, "label", "physics")}
         if choice is not None:
             out[name].update(lpd_physics=choice["lpd_prior"], lpd_plain=choice["lpd_plain"])
+    if getattr(gp.vibration_prior_, "amplitude_law", None) is not None:
+        out["vibration"]["amplitude_law"] = True  # its main mode integrated in time (method §9.8)
     if explore:
         out["vibration"]["explore"] = True
     return out

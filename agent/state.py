@@ -108,7 +108,8 @@ class Trial(_Data):
     expected_improvement: float | None = None  # of a model trial (agent/model/acquisition.py)
     # The surrogate that chose a model trial, per output: {"used": "physics" | "plain", and the
     # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats)};
-    # "explore": true where [campaign] explore_every left the vibration prior out.
+    # "explore": true where [campaign] explore_every left the vibration prior out;
+    # "amplitude_law": true where that prior integrated the frame's nonlinear main mode.
     surrogate: dict[str, dict[str, Any]] | None = None
     # This row's JSON as the state file holds it (see :meth:`json_text`); cleared on assignment.
     _json: str | None = PrivateAttr(default=None)

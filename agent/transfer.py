@@ -46,6 +46,7 @@ from adapters import Recording
 from agent.config import Config, ConfigError, parse_config
 from agent.model.priors import CellEstimate, CycleTimePrior, VibrationPrior
 from agent.state import CampaignState, StateError, load_state
+from objectives.backbone import AmplitudeLaw
 from objectives.cell_fit import ProfileFilter
 from objectives.frame import ModalFrame
 from objectives.path import DoorPath
@@ -189,19 +190,23 @@ class Source:
 def _vibration_record(prior: VibrationPrior) -> dict[str, Any]:
     """A :class:`~agent.model.priors.VibrationPrior` as plain JSON data: its fields, the path
     as ``path_mm`` and ``blend_radius_mm``, the frame as its modes, the profile's filter as its
-    fields."""
+    fields, the frame's amplitude law as its record."""
     record = {f.name: getattr(prior, f.name) for f in fields(prior)
-              if f.name not in ("path", "frame", "profile")}
+              if f.name not in ("path", "frame", "profile", "amplitude_law")}
+    law = prior.amplitude_law
     return {**record, "path_mm": np.asarray(prior.path.points_mm, dtype=float).tolist(),
             "blend_radius_mm": float(prior.path.blend_radius_mm), "frame": prior.frame.as_options(),
-            "profile": None if prior.profile is None else asdict(prior.profile)}
+            "profile": None if prior.profile is None else asdict(prior.profile),
+            "amplitude_law": None if law is None else law.as_record()}
 
 
 def _vibration_from_record(data: dict[str, Any]) -> VibrationPrior:
     """The inverse of :func:`_vibration_record`; a record of before the profile's shape was
-    fitted keeps its critically damped low-pass (``profile_bandwidth_hz``)."""
+    fitted keeps its critically damped low-pass (``profile_bandwidth_hz``); one of before the
+    amplitude law has a linear frame."""
     rest = {k: v for k, v in data.items()
-            if k not in ("path_mm", "blend_radius_mm", "frame", "profile", "profile_bandwidth_hz")}
+            if k not in ("path_mm", "blend_radius_mm", "frame", "profile", "profile_bandwidth_hz",
+                         "amplitude_law")}
     path = DoorPath(np.asarray(data["path_mm"], dtype=float), float(data["blend_radius_mm"]))
     if data.get("profile") is not None:
         profile: ProfileFilter | None = ProfileFilter(**data["profile"])
@@ -209,7 +214,9 @@ def _vibration_from_record(data: dict[str, Any]) -> VibrationPrior:
         profile = ProfileFilter(0.0, float(data["profile_bandwidth_hz"]), 1.0)
     else:
         profile = None
-    return VibrationPrior(path=path, frame=ModalFrame.from_options(data["frame"]), profile=profile, **rest)
+    law = None if data.get("amplitude_law") is None else AmplitudeLaw.from_record(data["amplitude_law"])
+    return VibrationPrior(path=path, frame=ModalFrame.from_options(data["frame"]), profile=profile,
+                          amplitude_law=law, **rest)
 
 
 class TransferredPrior:
@@ -338,7 +345,8 @@ class Transfer:
         if not isinstance(old, VibrationPrior):
             return None
         moved = VibrationPrior(cell.path, cell.dwell_s, old.frame, old.floor_m_s2, cell.n_cycles,
-                               cell.lowpass_hz, old.profile, old.z_gain)
+                               cell.lowpass_hz, old.profile, old.z_gain, old.amplitude_law,
+                               old.law_mode)
         return TransferredPrior(moved, floor, str(source.path))
 
     # -- proposals ----------------------------------------------------------------------------

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -163,7 +163,8 @@ def free_decay_windows(
 class AmplitudeLaw:
     """A mode's frequency and damping against its amplitude, piecewise linear between knots.
 
-    :func:`fit_amplitude_law` gives two knots: the ends of the ringing's straight lines.
+    :func:`fit_amplitude_law` gives two knots, the ends of the ringing's straight lines;
+    :meth:`anchored` adds the forced trials' own above them.
 
     Attributes
     ----------
@@ -191,18 +192,27 @@ class AmplitudeLaw:
 
     @property
     def frequency_change(self) -> float:
-        """Relative frequency change from the least to the greatest amplitude."""
-        return float((self.freq_hz[-1] - self.freq_hz[0]) / self.freq_hz[0])
+        """Relative frequency change over the ringing's amplitudes (the first two knots)."""
+        return float((self.freq_hz[1] - self.freq_hz[0]) / self.freq_hz[0])
 
     @property
     def significant(self) -> bool:
         """The gate of the module docstring: a change large and clear enough to model."""
         return abs(self.frequency_change) >= MIN_FREQUENCY_CHANGE and abs(self.freq_t) >= MIN_T_STATISTIC
 
+    def anchored(self, amplitude_m_s2: float, freq_hz: float, damping: float) -> AmplitudeLaw:
+        """The law with a knot at the forced trials' typical amplitude when it lies above the
+        ringing's: the identified linear mode (``freq_hz``, ``damping``) is what the trials say
+        there, and the ringing's line is not extrapolated past it (docs/method.md §9.8)."""
+        if not amplitude_m_s2 > self.amplitude_m_s2[-1]:
+            return self
+        return replace(self, amplitude_m_s2=(*self.amplitude_m_s2, float(amplitude_m_s2)),
+                       freq_hz=(*self.freq_hz, float(freq_hz)), damping=(*self.damping, float(damping)))
+
     def describe(self) -> str:
-        """One line: the frequency and damping at the least and the greatest amplitude."""
+        """One line: the frequency and damping at the ends of the ringing's amplitudes."""
         ends = [f"{self.freq_hz[k]:.2f} Hz, ζ {self.damping[k]:.3f} at {self.amplitude_m_s2[k]:.2g} m/s²"
-                for k in (0, -1)]
+                for k in (0, 1)]
         return f"{ends[0]} → {ends[1]} ({100 * self.frequency_change:+.1f} %)"
 
     def as_record(self) -> dict[str, Any]:
@@ -238,3 +248,51 @@ def fit_amplitude_law(windows: Sequence[DecayWindows]) -> AmplitudeLaw | None:
     ends = np.array([amp.min(), amp.max()])
     return AmplitudeLaw(tuple(ends.tolist()), tuple((f0 + f1 * ends).tolist()),
                         tuple(np.clip(z0 + z1 * ends, *DAMPING_LIMITS).tolist()), float(f1), t, int(amp.size))
+
+
+def backbone_mode_acc(drive_m_s2: ArrayLike, step_s: ArrayLike, gain: float, law: AmplitudeLaw
+                      ) -> NDArray[np.float64]:
+    """Acceleration ``q̈`` (m/s², shape (n, m)) of one mode whose frequency and damping follow
+    ``law`` in its amplitude, driven from rest (docs/method.md §9.8)::
+
+        q̈ + 2ζ(Â)ω(Â) q̇ + ω(Â)² q = −g u,    Â = ω·√(ω²q² + q̇²)
+
+    ``Â`` is the acceleration amplitude the mode's state ``(q, q̇)`` would ring with; its free
+    decay follows the law's backbone. Classical RK4 with ``ω`` and ``ζ`` held over each step (at
+    the step's start), the drive linear between samples, rows (candidates) in parallel.
+
+    Parameters
+    ----------
+    drive_m_s2 : array_like of shape (n, m)
+        ``u``, m/s², each row on its own clock.
+    step_s : array_like of shape (n,)
+        Each row's sample step, s.
+    gain : float
+        Modal gain ``g``.
+    law : AmplitudeLaw
+        ``f(A)``, ``ζ(A)``.
+    """
+    force = -gain * np.asarray(drive_m_s2, dtype=float)
+    h = np.asarray(step_s, dtype=float)
+    q = np.zeros(force.shape[0])
+    v = np.zeros_like(q)
+    w = np.full_like(q, 2.0 * np.pi * float(law.freq_hz[0]))
+    out = np.empty_like(force)
+    for k in range(force.shape[1] - 1):
+        freq, damping = law.at(w * np.sqrt((w * q) ** 2 + v * v))
+        w = 2.0 * np.pi * freq
+        k2, c = w * w, 2.0 * damping * w
+        u0, u1 = force[:, k], force[:, k + 1]
+        um = 0.5 * (u0 + u1)
+        a1 = u0 - c * v - k2 * q
+        out[:, k] = a1
+        v2 = v + 0.5 * h * a1
+        a2 = um - c * v2 - k2 * (q + 0.5 * h * v)
+        v3 = v + 0.5 * h * a2
+        a3 = um - c * v3 - k2 * (q + 0.5 * h * v2)
+        v4 = v + h * a3
+        a4 = u1 - c * v4 - k2 * (q + h * v3)
+        q = q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+        v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    out[:, -1] = force[:, -1] - c * v - k2 * q if force.shape[1] > 1 else force[:, -1]
+    return out

@@ -41,6 +41,7 @@ from scipy import fft as sp_fft
 from scipy import optimize
 from scipy import signal as sps
 
+from objectives.backbone import AmplitudeLaw, backbone_mode_acc
 from objectives.cell_fit import ProfileFilter
 from objectives.features import as_signal, check_band, check_fs, frequency_response
 from objectives.path import DoorPath, cycle_velocities, interval_mean_acc
@@ -67,6 +68,13 @@ START_MAX_NFEV = 50
 N_SAMPLES = 512
 # Ours: rows per batched FFT in steady_state_peaks (bounds memory: 256 × 8k samples ≈ 16 MB).
 CHUNK_ROWS = 256
+# Ours: a mode that follows an amplitude law is integrated in time at every this-many-th sample of
+# the period's grid (256 steps per period): against the fine grid, φ within 0.3 % on the paper's
+# box (cycles of 0.55–1.2 s); every 4th sample was 3 % off on its slowest corner.
+LAW_DECIMATION = 2
+# Ours: ... and only until this long after the burst's end, where φ's peak of it is looked for: the
+# ringing after the last stop is loudest in its first period.
+LAW_RINGING_S = 0.5
 # Paper: a trial records ≈ 3 s of ringing after the stop (docs/method.md §4). In the burst mode of
 # steady_state_peaks this rest also keeps the circular FFT's wrap-around small: the ringing
 # left after 3 s is exp(−2π ζ f · 3 s) ≤ 10 % of its start for ζ·f ≥ 0.12 Hz. Each row gets its
@@ -492,6 +500,42 @@ def _response(
     return sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
 
 
+def _backbone_response(
+    acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
+    frame: ModalFrame, lowpass_hz: float | None, profile: ProfileFilter | None, mode: int, law: AmplitudeLaw,
+) -> NDArray[np.float64]:
+    """``G·u`` (n, n_fft) as :func:`_response` (burst), with mode ``mode`` following ``law``:
+    the other modes in the frequency domain; that one in time (:func:`objectives.backbone.
+    backbone_mode_acc`, docs/method.md §9.8) on the executed drive resampled band-limited to
+    every :data:`LAW_DECIMATION`-th sample, its acceleration resampled back and through the
+    sensor's low-pass, up to :data:`LAW_RINGING_S` after the burst (the response returned ends
+    there). ``n_fft`` is a multiple of :data:`LAW_DECIMATION`."""
+    n_samples = acc.shape[1]
+    u = np.zeros((acc.shape[0], n_fft))
+    u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
+    spectrum = sp_fft.rfft(u, axis=1)
+    freq = np.arange(spectrum.shape[1]) / (n_fft * period_s[:, None] / n_samples)  # Hz
+    executed = spectrum if profile is None else spectrum * profile.response(freq)
+    sensor = 1.0 if lowpass_hz is None else _butterworth2(freq, float(lowpass_hz))
+    params = np.array([(m.freq_hz, m.damping, m.gain) for m in frame.modes])
+    others = np.delete(params, mode, axis=0)
+    response = sp_fft.irfft(executed * _modal_frf(freq, *others.T) * sensor, n=n_fft, axis=1)
+    n_coarse = n_fft // LAW_DECIMATION
+    bins = n_coarse // 2 + 1
+    step_s = period_s * LAW_DECIMATION / n_samples
+    # RK4 takes the drive as linear between the coarse samples: a triangle filter of gain
+    # sinc²(f·h), divided out here (else the mode's response is ≈ 1 % low at 7 Hz).
+    triangle = np.sinc(freq[:, :bins] * step_s[:, None]) ** 2
+    drive = sp_fft.irfft(executed[:, :bins] / triangle, n=n_coarse, axis=1) / LAW_DECIMATION
+    n_end = min(n_coarse, math.ceil(n_cycles * n_samples / LAW_DECIMATION
+                                    + LAW_RINGING_S / float(np.min(step_s))))
+    mode_acc = np.zeros_like(drive)
+    mode_acc[:, :n_end] = backbone_mode_acc(drive[:, :n_end], step_s, float(params[mode, 2]), law)
+    sensor_coarse = sensor if lowpass_hz is None else sensor[:, :bins]
+    mode_fine = LAW_DECIMATION * sp_fft.irfft(sp_fft.rfft(mode_acc, axis=1) * sensor_coarse, n=n_fft, axis=1)
+    return (response + mode_fine)[:, : n_end * LAW_DECIMATION]
+
+
 def _check_options(n_samples: int, n_cycles: int | None, lowpass_hz: float | None) -> None:
     def is_int(x: object) -> bool:
         return isinstance(x, int | np.integer) and not isinstance(x, bool)
@@ -516,6 +560,7 @@ def steady_state_peaks(
     lowpass_hz: float | None = None,
     profile: ProfileFilter | None = None,
     z_gain: float = 0.0,
+    amplitude_law: tuple[int, AmplitudeLaw] | None = None,
 ) -> NDArray[np.float64]:
     """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
     platform Y acceleration (plus ``z_gain`` times the Z one), for rows X (n, 3) of (v, a, j).
@@ -556,6 +601,10 @@ def steady_state_peaks(
     z_gain : float
         The vertical drive ``κ`` (docs/method.md §3): the frame is driven by ``a_Y + κ·a_Z`` of
         the commanded path (:func:`fit_z_gain_to_waveforms`); 0: by ``a_Y`` alone.
+    amplitude_law : tuple (int, AmplitudeLaw), optional
+        ``(m, law)``: mode ``m`` of ``frame`` changes its frequency and damping with its
+        amplitude as ``law`` says and is integrated in time (docs/method.md §9.8); needs
+        ``n_cycles``. None: every mode linear.
 
     Returns
     -------
@@ -568,6 +617,9 @@ def steady_state_peaks(
     _check_options(n_samples, n_cycles, lowpass_hz)
     if not isinstance(frame, ModalFrame):
         raise ValueError(f"frame must be a ModalFrame, got {type(frame).__name__}")
+    if amplitude_law is not None and not (n_cycles is not None and 0 <= amplitude_law[0] < len(frame.modes)):
+        raise ValueError(f"amplitude_law needs n_cycles and one of the frame's {len(frame.modes)} modes, got "
+                         f"mode {amplitude_law[0]}, n_cycles {n_cycles}")
     out = np.empty(rows.shape[0])
     for lo in range(0, rows.shape[0], CHUNK_ROWS):
         acc, period = _one_period(path, rows[lo : lo + CHUNK_ROWS], dwell_s, n_samples)
@@ -576,10 +628,17 @@ def steady_state_peaks(
         else:  # each row's own rest, so a row's φ does not depend on the rows batched with it
             rest = np.ceil(BURST_RINGING_S * n_samples / period).astype(int)
             n_fft = np.array([sp_fft.next_fast_len(n_cycles * n_samples + int(r), real=True) for r in rest])
+        if amplitude_law is not None:  # whole coarse steps
+            n_fft = np.array([LAW_DECIMATION * sp_fft.next_fast_len(-(-int(n) // LAW_DECIMATION), real=True)
+                              for n in n_fft])
         for size in np.unique(n_fft):  # rows of equal FFT length at once
             same = n_fft == size
-            response = _response(acc[same, :, 0] + z_gain * acc[same, :, 1], period[same], int(size),
-                                 n_cycles or 1, frame, lowpass_hz, profile)
+            u = acc[same, :, 0] + z_gain * acc[same, :, 1]
+            if amplitude_law is None:
+                response = _response(u, period[same], int(size), n_cycles or 1, frame, lowpass_hz, profile)
+            else:
+                response = _backbone_response(u, period[same], int(size), n_cycles or 1, frame, lowpass_hz,
+                                              profile, *amplitude_law)
             out[lo + np.flatnonzero(same)] = np.max(np.abs(response), axis=1)
     return out
 

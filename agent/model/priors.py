@@ -33,7 +33,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -371,6 +371,11 @@ class VibrationPrior:
     z_gain : float
         The vertical drive ``κ``: the frame's equivalent Y drive per unit of commanded Z
         acceleration (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); 0: Y alone.
+    amplitude_law : AmplitudeLaw, optional
+        How mode ``law_mode`` of ``frame`` changes with its amplitude (:mod:`objectives.backbone`,
+        docs/method.md §9.8), integrated in time; None: every mode linear.
+    law_mode : int
+        The mode ``amplitude_law`` describes.
     """
 
     path: DoorPath
@@ -381,6 +386,8 @@ class VibrationPrior:
     lowpass_hz: float = 44.8
     profile: ProfileFilter | None = None
     z_gain: float = 0.0
+    amplitude_law: AmplitudeLaw | None = None
+    law_mode: int = 0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.floor_m_s2) and self.floor_m_s2 > 0):
@@ -395,8 +402,9 @@ class VibrationPrior:
         flat = rows.reshape(-1, 3)
         unique, inverse = np.unique(flat, axis=0, return_inverse=True)
         peaks = steady_state_peaks(self.path, unique, self.dwell_s, self.frame, n_cycles=self.n_cycles,
-                                   lowpass_hz=self.lowpass_hz, profile=self.profile,
-                                   z_gain=self.z_gain)
+                                   lowpass_hz=self.lowpass_hz, profile=self.profile, z_gain=self.z_gain,
+                                   amplitude_law=None if self.amplitude_law is None
+                                   else (self.law_mode, self.amplitude_law))
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
 
     @classmethod
@@ -424,6 +432,10 @@ class VibrationPrior:
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
+        4. Whether the main mode changes with its amplitude (:func:`frame_amplitude_law`, from
+           the free ringing); a law that passes the gate is anchored at the trials' own
+           amplitude (the mode's median peak response to them) by the linear mode, which is
+           what they say there, and that mode is integrated in time (docs/method.md §9.8).
         """
         flat = [r for recs in recordings for r in recs]
         if not flat:
@@ -453,7 +465,22 @@ class VibrationPrior:
         frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
-        return cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
+        linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
+        law = frame_amplitude_law(frame, recordings)
+        if law is None or not law.significant:
+            return linear
+        mode = _main_mode(frame)
+        main = frame.modes[mode]
+        peaks = steady_state_peaks(cell.path, np.asarray(X, dtype=float)[: len(recordings)], cell.dwell_s,
+                                   ModalFrame((main,)), n_cycles=cell.n_cycles, lowpass_hz=cell.lowpass_hz,
+                                   profile=profile, z_gain=z_gain)
+        anchored = law.anchored(float(np.median(peaks)), main.freq_hz, main.damping)
+        return replace(linear, amplitude_law=anchored, law_mode=mode)
+
+
+def _main_mode(frame: ModalFrame) -> int:
+    """The mode with the highest resonance peak ``|g|/2ζ``."""
+    return int(np.argmax([abs(m.gain) / (2.0 * m.damping) for m in frame.modes]))
 
 
 def frame_amplitude_law(frame: ModalFrame, recordings: list[list[Recording]]) -> AmplitudeLaw | None:
@@ -465,7 +492,7 @@ def frame_amplitude_law(frame: ModalFrame, recordings: list[list[Recording]]) ->
     The band-pass is centred on the mode's frequency rounded to a :data:`BAND_CENTRE_STEP` grid,
     and each recording's windows are remembered by its content and that centre: the identified
     mode moves by less than the step between proposals, so each is computed about once."""
-    main = max(frame.modes, key=lambda m: abs(m.gain) / (2.0 * m.damping))
+    main = frame.modes[_main_mode(frame)]
     step = math.log1p(BAND_CENTRE_STEP)
     centre = math.exp(step * round(math.log(main.freq_hz) / step))
     windows = []

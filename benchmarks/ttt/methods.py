@@ -126,7 +126,8 @@ def finish_trace(task: Task, measured: list[list[float]], recs: list[Params | No
     Fields: ``trials`` (rows ``[v, a, j, T_s, A]`` of measured means), ``recs`` (after trial
     ``n = 1..N``: ``[v, a, j]`` or None), ``rec_truth`` (their noise-free ``[T_s, A]``),
     ``propose_s`` (wall time of each proposal, s), ``wall_s`` and any ``extra`` (``ga_s``,
-    ``fit_s``, ``note``, ``kinds``).
+    ``fit_s``, ``note``, ``kinds``, ``amplitude_law``: per trial, whether the vibration prior
+    that proposed it integrated a nonlinear main mode).
     """
     rec_rows = [None if rec is None else [float(rec[k]) for k in INPUTS] for rec in recs]
     # Each distinct recommendation once, in one batch (a MuJoCo evaluation costs ~80 ms).
@@ -376,6 +377,8 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
         rec = state.recommendation or {}
         return finish_trace(task, measured, recs, propose_s=propose.calls, started=started,
                             kinds=[t.kind for t in done], fit_s=round(fit_s, 3),
+                            amplitude_law=[bool(t.surrogate and t.surrogate.get("vibration", {})
+                                                .get("amplitude_law")) for t in done],
                             ga_s=round(ga_s, 3) if polish.calls else None,
                             note=rec.get("note"))
 

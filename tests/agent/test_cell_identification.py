@@ -426,3 +426,27 @@ def test_the_ringing_of_each_recording_is_read_once_while_the_mode_moves_little(
     known = len(priors._DECAY_WINDOWS)
     moved = ModalFrame((FrameMode(7.01, 0.05, 0.01), FrameMode(21.0, 0.03, 0.004)))
     assert priors.frame_amplitude_law(moved, recordings) == law and len(priors._DECAY_WINDOWS) == known
+
+
+def test_the_prior_of_a_bolted_joint_frame_follows_its_law_and_a_linear_frames_does_not() -> None:
+    """The law anchored at the trials' amplitude by the linear mode; φ is then the mode integrated
+    in time, and through the state file the same."""
+    import json
+
+    from agent.transfer import _vibration_from_record, _vibration_record
+
+    found = {}
+    for name, options in (("bolted", BOLTED), ("linear", {})):
+        *_, recs = _measure(SimulatedCell(options, seed=0), THREE)
+        vibrations = [np.median([np.max(np.abs(r.frame_acc)) for r in rr]) for rr in recs]
+        found[name] = VibrationPrior.identify(CellEstimate.from_config(Cell()), recs, THREE, vibrations)
+    assert found["linear"].amplitude_law is None
+    prior = found["bolted"]
+    law, main = prior.amplitude_law, prior.frame.modes[prior.law_mode]
+    assert law is not None and main.freq_hz == pytest.approx(7.2, abs=0.5)
+    assert len(law.amplitude_m_s2) == 3 and (law.freq_hz[-1], law.damping[-1]) == (main.freq_hz, main.damping)
+    assert law.freq_hz[0] == pytest.approx(7.6, abs=0.1) and law.significant
+    linear = VibrationPrior(**{**prior.__dict__, "amplitude_law": None})
+    assert not np.allclose(prior(THREE), linear(THREE), rtol=0.01)
+    back = _vibration_from_record(json.loads(json.dumps(_vibration_record(prior))))
+    assert back.amplitude_law == law and np.array_equal(back(THREE), prior(THREE))

@@ -1,4 +1,5 @@
-"""The main mode's amplitude law from its free ringing (objectives.backbone, docs/method.md §9.8).
+"""The main mode's amplitude law from its free ringing, and φ with it (objectives.backbone,
+docs/method.md §9.8).
 
 The gate is tested on the real simulated cells: the bolted-joint benchmark cell (a softening
 main mode integrated in time) against linear ones with noise, knocks and a rocking mode.
@@ -15,9 +16,12 @@ from objectives.backbone import (
     MIN_WINDOWS,
     AmplitudeLaw,
     DecayWindows,
+    backbone_mode_acc,
     fit_amplitude_law,
     free_decay_windows,
 )
+from objectives.frame import FrameMode, ModalFrame, steady_state_peaks
+from objectives.path import PAPER_PATH_MM, DoorPath
 
 FS_HZ = 200.0
 
@@ -105,3 +109,47 @@ def test_the_gate_opens_on_the_bolted_joint_cell_only(laws):
     assert nonlinear.damping[-1] > nonlinear.damping[0]  # the joint damps more when it slips
     for name, law in laws.items():
         assert law is not None and abs(law.frequency_change) < 0.015 and not law.significant, name
+
+
+# --------------------------------------------------------------------------- φ with the law
+PATH = DoorPath(PAPER_PATH_MM)
+FRAME = ModalFrame((FrameMode(7.6, 0.03, 0.01), FrameMode(21.0, 0.03, 0.004)))
+ROWS = np.array([[2000.0, 3e4, 2.5e6], [2800.0, 6e4, 1.5e6], [1500.0, 2e4, 8e5]])
+OPTIONS = {"n_cycles": 4, "lowpass_hz": 44.8}
+
+
+def test_a_mode_integrated_in_time_rings_down_along_its_law():
+    """An impulse into backbone_mode_acc, read back by the ringing windows: the law's slope."""
+    law = AmplitudeLaw((0.02, 1.0), (7.6, 6.8), (0.02, 0.02), -0.8, -20.0, 40)
+    drive = np.zeros((1, 900))
+    drive[0, 200:204] = 150.0  # a knock, m/s²
+    acc = backbone_mode_acc(drive, np.array([1.0 / FS_HZ]), 0.01, law)[0]
+    platform = np.where(np.arange(900) < 204, 1.0, 0.0) * np.sin(np.arange(900))  # "motion" until the knock
+    windows = free_decay_windows(acc, platform, FS_HZ, 7.3)
+    fitted = fit_amplitude_law([windows] * 3)
+    assert fitted is not None and windows.amplitude_m_s2.max() > 0.3
+    assert fitted.freq_slope_hz == pytest.approx(-0.8, rel=0.1)
+    assert np.allclose(windows.damping[windows.clean], 0.02, atol=0.004)
+
+
+def test_phi_with_a_flat_law_is_the_linear_phi():
+    """The mode integrated in time against the same mode in the frequency domain: within 0.5 %
+    (the burst stepped in time from rest against the circular one; the fine grid agrees within 0.1 %)."""
+    flat = AmplitudeLaw((0.1, 1.0), (7.6, 7.6), (0.03, 0.03), 0.0, 0.0, 20)
+    linear = steady_state_peaks(PATH, ROWS, 0.05, FRAME, **OPTIONS)
+    timed = steady_state_peaks(PATH, ROWS, 0.05, FRAME, amplitude_law=(0, flat), **OPTIONS)
+    assert np.allclose(timed, linear, rtol=0.005)
+
+
+def test_phi_with_a_softening_law_lies_between_its_ends_linear_phis():
+    """A mode softening from 7.6 to 6.6 Hz responds as no single linear mode does, but its peak
+    lies within the range of the linear modes it passes through."""
+    soft = AmplitudeLaw((0.05, 1.5), (7.6, 6.6), (0.03, 0.03), -0.7, -15.0, 40)
+    phi = steady_state_peaks(PATH, ROWS, 0.05, FRAME, amplitude_law=(0, soft), **OPTIONS)
+    ends = [steady_state_peaks(PATH, ROWS, 0.05, ModalFrame((FrameMode(f, 0.03, 0.01), FRAME.modes[1])),
+                               **OPTIONS) for f in np.linspace(6.6, 7.6, 11)]
+    assert np.all(phi >= np.min(ends, axis=0) * 0.97) and np.all(phi <= np.max(ends, axis=0) * 1.03)
+    with pytest.raises(ValueError, match="needs n_cycles"):
+        steady_state_peaks(PATH, ROWS, 0.05, FRAME, amplitude_law=(0, soft), lowpass_hz=44.8)
+    with pytest.raises(ValueError, match="mode 2"):
+        steady_state_peaks(PATH, ROWS, 0.05, FRAME, amplitude_law=(2, soft), **OPTIONS)
