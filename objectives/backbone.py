@@ -278,14 +278,16 @@ def backbone_mode_acc(drive_m_s2: ArrayLike, step_s: ArrayLike, gain: float, law
     v = np.zeros_like(q)
     w = np.full_like(q, 2.0 * np.pi * float(law.freq_hz[0]))
     out = np.empty_like(force)
-    for k in range(force.shape[1] - 1):
+    for k in range(force.shape[1]):  # sample k depends on the state at k only, not on the length
         freq, damping = law.at(w * np.sqrt((w * q) ** 2 + v * v))
         w = 2.0 * np.pi * freq
         k2, c = w * w, 2.0 * damping * w
+        a1 = force[:, k] - c * v - k2 * q
+        out[:, k] = a1
+        if k + 1 == force.shape[1]:
+            break
         u0, u1 = force[:, k], force[:, k + 1]
         um = 0.5 * (u0 + u1)
-        a1 = u0 - c * v - k2 * q
-        out[:, k] = a1
         v2 = v + 0.5 * h * a1
         a2 = um - c * v2 - k2 * (q + 0.5 * h * v)
         v3 = v + 0.5 * h * a2
@@ -294,5 +296,4 @@ def backbone_mode_acc(drive_m_s2: ArrayLike, step_s: ArrayLike, gain: float, law
         a4 = u1 - c * v4 - k2 * (q + h * v3)
         q = q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
         v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-    out[:, -1] = force[:, -1] - c * v - k2 * q if force.shape[1] > 1 else force[:, -1]
     return out

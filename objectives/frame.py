@@ -508,8 +508,8 @@ def _backbone_response(
     the other modes in the frequency domain; that one in time (:func:`objectives.backbone.
     backbone_mode_acc`, docs/method.md §9.8) on the executed drive resampled band-limited to
     every :data:`LAW_DECIMATION`-th sample, its acceleration resampled back and through the
-    sensor's low-pass, up to :data:`LAW_RINGING_S` after the burst (the response returned ends
-    there). ``n_fft`` is a multiple of :data:`LAW_DECIMATION`."""
+    sensor's low-pass, up to :data:`LAW_RINGING_S` after the burst (the response returned is 0
+    after that). ``n_fft`` is a multiple of :data:`LAW_DECIMATION`."""
     n_samples = acc.shape[1]
     u = np.zeros((acc.shape[0], n_fft))
     u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
@@ -527,13 +527,18 @@ def _backbone_response(
     # sinc²(f·h), divided out here (else the mode's response is ≈ 1 % low at 7 Hz).
     triangle = np.sinc(freq[:, :bins] * step_s[:, None]) ** 2
     drive = sp_fft.irfft(executed[:, :bins] / triangle, n=n_coarse, axis=1) / LAW_DECIMATION
-    n_end = min(n_coarse, math.ceil(n_cycles * n_samples / LAW_DECIMATION
-                                    + LAW_RINGING_S / float(np.min(step_s))))
+    # Each row's own end, so that a row's φ does not depend on the rows batched with it.
+    n_end = np.minimum(n_coarse, np.ceil(n_cycles * n_samples / LAW_DECIMATION + LAW_RINGING_S / step_s))
+    after = np.arange(n_coarse) >= n_end[:, None]
     mode_acc = np.zeros_like(drive)
-    mode_acc[:, :n_end] = backbone_mode_acc(drive[:, :n_end], step_s, float(params[mode, 2]), law)
+    last = int(n_end.max())
+    mode_acc[:, :last] = backbone_mode_acc(drive[:, :last], step_s, float(params[mode, 2]), law)
+    mode_acc[after] = 0.0
     sensor_coarse = sensor if lowpass_hz is None else sensor[:, :bins]
     mode_fine = LAW_DECIMATION * sp_fft.irfft(sp_fft.rfft(mode_acc, axis=1) * sensor_coarse, n=n_fft, axis=1)
-    return (response + mode_fine)[:, : n_end * LAW_DECIMATION]
+    total = response + mode_fine
+    total[np.repeat(after, LAW_DECIMATION, axis=1)] = 0.0
+    return total
 
 
 def _check_options(n_samples: int, n_cycles: int | None, lowpass_hz: float | None) -> None:

@@ -153,3 +153,13 @@ def test_phi_with_a_softening_law_lies_between_its_ends_linear_phis():
         steady_state_peaks(PATH, ROWS, 0.05, FRAME, amplitude_law=(0, soft), lowpass_hz=44.8)
     with pytest.raises(ValueError, match="mode 2"):
         steady_state_peaks(PATH, ROWS, 0.05, FRAME, amplitude_law=(2, soft), **OPTIONS)
+
+
+def test_a_rows_phi_with_the_law_does_not_depend_on_the_rows_batched_with_it():
+    """Each row integrates and looks for its peak over its own burst and ringing."""
+    soft = AmplitudeLaw((0.05, 1.5), (7.6, 6.6), (0.03, 0.03), -0.7, -15.0, 40)
+    rows = np.array([[1000.0, 2e4, 5e5], [3000.0, 8e4, 2.5e6], *ROWS])
+    options = {**OPTIONS, "amplitude_law": (0, soft)}
+    batch = steady_state_peaks(PATH, rows, 0.05, FRAME, **options)
+    alone = [steady_state_peaks(PATH, row, 0.05, FRAME, **options)[0] for row in rows]
+    assert np.allclose(batch, alone, rtol=1e-12, atol=0)
