@@ -208,11 +208,14 @@ def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed
 
 def _moved(prior: VibrationPrior, scale: float) -> VibrationPrior:
     """``prior`` with its frame's main mode (highest resonance peak ``|g|/2ζ``) at ``scale`` × its
-    frequency."""
+    frequency, and its amplitude law's frequencies with it (the law is that mode's)."""
     modes = list(prior.frame.modes)
     main = max(range(len(modes)), key=lambda m: abs(modes[m].gain) / modes[m].damping)
     modes[main] = replace(modes[main], freq_hz=modes[main].freq_hz * scale)
-    return replace(prior, frame=ModalFrame(tuple(modes)))
+    law = prior.amplitude_law
+    if law is not None:
+        law = replace(law, freq_hz=tuple(f * scale for f in law.freq_hz))
+    return replace(prior, frame=ModalFrame(tuple(modes)), amplitude_law=law)
 
 
 def frame_uncertainty(gp: TwoKernelGPR, X: np.ndarray) -> np.ndarray:

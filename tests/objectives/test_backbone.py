@@ -163,3 +163,16 @@ def test_a_rows_phi_with_the_law_does_not_depend_on_the_rows_batched_with_it():
     batch = steady_state_peaks(PATH, rows, 0.05, FRAME, **options)
     alone = [steady_state_peaks(PATH, row, 0.05, FRAME, **options)[0] for row in rows]
     assert np.allclose(batch, alone, rtol=1e-12, atol=0)
+
+
+def test_the_check_moves_a_nonlinear_main_mode_through_its_law():
+    """agent.check's frame uncertainty moves the main mode by a few per cent: with an amplitude
+    law that is the law's frequencies, which are what φ then uses."""
+    from agent.check import _moved
+    from agent.model.priors import VibrationPrior
+
+    soft = AmplitudeLaw((0.05, 1.5), (7.6, 6.6), (0.03, 0.03), -0.7, -15.0, 40)
+    prior = VibrationPrior(PATH, 0.05, FRAME, 0.05, 4, 44.8, amplitude_law=soft)
+    moved = _moved(prior, 1.02)
+    assert moved.amplitude_law.freq_hz == pytest.approx((7.752, 6.732))
+    assert not np.allclose(moved(ROWS), prior(ROWS), rtol=1e-3)
