@@ -301,7 +301,7 @@ def _provenance_line(source: dict[str, Any]) -> str:
 
 def _cell_line(cell: dict[str, Any]) -> str:
     """``[cell]`` against the cell the trials measure, one line."""
-    from agent.model.priors import describe_measurement
+    from agent.ledger import describe_measurement
 
     parts = [describe_measurement(name, cell["configured"][name], m["value"], m["sd"])
              for name, m in cell["measured"].items()]

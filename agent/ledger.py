@@ -108,6 +108,17 @@ def trial_recordings(
     return out
 
 
+def describe_measurement(name: str, configured: float, value: float, sd: float) -> str:
+    """``[cell]``'s value against the measured one, e.g. ``stroke 457 mm vs 512 ± 2 mm`` (the
+    warning and ``status`` say it alike); ``name`` one of ``stroke_mm``, ``dwell_s``,
+    ``y_span_mm`` (:func:`agent.model.priors.identify_cell`). Here, not with the priors, so
+    that ``status`` says it without importing them (and scipy's fits)."""
+    if name == "dwell_s":
+        return f"dwell {1e3 * configured:.0f} ms vs {1e3 * value:.0f} ± {1e3 * sd:.0f} ms"
+    label = {"stroke_mm": "stroke", "y_span_mm": "Y span"}[name]
+    return f"{label} {configured:.0f} mm vs {value:.0f} ± {sd:.0f} mm"
+
+
 @dataclass(frozen=True)
 class Priors:
     """The physics priors of a campaign's surrogate and the cell they model (any may be None),

@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from adapters import Recording
+from agent.ledger import describe_measurement
 from agent.memo import remembered
 from objectives.backbone import AmplitudeLaw, DecayWindows, fit_amplitude_law, free_decay_windows
 from objectives.cell_fit import (
@@ -147,15 +148,6 @@ class CellEstimate:
 def _disagrees(name: str, configured: float, value: float, sd: float) -> bool:
     floor = MISMATCH_FLOOR[name] * (1.0 if name == "dwell_s" else abs(configured))
     return abs(value - configured) > max(MISMATCH_SIGMAS * sd, floor)
-
-
-def describe_measurement(name: str, configured: float, value: float, sd: float) -> str:
-    """``[cell]``'s value against the measured one, e.g. ``stroke 457 mm vs 512 ± 2 mm`` (the
-    warning and ``status`` say it alike); ``name`` a key of :data:`MISMATCH_FLOOR`."""
-    if name == "dwell_s":
-        return f"dwell {1e3 * configured:.0f} ms vs {1e3 * value:.0f} ± {1e3 * sd:.0f} ms"
-    label = {"stroke_mm": "stroke", "y_span_mm": "Y span"}[name]
-    return f"{label} {configured:.0f} mm vs {value:.0f} ± {sd:.0f} mm"
 
 
 def _likeliest_path(

@@ -48,6 +48,13 @@ def test_status_on_a_stored_fit_imports_no_torch_and_no_scipy_fits(tmp_path):
     state_path = tmp_path / "S.json"
     state = simulated_state(Config(), 5, state_path)
     state.model_fit = {"completed": 5, "loo": fit_surrogate(state, str(state_path)).loo_summary()}
+    # The measured cell as a physics campaign records it (its status line names every quantity).
+    state.cell = {"configured": {"stroke_mm": 457.1, "dwell_s": 0.05, "y_span_mm": 400.0},
+                  "measured": {"stroke_mm": {"value": 512.0, "sd": 2.0},
+                               "dwell_s": {"value": 0.08, "sd": 0.001},
+                               "y_span_mm": {"value": 512.0, "sd": 3.0}},
+                  "mismatches": ["stroke 457 mm vs 512 ± 2 mm"], "z_gain": 0.1,
+                  "frame_law": {"significant": True, "summary": "7.64 Hz → 7.14 Hz (-6.5 %)"}}
     save_state(state_path, state)
     out = subprocess.run([sys.executable, "-c", STATUS_IMPORTS, str(state_path)],
                          check=True, capture_output=True, text=True)
