@@ -300,20 +300,10 @@ def _provenance_line(source: dict[str, Any]) -> str:
 
 
 def _cell_line(cell: dict[str, Any]) -> str:
-    """``[cell]`` against the cell the trials measure, one line."""
-    from agent.ledger import describe_measurement
+    """``[cell]`` against the cell the trials measure, one line (:func:`agent.ledger.cell_summary`)."""
+    from agent.ledger import cell_summary
 
-    parts = [describe_measurement(name, cell["configured"][name], m["value"], m["sd"])
-             for name, m in cell["measured"].items()]
-    verdict = ("differs from the config's [cell]; the prior uses the measured one" if cell["mismatches"]
-               else "as configured")
-    z_gain = cell.get("z_gain")  # absent in states written before the vertical drive was fitted
-    sign = "+" if (z_gain or 0.0) >= 0 else "−"
-    drive = "" if z_gain is None else f"; frame driven by a_Y {sign} {abs(z_gain):.2f}·a_Z"
-    law = cell.get("frame_law")  # absent in states written before the ringing was read
-    nonlinear = f"; main frame mode not linear: {law['summary']}" if law and law["significant"] else ""
-    measured = ", ".join(parts) or "not yet measured"
-    return escape(f"cell, configured vs measured: {measured} — {verdict}{drive}{nonlinear}")
+    return escape(cell_summary(cell))
 
 
 def _add_status(sub: argparse._SubParsersAction) -> None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -117,6 +117,23 @@ def describe_measurement(name: str, configured: float, value: float, sd: float) 
         return f"dwell {1e3 * configured:.0f} ms vs {1e3 * value:.0f} ± {1e3 * sd:.0f} ms"
     label = {"stroke_mm": "stroke", "y_span_mm": "Y span"}[name]
     return f"{label} {configured:.0f} mm vs {value:.0f} ± {sd:.0f} mm"
+
+
+def cell_summary(cell: dict[str, Any]) -> str:
+    """``[cell]`` against the cell the trials measure (``state.cell``), one line of plain text,
+    for ``status`` and the report: every measured quantity against the configured one, the
+    verdict, the vertical drive and, when the frame's main mode is not linear, its law."""
+    parts = [describe_measurement(name, cell["configured"][name], m["value"], m["sd"])
+             for name, m in cell["measured"].items()]
+    verdict = ("differs from the config's [cell]; the prior uses the measured one" if cell["mismatches"]
+               else "as configured")
+    z_gain = cell.get("z_gain")  # absent in states written before the vertical drive was fitted
+    sign = "+" if (z_gain or 0.0) >= 0 else "−"
+    drive = "" if z_gain is None else f"; frame driven by a_Y {sign} {abs(z_gain):.2f}·a_Z"
+    law = cell.get("frame_law")  # absent in states written before the ringing was read
+    nonlinear = f"; main frame mode not linear: {law['summary']}" if law and law["significant"] else ""
+    measured = ", ".join(parts) or "not yet measured"
+    return f"cell, configured vs measured: {measured} — {verdict}{drive}{nonlinear}"
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from html import escape
 from typing import Any
 
+from agent.ledger import cell_summary
 from agent.report.data import ReportData
 from agent.state import Trial
 
@@ -86,6 +87,8 @@ def _summary(data: ReportData) -> str:
                               f"{cfg.search.a[1]:g} mm/s², j {cfg.search.j[0]:g}–{cfg.search.j[1]:g} mm/s³")),
         ("started / last written", escape(f"{state.created_at} / {state.updated_at}")),
     ]
+    if state.cell:  # what the trials measured against [cell] (physics campaigns)
+        rows.append(("cell", escape(cell_summary(state.cell).removeprefix("cell, "))))
     return _table(None, [(escape(k), v) for k, v in rows], left=2)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
+from html import escape
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from matplotlib import image as mpimg
 
 from agent.campaign import Campaign
 from agent.config import load_config
+from agent.ledger import cell_summary
 from agent.report import write_report
 from agent.state import StateError, Trial, load_state, new_state, save_state
 
@@ -77,6 +79,7 @@ def test_page_carries_the_campaigns_numbers(short_campaign, short_report):
     assert f"{rec['v']:.1f} mm/s" in html
     ledger = html[html.index("<h2>Ledger</h2>"):]
     assert ledger.count("<tr class=") == len(state.trials)
+    assert state.cell and escape(cell_summary(state.cell).removeprefix("cell, ")) in html  # as status says it
     assert "http://" not in html and "https://" not in html  # self-contained: no network
 
 
