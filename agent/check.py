@@ -210,7 +210,7 @@ def _moved(prior: VibrationPrior, scale: float) -> VibrationPrior:
     """``prior`` with its frame's main mode (highest resonance peak ``|g|/2ζ``) at ``scale`` × its
     frequency, and its amplitude law's frequencies with it (the law is that mode's)."""
     modes = list(prior.frame.modes)
-    main = max(range(len(modes)), key=lambda m: abs(modes[m].gain) / modes[m].damping)
+    main = prior.frame.main_mode
     modes[main] = replace(modes[main], freq_hz=modes[main].freq_hz * scale)
     law = prior.amplitude_law
     if law is not None:

@@ -13,20 +13,18 @@ window — the mode's *backbone*:
 
 * :func:`free_decay_windows`: one recording's samples. The frame IMU after the stop,
   band-passed around the mode, its analytic signal (Hilbert; both in one FFT pair); per window
-  the frequency is the slope of the unwrapped phase, the damping that of the log-envelope, the amplitude the
-  envelope's geometric mean, and the phase fit's residual says whether the window is one clean
-  decaying tone (noise or a neighbouring mode's beating make it wander).
+  the frequency is the slope of the unwrapped phase, the damping that of the log-envelope, the
+  amplitude the envelope's geometric mean, and the phase fit's residual says whether the
+  window is one clean decaying tone (noise or a neighbouring mode's beating make it wander).
 * :func:`fit_amplitude_law`: straight lines ``f(A) = f₀ + f₁·A`` and ``ζ(A) = ζ₀ + ζ₁·A``
   fitted to the clean windows of all recordings (ordinary least squares), used only within the
   amplitudes the windows cover. :attr:`AmplitudeLaw.significant` is the gate: a frequency that
   changes by at least :data:`MIN_FREQUENCY_CHANGE` over that range with a slope
   :data:`MIN_T_STATISTIC` standard errors from zero. On the linear benchmark cells (the
   project's modes, rocking, heavy noise and knocks, MuJoCo's frame) the change is below 1 %
-  with |t| < 2; on the bolted-joint cell 6 % with |t| ≈ 15.
-
-The physics prior's frame stays linear (docs/method.md §9.8 says why); a campaign reports a
-significant law, since a prior built on linear modes ranks the quiet points of such a frame
-less well (docs/method.md §9.8).
+  with |t| < 3; on the bolted-joint cell 5–7 % with |t| 14–19.
+* :func:`backbone_mode_acc`: the mode with a law, integrated in time (RK4), which
+  :func:`objectives.frame.steady_state_peaks` uses for φ when a law passes the gate.
 """
 
 from __future__ import annotations
@@ -109,7 +107,8 @@ def free_decay_windows(
     frame_acc: ArrayLike, platform_acc: ArrayLike, fs_hz: float, freq_hz: float, *,
     window_s: float = WINDOW_S,
 ) -> DecayWindows:
-    """The main mode's free ringing in one recording, window by window (module docstring).
+    """The main mode's free ringing in one recording, window by window (module docstring,
+    docs/method.md §9.8).
 
     Parameters
     ----------
@@ -225,7 +224,8 @@ class AmplitudeLaw:
 
 
 def fit_amplitude_law(windows: Sequence[DecayWindows]) -> AmplitudeLaw | None:
-    """``f(A)`` and ``ζ(A)`` fitted to the clean windows of ``windows`` (module docstring).
+    """``f(A)`` (Hz) and ``ζ(A)`` against the amplitude ``A`` (m/s²), fitted to the clean windows of
+    ``windows`` (module docstring, docs/method.md §9.8).
 
     Returns None with fewer than :data:`MIN_WINDOWS` clean windows or amplitudes that do not
     spread (nothing to fit a slope to).

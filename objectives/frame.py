@@ -159,6 +159,11 @@ class ModalFrame:
         params = np.array([(m.freq_hz, m.damping, m.gain) for m in self.modes])
         return _modal_frf(f, params[:, 0], params[:, 1], params[:, 2])
 
+    @property
+    def main_mode(self) -> int:
+        """Index of the mode with the highest resonance peak ``|g|/2ζ`` (docs/method.md §3)."""
+        return int(np.argmax([abs(m.gain) / (2.0 * m.damping) for m in self.modes]))
+
     def as_options(self) -> list[dict[str, float]]:
         """The modes as plain data, ``[{"freq_hz", "damping", "gain"}, …]`` (JSON, TOML)."""
         return [{"freq_hz": m.freq_hz, "damping": m.damping, "gain": m.gain} for m in self.modes]
@@ -481,17 +486,26 @@ def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:
     return scale * den_re - 1j * (scale * den_im)
 
 
+def _burst_spectrum(
+    acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
+) -> tuple[NDArray[np.complex128], NDArray[np.float64]]:
+    """The rfft (n, n_fft//2 + 1) of rows ``acc`` (n, n_samples), m/s², repeated ``n_cycles`` times
+    and zero-padded to ``n_fft`` samples, and its frequencies (n, n_fft//2 + 1), Hz, each row on
+    its own clock (``period_s / n_samples`` per sample; docs/method.md §9.3)."""
+    n_samples = acc.shape[1]
+    u = np.zeros((acc.shape[0], n_fft))
+    u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
+    spectrum = sp_fft.rfft(u, axis=1)
+    return spectrum, np.arange(spectrum.shape[1]) / (n_fft * period_s[:, None] / n_samples)
+
+
 def _response(
     acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
     frame: ModalFrame, lowpass_hz: float | None, profile: ProfileFilter | None = None,
 ) -> NDArray[np.float64]:
     """``G·u`` (n, n_fft), m/s², of rows ``acc`` (n, n_samples), repeated ``n_cycles`` times and
     zero-padded to ``n_fft`` samples (``n_fft = n_samples``: the periodic steady state)."""
-    n_samples = acc.shape[1]
-    u = np.zeros((acc.shape[0], n_fft))
-    u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
-    spectrum = sp_fft.rfft(u, axis=1)
-    freq = np.arange(spectrum.shape[1]) / (n_fft * period_s[:, None] / n_samples)  # Hz
+    spectrum, freq = _burst_spectrum(acc, period_s, n_fft, n_cycles)
     transfer = frame.frf(freq)
     if lowpass_hz is not None:
         transfer = transfer * _butterworth2(freq, float(lowpass_hz))
@@ -511,10 +525,7 @@ def _backbone_response(
     sensor's low-pass, up to :data:`LAW_RINGING_S` after the burst (the response returned is 0
     after that). ``n_fft`` is a multiple of :data:`LAW_DECIMATION`."""
     n_samples = acc.shape[1]
-    u = np.zeros((acc.shape[0], n_fft))
-    u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
-    spectrum = sp_fft.rfft(u, axis=1)
-    freq = np.arange(spectrum.shape[1]) / (n_fft * period_s[:, None] / n_samples)  # Hz
+    spectrum, freq = _burst_spectrum(acc, period_s, n_fft, n_cycles)
     executed = spectrum if profile is None else spectrum * profile.response(freq)
     sensor = 1.0 if lowpass_hz is None else _butterworth2(freq, float(lowpass_hz))
     params = np.array([(m.freq_hz, m.damping, m.gain) for m in frame.modes])

@@ -461,18 +461,13 @@ class VibrationPrior:
         law = frame_amplitude_law(frame, recordings)
         if law is None or not law.significant:
             return linear
-        mode = _main_mode(frame)
+        mode = frame.main_mode
         main = frame.modes[mode]
         peaks = steady_state_peaks(cell.path, np.asarray(X, dtype=float)[: len(recordings)], cell.dwell_s,
                                    ModalFrame((main,)), n_cycles=cell.n_cycles, lowpass_hz=cell.lowpass_hz,
                                    profile=profile, z_gain=z_gain)
         anchored = law.anchored(float(np.median(peaks)), main.freq_hz, main.damping)
         return replace(linear, amplitude_law=anchored, law_mode=mode)
-
-
-def _main_mode(frame: ModalFrame) -> int:
-    """The mode with the highest resonance peak ``|g|/2ζ``."""
-    return int(np.argmax([abs(m.gain) / (2.0 * m.damping) for m in frame.modes]))
 
 
 def frame_amplitude_law(frame: ModalFrame, recordings: list[list[Recording]]) -> AmplitudeLaw | None:
@@ -484,7 +479,7 @@ def frame_amplitude_law(frame: ModalFrame, recordings: list[list[Recording]]) ->
     The band-pass is centred on the mode's frequency rounded to a :data:`BAND_CENTRE_STEP` grid,
     and each recording's windows are remembered by its content and that centre: the identified
     mode moves by less than the step between proposals, so each is computed about once."""
-    main = frame.modes[_main_mode(frame)]
+    main = frame.modes[frame.main_mode]
     step = math.log1p(BAND_CENTRE_STEP)
     centre = math.exp(step * round(math.log(main.freq_hz) / step))
     windows = []
