@@ -23,14 +23,15 @@ window — the mode's *backbone*:
   :data:`MIN_T_STATISTIC` standard errors from zero. On the linear benchmark cells (the
   project's modes, rocking, heavy noise and knocks, MuJoCo's frame) the change is below 1 %
   with |t| < 3; on the bolted-joint cell 5–7 % with |t| 14–19.
-* :func:`backbone_mode_acc`: the mode with a law, integrated in time (RK4), which
+* :func:`backbone_mode_acc`: the mode with a law, integrated in time (RK4, compiled), which
   :func:`objectives.frame.steady_state_peaks` uses for φ when a law passes the gate.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -183,6 +184,19 @@ class AmplitudeLaw:
     freq_t: float
     n_windows: int
 
+    def __post_init__(self) -> None:
+        amp = np.asarray(self.amplitude_m_s2, dtype=float)
+        if not (amp.size >= 2 and len(self.freq_hz) == len(self.damping) == amp.size):
+            raise ValueError(f"an amplitude law needs >= 2 knots with a frequency and a damping each, got "
+                             f"{len(self.amplitude_m_s2)}, {len(self.freq_hz)}, {len(self.damping)}")
+        if not (np.all(np.isfinite(amp)) and np.all(np.diff(amp) > 0)):
+            raise ValueError(f"an amplitude law's knots must be finite and increasing, got "
+                             f"{self.amplitude_m_s2}")
+        if not (np.all(np.isfinite(self.freq_hz)) and min(self.freq_hz) > 0
+                and np.all(np.isfinite(self.damping)) and min(self.damping) > 0):
+            raise ValueError(f"an amplitude law needs positive finite frequencies and dampings, got "
+                             f"{self.freq_hz}, {self.damping}")
+
     def at(self, amplitude_m_s2: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Frequency (Hz) and damping ratio at amplitudes (m/s², any shape), each of that shape."""
         amp = np.asarray(amplitude_m_s2, dtype=float)
@@ -259,7 +273,12 @@ def backbone_mode_acc(drive_m_s2: ArrayLike, step_s: ArrayLike, gain: float, law
 
     ``Â`` is the acceleration amplitude the mode's state ``(q, q̇)`` would ring with; its free
     decay follows the law's backbone. Classical RK4 with ``ω`` and ``ζ`` held over each step (at
-    the step's start), the drive linear between samples, rows (candidates) in parallel.
+    the step's start), the drive linear between samples, each row (candidate) on its own.
+
+    The recurrence cannot be vectorised over time, and numpy's per-call overhead over ~1200 steps
+    made it cost ≈ 0.1 s per call whatever the number of rows (the GA's cross-check calls φ
+    hundreds of times with a dozen rows): it runs compiled (:func:`_rk4_rows`, numba), with the
+    same floating-point operations in the same order as the numpy loop it replaced (bit-identical).
 
     Parameters
     ----------
@@ -272,28 +291,62 @@ def backbone_mode_acc(drive_m_s2: ArrayLike, step_s: ArrayLike, gain: float, law
     law : AmplitudeLaw
         ``f(A)``, ``ζ(A)``.
     """
-    force = -gain * np.asarray(drive_m_s2, dtype=float)
-    h = np.asarray(step_s, dtype=float)
-    q = np.zeros(force.shape[0])
-    v = np.zeros_like(q)
-    w = np.full_like(q, 2.0 * np.pi * float(law.freq_hz[0]))
+    force = np.ascontiguousarray(-gain * np.asarray(drive_m_s2, dtype=float))
+    h = np.ascontiguousarray(np.broadcast_to(np.asarray(step_s, dtype=float), force.shape[:1]))
+    knots = (np.asarray(law.amplitude_m_s2, dtype=float), np.asarray(law.freq_hz, dtype=float),
+             np.asarray(law.damping, dtype=float))
     out = np.empty_like(force)
-    for k in range(force.shape[1]):  # sample k depends on the state at k only, not on the length
-        freq, damping = law.at(w * np.sqrt((w * q) ** 2 + v * v))
-        w = 2.0 * np.pi * freq
-        k2, c = w * w, 2.0 * damping * w
-        a1 = force[:, k] - c * v - k2 * q
-        out[:, k] = a1
-        if k + 1 == force.shape[1]:
-            break
-        u0, u1 = force[:, k], force[:, k + 1]
-        um = 0.5 * (u0 + u1)
-        v2 = v + 0.5 * h * a1
-        a2 = um - c * v2 - k2 * (q + 0.5 * h * v)
-        v3 = v + 0.5 * h * a2
-        a3 = um - c * v3 - k2 * (q + 0.5 * h * v2)
-        v4 = v + h * a3
-        a4 = u1 - c * v4 - k2 * (q + h * v3)
-        q = q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    _compiled_rk4_rows()(force, h, *knots, out)
     return out
+
+
+@functools.cache
+def _compiled_rk4_rows() -> Callable[..., None]:
+    """:func:`_rk4_rows` compiled (numba, imported here: only a nonlinear frame needs it; the
+    machine code is cached on disk beside this module after the first compilation)."""
+    import numba
+
+    return numba.njit(cache=True, nogil=True)(_rk4_rows)
+
+
+def _rk4_rows(force: NDArray[np.float64], h: NDArray[np.float64], amp_knots: NDArray[np.float64],
+              freq_knots: NDArray[np.float64], damp_knots: NDArray[np.float64], out: NDArray[np.float64]
+              ) -> None:
+    """The loop of :func:`backbone_mode_acc`: ``out[i, k] = q̈`` of row ``i`` at sample ``k`` for the
+    force ``−g u`` (n, m) and steps ``h`` (n,); the law's knots as :meth:`AmplitudeLaw.at` takes
+    them (``np.interp``'s formula, written out so that it compiles to a few instructions)."""
+    two_pi = 2.0 * np.pi
+    freq_slope = np.diff(freq_knots) / np.diff(amp_knots)
+    damp_slope = np.diff(damp_knots) / np.diff(amp_knots)
+    last = force.shape[1] - 1
+    for i in range(force.shape[0]):
+        q, v, hi = 0.0, 0.0, h[i]
+        w = two_pi * freq_knots[0]
+        for k in range(force.shape[1]):
+            amp = w * np.sqrt((w * q) ** 2 + v * v)
+            if amp <= amp_knots[0]:
+                freq, damping = freq_knots[0], damp_knots[0]
+            elif amp >= amp_knots[-1]:
+                freq, damping = freq_knots[-1], damp_knots[-1]
+            else:
+                j = 0
+                while amp >= amp_knots[j + 1]:
+                    j += 1
+                freq = freq_slope[j] * (amp - amp_knots[j]) + freq_knots[j]
+                damping = damp_slope[j] * (amp - amp_knots[j]) + damp_knots[j]
+            w = two_pi * freq
+            k2, c = w * w, 2.0 * damping * w
+            a1 = force[i, k] - c * v - k2 * q
+            out[i, k] = a1
+            if k == last:
+                break
+            u0, u1 = force[i, k], force[i, k + 1]
+            um = 0.5 * (u0 + u1)
+            v2 = v + 0.5 * hi * a1
+            a2 = um - c * v2 - k2 * (q + 0.5 * hi * v)
+            v3 = v + 0.5 * hi * a2
+            a3 = um - c * v3 - k2 * (q + 0.5 * hi * v2)
+            v4 = v + hi * a3
+            a4 = u1 - c * v4 - k2 * (q + hi * v3)
+            q = q + hi / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v = v + hi / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)

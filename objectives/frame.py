@@ -514,42 +514,55 @@ def _response(
     return sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
 
 
-def _backbone_response(
-    acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
+def _backbone_peaks(
+    acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: NDArray[np.int64], n_cycles: int,
     frame: ModalFrame, lowpass_hz: float | None, profile: ProfileFilter | None, mode: int, law: AmplitudeLaw,
 ) -> NDArray[np.float64]:
-    """``G·u`` (n, n_fft) as :func:`_response` (burst), with mode ``mode`` following ``law``:
-    the other modes in the frequency domain; that one in time (:func:`objectives.backbone.
-    backbone_mode_acc`, docs/method.md §9.8) on the executed drive resampled band-limited to
-    every :data:`LAW_DECIMATION`-th sample, its acceleration resampled back and through the
-    sensor's low-pass, up to :data:`LAW_RINGING_S` after the burst (the response returned is 0
-    after that). ``n_fft`` is a multiple of :data:`LAW_DECIMATION`."""
-    n_samples = acc.shape[1]
-    spectrum, freq = _burst_spectrum(acc, period_s, n_fft, n_cycles)
-    executed = spectrum if profile is None else spectrum * profile.response(freq)
-    sensor = 1.0 if lowpass_hz is None else _butterworth2(freq, float(lowpass_hz))
+    """``max_t |G·u|`` (n,), m/s², of rows ``acc`` (n, n_samples) as :func:`_response` (burst) with
+    ``n_fft`` (n,) samples each, mode ``mode`` following ``law``: the other modes in the frequency
+    domain; that one in time (:func:`objectives.backbone.backbone_mode_acc`, docs/method.md §9.8)
+    on the executed drive resampled band-limited to every :data:`LAW_DECIMATION`-th sample, its
+    acceleration resampled back and through the sensor's low-pass, up to :data:`LAW_RINGING_S`
+    after the burst (the response is 0 after that). Each ``n_fft`` is a multiple of
+    :data:`LAW_DECIMATION`. The FFTs go by groups of equal length; the time integration, a loop
+    over samples, runs once for all rows (each row's own end: no row depends on the others)."""
+    n_rows, n_samples = acc.shape
     params = np.array([(m.freq_hz, m.damping, m.gain) for m in frame.modes])
     others = np.delete(params, mode, axis=0)
-    response = sp_fft.irfft(executed * _modal_frf(freq, *others.T) * sensor, n=n_fft, axis=1)
-    n_coarse = n_fft // LAW_DECIMATION
-    bins = n_coarse // 2 + 1
     step_s = period_s * LAW_DECIMATION / n_samples
-    # RK4 takes the drive as linear between the coarse samples: a triangle filter of gain
-    # sinc²(f·h), divided out here (else the mode's response is ≈ 1 % low at 7 Hz).
-    triangle = np.sinc(freq[:, :bins] * step_s[:, None]) ** 2
-    drive = sp_fft.irfft(executed[:, :bins] / triangle, n=n_coarse, axis=1) / LAW_DECIMATION
-    # Each row's own end, so that a row's φ does not depend on the rows batched with it.
-    n_end = np.minimum(n_coarse, np.ceil(n_cycles * n_samples / LAW_DECIMATION + LAW_RINGING_S / step_s))
-    after = np.arange(n_coarse) >= n_end[:, None]
-    mode_acc = np.zeros_like(drive)
-    last = int(n_end.max())
-    mode_acc[:, :last] = backbone_mode_acc(drive[:, :last], step_s, float(params[mode, 2]), law)
-    mode_acc[after] = 0.0
-    sensor_coarse = sensor if lowpass_hz is None else sensor[:, :bins]
-    mode_fine = LAW_DECIMATION * sp_fft.irfft(sp_fft.rfft(mode_acc, axis=1) * sensor_coarse, n=n_fft, axis=1)
-    total = response + mode_fine
-    total[np.repeat(after, LAW_DECIMATION, axis=1)] = 0.0
-    return total
+    n_end = np.minimum(n_fft // LAW_DECIMATION,
+                       np.ceil(n_cycles * n_samples / LAW_DECIMATION + LAW_RINGING_S / step_s)).astype(int)
+    drive = np.zeros((n_rows, int(n_end.max())))
+    groups = []
+    for size in np.unique(n_fft):
+        rows = np.flatnonzero(n_fft == size)
+        spectrum, freq = _burst_spectrum(acc[rows], period_s[rows], int(size), n_cycles)
+        executed = spectrum if profile is None else spectrum * profile.response(freq)
+        sensor = 1.0 if lowpass_hz is None else _butterworth2(freq, float(lowpass_hz))
+        response = sp_fft.irfft(executed * _modal_frf(freq, *others.T) * sensor, n=int(size), axis=1)
+        n_coarse = int(size) // LAW_DECIMATION
+        bins = n_coarse // 2 + 1
+        # RK4 takes the drive as linear between the coarse samples: a triangle filter of gain
+        # sinc²(f·h), divided out here (else the mode's response is ≈ 1 % low at 7 Hz).
+        triangle = np.sinc(freq[:, :bins] * step_s[rows, None]) ** 2
+        coarse = sp_fft.irfft(executed[:, :bins] / triangle, n=n_coarse, axis=1) / LAW_DECIMATION
+        width = min(n_coarse, drive.shape[1])
+        drive[rows, :width] = coarse[:, :width]
+        groups.append((rows, response, sensor if lowpass_hz is None else sensor[:, :bins]))
+    mode_all = backbone_mode_acc(drive, step_s, float(params[mode, 2]), law)
+    mode_all[np.arange(drive.shape[1]) >= n_end[:, None]] = 0.0
+    peaks = np.empty(n_rows)
+    for rows, response, sensor_coarse in groups:
+        size = response.shape[1]
+        mode_acc = np.zeros((len(rows), size // LAW_DECIMATION))
+        width = min(mode_acc.shape[1], mode_all.shape[1])
+        mode_acc[:, :width] = mode_all[rows, :width]
+        total = response + LAW_DECIMATION * sp_fft.irfft(sp_fft.rfft(mode_acc, axis=1) * sensor_coarse,
+                                                         n=size, axis=1)
+        after = np.arange(mode_acc.shape[1]) >= n_end[rows, None]
+        total[np.repeat(after, LAW_DECIMATION, axis=1)] = 0.0
+        peaks[rows] = np.max(np.abs(total), axis=1)
+    return peaks
 
 
 def _check_options(n_samples: int, n_cycles: int | None, lowpass_hz: float | None) -> None:
@@ -647,14 +660,14 @@ def steady_state_peaks(
         if amplitude_law is not None:  # whole coarse steps
             n_fft = np.array([LAW_DECIMATION * sp_fft.next_fast_len(-(-int(n) // LAW_DECIMATION), real=True)
                               for n in n_fft])
+        u = acc[..., 0] + z_gain * acc[..., 1]
+        if amplitude_law is not None:
+            out[lo : lo + len(period)] = _backbone_peaks(u, period, n_fft, n_cycles or 1, frame, lowpass_hz,
+                                                         profile, *amplitude_law)
+            continue
         for size in np.unique(n_fft):  # rows of equal FFT length at once
             same = n_fft == size
-            u = acc[same, :, 0] + z_gain * acc[same, :, 1]
-            if amplitude_law is None:
-                response = _response(u, period[same], int(size), n_cycles or 1, frame, lowpass_hz, profile)
-            else:
-                response = _backbone_response(u, period[same], int(size), n_cycles or 1, frame, lowpass_hz,
-                                              profile, *amplitude_law)
+            response = _response(u[same], period[same], int(size), n_cycles or 1, frame, lowpass_hz, profile)
             out[lo + np.flatnonzero(same)] = np.max(np.abs(response), axis=1)
     return out
 

@@ -132,6 +132,35 @@ def test_a_mode_integrated_in_time_rings_down_along_its_law():
     assert np.allclose(windows.damping[windows.clean], 0.02, atol=0.004)
 
 
+def test_the_compiled_integration_is_its_python_source_to_the_bit():
+    """backbone_mode_acc runs _rk4_rows compiled; the same function run by Python (numba's
+    ``py_func``) gives the same numbers bit for bit, on rows of different steps that cross every
+    segment of a three-knot law and its ends."""
+    from objectives.backbone import _compiled_rk4_rows
+
+    law = AmplitudeLaw((0.05, 0.4, 1.2), (7.6, 7.2, 6.8), (0.02, 0.03, 0.05), -1.0, -15.0, 40)
+    step_s = np.array([0.004, 0.005, 0.0045])
+    t = np.arange(600) * step_s[:, None]
+    drive = np.array([[0.1], [1.5], [25.0]]) * np.sin(2 * np.pi * 7.3 * t)  # m/s², near resonance
+    compiled = backbone_mode_acc(drive, step_s, 0.01, law)
+    by_python = np.empty_like(compiled)
+    _compiled_rk4_rows().py_func(-0.01 * drive, step_s, *(np.array(k) for k in (
+        law.amplitude_m_s2, law.freq_hz, law.damping)), by_python)
+    assert np.array_equal(compiled, by_python)
+    peaks = np.abs(compiled).max(axis=1)
+    assert peaks[0] < 0.05 < 1.2 < peaks[2]  # the quiet row below the first knot, the loud above the last
+
+
+def test_an_amplitude_law_with_knots_out_of_order_is_refused():
+    with pytest.raises(ValueError, match="knots must be finite and increasing"):
+        AmplitudeLaw((0.4, 0.1), (7.6, 7.2), (0.02, 0.03), -1.0, -15.0, 40)
+    with pytest.raises(ValueError, match=">= 2 knots"):
+        AmplitudeLaw((0.1, 0.4), (7.6,), (0.02, 0.03), -1.0, -15.0, 40)
+    with pytest.raises(ValueError, match="positive finite"):
+        AmplitudeLaw.from_record({**AmplitudeLaw((0.1, 0.4), (7.6, 7.2), (0.02, 0.03), -1.0, -15.0, 40)
+                                  .as_record(), "damping": [0.02, -0.01]})
+
+
 def test_phi_with_a_flat_law_is_the_linear_phi():
     """The mode integrated in time against the same mode in the frequency domain: within 0.5 %
     (the burst stepped in time from rest against the circular one; the fine grid agrees within 0.1 %)."""
