@@ -95,6 +95,15 @@ MAX_SPAN_TRIALS = 6
 # recordings whose windows it remembers (256 trials of 4 repeats, a few kB each).
 BAND_CENTRE_STEP = 0.01
 DECAY_CACHE_SIZE = 1024
+# Ours: the law's knot at the trials' amplitude is fitted to the trials (_fitted_law_knot) from
+# this many trials on (two parameters and the GP's constant; below, the linear mode stands), each
+# of its frequency and damping within these factors of the linear mode's, Nelder-Mead from a
+# simplex 2 % in frequency and 20 % in damping wide, to 0.1 % in both, in at most 60 φ's.
+LAW_KNOT_MIN_TRIALS = 6
+LAW_KNOT_BOUNDS = ((0.85, 1.15), (1 / 3, 3.0))
+LAW_KNOT_SIMPLEX = np.array([[0.0, 0.0], [-0.02, 0.0], [0.0, 0.2]])
+LAW_KNOT_XTOL = 1e-3
+LAW_KNOT_MAX_EVALUATIONS = 60
 
 
 @dataclass(frozen=True)
@@ -466,8 +475,42 @@ class VibrationPrior:
         peaks = steady_state_peaks(cell.path, np.asarray(X, dtype=float)[: len(recordings)], cell.dwell_s,
                                    ModalFrame((main,)), n_cycles=cell.n_cycles, lowpass_hz=cell.lowpass_hz,
                                    profile=profile, z_gain=z_gain)
-        anchored = law.anchored(float(np.median(peaks)), main.freq_hz, main.damping)
-        return replace(linear, amplitude_law=anchored, law_mode=mode)
+        amplitude = float(np.median(peaks))
+        anchored = replace(linear, amplitude_law=law.anchored(amplitude, main.freq_hz, main.damping),
+                           law_mode=mode)
+        if len(anchored.amplitude_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
+            return anchored
+        return _fitted_law_knot(anchored, law, amplitude, np.asarray(X, dtype=float)[: len(recordings)],
+                                np.asarray(vibrations, dtype=float)[: len(recordings)])
+
+
+def _fitted_law_knot(prior: VibrationPrior, ringing: AmplitudeLaw, amplitude_m_s2: float,
+                     X: NDArray[np.float64], vibrations: NDArray[np.float64]) -> VibrationPrior:
+    """``prior`` with its law's knot at the trials' amplitude (frequency, damping) fitted to the
+    trials: the pair whose φ explains their measured vibration best up to a constant factor (least
+    variance of ``log A − log φ`` over the trials, what the vibration GP then has to learn;
+    docs/method.md §9.8). The ringing never reaches that amplitude, and the linear mode it starts
+    from is the trials' average, not the mode at their amplitude. Nelder-Mead in the logarithms
+    of both, from the linear mode, within :data:`LAW_KNOT_BOUNDS` of it."""
+    from scipy import optimize
+
+    start = prior.amplitude_law
+    assert start is not None
+    freq0, damping0 = start.freq_hz[-1], start.damping[-1]
+    log_vib = np.log(vibrations)
+
+    def with_knot(theta: NDArray[np.float64]) -> VibrationPrior:
+        law = ringing.anchored(amplitude_m_s2, freq0 * math.exp(theta[0]), damping0 * math.exp(theta[1]))
+        return replace(prior, amplitude_law=law)
+
+    def spread(theta: NDArray[np.float64]) -> float:
+        return float(np.var(log_vib - np.log(with_knot(theta)(X))))
+
+    bounds = [tuple(math.log(b) for b in bound) for bound in LAW_KNOT_BOUNDS]
+    fit = optimize.minimize(spread, np.zeros(2), method="Nelder-Mead", bounds=bounds,
+                            options={"initial_simplex": LAW_KNOT_SIMPLEX, "xatol": LAW_KNOT_XTOL,
+                                     "fatol": 1e-9, "maxfev": LAW_KNOT_MAX_EVALUATIONS})
+    return with_knot(fit.x)  # the simplex holds the start: never a worse spread than the linear mode's
 
 
 def frame_amplitude_law(frame: ModalFrame, recordings: list[list[Recording]]) -> AmplitudeLaw | None:

@@ -3,6 +3,7 @@ model choice between the physics prior and the plain GP (issue 13)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -450,3 +451,44 @@ def test_the_prior_of_a_bolted_joint_frame_follows_its_law_and_a_linear_frames_d
     assert not np.allclose(prior(THREE), linear(THREE), rtol=0.01)
     back = _vibration_from_record(json.loads(json.dumps(_vibration_record(prior))))
     assert back.amplitude_law == law and np.array_equal(back(THREE), prior(THREE))
+
+
+def test_the_knot_at_the_trials_amplitude_is_fitted_to_them_from_six_trials_on() -> None:
+    """Eight trials of the bolted-joint cell: the law's knot at their amplitude, fitted to their
+    vibrations, explains them better than the linear mode does (a smaller spread of log(A/φ)), is
+    softer than that average mode, and ranks the cell's true vibration better over the box."""
+    from scipy import stats
+
+    from agent.model import priors
+
+    cell = SimulatedCell(BOLTED, seed=0)
+    unit = np.random.default_rng(1).random((8, 3))
+    box = np.array([[1000.0, 2e4, 5e5], [3000.0, 8e4, 2.5e6]])
+    X = box[0] + unit * (box[1] - box[0])
+    *_, recs = _measure(cell, X)
+    vibrations = np.array([trial_features(rr).mean["vibration"] for rr in recs])
+    estimate = CellEstimate.from_config(Cell())
+    fitted = VibrationPrior.identify(estimate, recs, X, vibrations)
+    anchored = VibrationPrior.identify(estimate, recs[:5], X[:5], vibrations[:5])  # below 6: the linear mode
+    main = anchored.frame.modes[anchored.law_mode]
+    assert priors.LAW_KNOT_MIN_TRIALS == 6
+    assert anchored.amplitude_law.freq_hz[-1] == main.freq_hz
+    assert anchored.amplitude_law.damping[-1] == main.damping
+    law, mode = fitted.amplitude_law, fitted.frame.modes[fitted.law_mode]
+    ringing = replace(law, **{k: getattr(law, k)[:2] for k in ("amplitude_m_s2", "freq_hz", "damping")})
+    linear_knot = replace(fitted, amplitude_law=ringing.anchored(law.amplitude_m_s2[-1], mode.freq_hz,
+                                                                 mode.damping))
+    assert len(law.freq_hz) == 3 and law.freq_hz[-1] < 0.98 * mode.freq_hz
+
+    def spread(prior: VibrationPrior) -> float:
+        return float(np.std(np.log(vibrations) - np.log(prior(X))))
+
+    assert spread(fitted) < 0.8 * spread(linear_knot)
+    candidates = box[0] + np.random.default_rng(2).random((256, 3)) * (box[1] - box[0])
+    true = cell.true_features_many(candidates)[1]
+    better = true <= np.quantile(true, 0.25)
+
+    def rank(prior: VibrationPrior) -> float:
+        return stats.spearmanr(prior(candidates)[better], true[better])[0]
+
+    assert rank(fitted) > rank(linear_knot) + 0.005  # 0.971 against 0.963
