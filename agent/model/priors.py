@@ -96,7 +96,8 @@ MAX_SPAN_TRIALS = 6
 BAND_CENTRE_STEP = 0.01
 DECAY_CACHE_SIZE = 1024
 # Ours: the law's knot at the trials' amplitude is fitted to the trials (_fitted_law_knot) from
-# this many trials on (two parameters and the GP's constant; below, the linear mode stands), each
+# this many trials on (two parameters and the GP's constant; below, the linear mode stands; from
+# 5 on: no clear gain, benchmarks/results/trials_to_target_law_knot5.md), each
 # of its frequency and damping within these factors of the linear mode's, Nelder-Mead from a
 # simplex 2 % in frequency and 20 % in damping wide, to 0.1 % in both, in at most 60 φ's.
 LAW_KNOT_MIN_TRIALS = 6
