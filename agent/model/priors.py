@@ -435,9 +435,11 @@ class VibrationPrior:
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
         4. Whether the main mode changes with its amplitude (:func:`frame_amplitude_law`, from
-           the free ringing); a law that passes the gate is anchored at the trials' own
-           amplitude (the mode's median peak response to them) by the linear mode, which is
-           what they say there, and that mode is integrated in time (docs/method.md §9.8).
+           the free ringing); a law that passes the gate gets a knot at the trials' own
+           amplitude (the mode's median peak response to them), whose frequency and damping
+           are fitted to the trials from :data:`LAW_KNOT_MIN_TRIALS` on (:func:`_fitted_law_knot`)
+           and are the linear mode's before, and that mode is integrated in time
+           (docs/method.md §9.8).
         """
         flat = [r for recs in recordings for r in recs]
         if not flat:
