@@ -29,10 +29,11 @@ demo: setup
 	$(BIN)/quietframe report runs/sim.json --out runs/sim-report
 
 # Two pytest-xdist workers (one per core of the 2-core machine the suite is sized for); a test
-# file stays on one worker, so its module-scoped campaigns are run once.
+# file stays on one worker, so its module-scoped campaigns are run once. The 15 slowest tests
+# are listed at the end (the suite's time is a goal of issue 16).
 test: setup
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=15
 
 lint: setup
 	$(BIN)/ruff check .
