@@ -312,9 +312,10 @@ def _compiled_rk4_rows() -> Callable[..., None]:
 def _rk4_rows(force: NDArray[np.float64], h: NDArray[np.float64], amp_knots: NDArray[np.float64],
               freq_knots: NDArray[np.float64], damp_knots: NDArray[np.float64], out: NDArray[np.float64]
               ) -> None:
-    """The loop of :func:`backbone_mode_acc`: ``out[i, k] = q̈`` of row ``i`` at sample ``k`` for the
-    force ``−g u`` (n, m) and steps ``h`` (n,); the law's knots as :meth:`AmplitudeLaw.at` takes
-    them (``np.interp``'s formula, written out so that it compiles to a few instructions)."""
+    """The loop of :func:`backbone_mode_acc` (docs/method.md §9.8): ``out[i, k] = q̈`` (m/s²) of row
+    ``i`` at sample ``k`` for the force ``−g u`` (n, m), m/s², and steps ``h`` (n,), s; the law's
+    knots (m/s², Hz, damping ratio) as :meth:`AmplitudeLaw.at` takes them (``np.interp``'s formula,
+    written out so that it compiles to a few instructions)."""
     two_pi = 2.0 * np.pi
     freq_slope = np.diff(freq_knots) / np.diff(amp_knots)
     damp_slope = np.diff(damp_knots) / np.diff(amp_knots)

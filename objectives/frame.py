@@ -657,12 +657,11 @@ def steady_state_peaks(
         else:  # each row's own rest, so a row's φ does not depend on the rows batched with it
             rest = np.ceil(BURST_RINGING_S * n_samples / period).astype(int)
             n_fft = np.array([sp_fft.next_fast_len(n_cycles * n_samples + int(r), real=True) for r in rest])
-        if amplitude_law is not None:  # whole coarse steps
+        u = acc[..., 0] + z_gain * acc[..., 1]
+        if amplitude_law is not None:  # n_cycles is set; whole coarse steps
             n_fft = np.array([LAW_DECIMATION * sp_fft.next_fast_len(-(-int(n) // LAW_DECIMATION), real=True)
                               for n in n_fft])
-        u = acc[..., 0] + z_gain * acc[..., 1]
-        if amplitude_law is not None:
-            out[lo : lo + len(period)] = _backbone_peaks(u, period, n_fft, n_cycles or 1, frame, lowpass_hz,
+            out[lo : lo + len(period)] = _backbone_peaks(u, period, n_fft, n_cycles, frame, lowpass_hz,
                                                          profile, *amplitude_law)
             continue
         for size in np.unique(n_fft):  # rows of equal FFT length at once

@@ -57,6 +57,7 @@ from objectives.cell_fit import (
     y_excursion_mm,
 )
 from objectives.frame import (
+    FrameMode,
     ModalFrame,
     fit_z_gain_to_waveforms,
     identify_frame,
@@ -448,8 +449,10 @@ class VibrationPrior:
         if len(rates) != 1:
             raise ValueError(f"the recordings mix sampling rates {sorted(rates)} Hz")
         fs = rates.pop()
+        trials = np.asarray(X, dtype=float)[: len(recordings)]
+        measured_vib = np.asarray(vibrations, dtype=float)[: len(recordings)]
         ideal = [_synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz)
-                 for x in np.asarray(X, dtype=float)[: len(recordings)]]
+                 for x in trials]
         first = list(zip(recordings[:MAX_SPAN_TRIALS], ideal, strict=False))
         measured = [r.robot_acc for recs, _ in first for r in recs]
         commanded = [signal for recs, signal in first for _ in recs]
@@ -457,7 +460,7 @@ class VibrationPrior:
         profile = (_fit_profile_filter(measured, commanded, fs) if bandwidth < PROFILE_FILTER_MAX_HZ
                    else None)
         executed, vertical, frame_acc = [], [], []  # per repeat: the modelled Y and Z motion, the frame IMU
-        for x, recs, signal in zip(np.asarray(X, dtype=float), recordings, ideal, strict=False):
+        for x, recs, signal in zip(trials, recordings, ideal, strict=False):
             motion = executed_platform_acc(signal, fs, profile)
             ideal_z = _synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz,
                                               "z")
@@ -475,35 +478,34 @@ class VibrationPrior:
             return linear
         mode = frame.main_mode
         main = frame.modes[mode]
-        peaks = steady_state_peaks(cell.path, np.asarray(X, dtype=float)[: len(recordings)], cell.dwell_s,
-                                   ModalFrame((main,)), n_cycles=cell.n_cycles, lowpass_hz=cell.lowpass_hz,
-                                   profile=profile, z_gain=z_gain)
+        peaks = steady_state_peaks(cell.path, trials, cell.dwell_s, ModalFrame((main,)),
+                                   n_cycles=cell.n_cycles, lowpass_hz=cell.lowpass_hz, profile=profile,
+                                   z_gain=z_gain)
         amplitude = float(np.median(peaks))
         anchored = replace(linear, amplitude_law=law.anchored(amplitude, main.freq_hz, main.damping),
                            law_mode=mode)
         if len(anchored.amplitude_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
             return anchored
-        return _fitted_law_knot(anchored, law, amplitude, np.asarray(X, dtype=float)[: len(recordings)],
-                                np.asarray(vibrations, dtype=float)[: len(recordings)])
+        return _fitted_law_knot(anchored, law, amplitude, main, trials, measured_vib)
 
 
-def _fitted_law_knot(prior: VibrationPrior, ringing: AmplitudeLaw, amplitude_m_s2: float,
+def _fitted_law_knot(prior: VibrationPrior, ringing: AmplitudeLaw, amplitude_m_s2: float, linear: FrameMode,
                      X: NDArray[np.float64], vibrations: NDArray[np.float64]) -> VibrationPrior:
     """``prior`` with its law's knot at the trials' amplitude (frequency, damping) fitted to the
     trials: the pair whose φ explains their measured vibration best up to a constant factor (least
     variance of ``log A − log φ`` over the trials, what the vibration GP then has to learn;
     docs/method.md §9.8). The ringing never reaches that amplitude, and the linear mode it starts
     from is the trials' average, not the mode at their amplitude. Nelder-Mead in the logarithms
-    of both, from the linear mode, within :data:`LAW_KNOT_BOUNDS` of it."""
+    of both, from the ``linear`` mode, within :data:`LAW_KNOT_BOUNDS` of it. ``X`` (n, 3): the
+    trials' ``(v, a, j)``, mm/s, mm/s², mm/s³; ``vibrations`` (n,): their measured indices, m/s²;
+    ``amplitude_m_s2``: the knot's amplitude."""
     from scipy import optimize
 
-    start = prior.amplitude_law
-    assert start is not None
-    freq0, damping0 = start.freq_hz[-1], start.damping[-1]
     log_vib = np.log(vibrations)
 
     def with_knot(theta: NDArray[np.float64]) -> VibrationPrior:
-        law = ringing.anchored(amplitude_m_s2, freq0 * math.exp(theta[0]), damping0 * math.exp(theta[1]))
+        law = ringing.anchored(amplitude_m_s2, linear.freq_hz * math.exp(theta[0]),
+                               linear.damping * math.exp(theta[1]))
         return replace(prior, amplitude_law=law)
 
     def spread(theta: NDArray[np.float64]) -> float:
