@@ -492,7 +492,7 @@ class Campaign:
                       "the physics prior follows the measured one")
             warned = True
         law = priors.frame_law
-        nonlinear = law is not None and law.significant
+        nonlinear = priors.vibration is not None and priors.vibration.amplitude_law is not None
         law_warned = bool(self.state.cell and self.state.cell.get("frame_law_warned"))
         if nonlinear and not law_warned:
             self.warn(f"the frame's main mode changes with its amplitude ({law.describe()}): bolted joints "

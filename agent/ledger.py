@@ -139,7 +139,8 @@ def cell_summary(cell: dict[str, Any]) -> str:
 @dataclass(frozen=True)
 class Priors:
     """The physics priors of a campaign's surrogate and the cell they model (any may be None),
-    with the main frame mode's amplitude law (:func:`~agent.model.priors.frame_amplitude_law`)."""
+    with the main frame mode's amplitude law: the one the vibration prior integrates, else its
+    ringing's (:func:`~agent.model.priors.frame_amplitude_law`), which did not pass the gate."""
 
     cycle_time: CycleTimePrior | None
     vibration: VibrationPrior | None
@@ -182,7 +183,8 @@ def physics_priors(
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None
-    law = None if vibration is None else frame_amplitude_law(vibration.frame, per_trial)
+    law = None if vibration is None else (vibration.amplitude_law if vibration.amplitude_law is not None
+                                          else frame_amplitude_law(vibration.frame, per_trial))
     return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law)
 
 

@@ -18,11 +18,17 @@ window — the mode's *backbone*:
   window is one clean decaying tone (noise or a neighbouring mode's beating make it wander).
 * :func:`fit_amplitude_law`: straight lines ``f(A) = f₀ + f₁·A`` and ``ζ(A) = ζ₀ + ζ₁·A``
   fitted to the clean windows of all recordings (ordinary least squares), used only within the
-  amplitudes the windows cover. :attr:`AmplitudeLaw.significant` is the gate: a frequency that
-  changes by at least :data:`MIN_FREQUENCY_CHANGE` over that range with a slope
-  :data:`MIN_T_STATISTIC` standard errors from zero. On the linear benchmark cells (the
-  project's modes, rocking, heavy noise and knocks, MuJoCo's frame) the change is below 1 %
-  with |t| < 3; on the bolted-joint cell 5–7 % with |t| 14–19.
+  amplitudes the windows cover; :meth:`AmplitudeLaw.anchored` adds a knot at the forced
+  trials' amplitude, above the ringing's, with the linear mode identified from them.
+  :attr:`AmplitudeLaw.significant` is the gate: a frequency that changes by at least
+  :data:`MIN_FREQUENCY_CHANGE` from the quietest knot to the loudest, monotonically, with the
+  ringing's slope :data:`MIN_T_STATISTIC` standard errors from zero. The slope's t carries the
+  evidence (the linear mode alone may sit a few % off the ringing where the model of the motion
+  is not the cell's); the forced trials' knot says how far the trend goes: on the bolted-joint
+  cell the ringing, which only reaches 0.2–0.4 m/s², may change by 2 % while the trials, at
+  0.8–1.6 m/s², sit 9–11 % below its quiet frequency. On the linear benchmark cells (the
+  project's modes, rocking, heavy noise and knocks, MuJoCo's frame) the main mode's ringing
+  changes by under 1 % with |t| < 3; on the bolted-joint cell by 1–7 % with |t| 3–19.
 * :func:`backbone_mode_acc`: the mode with a law, integrated in time (RK4, compiled), which
   :func:`objectives.frame.steady_state_peaks` uses for φ when a law passes the gate.
 """
@@ -205,13 +211,16 @@ class AmplitudeLaw:
 
     @property
     def frequency_change(self) -> float:
-        """Relative frequency change over the ringing's amplitudes (the first two knots)."""
-        return float((self.freq_hz[1] - self.freq_hz[0]) / self.freq_hz[0])
+        """Relative frequency change from the first knot to the last (the ringing's ends, and the
+        forced trials' knot when :meth:`anchored` added one)."""
+        return float((self.freq_hz[-1] - self.freq_hz[0]) / self.freq_hz[0])
 
     @property
     def significant(self) -> bool:
-        """The gate of the module docstring: a change large and clear enough to model."""
-        return abs(self.frequency_change) >= MIN_FREQUENCY_CHANGE and abs(self.freq_t) >= MIN_T_STATISTIC
+        """The gate of the module docstring: a change large, clear and monotone enough to model."""
+        steps = np.diff(self.freq_hz) * math.copysign(1.0, self.freq_slope_hz)
+        return (abs(self.frequency_change) >= MIN_FREQUENCY_CHANGE and abs(self.freq_t) >= MIN_T_STATISTIC
+                and bool(np.all(steps >= 0)))
 
     def anchored(self, amplitude_m_s2: float, freq_hz: float, damping: float) -> AmplitudeLaw:
         """The law with a knot at the forced trials' typical amplitude when it lies above the
@@ -223,10 +232,10 @@ class AmplitudeLaw:
                        freq_hz=(*self.freq_hz, float(freq_hz)), damping=(*self.damping, float(damping)))
 
     def describe(self) -> str:
-        """One line: the frequency and damping at the ends of the ringing's amplitudes."""
-        ends = [f"{self.freq_hz[k]:.2f} Hz, ζ {self.damping[k]:.3f} at {self.amplitude_m_s2[k]:.2g} m/s²"
-                for k in (0, 1)]
-        return f"{ends[0]} → {ends[1]} ({100 * self.frequency_change:+.1f} %)"
+        """One line: the frequency and damping at every knot, and the change from first to last."""
+        knots = [f"{f:.2f} Hz, ζ {z:.3f} at {a:.2g} m/s²"
+                 for a, f, z in zip(self.amplitude_m_s2, self.freq_hz, self.damping, strict=True)]
+        return f"{' → '.join(knots)} ({100 * self.frequency_change:+.1f} %)"
 
     def as_record(self) -> dict[str, Any]:
         """Plain JSON data; :meth:`from_record` is its inverse."""

@@ -435,12 +435,12 @@ class VibrationPrior:
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
-        4. Whether the main mode changes with its amplitude (:func:`frame_amplitude_law`, from
-           the free ringing); a law that passes the gate gets a knot at the trials' own
-           amplitude (the mode's median peak response to them), whose frequency and damping
-           are fitted to the trials from :data:`LAW_KNOT_MIN_TRIALS` on (:func:`_fitted_law_knot`)
-           and are the linear mode's before, and that mode is integrated in time
-           (docs/method.md §9.8).
+        4. Whether the main mode changes with its amplitude: the law of its free ringing
+           (:func:`frame_amplitude_law`) with a knot at the trials' own amplitude (the mode's
+           median peak response to them) that carries the linear mode, through the gate
+           (:attr:`objectives.backbone.AmplitudeLaw.significant`). A law that passes has that
+           knot's frequency and damping fitted to the trials from :data:`LAW_KNOT_MIN_TRIALS` on
+           (:func:`_fitted_law_knot`), and the mode is integrated in time (docs/method.md §9.8).
         """
         flat = [r for recs in recordings for r in recs]
         if not flat:
@@ -474,7 +474,7 @@ class VibrationPrior:
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
         law = frame_amplitude_law(frame, recordings)
-        if law is None or not law.significant:
+        if law is None:
             return linear
         mode = frame.main_mode
         main = frame.modes[mode]
@@ -482,9 +482,11 @@ class VibrationPrior:
                                    n_cycles=cell.n_cycles, lowpass_hz=cell.lowpass_hz, profile=profile,
                                    z_gain=z_gain)
         amplitude = float(np.median(peaks))
-        anchored = replace(linear, amplitude_law=law.anchored(amplitude, main.freq_hz, main.damping),
-                           law_mode=mode)
-        if len(anchored.amplitude_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
+        anchored_law = law.anchored(amplitude, main.freq_hz, main.damping)
+        if not anchored_law.significant:
+            return linear
+        anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode)
+        if len(anchored_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
             return anchored
         return _fitted_law_knot(anchored, law, amplitude, main, trials, measured_vib)
 

@@ -410,7 +410,10 @@ def test_a_bolted_joint_frame_is_said_once_kept_in_the_state_and_shown_by_status
     assert "the frame's main mode changes with its amplitude (7.6" in said[0]
     law = load_state(tmp_path / "S.json").cell["frame_law"]
     assert law["significant"] and law["freq_hz"][0] == pytest.approx(7.6, abs=0.1)
-    assert -0.09 < law["freq_hz"][-1] / law["freq_hz"][0] - 1 < -0.03
+    # the prior's law: the ringing's two knots, then the forced trials' own, louder and softer still
+    assert len(law["freq_hz"]) == 3 and law["freq_hz"][2] < law["freq_hz"][1] < law["freq_hz"][0]
+    assert -0.09 < law["freq_hz"][1] / law["freq_hz"][0] - 1 < -0.01
+    assert law["amplitude_m_s2"][2] > 2 * law["amplitude_m_s2"][1]
     cell = load_state(tmp_path / "S.json").cell
     assert Text.from_markup(_cell_line(cell)).plain.endswith(f"main frame mode not linear: {law['summary']}")
 

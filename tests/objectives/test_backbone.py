@@ -6,6 +6,7 @@ main mode integrated in time) against linear ones with noise, knocks and a rocki
 """
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -82,6 +83,19 @@ def test_the_law_goes_through_json_and_says_its_ends_in_one_line():
     f, z = law.at([0.0, 0.21, 2.0])
     assert np.allclose(f, [7.6, 7.4, 7.2]) and np.allclose(z, [0.02, 0.0275, 0.035])
     assert law.describe() == "7.60 Hz, ζ 0.020 at 0.02 m/s² → 7.20 Hz, ζ 0.035 at 0.4 m/s² (-5.3 %)"
+
+
+def test_the_gate_counts_the_forced_trials_knot_when_it_continues_the_ringings_trend():
+    """A ringing that softens by 2 % (clear slope) passes once the trials, louder, sit 10 % lower;
+    not when they sit higher (no monotone trend), nor with an unclear slope."""
+    ringing = AmplitudeLaw((0.02, 0.25), (7.0, 6.86), (0.03, 0.05), -0.6, -6.0, 40)
+    assert not ringing.significant and ringing.frequency_change == pytest.approx(-0.02)
+    softer = ringing.anchored(0.9, 6.3, 0.07)
+    assert softer.significant and softer.frequency_change == pytest.approx(-0.1)
+    assert "at 0.9 m/s² (-10.0 %)" in softer.describe()
+    assert not ringing.anchored(0.9, 7.7, 0.07).significant  # back up: not the ringing's trend
+    assert not replace(ringing, freq_t=-4.0).anchored(0.9, 6.3, 0.07).significant
+    assert ringing.anchored(0.2, 6.3, 0.07) == ringing  # trials no louder than the ringing: no knot
 
 
 @pytest.fixture(scope="module")
