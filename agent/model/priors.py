@@ -101,7 +101,7 @@ DECAY_CACHE_SIZE = 1024
 # 5 on: no clear gain, benchmarks/results/trials_to_target_law_knot5.md), each
 # of its frequency and damping within these factors of the linear mode's, Nelder-Mead from a
 # simplex 2 % in frequency and 20 % in damping wide, to 0.1 % in both, in at most 60 φ's.
-LAW_KNOT_MIN_TRIALS = 6
+LAW_KNOT_MIN_TRIALS = 5
 LAW_KNOT_BOUNDS = ((0.85, 1.15), (1 / 3, 3.0))
 LAW_KNOT_SIMPLEX = np.array([[0.0, 0.0], [-0.02, 0.0], [0.0, 0.2]])
 LAW_KNOT_XTOL = 1e-3
