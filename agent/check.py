@@ -207,10 +207,10 @@ def informative_points(gp: TwoKernelGPR, centre: np.ndarray, n_points: int, seed
 
 
 def _moved(prior: VibrationPrior, scale: float) -> VibrationPrior:
-    """``prior`` with its frame's main mode (highest resonance peak ``|g|/2ζ``) at ``scale`` × its
-    frequency, and its amplitude law's frequencies with it (the law is that mode's)."""
+    """``prior`` with its frame's main mode (highest resonance peak ``|g|/2ζ``; with an amplitude
+    law, the law's mode) at ``scale`` × its frequency, and the law's frequencies with it."""
     modes = list(prior.frame.modes)
-    main = prior.frame.main_mode
+    main = prior.frame.main_mode if prior.amplitude_law is None else prior.law_mode
     modes[main] = replace(modes[main], freq_hz=modes[main].freq_hz * scale)
     law = prior.amplitude_law
     if law is not None:

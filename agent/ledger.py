@@ -184,7 +184,8 @@ def physics_priors(
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None
     law = None if vibration is None else (vibration.amplitude_law if vibration.amplitude_law is not None
-                                          else frame_amplitude_law(vibration.frame, per_trial))
+                                          else frame_amplitude_law(vibration.frame.modes[vibration.law_mode],
+                                                                   per_trial))
     return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law)
 
 

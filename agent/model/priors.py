@@ -378,7 +378,8 @@ class VibrationPrior:
         How mode ``law_mode`` of ``frame`` changes with its amplitude (:mod:`objectives.backbone`,
         docs/method.md §9.8), integrated in time; None: every mode linear.
     law_mode : int
-        The mode ``amplitude_law`` describes.
+        The mode whose ringing was read for a law (:meth:`identify`: the one that dominates the
+        trials' response), and that ``amplitude_law`` describes.
     """
 
     path: DoorPath
@@ -410,6 +411,15 @@ class VibrationPrior:
                                    else (self.law_mode, self.amplitude_law))
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
 
+    def mode_amplitudes(self, X: ArrayLike) -> NDArray[np.float64]:
+        """Each frame mode's amplitude over rows ``X`` (n, 3) of ``(v, a, j)``: the median over
+        them of that mode's own peak response (linear, as :meth:`__call__` without a law), shape
+        (modes,), m/s²."""
+        return np.array([np.median(steady_state_peaks(self.path, X, self.dwell_s, ModalFrame((mode,)),
+                                                      n_cycles=self.n_cycles, lowpass_hz=self.lowpass_hz,
+                                                      profile=self.profile, z_gain=self.z_gain))
+                         for mode in self.frame.modes])
+
     @classmethod
     def identify(
         cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike
@@ -435,9 +445,11 @@ class VibrationPrior:
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
-        4. Whether the main mode changes with its amplitude: the law of its free ringing
-           (:func:`frame_amplitude_law`) with a knot at the trials' own amplitude (the mode's
-           median peak response to them) that carries the linear mode, through the gate
+        4. Whether the mode that dominates the trials' response (the largest median over the
+           trials of its own peak response to them, its *amplitude*; not always the highest
+           resonance ``|g|/2ζ``: a heavily damped low mode may outweigh a sharp high one)
+           changes with its amplitude: the law of its free ringing (:func:`frame_amplitude_law`)
+           with a knot at that amplitude that carries the linear mode, through the gate
            (:attr:`objectives.backbone.AmplitudeLaw.significant`). A law that passes has that
            knot's frequency and damping fitted to the trials from :data:`LAW_KNOT_MIN_TRIALS` on
            (:func:`_fitted_law_knot`), and the mode is integrated in time (docs/method.md §9.8).
@@ -473,15 +485,13 @@ class VibrationPrior:
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
-        law = frame_amplitude_law(frame, recordings)
+        amplitudes = linear.mode_amplitudes(trials)
+        mode = int(np.argmax(amplitudes))
+        main, amplitude = frame.modes[mode], float(amplitudes[mode])
+        linear = replace(linear, law_mode=mode)
+        law = frame_amplitude_law(main, recordings)
         if law is None:
             return linear
-        mode = frame.main_mode
-        main = frame.modes[mode]
-        peaks = steady_state_peaks(cell.path, trials, cell.dwell_s, ModalFrame((main,)),
-                                   n_cycles=cell.n_cycles, lowpass_hz=cell.lowpass_hz, profile=profile,
-                                   z_gain=z_gain)
-        amplitude = float(np.median(peaks))
         anchored_law = law.anchored(amplitude, main.freq_hz, main.damping)
         if not anchored_law.significant:
             return linear
@@ -520,18 +530,16 @@ def _fitted_law_knot(prior: VibrationPrior, ringing: AmplitudeLaw, amplitude_m_s
     return with_knot(fit.x)  # the simplex holds the start: never a worse spread than the linear mode's
 
 
-def frame_amplitude_law(frame: ModalFrame, recordings: list[list[Recording]]) -> AmplitudeLaw | None:
-    """How the main mode of ``frame`` (its highest resonance peak ``|g|/2ζ``) changes with its
-    amplitude, from the free ringing after every repeat of ``recordings`` (one list per trial):
-    :func:`objectives.backbone.fit_amplitude_law`; None with too little ringing to tell
-    (docs/method.md §9.8).
+def frame_amplitude_law(mode: FrameMode, recordings: list[list[Recording]]) -> AmplitudeLaw | None:
+    """How a frame mode changes with its amplitude, from the free ringing after every repeat of
+    ``recordings`` (one list per trial): :func:`objectives.backbone.fit_amplitude_law`; None with
+    too little ringing to tell (docs/method.md §9.8).
 
     The band-pass is centred on the mode's frequency rounded to a :data:`BAND_CENTRE_STEP` grid,
     and each recording's windows are remembered by its content and that centre: the identified
     mode moves by less than the step between proposals, so each is computed about once."""
-    main = frame.modes[frame.main_mode]
     step = math.log1p(BAND_CENTRE_STEP)
-    centre = math.exp(step * round(math.log(main.freq_hz) / step))
+    centre = math.exp(step * round(math.log(mode.freq_hz) / step))
     windows = []
     for r in (r for recs in recordings for r in recs):
         key = (hashlib.blake2b(r.frame_acc.tobytes() + b"|" + r.robot_acc.tobytes(), digest_size=16).digest(),

@@ -424,11 +424,10 @@ def test_the_ringing_of_each_recording_is_read_once_while_the_mode_moves_little(
 
     cell = SimulatedCell(BOLTED, seed=0)
     _, _, recordings = _measure(cell, THREE)
-    frame = ModalFrame((FrameMode(7.0, 0.05, 0.01), FrameMode(21.0, 0.03, 0.004)))
-    law = priors.frame_amplitude_law(frame, recordings)
+    law = priors.frame_amplitude_law(FrameMode(7.0, 0.05, 0.01), recordings)
     assert law is not None and law.significant
     known = len(priors._DECAY_WINDOWS)
-    moved = ModalFrame((FrameMode(7.01, 0.05, 0.01), FrameMode(21.0, 0.03, 0.004)))
+    moved = FrameMode(7.01, 0.05, 0.01)
     assert priors.frame_amplitude_law(moved, recordings) == law and len(priors._DECAY_WINDOWS) == known
 
 
@@ -495,3 +494,16 @@ def test_the_knot_at_the_trials_amplitude_is_fitted_to_them_from_six_trials_on()
         return stats.spearmanr(prior(candidates)[better], true[better])[0]
 
     assert rank(fitted) > rank(linear_knot) + 0.005  # 0.971 against 0.963
+
+
+def test_the_law_is_read_for_the_mode_that_dominates_the_trials_response() -> None:
+    """A heavily damped 6.8 Hz mode outweighs a sharp 21 Hz one in the trials' response although
+    the 21 Hz one has the higher resonance peak |g|/2ζ: its ringing is the one read for a law."""
+    frame = ModalFrame((FrameMode(6.8, 0.08, 0.01), FrameMode(21.0, 0.03, 0.004)))
+    cell = CellEstimate.from_config(Cell())
+    prior = VibrationPrior(cell.path, cell.dwell_s, frame, 0.01, cell.n_cycles, cell.lowpass_hz)
+    amplitudes = prior.mode_amplitudes(THREE)
+    assert frame.main_mode == 1 and int(np.argmax(amplitudes)) == 0
+    assert amplitudes[0] > 1.5 * amplitudes[1]
+    one = replace(prior, frame=ModalFrame(frame.modes[:1]))  # a mode's amplitude is its own response
+    assert one.mode_amplitudes(THREE)[0] == amplitudes[0]
