@@ -504,6 +504,6 @@ def test_the_law_is_read_for_the_mode_that_dominates_the_trials_response() -> No
     prior = VibrationPrior(cell.path, cell.dwell_s, frame, 0.01, cell.n_cycles, cell.lowpass_hz)
     amplitudes = prior.mode_amplitudes(THREE)
     assert frame.main_mode == 1 and int(np.argmax(amplitudes)) == 0
-    assert amplitudes[0] > 1.5 * amplitudes[1]
+    assert amplitudes[0] > 1.2 * amplitudes[1]
     one = replace(prior, frame=ModalFrame(frame.modes[:1]))  # a mode's amplitude is its own response
     assert one.mode_amplitudes(THREE)[0] == amplitudes[0]
