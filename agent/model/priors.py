@@ -486,19 +486,21 @@ class VibrationPrior:
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
         amplitudes = linear.mode_amplitudes(trials)
-        mode = int(np.argmax(amplitudes))
-        main, amplitude = frame.modes[mode], float(amplitudes[mode])
-        linear = replace(linear, law_mode=mode)
-        law = frame_amplitude_law(main, recordings)
-        if law is None:
-            return linear
-        anchored_law = law.anchored(amplitude, main.freq_hz, main.damping)
-        if not anchored_law.significant:
-            return linear
-        anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode)
-        if len(anchored_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
-            return anchored
-        return _fitted_law_knot(anchored, law, amplitude, main, trials, measured_vib)
+        candidates = dict.fromkeys((int(np.argmax(amplitudes)), frame.main_mode))
+        linear = replace(linear, law_mode=next(iter(candidates)))
+        for mode in candidates:
+            main, amplitude = frame.modes[mode], float(amplitudes[mode])
+            law = frame_amplitude_law(main, recordings)
+            if law is None:
+                continue
+            anchored_law = law.anchored(amplitude, main.freq_hz, main.damping)
+            if not anchored_law.significant:
+                continue
+            anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode)
+            if len(anchored_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
+                return anchored
+            return _fitted_law_knot(anchored, law, amplitude, main, trials, measured_vib)
+        return linear
 
 
 def _fitted_law_knot(prior: VibrationPrior, ringing: AmplitudeLaw, amplitude_m_s2: float, linear: FrameMode,
