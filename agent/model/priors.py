@@ -97,8 +97,7 @@ MAX_SPAN_TRIALS = 6
 BAND_CENTRE_STEP = 0.01
 DECAY_CACHE_SIZE = 1024
 # Ours: the law's knot at the trials' amplitude is fitted to the trials (_fitted_law_knot) from
-# this many trials on (two parameters and the GP's constant; below, the linear mode stands; from
-# 5 on: no clear gain, benchmarks/results/trials_to_target_law_knot5.md), each
+# this many trials on (two parameters and the GP's constant; below, the linear mode stands), each
 # of its frequency and damping within these factors of the linear mode's, Nelder-Mead from a
 # simplex 2 % in frequency and 20 % in damping wide, to 0.1 % in both, in at most 60 φ's.
 LAW_KNOT_MIN_TRIALS = 5
@@ -378,8 +377,8 @@ class VibrationPrior:
         How mode ``law_mode`` of ``frame`` changes with its amplitude (:mod:`objectives.backbone`,
         docs/method.md §9.8), integrated in time; None: every mode linear.
     law_mode : int
-        The mode whose ringing was read for a law (:meth:`identify`: the one that dominates the
-        trials' response), and that ``amplitude_law`` describes.
+        The mode ``amplitude_law`` describes; without a law, the first whose ringing
+        :meth:`identify` read (the one that dominates the trials' response).
     """
 
     path: DoorPath
@@ -446,10 +445,11 @@ class VibrationPrior:
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
         4. Whether the mode that dominates the trials' response (the largest median over the
-           trials of its own peak response to them, its *amplitude*; not always the highest
-           resonance ``|g|/2ζ``: a heavily damped low mode may outweigh a sharp high one)
-           changes with its amplitude: the law of its free ringing (:func:`frame_amplitude_law`)
-           with a knot at that amplitude that carries the linear mode, through the gate
+           trials of its own peak response to them, its *amplitude*: :meth:`mode_amplitudes`;
+           not always the highest resonance ``|g|/2ζ``, since a heavily damped low mode may
+           outweigh a sharp high one), else the main mode (that highest resonance), changes with
+           its amplitude: the law of its free ringing (:func:`frame_amplitude_law`) with a knot
+           at that amplitude that carries the linear mode, through the gate
            (:attr:`objectives.backbone.AmplitudeLaw.significant`). A law that passes has that
            knot's frequency and damping fitted to the trials from :data:`LAW_KNOT_MIN_TRIALS` on
            (:func:`_fitted_law_knot`), and the mode is integrated in time (docs/method.md §9.8).

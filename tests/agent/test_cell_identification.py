@@ -455,7 +455,7 @@ def test_the_prior_of_a_bolted_joint_frame_follows_its_law_and_a_linear_frames_d
     assert back.amplitude_law == law and np.array_equal(back(THREE), prior(THREE))
 
 
-def test_the_knot_at_the_trials_amplitude_is_fitted_to_them_from_six_trials_on() -> None:
+def test_the_knot_at_the_trials_amplitude_is_fitted_to_them_from_five_trials_on() -> None:
     """Eight trials of the bolted-joint cell: the law's knot at their amplitude, fitted to their
     vibrations, explains them better than the linear mode does (a smaller spread of log(A/φ)), is
     softer than that average mode, and ranks the cell's true vibration better over the box."""
@@ -471,9 +471,9 @@ def test_the_knot_at_the_trials_amplitude_is_fitted_to_them_from_six_trials_on()
     vibrations = np.array([trial_features(rr).mean["vibration"] for rr in recs])
     estimate = CellEstimate.from_config(Cell())
     fitted = VibrationPrior.identify(estimate, recs, X, vibrations)
-    anchored = VibrationPrior.identify(estimate, recs[:5], X[:5], vibrations[:5])  # below 6: the linear mode
+    anchored = VibrationPrior.identify(estimate, recs[:4], X[:4], vibrations[:4])  # below 5: the linear mode
     main = anchored.frame.modes[anchored.law_mode]
-    assert priors.LAW_KNOT_MIN_TRIALS == 6
+    assert priors.LAW_KNOT_MIN_TRIALS == 5
     assert anchored.amplitude_law.freq_hz[-1] == main.freq_hz
     assert anchored.amplitude_law.damping[-1] == main.damping
     law, mode = fitted.amplitude_law, fitted.frame.modes[fitted.law_mode]
