@@ -20,7 +20,8 @@ folder, and times, on the default physics surrogate:
   and the 10-point trade-off curve, all side by side (``polish_with_curve``, as
   ``quietframe polish --target …``), on the fitted surrogate;
 * **status** / **status, refit** / **polish CLI** — ``quietframe status`` (on a state holding
-  the stored model fit, as a campaign leaves it; and on one without it, where it fits the
+  the stored model fit and the measured cell's record, as a campaign leaves it; and on one
+  without them, where it fits the
   surrogate itself) and ``quietframe polish --target …`` (at 10 trials) as a user
   runs them (a fresh process: imports, state load, fits included);
 * **save** — the atomic JSON write of the state at 10, 100 and 300 trials (what the
@@ -96,6 +97,21 @@ def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> 
     return state
 
 
+def fitted_as_a_campaign(state_path: Path) -> Any:
+    """The surrogate of the campaign state at ``state_path`` fitted as the campaign fits it, and
+    the state saved with what the campaign keeps of that fit (the measured cell's record, the
+    model's leave-one-out summary), which ``status`` shows without refitting."""
+    from agent.campaign import Campaign
+    from agent.ledger import load_campaign_config
+    from agent.state import load_state
+
+    campaign = Campaign(load_campaign_config(load_state(state_path), str(state_path)), state_path,
+                        warn=lambda _: None)
+    gp = campaign.surrogate()
+    campaign.save()
+    return gp
+
+
 class Timing(NamedTuple):
     """Median seconds of a stage: on the wall clock, and of CPU (this process's threads, or the
     command's process) — on a machine shared with other jobs the CPU seconds are close to what
@@ -154,9 +170,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     cell = CellEstimate.from_config(config.cell)
     X, Y, Yvar = training_data(state)
     td, seed, kappa = config.objective.cycle_time_max_s, config.campaign.seed, config.campaign.polish_kappa
-    gp = fit_surrogate(state, str(path))
-    state.model_fit = {"completed": n, "loo": gp.loo_summary()}  # as the campaign stores it
-    save_state(path, state)
+    gp = fitted_as_a_campaign(path)
     vib = list(Y[:, 1])
     lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
     unit = _sobol(N_CANDIDATES, 0)

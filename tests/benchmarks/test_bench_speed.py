@@ -3,7 +3,7 @@
 from agent.config import Config
 from agent.ledger import training_data, trial_recordings
 from agent.state import load_state
-from benchmarks.bench_speed import simulated_state
+from benchmarks.bench_speed import fitted_as_a_campaign, simulated_state
 
 
 def test_simulated_state_is_a_loadable_campaign_with_recordings(tmp_path):
@@ -18,3 +18,13 @@ def test_simulated_state_is_a_loadable_campaign_with_recordings(tmp_path):
     recordings = trial_recordings(loaded, path)
     assert len(recordings) == 3 and all(len(r) == config.campaign.repeats for r in recordings)
     assert state.trials[0].params == loaded.trials[0].params
+
+
+def test_the_timed_status_reads_a_state_as_a_campaign_leaves_it(tmp_path):
+    path = tmp_path / "S.json"
+    simulated_state(Config(), 3, path)
+    assert load_state(path).cell is None and load_state(path).model_fit is None
+    gp = fitted_as_a_campaign(path)
+    kept = load_state(path)
+    assert kept.model_fit["completed"] == 3 and kept.model_fit["loo"] == gp.loo_summary()
+    assert kept.cell["measured"] and kept.cell["dwell_s"] > 0 and "frame_law" in kept.cell
