@@ -486,21 +486,33 @@ class VibrationPrior:
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
         amplitudes = linear.mode_amplitudes(trials)
-        candidates = dict.fromkeys((int(np.argmax(amplitudes)), frame.main_mode))
-        linear = replace(linear, law_mode=next(iter(candidates)))
-        for mode in candidates:
-            main, amplitude = frame.modes[mode], float(amplitudes[mode])
-            law = frame_amplitude_law(main, recordings)
-            if law is None:
-                continue
-            anchored_law = law.anchored(amplitude, main.freq_hz, main.damping)
-            if not anchored_law.significant:
-                continue
-            anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode)
-            if len(anchored_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
-                return anchored
-            return _fitted_law_knot(anchored, law, amplitude, main, trials, measured_vib)
-        return linear
+        modes = tuple(dict.fromkeys((int(np.argmax(amplitudes)), frame.main_mode)))
+        return _with_amplitude_law(linear, modes, amplitudes, recordings, trials, measured_vib)
+
+
+def _with_amplitude_law(
+    linear: VibrationPrior, modes: tuple[int, ...], amplitudes: NDArray[np.float64],
+    recordings: list[list[Recording]], X: NDArray[np.float64], vibrations: NDArray[np.float64],
+) -> VibrationPrior:
+    """``linear`` with the amplitude law of the first of ``modes`` whose ringing passes the gate
+    (step 4 of :meth:`VibrationPrior.identify`, docs/method.md §9.8), anchored at that mode's
+    amplitude ``amplitudes[mode]`` (m/s²) and, from :data:`LAW_KNOT_MIN_TRIALS` trials on, with
+    that knot fitted to the trials ``X`` (n, 3) and their ``vibrations`` (n,), m/s²; ``linear``
+    itself (its ``law_mode`` the first of ``modes``) when none passes."""
+    linear = replace(linear, law_mode=modes[0])
+    for mode in modes:
+        main, amplitude = linear.frame.modes[mode], float(amplitudes[mode])
+        law = frame_amplitude_law(main, recordings)
+        if law is None:
+            continue
+        anchored_law = law.anchored(amplitude, main.freq_hz, main.damping)
+        if not anchored_law.significant:
+            continue
+        anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode)
+        if len(anchored_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
+            return anchored
+        return _fitted_law_knot(anchored, law, amplitude, main, X, vibrations)
+    return linear
 
 
 def _fitted_law_knot(prior: VibrationPrior, ringing: AmplitudeLaw, amplitude_m_s2: float, linear: FrameMode,

@@ -507,3 +507,22 @@ def test_the_law_is_read_for_the_mode_that_dominates_the_trials_response() -> No
     assert amplitudes[0] > 1.2 * amplitudes[1]
     one = replace(prior, frame=ModalFrame(frame.modes[:1]))  # a mode's amplitude is its own response
     assert one.mode_amplitudes(THREE)[0] == amplitudes[0]
+
+
+def test_a_mode_whose_ringing_shows_no_law_hands_over_to_the_next() -> None:
+    """The bolted cell's 21 Hz mode is linear: read first, it passes no gate and the law is the
+    7.6 Hz mode's; read alone, there is none (the prior stays linear, its law_mode that mode)."""
+    from agent.model import priors
+
+    *_, recs = _measure(SimulatedCell(BOLTED, seed=0), THREE)
+    vibrations = np.array([trial_features(rr).mean["vibration"] for rr in recs])
+    found = VibrationPrior.identify(CellEstimate.from_config(Cell()), recs, THREE, vibrations)
+    linear = replace(found, amplitude_law=None)
+    high = int(np.argmax([m.freq_hz for m in linear.frame.modes]))
+    low = 1 - high
+    assert linear.frame.modes[high].freq_hz > 15 > linear.frame.modes[low].freq_hz
+    amplitudes = linear.mode_amplitudes(THREE)
+    handed = priors._with_amplitude_law(linear, (high, low), amplitudes, recs, THREE, vibrations)
+    assert handed.law_mode == low and handed.amplitude_law is not None and handed.amplitude_law.significant
+    alone = priors._with_amplitude_law(linear, (high,), amplitudes, recs, THREE, vibrations)
+    assert alone.amplitude_law is None and alone.law_mode == high
