@@ -183,9 +183,9 @@ def physics_priors(
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None
-    law = None if vibration is None else (vibration.amplitude_law if vibration.amplitude_law is not None
-                                          else frame_amplitude_law(vibration.frame.modes[vibration.law_mode],
-                                                                   per_trial))
+    law = None if vibration is None else vibration.amplitude_law
+    if vibration is not None and law is None:  # the ringing the prior read, for the state's record
+        law = frame_amplitude_law(vibration.frame.modes[vibration.law_mode], per_trial)
     return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law)
 
 

@@ -47,7 +47,7 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from scipy.stats import qmc
@@ -56,6 +56,9 @@ from adapters import MotionParams, load_adapter
 from agent.config import Config
 from agent.measure import trial_features
 from agent.state import Attempt, CampaignState, Trial, new_state, now_iso, save_recordings, save_state
+
+if TYPE_CHECKING:
+    from agent.model.surrogate import TwoKernelGPR
 
 SIZES = (10, 30, 100)
 SAVE_SIZES = (10, 100, 300)
@@ -97,7 +100,7 @@ def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> 
     return state
 
 
-def fitted_as_a_campaign(state_path: Path) -> Any:
+def fitted_as_a_campaign(state_path: Path) -> TwoKernelGPR:
     """The surrogate of the campaign state at ``state_path`` fitted as the campaign fits it, and
     the state saved with what the campaign keeps of that fit (the measured cell's record, the
     model's leave-one-out summary), which ``status`` shows without refitting."""

@@ -411,9 +411,9 @@ class VibrationPrior:
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
 
     def mode_amplitudes(self, X: ArrayLike) -> NDArray[np.float64]:
-        """Each frame mode's amplitude over rows ``X`` (n, 3) of ``(v, a, j)``: the median over
-        them of that mode's own peak response (linear, as :meth:`__call__` without a law), shape
-        (modes,), m/s²."""
+        """Each frame mode's amplitude over rows ``X`` (n, 3) of ``(v, a, j)`` (mm/s, mm/s², mm/s³):
+        the median over them of that mode's own peak response (linear, as :meth:`__call__`
+        without a law; docs/method.md §9.8, which mode's ringing is read), shape (modes,), m/s²."""
         return np.array([np.median(steady_state_peaks(self.path, X, self.dwell_s, ModalFrame((mode,)),
                                                       n_cycles=self.n_cycles, lowpass_hz=self.lowpass_hz,
                                                       profile=self.profile, z_gain=self.z_gain))
@@ -501,17 +501,17 @@ def _with_amplitude_law(
     itself (its ``law_mode`` the first of ``modes``) when none passes."""
     linear = replace(linear, law_mode=modes[0])
     for mode in modes:
-        main, amplitude = linear.frame.modes[mode], float(amplitudes[mode])
-        law = frame_amplitude_law(main, recordings)
+        candidate, amplitude = linear.frame.modes[mode], float(amplitudes[mode])
+        law = frame_amplitude_law(candidate, recordings)
         if law is None:
             continue
-        anchored_law = law.anchored(amplitude, main.freq_hz, main.damping)
+        anchored_law = law.anchored(amplitude, candidate.freq_hz, candidate.damping)
         if not anchored_law.significant:
             continue
         anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode)
         if len(anchored_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
             return anchored
-        return _fitted_law_knot(anchored, law, amplitude, main, X, vibrations)
+        return _fitted_law_knot(anchored, law, amplitude, candidate, X, vibrations)
     return linear
 
 
