@@ -28,7 +28,7 @@ from scipy import optimize
 from scipy import signal as sps
 
 from objectives.features import SEGMENT_MARGIN_S, as_signal, check_fs, motion_bounds, rest_to_rest_velocity
-from objectives.path import DoorPath, pick_place_cycle
+from objectives.path import DoorPath, blend_fits, pick_place_cycle
 from objectives.profiles import cycle_time_s
 
 # Ours: least relative spread of 1/v over the trials for the stroke to be identifiable from
@@ -224,10 +224,9 @@ def effective_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> 
         p[:, 2] = origin[2] + (points[:, 2] - origin[2]) * z_scale
         radius = configured.blend_radius_mm
         for _ in range(200):  # shrink the blend until it fits the shorter legs
-            try:
+            if blend_fits(p, radius):
                 return DoorPath(p, radius)
-            except ValueError:
-                radius *= 0.97
+            radius *= 0.97
         return DoorPath(p, 0.0)
 
     def straight() -> DoorPath:
@@ -467,20 +466,13 @@ def blended_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> Do
 
     if len(points) < 3 or length(0.0) < 0:
         return None
-    def fits(radius: float) -> bool:
-        try:
-            DoorPath(points, radius)
-        except ValueError:
-            return False
-        return True
-
     lo, hi = 0.0, max(configured.blend_radius_mm, 1.0)
-    while fits(hi) and length(hi) > 0:  # grow until the length is met or the legs refuse
+    while blend_fits(points, hi) and length(hi) > 0:  # grow until the length is met or the legs refuse
         lo, hi = hi, 1.5 * hi
-    if not fits(hi):  # the largest radius the legs allow lies in (lo, hi)
+    if not blend_fits(points, hi):  # the largest radius the legs allow lies in (lo, hi)
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+            lo, hi = (mid, hi) if blend_fits(points, mid) else (lo, mid)
         hi = lo
     if length(hi) > 0:
         return None

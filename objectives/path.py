@@ -85,17 +85,48 @@ def _unit(vec: NDArray[np.float64]) -> NDArray[np.float64]:
     return vec / np.linalg.norm(vec)
 
 
-def _build_pieces(points: NDArray[np.float64], radius: float) -> list[_Piece]:
+class _Corners(NamedTuple):
+    """A polyline's legs and the tangent cuts a blend of one radius makes at its inner corners."""
+
+    dirs: list[NDArray[np.float64]]  # (3,) unit direction of each leg
+    lengths: list[float]  # mm, each leg
+    turns: list[float]  # rad, the turn at each inner corner
+    cuts: list[float]  # mm, how far the blend starts before (and ends after) each inner corner
+
+
+def _corners(points: NDArray[np.float64], radius: float) -> _Corners:
     dirs = [_unit(q - p) for p, q in itertools.pairwise(points)]
     lengths = [float(np.linalg.norm(q - p)) for p, q in itertools.pairwise(points)]
+    turns = [math.acos(float(np.clip(dirs[k - 1] @ dirs[k], -1.0, 1.0))) for k in range(1, len(points) - 1)]
+    return _Corners(dirs, lengths, turns, [radius * math.tan(turn / 2.0) for turn in turns])
+
+
+def _misfit_corner(corners: _Corners) -> int | None:
+    """The first inner corner (index into the points) whose cut takes more than half of a leg
+    beside it: the blend does not fit there. None when it fits everywhere."""
+    for k, cut in enumerate(corners.cuts, start=1):
+        if cut > min(corners.lengths[k - 1], corners.lengths[k]) / 2.0 + 1e-9:
+            return k
+    return None
+
+
+def blend_fits(points_mm: ArrayLike, blend_radius_mm: float) -> bool:
+    """Whether a :class:`DoorPath` of these (valid) corner points takes blends of this radius,
+    mm: what a search over radii asks, without building the path (or its error) each time."""
+    return _misfit_corner(_corners(np.asarray(points_mm, dtype=float), float(blend_radius_mm))) is None
+
+
+def _build_pieces(points: NDArray[np.float64], radius: float) -> list[_Piece]:
+    corners = _corners(points, radius)
+    misfit = _misfit_corner(corners)
+    if misfit is not None:
+        raise ValueError(f"blend_radius_mm={radius!r} is too large for the corner at {points[misfit]}")
+    dirs = corners.dirs
     pieces: list[_Piece] = []
     cursor, s = points[0], 0.0
     for k in range(1, len(points) - 1):
         u_in, u_out = dirs[k - 1], dirs[k]
-        turn = math.acos(float(np.clip(u_in @ u_out, -1.0, 1.0)))
-        cut = radius * math.tan(turn / 2.0)
-        if cut > min(lengths[k - 1], lengths[k]) / 2.0 + 1e-9:
-            raise ValueError(f"blend_radius_mm={radius!r} is too large for the corner at {points[k]}")
+        turn, cut = corners.turns[k - 1], corners.cuts[k - 1]
         entry = points[k] - cut * u_in
         line = float(np.linalg.norm(entry - cursor))
         pieces.append(_Piece(s, line, cursor, u_in))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from objectives.path import PAPER_PATH_MM, DoorPath, cycle_velocities, pick_place_cycle
+from objectives.path import PAPER_PATH_MM, DoorPath, blend_fits, cycle_velocities, pick_place_cycle
 from objectives.profiles import reached_peaks
 
 
@@ -44,6 +44,26 @@ def test_sharp_corners_and_too_large_blend():
         DoorPath(blend_radius_mm=60.0)
     with pytest.raises(ValueError, match="points_mm"):
         DoorPath(points_mm=((0, 0, 0),))
+
+
+def _builds(points, radius: float) -> bool:
+    try:
+        DoorPath(points, radius)
+    except ValueError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("points", [PAPER_PATH_MM, ((0, -150, -960), (0, -150, -900), (0, 150, -860),
+                                                    (0, 150, -960))])
+def test_blend_fits_says_whether_the_path_builds(points):
+    """The legs of 100 mm take blends up to 50 mm at right angles (a cut of r·tan(45°) = r on
+    each leg, ≤ half of it); the search over radii asks this without building the path."""
+    radii = np.linspace(0.0, 120.0, 241)
+    fits = [blend_fits(points, r) for r in radii]
+    assert fits == [_builds(points, r) for r in radii] and any(fits) and not all(fits)
+    if points == PAPER_PATH_MM:
+        assert blend_fits(points, 50.0) and not blend_fits(points, 50.1)
 
 
 def test_cycle_goes_dwells_returns_and_repeats():
