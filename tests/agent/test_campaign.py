@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import CliProcess, run_cli
 
 from adapters.simulated import SimulatedCell
 from agent import ax_engine
@@ -106,7 +107,7 @@ def _running_after_a_completed(state_path: Path, log: Path, call: int) -> bool:
 
 
 @pytest.mark.timeout(600)
-def test_kill_minus_9_mid_trial_then_resume_reruns_it_and_loses_nothing(write_config, tmp_path, cli_env):
+def test_kill_minus_9_mid_trial_then_resume_reruns_it_and_loses_nothing(write_config, tmp_path):
     budget = 7
     log = tmp_path / "calls.jsonl"
     # The adapter stalls on three randomly chosen calls; each stall is where a kill -9 lands.
@@ -117,12 +118,12 @@ def test_kill_minus_9_mid_trial_then_resume_reruns_it_and_loses_nothing(write_co
     cfg = write_config(budget=budget, initial=5, repeats=1,
                        adapter=_flaky(log, sleep_s=600.0, slow_calls=slow_calls))
     state_path = tmp_path / "S.json"
-    run = [*RUN, str(cfg), "--state", str(state_path), "--json"]
+    run = ["run", str(cfg), "--state", str(state_path), "--json"]
     killed: list[tuple[int, dict]] = []  # (ledger index, params) of each trial killed mid-run
     for call in slow_calls:
-        proc = subprocess.Popen(run, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = CliProcess(run)
 
-        def stalled(proc: subprocess.Popen = proc, call: int = call) -> bool:
+        def stalled(proc: CliProcess = proc, call: int = call) -> bool:
             return proc.poll() is not None or _running_after_a_completed(state_path, log, call)
 
         _wait_for(stalled, f"call {call} running")
@@ -134,7 +135,7 @@ def test_kill_minus_9_mid_trial_then_resume_reruns_it_and_loses_nothing(write_co
         on_adapter = _calls(log)[-1]
         assert {k: on_adapter[k] for k in "vaj"} == running.params  # killed mid-run of this trial
         killed.append((running.index, running.params))
-    done = subprocess.run(run, env=cli_env, capture_output=True, text=True, timeout=600)
+    done = run_cli(run)
     assert done.returncode == 0, done.stderr
     state = load_state(state_path)
     assert len(state.counted()) == budget and json.loads(done.stdout)["trials"] == budget
@@ -309,18 +310,18 @@ COARSE_GRID = "[grid]\nv = [1000.0, 3000.0, 2000.0]\na = [20000.0, 80000.0, 6000
 
 
 @pytest.mark.timeout(600)
-def test_grid_baseline_completes_resumes_after_a_kill_and_recommends(write_config, tmp_path, cli_env):
+def test_grid_baseline_completes_resumes_after_a_kill_and_recommends(write_config, tmp_path):
     cfg = write_config(budget=3, initial=3, repeats=1, extra=COARSE_GRID)
     state_path = tmp_path / "G.json"
-    grid = [sys.executable, "-m", "agent.cli", "grid", str(cfg), "--state", str(state_path), "--json"]
-    proc = subprocess.Popen(grid, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    grid = ["grid", str(cfg), "--state", str(state_path), "--json"]
+    proc = CliProcess(grid)
     _wait_for(lambda: state_path.exists() and len(load_state(state_path).counted()) >= 3,
               "three grid points")  # kill it once some grid points are in
-    proc.kill()
+    proc.send_signal(signal.SIGKILL)
     proc.wait()
     with pytest.raises(StateError, match="resume it with quietframe grid"):
         Campaign(load_config(cfg), state_path)
-    done = subprocess.run(grid, env=cli_env, capture_output=True, text=True, timeout=300)
+    done = run_cli(grid, timeout=300)
     assert done.returncode == 0, done.stderr
     state = load_state(state_path)
     kinds = [t.kind for t in state.trials]

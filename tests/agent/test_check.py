@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
+from cli_process import run_cli
 from conftest import simulated_frame
 
 from agent.check import CheckResult, Comparison
 from agent.cli import main
 from agent.state import load_state
 
-CLI = [sys.executable, "-m", "agent.cli"]
 # Ours: the module's campaign and its checks run long on a busy machine.
 pytestmark = pytest.mark.timeout(400)
 MOVED_MODE = simulated_frame((8.36, 0.02, 0.01), (21.0, 0.03, 0.004))
@@ -79,7 +78,7 @@ def finished(tmp_path_factory):
 
 
 def _check(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, "check", *args], capture_output=True, text=True, timeout=350)
+    return run_cli(["check", *args], timeout=350)
 
 
 def test_unchanged_cell_passes_and_a_moved_mode_is_flagged(finished):

@@ -1,25 +1,23 @@
 """``quietframe run configs/keba-emulated.toml``: a real campaign through TCP + pty + pyserial."""
 
 import json
-import subprocess
-import sys
 
 import pytest
+from cli_process import run_cli
 from conftest import ROOT
 
 from agent.state import load_recordings, load_state
 
 
 @pytest.mark.timeout(600)
-def test_campaign_through_the_emulated_rig(tmp_path, cli_env):
+def test_campaign_through_the_emulated_rig(tmp_path):
     text = (ROOT / "configs" / "keba-emulated.toml").read_text()
     text = text.replace("budget = 20", "budget = 4").replace("repeats = 4", "repeats = 1")
     text = text.replace("[campaign]\n", "[campaign]\ninitial_trials = 3\nconfirm_repeats = 1\n", 1)
     cfg = tmp_path / "keba.toml"
     cfg.write_text(text)
     state_path = tmp_path / "S.json"
-    proc = subprocess.run([sys.executable, "-m", "agent.cli", "run", str(cfg), "--state", str(state_path),
-                           "--json"], env=cli_env, capture_output=True, text=True, timeout=300)
+    proc = run_cli(["run", str(cfg), "--state", str(state_path), "--json"], timeout=300)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["trials"] == 4 and out["recommendation"]["measured"]["cycle_time"] > 0

@@ -6,11 +6,11 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import run_cli
 
 from agent.campaign import Campaign
 from agent.cli import main
@@ -19,7 +19,6 @@ from agent.state import SCHEMA, StateError, load_state
 
 ROOT = Path(__file__).resolve().parents[2]
 SCHEMA_1 = Path(__file__).parent / "data" / "schema1"
-CLI = [sys.executable, "-m", "agent.cli"]
 
 
 def _config(write_config, campaign: str, **options) -> Config:
@@ -89,7 +88,7 @@ def schema_1(tmp_path: Path) -> Path:
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    return run_cli(args, timeout=300, cwd=ROOT)
 
 
 def test_a_schema_1_file_opens_and_shows_its_status(schema_1):

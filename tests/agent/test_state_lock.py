@@ -12,11 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
+from cli_process import CliProcess, run_cli
 
 from agent.cli import main
 from agent.state import StateLock, StateLocked, load_state
 
-CLI = [sys.executable, "-m", "agent.cli"]
 # One line naming the holder: pid, host and since when (UTC, ISO 8601).
 REFUSAL = re.compile(r"^quietframe: error: \S+: in use by another quietframe \(pid (\d+) on (\S+) "
                      r"since (\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00): quietframe (run|grid|polish) .*\); "
@@ -63,16 +63,15 @@ def test_kill_minus_9_leaves_no_stale_lock(tmp_path):
 
 
 @pytest.mark.timeout(600)
-def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_config, tmp_path, cli_env,
-                                                                        capsys):
+def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_config, tmp_path, capsys):
     log = tmp_path / "calls.jsonl"
     # The third adapter call stalls, so the first run is mid-trial with two trials completed.
     options = f'{{ log = "{log}", sleep_s = 600.0, slow_calls = [3] }}'
     cfg = write_config(budget=4, initial=4, repeats=1,
                        adapter=f'kind = "python"\ntarget = "flaky_cell:FlakyCell"\noptions = {options}')
     state = tmp_path / "S.json"
-    run = [*CLI, "run", str(cfg), "--state", str(state), "--json"]
-    first = subprocess.Popen(run, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = ["run", str(cfg), "--state", str(state), "--json"]
+    first = CliProcess(run)
 
     def stalled() -> bool:
         if first.poll() is not None:
@@ -85,7 +84,7 @@ def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_co
 
     # The refused writers run in this process: a process of its own each would only add imports.
     capsys.readouterr()
-    assert main(run[len(CLI):]) == 2
+    assert main(run) == 2
     second = capsys.readouterr()
     assert second.out == "" and second.err.count("\n") == 1, second.err
     pid, host, _since, verb = REFUSAL.match(second.err).groups()
@@ -105,6 +104,6 @@ def test_two_runs_on_one_state_file_the_second_is_refused_readers_go_on(write_co
 
     first.send_signal(signal.SIGKILL)
     first.communicate()
-    resumed = subprocess.run(run, env=cli_env, capture_output=True, text=True, timeout=600)
+    resumed = run_cli(run)
     assert resumed.returncode == 0, resumed.stderr  # no stale lock after kill -9
     assert json.loads(resumed.stdout)["trials"] == 4

@@ -6,10 +6,10 @@ import hashlib
 import json
 import shutil
 import subprocess
-import sys
 
 import numpy as np
 import pytest
+from cli_process import run_cli
 from conftest import simulated_frame
 
 from agent.cli import main
@@ -17,7 +17,6 @@ from agent.model.priors import CycleTimePrior
 from agent.state import load_state
 from agent.transfer import PriorSurrogate, TransferredPrior
 
-CLI = [sys.executable, "-m", "agent.cli"]
 # Ours: the module's two campaigns run long on a busy machine.
 pytestmark = pytest.mark.timeout(400)
 # The sister cell: main mode +10 %, damping ×0.7, payload +50 % (gains ×1.5).
@@ -78,7 +77,7 @@ def campaigns(tmp_path_factory):
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=350)
+    return run_cli(args, timeout=350)
 
 
 def test_the_new_campaign_starts_model_based_and_records_its_source(campaigns, capsys):
