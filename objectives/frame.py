@@ -499,6 +499,23 @@ def _burst_spectrum(
     return spectrum, np.arange(spectrum.shape[1]) / (n_fft * period_s[:, None] / n_samples)
 
 
+def _frame_and_sensor(freq_hz: NDArray[np.float64], frame: ModalFrame, lowpass_hz: float | None
+                      ) -> NDArray[np.complex128]:
+    """``G(f)`` times the sensor's low-pass (None: none) at ``freq_hz`` (n, b), Hz: the product
+    ``frame.frf(f) * _butterworth2(f, lowpass_hz)`` of φ's inner loop in one compiled pass over
+    the grid instead of a dozen numpy passes per mode
+    (:func:`objectives.frame_kernels.frame_and_sensor_rows`; the product fused at every point,
+    as numpy's vector loop forms it)."""
+    from objectives.frame_kernels import frame_and_sensor_rows
+
+    freq, damping, gain = (np.array([getattr(m, name) for m in frame.modes])
+                           for name in ("freq_hz", "damping", "gain"))
+    out = np.empty(freq_hz.shape, dtype=np.complex128)
+    frame_and_sensor_rows(np.ascontiguousarray(freq_hz, dtype=float), freq, damping, gain,
+                          math.nan if lowpass_hz is None else float(lowpass_hz), out)
+    return out
+
+
 def _response(
     acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
     frame: ModalFrame, lowpass_hz: float | None, profile: ProfileFilter | None = None,
@@ -506,9 +523,7 @@ def _response(
     """``G·u`` (n, n_fft), m/s², of rows ``acc`` (n, n_samples), repeated ``n_cycles`` times and
     zero-padded to ``n_fft`` samples (``n_fft = n_samples``: the periodic steady state)."""
     spectrum, freq = _burst_spectrum(acc, period_s, n_fft, n_cycles)
-    transfer = frame.frf(freq)
-    if lowpass_hz is not None:
-        transfer = transfer * _butterworth2(freq, float(lowpass_hz))
+    transfer = _frame_and_sensor(freq, frame, lowpass_hz)
     if profile is not None:
         transfer = transfer * profile.response(freq)
     return sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)

@@ -6,6 +6,7 @@ recordings carry the IMUs' noise, biases, low-pass, clock offset and the frame's
 
 import json
 import math
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -509,3 +510,38 @@ def test_steady_state_peaks_refuses_bad_input(X, kwargs, match):
         steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kwargs)
     with pytest.raises(ValueError, match="ModalFrame"):
         steady_state_peaks(cell.path, [[2000.0, 5e4, 1e6]], cell.dwell_s, cell.options.frame)
+
+
+def _fused(x: float, y: float, z: float) -> float:
+    """``x·y + z`` rounded once (exact rational arithmetic, then one rounding)."""
+    return float(Fraction(x) * Fraction(y) + Fraction(z))
+
+
+@pytest.mark.parametrize("lowpass_hz", [None, 44.8])
+def test_the_compiled_frame_and_sensor_product_is_the_fused_complex_product(lowpass_hz):
+    """φ's inner product ``G(f)·L(f)`` in one compiled pass: ``G`` is numpy's ``frame.frf`` to the
+    bit, and the product with the low-pass is the complex product with fused multiply-adds,
+    ``fma(g_r, l_r, −g_i·l_i) + i·fma(g_r, l_i, g_i·l_r)``, at every point; what numpy's own
+    ``*`` gives depends on the arrays' layout (its FMA loop or not), within one rounding of it.
+    Grids of burst frequencies, one to three modes, the zero frequency included."""
+    rng = np.random.default_rng(3)
+    for _ in range(12):
+        modes = [FrameMode(float(rng.uniform(2.0, 40.0)), float(rng.uniform(0.005, 0.2)),
+                           float(rng.uniform(-0.05, 0.05))) for _ in range(rng.integers(1, 4))]
+        frame = ModalFrame(tuple(modes))
+        rows, bins, n_fft = (int(rng.integers(lo, hi)) for lo, hi in ((1, 16), (1, 2600), (2048, 5120)))
+        freq = np.arange(bins)[None, :] / (n_fft * rng.uniform(0.4, 1.4, (rows, 1)) / 512)
+        got = frame_module._frame_and_sensor(freq, frame, lowpass_hz)
+        frf = frame.frf(freq)
+        if lowpass_hz is None:
+            np.testing.assert_array_equal(got.view(np.float64), frf.view(np.float64))
+            continue
+        low = frame_module._butterworth2(freq, lowpass_hz)
+        for i, k in zip(rng.integers(0, rows, 60), rng.integers(0, bins, 60), strict=True):
+            g, lp = frf[i, k], low[i, k]
+            assert got[i, k] == complex(_fused(g.real, lp.real, -(g.imag * lp.imag)),
+                                        _fused(g.real, lp.imag, g.imag * lp.real))
+        product = frf * low
+        for part in ("real", "imag"):
+            assert np.all(np.abs(getattr(got, part) - getattr(product, part))
+                          <= np.spacing(np.abs(getattr(product, part))))
