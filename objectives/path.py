@@ -21,7 +21,6 @@ from objectives.profiles import (
     JerkLimitedMove,
     MoveSamples,
     jerk_limited_move,
-    move_position_velocity,
     move_segments_s,
     sample_moves,
 )
@@ -169,6 +168,12 @@ class DoorPath:
         object.__setattr__(self, "_table", _PieceTable.of(pieces))
 
     @property
+    def pieces(self) -> _PieceTable:
+        """The lines and arcs as arrays, one row per piece (what the compiled cycle loop of
+        :func:`cycle_velocities` reads)."""
+        return self._table  # type: ignore[attr-defined]
+
+    @property
     def length_mm(self) -> float:
         """Arc length of the whole path, mm: the stroke ``L`` of the time law."""
         last = self._pieces[-1]  # type: ignore[attr-defined]
@@ -200,17 +205,6 @@ class DoorPath:
             d1[at.on_arc] = -at.sin * outward + at.cos * along
             d2[at.on_arc] = -(at.cos * outward + at.sin * along) / r
         return pos, d1, d2
-
-    def tangent(self, s_mm: ArrayLike) -> NDArray[np.float64]:
-        """The unit tangent ``dpos/ds`` (dimensionless) of :meth:`geometry` alone at arc lengths
-        ``s_mm`` (n,), mm, shape (n, 3): what a velocity ``ṗ = p'(s)·ṡ`` needs (docs/method.md §1;
-        φ asks for it at ~10⁵ arc lengths per call)."""
-        at = self._locate(s_mm)
-        d1 = at.tangent
-        if at.on_arc.size:
-            outward = self._table.outward[at.index[at.on_arc]]  # type: ignore[attr-defined]
-            d1[at.on_arc] = -at.sin * outward + at.cos * d1[at.on_arc]
-        return d1
 
     def _locate(self, s_mm: ArrayLike) -> _Location:
         """The piece holding each arc length (clipped to the path) and the angles on arcs."""
@@ -352,7 +346,10 @@ def cycle_velocities(
     path: DoorPath, v: ArrayLike, a: ArrayLike, j: ArrayLike, dwell_s: float, phase: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Platform velocity of many PPM cycles at once: the batched :func:`pick_place_cycle` +
-    ``PickPlaceCycle.sample(t).vel_mm_s`` (φ's input, docs/method.md §1).
+    ``PickPlaceCycle.sample(t).vel_mm_s`` (φ's input, docs/method.md §1), in one compiled pass
+    over the (cycles × samples) grid (:func:`objectives.path_kernels.cycle_velocity_rows`: the
+    floating-point operations of :func:`objectives.profiles.sample_moves` and
+    :meth:`DoorPath.geometry`, to the bit).
 
     Parameters
     ----------
@@ -372,16 +369,18 @@ def cycle_velocities(
     period_s : ndarray of shape (n,)
         Cycle times ``T``, s.
     """
+    from objectives.path_kernels import cycle_velocity_rows
+
     _check_dwell(dwell_s)
     stroke = np.full(np.shape(v), path.length_mm)
     durations = move_segments_s(stroke, v, a, j)
     period = 2.0 * (np.cumsum(durations, axis=1)[:, -1] + float(dwell_s))  # summed as duration_s
-    t = np.asarray(phase, dtype=float)[None, :] * period[:, None]
-    back, t_move = _move_times(t, period)
-    pos, vel = move_position_velocity(durations, np.asarray(j, dtype=float), stroke, t_move)
-    pos, vel = _into_cycle(back, t, stroke, pos, vel)
-    tangent = path.tangent(pos.reshape(-1)).reshape(*pos.shape, 3)
-    return tangent * vel[..., None], period
+    phase = np.ascontiguousarray(phase, dtype=float)
+    jerk = np.ascontiguousarray(np.broadcast_to(np.asarray(j, dtype=float), period.shape))
+    pieces, vel = path.pieces, np.empty((len(period), phase.size, 3))
+    cycle_velocity_rows(np.ascontiguousarray(durations), jerk, stroke, period, phase, pieces.s0_mm,
+                        pieces.tangent, pieces.radius_mm, pieces.outward, path.length_mm, vel)
+    return vel, period
 
 
 def pick_place_cycle(path: DoorPath, v: float, a: float, j: float, dwell_s: float) -> PickPlaceCycle:

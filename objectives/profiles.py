@@ -263,15 +263,6 @@ def sample_moves(
                        np.where(states.moving, states.jerk_mm_s3, 0.0))
 
 
-def move_position_velocity(
-    durations_s: NDArray[np.float64], jerk_mm_s3: NDArray[np.float64], stroke_mm: NDArray[np.float64],
-    t_s: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Position (mm) and velocity (mm/s) of :func:`sample_moves` (docs/method.md §1), shape (n, m)
-    each, without the acceleration and jerk (what :func:`objectives.path.cycle_velocities` needs)."""
-    return _position_velocity(_segment_states(durations_s, jerk_mm_s3, t_s), stroke_mm)
-
-
 # ---------------------------------------------------------------- operator-only twins
 # The agent's acquisition needs the analytic cycle time on torch tensors with gradients with
 # respect to (v, a, j). The functions below restate reached_peaks / cycle_time_s with

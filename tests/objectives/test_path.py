@@ -3,8 +3,15 @@
 import numpy as np
 import pytest
 
-from objectives.path import PAPER_PATH_MM, DoorPath, blend_fits, cycle_velocities, pick_place_cycle
-from objectives.profiles import reached_peaks
+from objectives.path import (
+    PAPER_PATH_MM,
+    DoorPath,
+    _arc_motions,
+    blend_fits,
+    cycle_velocities,
+    pick_place_cycle,
+)
+from objectives.profiles import move_segments_s, reached_peaks
 
 
 def test_path_starts_and_ends_at_p0_and_p3_with_blended_length():
@@ -30,12 +37,6 @@ def test_arc_length_parameterisation_is_exact():
     # Numerical derivative of position agrees with the tangent.
     numeric = np.gradient(pos, s, axis=0)
     assert np.allclose(numeric[1:-1], tangent[1:-1], atol=1e-3)
-
-
-def test_tangent_alone_is_the_geometry_tangent():
-    for path in (DoorPath(blend_radius_mm=30.0), DoorPath(blend_radius_mm=0.0)):
-        s = np.linspace(-10.0, path.length_mm + 10.0, 5001)  # clipped at both ends
-        np.testing.assert_array_equal(path.tangent(s), path.geometry(s)[1])
 
 
 def test_sharp_corners_and_too_large_blend():
@@ -123,6 +124,22 @@ def test_batched_cycles_match_one_cycle_at_a_time():
         assert period[i] == pytest.approx(cycle.period_s, rel=1e-15)
         want = cycle.sample(phase * cycle.period_s).vel_mm_s
         np.testing.assert_allclose(vel[i], want, rtol=1e-12, atol=1e-9 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("path", [DoorPath(), DoorPath(blend_radius_mm=0.0), DoorPath(blend_radius_mm=20.0),
+                                  DoorPath([(0.0, 0.0, 0.0), (0.0, 400.0, 0.0)], 0.0)])
+def test_the_compiled_cycle_velocities_are_the_simulated_motions_to_the_bit(path):
+    """φ's compiled loop and the numpy motion the simulator samples (move, mirrored return,
+    dwells, rest before 0, the tangent of the path's geometry) agree to the bit, before the
+    cycle, through it and after it."""
+    X = _box_rows(30, seed=7)
+    phase = np.r_[-0.05, -0.5 / 512, np.linspace(0.0, 1.3, 700)]
+    vel, period = cycle_velocities(path, *X.T, 0.05, phase)
+    stroke = np.full(len(X), path.length_mm)
+    t = phase[None, :] * period[:, None]
+    arc = _arc_motions(move_segments_s(stroke, *X.T), X[:, 2].copy(), stroke, period, t)
+    tangent = path.geometry(arc.pos_mm.reshape(-1))[1].reshape(*arc.pos_mm.shape, 3)
+    np.testing.assert_array_equal(vel, tangent * arc.vel_mm_s[..., None])
 
 
 def test_batched_cycles_refuse_bad_limits_and_dwell():
