@@ -220,6 +220,10 @@ class LatentPredictor:
             noise = gp.likelihood.noise.reshape(-1).expand(train_x.shape[0])  # (n,), z-scored units²
             K = gp.covar_module.forward(train_x, train_x).to_dense() + torch.diag(noise)
             self.gp, self.train_x = gp, train_x
+            # The box's Normalize (fit_gp's), applied as its transform computes it: without the
+            # module call, the eval-mode checks and the shape check around it, the same numbers.
+            assert isinstance(gp.input_transform, Normalize) and not hasattr(gp.input_transform, "indices")
+            self.offset, self.coefficient = gp.input_transform.offset, gp.input_transform.coefficient
             self.covariance = gp.covar_module.frozen()
             self.prior_variance = self.covariance(train_x[:1], train_x[:1]).reshape(())  # k(x, x), any x
             self.chol = torch.linalg.cholesky(K)
@@ -228,7 +232,7 @@ class LatentPredictor:
 
     def __call__(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``X`` (m, d) raw inputs -> mean and variance, each (m, 1), the GP's output units."""
-        x = self.gp.transform_inputs(X)
+        x = (X - self.offset) / self.coefficient
         cross = self.covariance(x, self.train_x)  # (m, n)
         mean = self.gp.mean_module(x) + (cross @ self.alpha).squeeze(-1)
         v = torch.linalg.solve_triangular(self.chol, cross.T, upper=False)  # (n, m)
