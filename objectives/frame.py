@@ -493,9 +493,7 @@ def _burst_spectrum(
     and zero-padded to ``n_fft`` samples, and its frequencies (n, n_fft//2 + 1), Hz, each row on
     its own clock (``period_s / n_samples`` per sample; docs/method.md §9.3)."""
     n_samples = acc.shape[1]
-    u = np.zeros((acc.shape[0], n_fft))
-    u[:, : n_cycles * n_samples] = np.tile(acc, n_cycles)
-    spectrum = sp_fft.rfft(u, axis=1)
+    spectrum = sp_fft.rfft(np.tile(acc, n_cycles), n=n_fft, axis=1)  # rfft pads with zeros
     return spectrum, np.arange(spectrum.shape[1]) / (n_fft * period_s[:, None] / n_samples)
 
 
