@@ -20,7 +20,7 @@ import signal
 import subprocess
 import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 # What a campaign's process imports; the server imports it once for every command it forks.
@@ -37,13 +37,10 @@ def _server() -> multiprocessing.context.ForkServerContext:
     return _context
 
 
-def _command(argv: list[str], folder: str, env: dict[str, str] | None, cwd: str | None) -> None:
+def _command(argv: list[str], folder: str, cwd: str | None) -> None:
     """The forked process: the command's output to files, then ``quietframe ARGV``."""
     if cwd is not None:
         os.chdir(cwd)
-    if env is not None:
-        os.environ.clear()
-        os.environ.update(env)
     for fd, name in ((1, "stdout"), (2, "stderr")):
         out = os.open(os.path.join(folder, name), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         os.dup2(out, fd)
@@ -59,13 +56,11 @@ class CliProcess:
     """``quietframe ARGV`` running in its own process (the :class:`subprocess.Popen` calls the
     tests use: ``pid``, ``poll``, ``send_signal``, ``wait``, ``communicate``, ``returncode``)."""
 
-    def __init__(self, argv: Sequence[str], env: Mapping[str, str] | None = None,
-                 cwd: str | os.PathLike[str] | None = None) -> None:
+    def __init__(self, argv: Sequence[str], cwd: str | os.PathLike[str] | None = None) -> None:
         self.args = [str(a) for a in argv]
         self._folder = tempfile.mkdtemp(prefix="qf-cli-")
         self._process = _server().Process(target=_command,
-                                          args=(self.args, self._folder, None if env is None else dict(env),
-                                                None if cwd is None else str(cwd)))
+                                          args=(self.args, self._folder, None if cwd is None else str(cwd)))
         self._process.start()
         self.pid = self._process.pid
         self.returncode: int | None = None
@@ -107,10 +102,10 @@ class CliProcess:
             shutil.rmtree(folder, ignore_errors=True)
 
 
-def run_cli(argv: Sequence[str], *, env: Mapping[str, str] | None = None,
-            cwd: str | os.PathLike[str] | None = None, timeout: float = 600.0) -> subprocess.CompletedProcess:
+def run_cli(argv: Sequence[str], *, cwd: str | os.PathLike[str] | None = None,
+            timeout: float = 600.0) -> subprocess.CompletedProcess:
     """``quietframe ARGV`` to its end in its own process, as :func:`subprocess.run` with
     ``capture_output=True, text=True`` would run it."""
-    proc = CliProcess(argv, env, cwd)
+    proc = CliProcess(argv, cwd)
     out, err = proc.communicate(timeout=timeout)
     return subprocess.CompletedProcess(proc.args, proc.returncode or 0, out, err)
