@@ -142,6 +142,10 @@ class ModalFrame:
             raise ValueError(f"ModalFrame.modes must be a non-empty tuple of FrameMode, got {self.modes!r}")
         object.__setattr__(self, "modes", modes)
 
+    def parameters(self) -> NDArray[np.float64]:
+        """The modes as rows ``(f_m, ζ_m, g_m)``, shape (modes, 3): Hz, damping ratio, gain."""
+        return np.array([(m.freq_hz, m.damping, m.gain) for m in self.modes])
+
     def frf(self, freq_hz: ArrayLike) -> NDArray[np.complex128]:
         """Frame acceleration per platform acceleration at ``freq_hz`` (docs/method.md §3, eq. 14).
 
@@ -156,7 +160,7 @@ class ModalFrame:
             ``G(f)``, dimensionless.
         """
         f = np.asarray(freq_hz, dtype=float)
-        params = np.array([(m.freq_hz, m.damping, m.gain) for m in self.modes])
+        params = self.parameters()
         return _modal_frf(f, params[:, 0], params[:, 1], params[:, 2])
 
     @property
@@ -506,10 +510,9 @@ def _frame_and_sensor(freq_hz: NDArray[np.float64], frame: ModalFrame, lowpass_h
     as numpy's vector loop forms it)."""
     from objectives.frame_kernels import frame_and_sensor_rows
 
-    freq, damping, gain = (np.array([getattr(m, name) for m in frame.modes])
-                           for name in ("freq_hz", "damping", "gain"))
+    params = np.ascontiguousarray(frame.parameters().T)  # rows: f_m, ζ_m, g_m
     out = np.empty(freq_hz.shape, dtype=np.complex128)
-    frame_and_sensor_rows(np.ascontiguousarray(freq_hz, dtype=float), freq, damping, gain,
+    frame_and_sensor_rows(np.ascontiguousarray(freq_hz, dtype=float), *params,
                           math.nan if lowpass_hz is None else float(lowpass_hz), out)
     return out
 
@@ -540,7 +543,7 @@ def _backbone_peaks(
     :data:`LAW_DECIMATION`. The FFTs go by groups of equal length; the time integration, a loop
     over samples, runs once for all rows (each row's own end: no row depends on the others)."""
     n_rows, n_samples = acc.shape
-    params = np.array([(m.freq_hz, m.damping, m.gain) for m in frame.modes])
+    params = frame.parameters()
     others = np.delete(params, mode, axis=0)
     step_s = period_s * LAW_DECIMATION / n_samples
     n_end = np.minimum(n_fft // LAW_DECIMATION,

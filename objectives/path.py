@@ -94,6 +94,7 @@ class _Corners(NamedTuple):
 
 
 def _corners(points: NDArray[np.float64], radius: float) -> _Corners:
+    """The legs of the polyline ``points`` (k, 3), mm, and the cuts of blends of ``radius``, mm."""
     dirs = [_unit(q - p) for p, q in itertools.pairwise(points)]
     lengths = [float(np.linalg.norm(q - p)) for p, q in itertools.pairwise(points)]
     turns = [math.acos(float(np.clip(dirs[k - 1] @ dirs[k], -1.0, 1.0))) for k in range(1, len(points) - 1)]
@@ -110,8 +111,9 @@ def _misfit_corner(corners: _Corners) -> int | None:
 
 
 def blend_fits(points_mm: ArrayLike, blend_radius_mm: float) -> bool:
-    """Whether a :class:`DoorPath` of these (valid) corner points takes blends of this radius,
-    mm: what a search over radii asks, without building the path (or its error) each time."""
+    """Whether a :class:`DoorPath` of these (valid) corner points, mm, takes blends of this
+    radius, mm (each blend's cut ``r·tan(turn/2)`` at most half of either leg; docs/method.md §1):
+    what a search over radii asks, without building the path (or its error) each time."""
     return _misfit_corner(_corners(np.asarray(points_mm, dtype=float), float(blend_radius_mm))) is None
 
 

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-_JERK_SIGNS = (1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0)
+from objectives.profiles import JERK_SIGNS
 
 
 @numba.njit(cache=True, nogil=True)
@@ -37,7 +37,7 @@ def cycle_velocity_rows(durations_s: NDArray[np.float64], jerk_mm_s3: NDArray[np
     for i in range(durations_s.shape[0]):
         # The state (p, v, a) at each segment start, integrated exactly segment by segment.
         for seg in range(7):
-            dt, jk = durations_s[i, seg], jerk_mm_s3[i] * _JERK_SIGNS[seg]
+            dt, jk = durations_s[i, seg], jerk_mm_s3[i] * JERK_SIGNS[seg]
             jerks[seg] = jk
             starts[seg + 1] = starts[seg] + dt
             a0[seg + 1] = a0[seg] + jk * dt

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 # Physics: the jerk of the 7 segments in units of j (docs/method.md §1).
-_JERK_SIGNS = np.array([1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0])
+JERK_SIGNS = np.array([1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0])
 
 
 class MoveSamples(NamedTuple):
@@ -200,7 +200,7 @@ def _segment_states(durations_s: NDArray[np.float64], jerk_mm_s3: NDArray[np.flo
     """Each sample's segment and the exactly integrated state at the segment's start."""
     n = durations_s.shape[0]
     starts = np.concatenate([np.zeros((n, 1)), np.cumsum(durations_s, axis=1)], axis=1)  # (n, 8)
-    jerks = jerk_mm_s3[:, None] * _JERK_SIGNS  # (n, 7)
+    jerks = jerk_mm_s3[:, None] * JERK_SIGNS  # (n, 7)
     # State (p, v, a) at each segment start, integrated exactly segment by segment.
     p0, v0, a0 = np.zeros((n, 8)), np.zeros((n, 8)), np.zeros((n, 8))
     for k in range(7):
