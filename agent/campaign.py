@@ -503,7 +503,8 @@ class Campaign:
                            "profile": None if profile is None else profile.as_record(), "z_gain": z_gain,
                            "frame_law": None if law is None else {**law.as_record(), "significant": nonlinear,
                                                                    "summary": law.describe()},
-                           "warned": warned, "frame_law_warned": law_warned}
+                           "warned": warned, "frame_law_warned": law_warned,
+                           "frame_multistart": priors.frame_multistart}
 
     def polish_targets(
         self, targets: list[float] | None, *, confirm: bool = False, curve_points: int = 10

@@ -146,6 +146,9 @@ class Priors:
     vibration: VibrationPrior | None
     cell: CellEstimate | None
     frame_law: AmplitudeLaw | None = None
+    # The state's record of the last multi-start frame fit, this one's or an earlier one's
+    # (agent.model.priors.frame_start).
+    frame_multistart: dict[str, Any] | None = None
 
 
 def physics_priors(
@@ -157,15 +160,19 @@ def physics_priors(
     identified from the trials first (stroke, dwell, Y span: :func:`~agent.model.priors.
     identify_cell`), then that cell's time law and the frame model identified from the
     recordings, read from beside the state file ``source`` unless ``recordings`` (trial index
-    -> repeats, filled as read) holds them. Without readable recordings, or when they do not
-    show the frame, there is no vibration prior (logged as a warning).
+    -> repeats, filled as read) holds them. The frame's fit starts from the state's last
+    multi-start fit (``state.cell["frame_multistart"]``, :func:`~agent.model.priors.frame_start`)
+    until the next one is due. Without readable recordings, or when they do not show the frame,
+    there is no vibration prior (logged as a warning).
     """
     from agent.model.priors import (
         CycleTimePrior,
         VibrationPrior,
         cycle_time_prior_for,
         frame_amplitude_law,
+        frame_start,
         identify_cell,
+        multistart_record,
     )
 
     config = load_campaign_config(state, source)
@@ -178,15 +185,19 @@ def physics_priors(
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         return Priors(cycle_time_prior_for(config), None, None)
     cell = identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), per_trial)
+    multistart = (state.cell or {}).get("frame_multistart")
+    start = frame_start(multistart, len(X))
     try:
-        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1])
+        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], frame_start=start)
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None
     law = None if vibration is None else vibration.amplitude_law
     if vibration is not None and law is None:  # the ringing the prior read, for the state's record
         law = frame_amplitude_law(vibration.frame.modes[vibration.law_mode], per_trial)
-    return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law)
+    if vibration is not None and start is None:
+        multistart = multistart_record(vibration.frame, len(X))
+    return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law, multistart)
 
 
 def fit_surrogate(

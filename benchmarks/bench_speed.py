@@ -7,15 +7,17 @@ folder, and times, on the default physics surrogate:
 
 * **cell** — identifying the cell (stroke, dwell, Y span) from the trials (``identify_cell``;
   its Y-span fit is remembered between proposals once its inputs stop changing);
-* **frame** — identifying the modal frame from every recording and the executed profile's
-  low-pass (``VibrationPrior.identify``);
+* **frame** / **frame, warm** — identifying the modal frame from every recording and the
+  executed profile's low-pass (``VibrationPrior.identify``): multi-started, and started from the
+  multi-start's frame of all trials but the last (as between two multi-starts, docs/method.md
+  §9.2: a campaign multi-starts every fit below 8 trials and one in 4 after);
 * **GP fit** — fitting both GPs with their physics priors (``TwoKernelGPR.fit``);
 * **φ** — the vibration prior on one proposal's candidate set (Sobol + local points);
 * **search** — the physics-default search on the fitted GP (``agent.model.acquisition.propose``);
-* **proposal** — all of one physics-default proposal as the campaign makes it: cell, frame,
-  GP fit and search (``fit_surrogate`` on the recordings held in memory, then ``propose``),
-  against **plain** — one plain-surrogate proposal (GP fit and gradient search,
-  :mod:`benchmarks.bench_proposal`);
+* **proposal** / **proposal, warm** — all of one physics-default proposal as the campaign makes
+  it: cell, frame, GP fit and search (``fit_surrogate`` on the recordings held in memory, then
+  ``propose``), with the frame multi-started / started as in *frame, warm*, against **plain** —
+  one plain-surrogate proposal (GP fit and gradient search, :mod:`benchmarks.bench_proposal`);
 * **GA** — polish of four targets (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B cross-check)
   and the 10-point trade-off curve, all side by side (``polish_with_curve``, as
   ``quietframe polish --target …``), on the fitted surrogate;
@@ -55,7 +57,16 @@ from scipy.stats import qmc
 from adapters import MotionParams, load_adapter
 from agent.config import Config
 from agent.measure import trial_features
-from agent.state import Attempt, CampaignState, Trial, new_state, now_iso, save_recordings, save_state
+from agent.state import (
+    Attempt,
+    CampaignState,
+    Trial,
+    load_state,
+    new_state,
+    now_iso,
+    save_recordings,
+    save_state,
+)
 
 if TYPE_CHECKING:
     from agent.model.surrogate import TwoKernelGPR
@@ -100,13 +111,23 @@ def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> 
     return state
 
 
+def between_multistarts(state: CampaignState, state_path: Path) -> CampaignState:
+    """``state`` with the record a campaign holds between two multi-start frame fits: that of the
+    multi-start fit to all its trials but the last (:func:`agent.model.priors.frame_start`)."""
+    from agent.ledger import physics_priors
+
+    last = max(t.index for t in state.counted())
+    earlier = state.model_copy(update={"trials": [t for t in state.trials if t.index != last]})
+    record = physics_priors(earlier, str(state_path)).frame_multistart
+    return state.model_copy(update={"cell": {**(state.cell or {}), "frame_multistart": record}})
+
+
 def fitted_as_a_campaign(state_path: Path) -> TwoKernelGPR:
     """The surrogate of the campaign state at ``state_path`` fitted as the campaign fits it, and
     the state saved with what the campaign keeps of that fit (the measured cell's record, the
     model's leave-one-out summary), which ``status`` shows without refitting."""
     from agent.campaign import Campaign
     from agent.ledger import load_campaign_config
-    from agent.state import load_state
 
     campaign = Campaign(load_campaign_config(load_state(state_path), str(state_path)), state_path,
                         warn=lambda _: None)
@@ -161,7 +182,13 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     """Seconds per stage at ``n`` trials (see the module docstring)."""
     from agent.ledger import fit_surrogate, training_data, trial_recordings
     from agent.model import acquisition as physics_search
-    from agent.model.priors import CellEstimate, VibrationPrior, cycle_time_prior_for, identify_cell
+    from agent.model.priors import (
+        CellEstimate,
+        VibrationPrior,
+        cycle_time_prior_for,
+        frame_start,
+        identify_cell,
+    )
     from agent.model.surrogate import TwoKernelGPR
     from agent.polish import polish_with_curve
 
@@ -185,16 +212,23 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     def ga() -> None:  # as `quietframe polish --target ...` does it
         polish_with_curve(gp, TARGETS_S, vib, curve_points=10, kappa=kappa, seed=seed, cross_check=True)
 
-    def proposal() -> None:
+    state = load_state(path)  # with the record of its multi-start frame fit (fitted_as_a_campaign)
+    warm_state = between_multistarts(state, path)
+    warm_start = frame_start(warm_state.cell["frame_multistart"], n)
+
+    def proposal(state: CampaignState = state) -> None:
         physics_search.propose(fit_surrogate(state, str(path), held), td, seed=seed)
 
     return {
         "cell": _median_s(lambda: identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), recordings)),
         "frame": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1])),
+        "frame, warm": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1],
+                                                                 frame_start=warm_start)),
         "GP fit": _median_s(gp_fit),
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
         "proposal": _median_s(proposal),
+        "proposal, warm": _median_s(lambda: proposal(warm_state)),
         "plain": _plain_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),
         "status": _cli_s("status", str(path)),

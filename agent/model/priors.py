@@ -343,6 +343,39 @@ def cycle_time_prior_for(config: Any) -> CycleTimePrior | None:
     return CycleTimePrior.from_cell(config.cell)
 
 
+# Ours: the frame's multi-start least squares (objectives.frame.identify_frame) runs for every fit
+# to fewer than FRAME_MULTISTART_UNTIL trials and then every FRAME_MULTISTART_EVERY trials; the fits
+# in between start from the last multi-start's frame alone (the multi-start costs 5–8 of them).
+# With 8 trials or more one trial more moves the optimum by less than the solver's tolerance (φ
+# within 2e-9–1e-6 relative of the multi-start's on the simulated cell); a frame of 3 trials can
+# be a poor local fit (two coincident modes of opposite gains) that the multi-start of 5 leaves
+# and a fit started from it does not (docs/method.md §9.2).
+FRAME_MULTISTART_UNTIL = 8
+FRAME_MULTISTART_EVERY = 4
+
+
+def frame_start(last_multistart: Mapping[str, Any] | None, n_trials: int) -> ModalFrame | None:
+    """The frame the fit to ``n_trials`` trials starts from (:meth:`VibrationPrior.identify`).
+
+    ``last_multistart`` is the state's record of the last multi-start fit (``state.cell
+    ["frame_multistart"]``: ``{"trials": m, "modes": [[f_Hz, ζ, g], ...]}``, or None): its frame
+    while ``FRAME_MULTISTART_UNTIL ≤ m < n_trials < m + FRAME_MULTISTART_EVERY``, else None
+    (multi-start). None at ``n_trials == m`` too, so a campaign resumed there refits the frame it
+    had: the frame of every fit is a function of the ledger.
+    """
+    if not last_multistart:
+        return None
+    m = int(last_multistart["trials"])
+    if m < FRAME_MULTISTART_UNTIL or not m < n_trials < m + FRAME_MULTISTART_EVERY:
+        return None
+    return ModalFrame(tuple(FrameMode(*map(float, row)) for row in last_multistart["modes"]))
+
+
+def multistart_record(frame: ModalFrame, n_trials: int) -> dict[str, Any]:
+    """The state's record of a multi-start frame fit to ``n_trials`` trials (:func:`frame_start`)."""
+    return {"trials": n_trials, "modes": frame.parameters().tolist()}
+
+
 @dataclass(frozen=True)
 class VibrationPrior:
     """Predicted vibration index ``φ(v, a, j)``, m/s² (docs/method.md §2-3).
@@ -421,7 +454,8 @@ class VibrationPrior:
 
     @classmethod
     def identify(
-        cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike
+        cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike,
+        frame_start: ModalFrame | None = None,
     ) -> VibrationPrior:
         """Identify the executed profile's low-pass, the frame and the vertical drive from the trials.
 
@@ -441,6 +475,7 @@ class VibrationPrior:
            motion, so whatever the model of the motion misses (a robot whose executed motion
            is not the S-curve near the modes, docs/method.md §9.2) goes into the frame that
            ``φ`` uses, not into a frame that ``φ`` then drives with the wrong motion.
+           Multi-started, or from ``frame_start`` alone when given (:func:`frame_start`).
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
@@ -481,7 +516,7 @@ class VibrationPrior:
                 executed.append(_fitted_to(motion, r.frame_acc.size))
                 vertical.append(_fitted_to(lift, r.frame_acc.size))
                 frame_acc.append(r.frame_acc)
-        frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
+        frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False, start=frame_start)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)

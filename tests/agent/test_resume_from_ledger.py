@@ -15,6 +15,7 @@ from cli_process import run_cli
 from agent.campaign import Campaign
 from agent.cli import main
 from agent.config import Config, load_config
+from agent.model import priors
 from agent.state import SCHEMA, StateError, load_state
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -58,6 +59,24 @@ def test_a_rebuilt_experiment_proposes_what_the_live_one_would(write_config, tmp
     kinds = ["initial"] * 3 + ["model"] * 2 + ["confirm"]
     assert [t.kind for t in resumed] == [t.kind for t in live] == kinds
     assert np.allclose(_params(resumed), _params(live), rtol=1e-6)
+
+
+@pytest.mark.timeout(600)
+def test_a_resumed_physics_campaign_fits_the_frames_the_live_one_did(write_config, tmp_path, monkeypatch):
+    # Between two multi-starts the physics prior's frame fit starts from the state's record of
+    # the last one (agent.model.priors.frame_start; here from the first fit on, not from trial 8).
+    # Resumed at trial 5, two trials after the multi-start, the fit must start from that record
+    # as the live one's did: multi-started there instead, its frame (and the next trial, by 45 %
+    # in a) is another. The record is renewed by the next multi-start only (trial 7's).
+    monkeypatch.setattr(priors, "FRAME_MULTISTART_UNTIL", 3)
+    config = _config(write_config, "explore_every = 0", budget=3, initial=3, repeats=2)
+    live, resumed = _live_and_resumed(lambda _: config, tmp_path, (5, 7))
+    kinds = ["initial"] * 3 + ["model", "confirm"] * 2
+    assert [t.kind for t in resumed] == [t.kind for t in live] == kinds
+    assert np.array_equal(_params(resumed), _params(live))
+    cells = [load_state(tmp_path / f"{name}.json").cell for name in ("live", "resumed")]
+    assert cells[0]["frame_multistart"] == cells[1]["frame_multistart"]
+    assert cells[0]["frame_multistart"]["trials"] == 7
 
 
 def test_the_sobol_sequence_goes_on_after_a_failed_initial_trial(write_config, tmp_path):

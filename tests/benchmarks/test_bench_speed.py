@@ -2,8 +2,9 @@
 
 from agent.config import Config
 from agent.ledger import training_data, trial_recordings
+from agent.model.priors import FRAME_MULTISTART_UNTIL, frame_start
 from agent.state import load_state
-from benchmarks.bench_speed import fitted_as_a_campaign, simulated_state
+from benchmarks.bench_speed import between_multistarts, fitted_as_a_campaign, simulated_state
 
 
 def test_simulated_state_is_a_loadable_campaign_with_recordings(tmp_path):
@@ -28,3 +29,11 @@ def test_the_timed_status_reads_a_state_as_a_campaign_leaves_it(tmp_path):
     kept = load_state(path)
     assert kept.model_fit["completed"] == 3 and kept.model_fit["loo"] == gp.loo_summary()
     assert kept.cell["measured"] and kept.cell["dwell_s"] > 0 and "frame_law" in kept.cell
+
+
+def test_the_warm_proposal_is_timed_on_the_record_of_the_trials_but_the_last(tmp_path):
+    n, path = FRAME_MULTISTART_UNTIL + 1, tmp_path / "S.json"
+    state = simulated_state(Config(), n, path)
+    warm = between_multistarts(state, path)
+    assert warm.cell["frame_multistart"]["trials"] == n - 1 and state.cell is None
+    assert frame_start(warm.cell["frame_multistart"], n) is not None  # the frame fit starts from it

@@ -14,9 +14,17 @@ from agent.campaign import Campaign
 from agent.config import Cell, Config, ConfigError, load_config, parse_config
 from agent.ledger import fit_surrogate
 from agent.model.acquisition import propose
-from agent.model.priors import CycleTimePrior, cycle_time_prior_for
+from agent.model.priors import (
+    FRAME_MULTISTART_EVERY,
+    FRAME_MULTISTART_UNTIL,
+    CycleTimePrior,
+    cycle_time_prior_for,
+    frame_start,
+    multistart_record,
+)
 from agent.model.surrogate import TwoKernelGPR
 from agent.state import load_state
+from objectives.frame import FrameMode, ModalFrame
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops, cycle_time_s, reached_peaks, reached_peaks_ops
 
@@ -151,3 +159,17 @@ def test_short_cycle_time_prior_campaign_completes_and_recommends_a_feasible_poi
     gp = fit_surrogate(load_state(tmp_path / "S.json"))
     assert gp.cycle_time_prior == PRIOR  # polish / status use the same model
     assert gp.loo_summary()["cycle_time"]["rmse"] < 3e-3
+
+
+def test_the_frame_fit_starts_from_the_last_multistart_only_between_two_of_them():
+    frame = ModalFrame((FrameMode(7.6, 0.02, 0.01), FrameMode(21.0, 0.03, -0.004)))
+    m = FRAME_MULTISTART_UNTIL
+    record = json.loads(json.dumps(multistart_record(frame, m)))  # as the state file holds it
+    assert frame_start(record, m + 1) == frame  # exactly: JSON keeps every bit of a float
+    assert frame_start(record, m + FRAME_MULTISTART_EVERY - 1) == frame
+    assert frame_start(record, m + FRAME_MULTISTART_EVERY) is None  # the next multi-start is due
+    assert frame_start(record, m) is None  # a resume at the multi-start repeats it
+    assert frame_start(record, m - 1) is None  # fewer trials than it saw (a trial was dropped)
+    early = multistart_record(frame, m - 1)
+    assert frame_start(early, m) is None  # below FRAME_MULTISTART_UNTIL every fit multi-starts
+    assert frame_start(None, m + 1) is None
