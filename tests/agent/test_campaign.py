@@ -363,7 +363,9 @@ def test_early_stop_ends_the_search_and_still_polishes(write_config, tmp_path):
 
 def test_a_confirmation_for_another_td_is_not_this_runs(write_config, tmp_path):
     state_path = tmp_path / "S.json"
-    config = load_config(write_config(budget=3, initial=3, repeats=1))
+    path = write_config(budget=3, initial=3, repeats=1)  # plain: a quick polish, the same bookkeeping
+    path.write_text(path.read_text().replace("[adapter]", 'surrogate = "plain"\n[adapter]'))
+    config = load_config(path)
     Campaign(config, state_path).run()  # too small a budget to polish: no confirmation yet
     assert _confirm(config, state_path, 0.9).status == "completed"  # as polish --confirm --target 0.9
     # The Td = 0.9 confirmation neither stands in for this run's (Td = 0.8) nor is recommended
