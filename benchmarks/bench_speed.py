@@ -342,10 +342,13 @@ def main(argv: list[str] | None = None) -> None:
           for n in SIZES],
         "",
         "cell: identify stroke, dwell and Y span from the trials; frame: identify the modal frame "
-        "from all recordings; GP fit: both GPs with their priors (and the plain GPs they are "
+        "from all recordings, multi-started; frame, warm: the same started from the multi-start's "
+        "frame of all trials but the last (as a campaign does between two multi-starts, "
+        "docs/method.md §9.2); GP fit: both GPs with their priors (and the plain GPs they are "
         f"compared with); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates; "
         "search: the physics-default search on the fitted GP; proposal: all of one physics-default "
         "proposal (cell + frame + GP fit + search, recordings in memory as in a campaign); "
+        "proposal, warm: the same with the frame as in frame, warm; "
         "plain: one plain-surrogate proposal, GP fit and gradient search (bench_proposal's): "
         "the column to compare with proposal; GA: polish of "
         f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) and the 10-point trade-off "
