@@ -186,7 +186,11 @@ def physics_priors(
         return Priors(cycle_time_prior_for(config), None, None)
     cell = identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), per_trial)
     multistart = (state.cell or {}).get("frame_multistart")
-    start = frame_start(multistart, len(X))
+    try:
+        start = frame_start(multistart, len(X))
+    except ValueError as exc:  # a hand-edited state: fit afresh, and record that fit
+        log.warning("%s: %s; the frame fit multi-starts", source, exc)
+        start = multistart = None
     try:
         vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], frame_start=start)
     except ValueError as exc:  # too little motion in them

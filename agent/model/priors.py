@@ -362,13 +362,23 @@ def frame_start(last_multistart: Mapping[str, Any] | None, n_trials: int) -> Mod
     while ``FRAME_MULTISTART_UNTIL ≤ m < n_trials < m + FRAME_MULTISTART_EVERY``, else None
     (multi-start). None at ``n_trials == m`` too, so a campaign resumed there refits the frame it
     had: the frame of every fit is a function of the ledger.
+
+    Raises
+    ------
+    ValueError
+        A record that is not of that form (a hand-edited state file), in one line.
     """
     if not last_multistart:
         return None
-    m = int(last_multistart["trials"])
+    try:
+        m = int(last_multistart["trials"])
+        frame = ModalFrame(tuple(FrameMode(*map(float, row)) for row in last_multistart["modes"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"cell.frame_multistart is not {{trials: int, modes: [[f_Hz, ζ, g], ...]}} "
+                         f"({type(exc).__name__}: {exc})") from None
     if m < FRAME_MULTISTART_UNTIL or not m < n_trials < m + FRAME_MULTISTART_EVERY:
         return None
-    return ModalFrame(tuple(FrameMode(*map(float, row)) for row in last_multistart["modes"]))
+    return frame
 
 
 def multistart_record(frame: ModalFrame, n_trials: int) -> dict[str, Any]:

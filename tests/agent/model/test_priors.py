@@ -173,3 +173,26 @@ def test_the_frame_fit_starts_from_the_last_multistart_only_between_two_of_them(
     early = multistart_record(frame, m - 1)
     assert frame_start(early, m) is None  # below FRAME_MULTISTART_UNTIL every fit multi-starts
     assert frame_start(None, m + 1) is None
+
+
+@pytest.mark.parametrize("record", [
+    {"trials": 9}, {"trials": "nine", "modes": [[7.6, 0.02, 0.01]]}, {"trials": 9, "modes": [[7.6, 0.02]]},
+    {"trials": 9, "modes": [[-7.6, 0.02, 0.01]]}, {"trials": 9, "modes": []}, ["not", "a", "record"]])
+def test_a_broken_multistart_record_is_refused_in_one_line(record):
+    with pytest.raises(ValueError, match=r"^cell.frame_multistart is not \{trials") as caught:
+        frame_start(record, 10)
+    assert "\n" not in str(caught.value)
+
+
+def test_a_campaign_with_a_broken_record_warns_multistarts_and_records_that_fit(tmp_path, caplog):
+    from agent.ledger import physics_priors
+    from agent.state import load_state
+    from benchmarks.bench_speed import simulated_state
+
+    path = tmp_path / "S.json"
+    simulated_state(Config(), 3, path)
+    state = load_state(path)
+    state.cell = {"frame_multistart": {"trials": 2, "modes": "hand-edited"}}
+    priors = physics_priors(state, str(path))
+    assert "cell.frame_multistart is not" in caplog.text and "the frame fit multi-starts" in caplog.text
+    assert priors.frame_multistart == multistart_record(priors.vibration.frame, 3)
