@@ -192,7 +192,7 @@ def physics_priors(
         log.warning("%s: %s; the frame fit multi-starts", source, exc)
         start = multistart = None
     try:
-        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], frame_start=start)
+        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], start_frame=start)
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None

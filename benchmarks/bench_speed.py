@@ -223,7 +223,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "cell": _median_s(lambda: identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), recordings)),
         "frame": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1])),
         "frame, warm": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1],
-                                                                 frame_start=warm_start)),
+                                                                 start_frame=warm_start)),
         "GP fit": _median_s(gp_fit),
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),

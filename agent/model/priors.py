@@ -465,7 +465,7 @@ class VibrationPrior:
     @classmethod
     def identify(
         cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike,
-        frame_start: ModalFrame | None = None,
+        start_frame: ModalFrame | None = None,
     ) -> VibrationPrior:
         """Identify the executed profile's low-pass, the frame and the vertical drive from the trials.
 
@@ -485,7 +485,7 @@ class VibrationPrior:
            motion, so whatever the model of the motion misses (a robot whose executed motion
            is not the S-curve near the modes, docs/method.md §9.2) goes into the frame that
            ``φ`` uses, not into a frame that ``φ`` then drives with the wrong motion.
-           Multi-started, or from ``frame_start`` alone when given (:func:`frame_start`).
+           Multi-started, or from ``start_frame`` alone when given (:func:`frame_start`).
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
@@ -526,7 +526,7 @@ class VibrationPrior:
                 executed.append(_fitted_to(motion, r.frame_acc.size))
                 vertical.append(_fitted_to(lift, r.frame_acc.size))
                 frame_acc.append(r.frame_acc)
-        frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False, start=frame_start)
+        frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False, start=start_frame)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
