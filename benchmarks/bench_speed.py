@@ -212,12 +212,12 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     def ga() -> None:  # as `quietframe polish --target ...` does it
         polish_with_curve(gp, TARGETS_S, vib, curve_points=10, kappa=kappa, seed=seed, cross_check=True)
 
-    state = load_state(path)  # with the record of its multi-start frame fit (fitted_as_a_campaign)
-    warm_state = between_multistarts(state, path)
+    fitted_state = load_state(path)  # with the record of its multi-start frame fit (fitted_as_a_campaign)
+    warm_state = between_multistarts(fitted_state, path)
     warm_start = frame_start(warm_state.cell["frame_multistart"], n)
 
-    def proposal(state: CampaignState = state) -> None:
-        physics_search.propose(fit_surrogate(state, str(path), held), td, seed=seed)
+    def proposal(of: CampaignState) -> None:
+        physics_search.propose(fit_surrogate(of, str(path), held), td, seed=seed)
 
     return {
         "cell": _median_s(lambda: identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), recordings)),
@@ -227,7 +227,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "GP fit": _median_s(gp_fit),
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
-        "proposal": _median_s(proposal),
+        "proposal": _median_s(lambda: proposal(fitted_state)),
         "proposal, warm": _median_s(lambda: proposal(warm_state)),
         "plain": _plain_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),
