@@ -41,6 +41,7 @@ from adapters.envelope import EnvelopeViolation, SafetyEnvelope
 from agent.config import Config, ConfigError, parse_config
 from agent.ledger import (
     Priors,
+    choice_record,
     fit_surrogate,
     incumbent,
     is_feasible,
@@ -446,9 +447,11 @@ class Campaign:
             gp = fit_surrogate(self.state, str(self.state_path), priors=priors, transfer=self.transfer)
             self._surrogate = (n, gp)
             mean, _ = gp.predict(gp.X_train_)
+            # the last full fit's choice, which the fits up to the next one reuse (reused_choice)
+            choice = choice_record(gp, n) or (self.state.model_fit or {}).get("choice")
             self.state.model_fit = {"completed": n, "loo": gp.loo_summary(),
                                     "trials": [t.index for t in self.state.counted()],
-                                    "vibration_mean": [float(m) for m in mean[:, 1]]}
+                                    "vibration_mean": [float(m) for m in mean[:, 1]], "choice": choice}
         return self._surrogate[1]
 
     def surrogate_without_vibration_prior(self) -> TwoKernelGPR:
@@ -458,8 +461,9 @@ class Campaign:
         from agent.model.surrogate import TwoKernelGPR
 
         X, Y, Yvar = training_data(self.state)
+        prior = self.surrogate().cycle_time_prior_  # chosen already: not compared again
         return TwoKernelGPR(self.config.search.bounds(), seed=self.config.campaign.seed,
-                            cycle_time_prior=self.surrogate().cycle_time_prior_).fit(X, Y, Yvar)
+                            cycle_time_prior=prior, keep_priors={"cycle_time": True}).fit(X, Y, Yvar)
 
     @property
     def model_from(self) -> int:

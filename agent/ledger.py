@@ -17,6 +17,7 @@ each trial with its neighbours.
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -147,7 +148,7 @@ class Priors:
     cell: CellEstimate | None
     frame_law: AmplitudeLaw | None = None
     # The state's record of the last multi-start frame fit, this one's or an earlier one's
-    # (agent.model.priors.frame_start).
+    # (agent.model.priors.reused_frame).
     frame_multistart: dict[str, Any] | None = None
 
 
@@ -160,19 +161,19 @@ def physics_priors(
     identified from the trials first (stroke, dwell, Y span: :func:`~agent.model.priors.
     identify_cell`), then that cell's time law and the frame model identified from the
     recordings, read from beside the state file ``source`` unless ``recordings`` (trial index
-    -> repeats, filled as read) holds them. The frame's fit starts from the state's last
-    multi-start fit (``state.cell["frame_multistart"]``, :func:`~agent.model.priors.frame_start`)
-    until the next one is due. Without readable recordings, or when they do not show the frame,
-    there is no vibration prior (logged as a warning).
+    -> repeats, filled as read) holds them. Between two full fits the frame is the state's last
+    multi-start fit as it is (``state.cell["frame_multistart"]``, :func:`~agent.model.priors.
+    reused_frame`). Without readable recordings, or when they do not show the frame, there is
+    no vibration prior (logged as a warning).
     """
     from agent.model.priors import (
         CycleTimePrior,
         VibrationPrior,
         cycle_time_prior_for,
         frame_amplitude_law,
-        frame_start,
         identify_cell,
         multistart_record,
+        reused_frame,
     )
 
     config = load_campaign_config(state, source)
@@ -187,12 +188,12 @@ def physics_priors(
     cell = identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), per_trial)
     multistart = (state.cell or {}).get("frame_multistart")
     try:
-        start = frame_start(multistart, len(X))
+        start = reused_frame(multistart, len(X))
     except ValueError as exc:  # a hand-edited state: fit afresh, and record that fit
         log.warning("%s: %s; the frame fit multi-starts", source, exc)
         start = multistart = None
     try:
-        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], start_frame=start)
+        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], frame=start)
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None
@@ -211,7 +212,9 @@ def fit_surrogate(
     """The two-kernel GPR surrogates fitted to a campaign's completed trials (docs/method.md §5),
     with the :func:`physics_priors` of its config (or ``priors``). The fitted GP keeps each
     prior only where it predicts the trials no worse than the plain GP (:class:`~agent.
-    surrogate.TwoKernelGPR`, ``prior_choice_``). A campaign started ``--from`` earlier ones gets
+    surrogate.TwoKernelGPR`, ``prior_choice_``); between two full fits it reuses the last full
+    fit's choice (:func:`reused_choice`) instead of fitting the GPs it would compare with. A
+    campaign started ``--from`` earlier ones, which compares at every fit, gets
     the better of that GP and the earlier campaigns' priors (:meth:`agent.transfer.Transfer.
     better_of`): the model the campaign proposed with, for ``status`` and ``report`` too.
     ``transfer`` is that campaign's :class:`~agent.transfer.Transfer` when already open
@@ -222,7 +225,50 @@ def fit_surrogate(
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
     priors = priors or physics_priors(state, source, recordings)
-    gp = TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed, cycle_time_prior=priors.cycle_time,
-                      vibration_prior=priors.vibration).fit(X, Y, Yvar)
     transfer = transfer or Transfer.of_state(state, source)
+    choice = None
+    if transfer is None:  # the transfer compares the priors' predictive densities at every fit
+        try:
+            choice = reused_choice((state.model_fit or {}).get("choice"), len(X))
+        except ValueError as exc:  # a hand-edited state: compare afresh, and record that choice
+            log.warning("%s: %s; the model choice is made afresh", source, exc)
+    gp = TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed, cycle_time_prior=priors.cycle_time,
+                      vibration_prior=priors.vibration, keep_priors=choice).fit(X, Y, Yvar)
     return gp if transfer is None else transfer.better_of(gp, X, Y, Yvar, priors)
+
+
+def reused_choice(last_choice: Mapping[str, Any] | None, n_trials: int) -> dict[str, bool] | None:
+    """The model choice the fit to ``n_trials`` trials reuses (``TwoKernelGPR(keep_priors=)``).
+
+    ``last_choice`` is the state's record of the last full fit's choice (``state.model_fit
+    ["choice"]``, :func:`choice_record`: ``{"trials": m, output: bool, ...}``, True where the
+    output kept its prior), or None: its choice while :func:`~agent.model.priors.
+    between_full_fits` of ``m`` and ``n_trials``, else None (compare).
+
+    Raises
+    ------
+    ValueError
+        A record that is not of that form (a hand-edited state file), in one line.
+    """
+    from agent.model.priors import between_full_fits
+    from agent.model.surrogate import OUTPUTS
+
+    if not last_choice:
+        return None
+    try:
+        m = int(last_choice["trials"])
+        kept = {name: last_choice[name] for name in OUTPUTS if name in last_choice}
+        if not all(isinstance(keep, bool) for keep in kept.values()):
+            raise TypeError(f"not true or false: {kept}")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"model_fit.choice is not {{trials: int, cycle_time: bool, vibration: bool}} "
+                         f"({type(exc).__name__}: {exc})") from None
+    return kept if between_full_fits(m, n_trials) else None
+
+
+def choice_record(gp: TwoKernelGPR, n_trials: int) -> dict[str, Any] | None:
+    """The state's record of the model choice of ``gp``, fitted to ``n_trials`` trials, when it
+    compared the models (:func:`reused_choice`); None when it reused a choice or made none."""
+    compared = {name: bool(choice["prior"]) for name, choice in gp.prior_choice_.items()
+                if choice is not None and "lpd_prior" in choice}
+    return {"trials": n_trials, **compared} if compared else None

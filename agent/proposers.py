@@ -152,8 +152,10 @@ def surrogate_choice(gp: TwoKernelGPR, *, explore: bool = False) -> dict[str, di
         choice = gp.prior_choice_.get(name)
         prior = gp.cycle_time_prior_ if name == "cycle_time" else gp.vibration_prior_
         out[name] = {"used": "plain" if prior is None else getattr(prior, "label", "physics")}
-        if choice is not None:
+        if choice is not None and "lpd_prior" in choice:
             out[name].update(lpd_physics=choice["lpd_prior"], lpd_plain=choice["lpd_plain"])
+        elif choice is not None:  # an earlier fit's choice (TwoKernelGPR keep_priors)
+            out[name]["reused"] = True
     if getattr(gp.vibration_prior_, "amplitude_law", None) is not None:
         out["vibration"]["amplitude_law"] = True  # its main mode integrated in time (method §9.8)
     if explore:

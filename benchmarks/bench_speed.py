@@ -7,16 +7,18 @@ folder, and times, on the default physics surrogate:
 
 * **cell** — identifying the cell (stroke, dwell, Y span) from the trials (``identify_cell``;
   its Y-span fit is remembered between proposals once its inputs stop changing);
-* **frame** / **frame, warm** — identifying the modal frame from every recording and the
-  executed profile's low-pass (``VibrationPrior.identify``): multi-started, and started from the
-  multi-start's frame of all trials but the last (as between two multi-starts, docs/method.md
-  §9.2: a campaign multi-starts every fit below 8 trials and one in 4 after);
-* **GP fit** — fitting both GPs with their physics priors (``TwoKernelGPR.fit``);
+* **frame** / **frame, between** — identifying the modal frame from every recording and the
+  executed profile's low-pass (``VibrationPrior.identify``): multi-started, and with the
+  multi-start's frame of all trials but the last as it is (as between two full fits,
+  docs/method.md §9.2: a campaign fits fully every fit below 8 trials and one in 4 after);
+* **GP fit** / **GP fit, between** — fitting both GPs with their physics priors and the plain
+  GPs they are compared with (``TwoKernelGPR.fit``), and with the choice of the full fit to all
+  trials but the last (``keep_priors``: the chosen GPs only);
 * **φ** — the vibration prior on one proposal's candidate set (Sobol + local points);
 * **search** — the physics-default search on the fitted GP (``agent.model.acquisition.propose``);
-* **proposal** / **proposal, warm** — all of one physics-default proposal as the campaign makes
-  it: cell, frame, GP fit and search (``fit_surrogate`` on the recordings held in memory, then
-  ``propose``), with the frame multi-started / started as in *frame, warm*, against **plain** —
+* **proposal** / **proposal, between** — all of one physics-default proposal as the campaign
+  makes it: cell, frame, GP fit and search (``fit_surrogate`` on the recordings held in memory,
+  then ``propose``), at a full fit / between two, against **plain** —
   one plain-surrogate proposal (GP fit and gradient search, :mod:`benchmarks.bench_proposal`);
 * **GA** — polish of four targets (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B cross-check)
   and the 10-point trade-off curve, all side by side (``polish_with_curve``, as
@@ -111,15 +113,18 @@ def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> 
     return state
 
 
-def between_multistarts(state: CampaignState, state_path: Path) -> CampaignState:
-    """``state`` with the record a campaign holds between two multi-start frame fits: that of the
-    multi-start fit to all its trials but the last (:func:`agent.model.priors.frame_start`)."""
-    from agent.ledger import physics_priors
+def after_a_full_fit(state: CampaignState, state_path: Path) -> CampaignState:
+    """``state`` with the records a campaign holds between two full fits: those of the full fit to
+    all its trials but the last, its multi-start frame and its model choice
+    (:func:`agent.model.priors.between_full_fits`)."""
+    from agent.ledger import choice_record, fit_surrogate, physics_priors
 
     last = max(t.index for t in state.counted())
     earlier = state.model_copy(update={"trials": [t for t in state.trials if t.index != last]})
-    record = physics_priors(earlier, str(state_path)).frame_multistart
-    return state.model_copy(update={"cell": {**(state.cell or {}), "frame_multistart": record}})
+    priors = physics_priors(earlier, str(state_path))
+    choice = choice_record(fit_surrogate(earlier, str(state_path), priors=priors), len(earlier.counted()))
+    cell = {**(state.cell or {}), "frame_multistart": priors.frame_multistart}
+    return state.model_copy(update={"cell": cell, "model_fit": {**(state.model_fit or {}), "choice": choice}})
 
 
 def fitted_as_a_campaign(state_path: Path) -> TwoKernelGPR:
@@ -180,14 +185,14 @@ def _plain_proposal_s(n: int) -> Timing:
 
 def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     """Seconds per stage at ``n`` trials (see the module docstring)."""
-    from agent.ledger import fit_surrogate, training_data, trial_recordings
+    from agent.ledger import fit_surrogate, reused_choice, training_data, trial_recordings
     from agent.model import acquisition as physics_search
     from agent.model.priors import (
         CellEstimate,
         VibrationPrior,
         cycle_time_prior_for,
-        frame_start,
         identify_cell,
+        reused_frame,
     )
     from agent.model.surrogate import TwoKernelGPR
     from agent.polish import polish_with_curve
@@ -205,16 +210,17 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     lo, span = gp.bounds_[0], gp.bounds_[1] - gp.bounds_[0]
     unit = _sobol(N_CANDIDATES, 0)
 
-    def gp_fit() -> None:
+    fitted_state = load_state(path)  # with the records of its full fit (fitted_as_a_campaign)
+    between = after_a_full_fit(fitted_state, path)
+    frame = reused_frame(between.cell["frame_multistart"], n)
+    choice = reused_choice(between.model_fit["choice"], n)
+
+    def gp_fit(keep_priors: dict[str, bool] | None = None) -> None:
         TwoKernelGPR(config.search.bounds(), seed=seed, cycle_time_prior=cycle_time_prior_for(config),
-                     vibration_prior=gp.vibration_prior).fit(X, Y, Yvar)
+                     vibration_prior=gp.vibration_prior, keep_priors=keep_priors).fit(X, Y, Yvar)
 
     def ga() -> None:  # as `quietframe polish --target ...` does it
         polish_with_curve(gp, TARGETS_S, vib, curve_points=10, kappa=kappa, seed=seed, cross_check=True)
-
-    fitted_state = load_state(path)  # with the record of its multi-start frame fit (fitted_as_a_campaign)
-    warm_state = between_multistarts(fitted_state, path)
-    warm_start = frame_start(warm_state.cell["frame_multistart"], n)
 
     def proposal(of: CampaignState) -> None:
         physics_search.propose(fit_surrogate(of, str(path), held), td, seed=seed)
@@ -222,13 +228,14 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     return {
         "cell": _median_s(lambda: identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), recordings)),
         "frame": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1])),
-        "frame, warm": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1],
-                                                                 start_frame=warm_start)),
+        "frame, between": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1],
+                                                                    frame=frame)),
         "GP fit": _median_s(gp_fit),
+        "GP fit, between": _median_s(lambda: gp_fit(choice)),
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
         "proposal": _median_s(lambda: proposal(fitted_state)),
-        "proposal, warm": _median_s(lambda: proposal(warm_state)),
+        "proposal, between": _median_s(lambda: proposal(between)),
         "plain": _plain_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),
         "status": _cli_s("status", str(path)),
@@ -342,13 +349,15 @@ def main(argv: list[str] | None = None) -> None:
           for n in SIZES],
         "",
         "cell: identify stroke, dwell and Y span from the trials; frame: identify the modal frame "
-        "from all recordings, multi-started; frame, warm: the same started from the multi-start's "
-        "frame of all trials but the last (as a campaign does between two multi-starts, "
-        "docs/method.md §9.2); GP fit: both GPs with their priors (and the plain GPs they are "
-        f"compared with); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates; "
+        "from all recordings, multi-started; frame, between: the same with the multi-start's "
+        "frame of all trials but the last as it is (as a campaign does between two full fits, "
+        "docs/method.md §9.2); GP fit: both GPs with their priors and the plain GPs they are "
+        "compared with; GP fit, between: with the choice of the full fit to all trials but the "
+        f"last (the chosen GPs only); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates; "
         "search: the physics-default search on the fitted GP; proposal: all of one physics-default "
         "proposal (cell + frame + GP fit + search, recordings in memory as in a campaign); "
-        "proposal, warm: the same with the frame as in frame, warm; "
+        "proposal, between: the same between two full fits (frame and GP fit as in their "
+        "between columns); "
         "plain: one plain-surrogate proposal, GP fit and gradient search (bench_proposal's): "
         "the column to compare with proposal; GA: polish of "
         f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) and the 10-point trade-off "

@@ -343,25 +343,31 @@ def cycle_time_prior_for(config: Any) -> CycleTimePrior | None:
     return CycleTimePrior.from_cell(config.cell)
 
 
-# Ours: the frame's multi-start least squares (objectives.frame.identify_frame) runs for every fit
-# to fewer than FRAME_MULTISTART_UNTIL trials and then every FRAME_MULTISTART_EVERY trials; the fits
-# in between start from the last multi-start's frame alone (the multi-start costs 5–8 of them).
-# With 8 trials or more one trial more moves the optimum by less than the solver's tolerance (φ
-# within 2e-9–1e-6 relative of the multi-start's on the simulated cell); a frame of 3 trials can
-# be a poor local fit (two coincident modes of opposite gains) that the multi-start of 5 leaves
-# and a fit started from it does not (docs/method.md §9.2).
-FRAME_MULTISTART_UNTIL = 8
-FRAME_MULTISTART_EVERY = 4
+# Ours: a fit to fewer than FULL_FIT_UNTIL trials, and then every FULL_FIT_EVERY-th, is a full
+# fit: the frame's multi-start least squares (objectives.frame.identify_frame) and the model
+# choice of each output with a prior (agent.model.surrogate.TwoKernelGPR). The fits in between
+# reuse the last full fit's frame and choice as they are (the multi-start costs 5–8 frame fits,
+# the choice two GP fits). From 8 trials on, one trial more moves φ by 0.05–3 % (median 0.1–0.7
+# %), which the log-ratio GP absorbs; a frame of 3 trials can be a poor local fit (two coincident
+# modes of opposite gains) that the multi-start of 5 leaves (docs/method.md §9.2).
+FULL_FIT_UNTIL = 8
+FULL_FIT_EVERY = 4
 
 
-def frame_start(last_multistart: Mapping[str, Any] | None, n_trials: int) -> ModalFrame | None:
-    """The frame the fit to ``n_trials`` trials starts from (:meth:`VibrationPrior.identify`).
+def between_full_fits(last_full_fit: int, n_trials: int) -> bool:
+    """Whether the fit to ``n_trials`` trials reuses the full fit to ``last_full_fit`` trials:
+    ``FULL_FIT_UNTIL ≤ last_full_fit < n_trials < last_full_fit + FULL_FIT_EVERY``. Not at
+    ``n_trials == last_full_fit``, so a campaign resumed there repeats the full fit it had: every
+    fit is a function of the ledger."""
+    return FULL_FIT_UNTIL <= last_full_fit < n_trials < last_full_fit + FULL_FIT_EVERY
+
+
+def reused_frame(last_multistart: Mapping[str, Any] | None, n_trials: int) -> ModalFrame | None:
+    """The frame the fit to ``n_trials`` trials reuses as it is (:meth:`VibrationPrior.identify`).
 
     ``last_multistart`` is the state's record of the last multi-start fit (``state.cell
     ["frame_multistart"]``: ``{"trials": m, "modes": [[f_Hz, ζ, g], ...]}``, or None): its frame
-    while ``FRAME_MULTISTART_UNTIL ≤ m < n_trials < m + FRAME_MULTISTART_EVERY``, else None
-    (multi-start). None at ``n_trials == m`` too, so a campaign resumed there refits the frame it
-    had: the frame of every fit is a function of the ledger.
+    while :func:`between_full_fits` of ``m`` and ``n_trials``, else None (multi-start).
 
     Raises
     ------
@@ -376,13 +382,11 @@ def frame_start(last_multistart: Mapping[str, Any] | None, n_trials: int) -> Mod
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"cell.frame_multistart is not {{trials: int, modes: [[f_Hz, ζ, g], ...]}} "
                          f"({type(exc).__name__}: {exc})") from None
-    if m < FRAME_MULTISTART_UNTIL or not m < n_trials < m + FRAME_MULTISTART_EVERY:
-        return None
-    return frame
+    return frame if between_full_fits(m, n_trials) else None
 
 
 def multistart_record(frame: ModalFrame, n_trials: int) -> dict[str, Any]:
-    """The state's record of a multi-start frame fit to ``n_trials`` trials (:func:`frame_start`)."""
+    """The state's record of a multi-start frame fit to ``n_trials`` trials (:func:`reused_frame`)."""
     return {"trials": n_trials, "modes": frame.parameters().tolist()}
 
 
@@ -465,7 +469,7 @@ class VibrationPrior:
     @classmethod
     def identify(
         cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike,
-        start_frame: ModalFrame | None = None,
+        frame: ModalFrame | None = None,
     ) -> VibrationPrior:
         """Identify the executed profile's low-pass, the frame and the vertical drive from the trials.
 
@@ -485,7 +489,8 @@ class VibrationPrior:
            motion, so whatever the model of the motion misses (a robot whose executed motion
            is not the S-curve near the modes, docs/method.md §9.2) goes into the frame that
            ``φ`` uses, not into a frame that ``φ`` then drives with the wrong motion.
-           Multi-started, or from ``start_frame`` alone when given (:func:`frame_start`).
+           Multi-started; or ``frame`` as it is when given (between two full fits:
+           :func:`reused_frame`), and only the rest is fitted to the trials.
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
@@ -526,7 +531,8 @@ class VibrationPrior:
                 executed.append(_fitted_to(motion, r.frame_acc.size))
                 vertical.append(_fitted_to(lift, r.frame_acc.size))
                 frame_acc.append(r.frame_acc)
-        frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False, start=start_frame)
+        if frame is None:
+            frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)

@@ -393,6 +393,13 @@ class TwoKernelGPR:
         the standardised cycle time, as published (docs/method.md §5).
     vibration_prior : VibrationPrior, optional
         Predicted vibration ``φ(x)``, m/s²; the vibration GP then models ``log(A/φ)``.
+    select_priors : bool, default True
+        Choose per output between its prior and the plain GP (below); False keeps the priors.
+    keep_priors : mapping, optional
+        A choice to apply without comparing, per output name (``"cycle_time"``,
+        ``"vibration"``): True the output's prior, False the plain GP (a campaign between two
+        full fits reuses the last one's: :func:`agent.model.priors.between_full_fits`). Outputs
+        it does not name are chosen as ``select_priors`` says.
 
     Attributes
     ----------
@@ -410,11 +417,12 @@ class TwoKernelGPR:
     prior_choice_ : dict
         Per output with a prior: ``{"prior": bool, "lpd_prior": nats, "lpd_plain": nats}``,
         the leave-one-out log predictive densities compared (``None`` below
-        :data:`MIN_TRIALS_FOR_CHOICE` trials, where the prior is kept).
+        :data:`MIN_TRIALS_FOR_CHOICE` trials, where the prior is kept); ``{"prior": bool,
+        "reused": True}`` where ``keep_priors`` chose.
 
     Each output's prior is kept unless the plain GP's leave-one-out log predictive density of
-    the trials beats it by more than :data:`PRIOR_LPD_MARGIN` (``select_priors=False`` keeps
-    the priors always). A prior that predicts the cell worse than no prior is not followed.
+    the trials beats it by more than :data:`PRIOR_LPD_MARGIN`. A prior that predicts the cell
+    worse than no prior is not followed.
     """
 
     def __init__(
@@ -424,12 +432,14 @@ class TwoKernelGPR:
         cycle_time_prior: CycleTimePrior | None = None,
         vibration_prior: VibrationPrior | None = None,
         select_priors: bool = True,
+        keep_priors: Mapping[str, bool] | None = None,
     ) -> None:
         self.bounds = bounds
         self.seed = seed
         self.cycle_time_prior = cycle_time_prior
         self.vibration_prior = vibration_prior
         self.select_priors = select_priors
+        self.keep_priors = keep_priors
 
     # ---------------------------------------------------------------- fit
     def fit(self, X: ArrayLike, Y: ArrayLike, Yvar: ArrayLike | None = None) -> TwoKernelGPR:
@@ -485,6 +495,11 @@ class TwoKernelGPR:
         used: dict[int, CycleTimePrior | VibrationPrior | None] = {0: None, 1: None}
         self.prior_choice_: dict[str, dict[str, float | bool] | None] = {}
         for k, prior, target, target_var, log_jac in with_prior:
+            given = (self.keep_priors or {}).get(OUTPUTS[k])
+            if given is not None:  # the plain GP, if chosen, is fitted below
+                models[k], used[k] = (fitted(k, target, target_var), prior) if given else (None, None)
+                self.prior_choice_[OUTPUTS[k]] = {"prior": given, "reused": True}
+                continue
             gp = fitted(k, target, target_var)
             models[k], used[k] = gp, prior
             if not self.select_priors or X.shape[0] < MIN_TRIALS_FOR_CHOICE:

@@ -127,6 +127,28 @@ def test_model_choice_follows_the_prior_where_it_is_right_and_drops_it_where_it_
     assert kept.vibration_prior_ is not None and kept.prior_choice_["vibration"] is None
 
 
+def test_a_kept_choice_fits_only_the_chosen_gp_and_is_the_comparing_fit() -> None:
+    """``keep_priors`` (a campaign between two full fits): the output follows the given choice,
+    even against what a comparison would choose, without the GP it would be compared with; the
+    GP it fits is the comparing fit's own (same seed, same data)."""
+    cell = SimulatedCell(seed=0)
+    X, Y, Yvar = _true_trials(cell, 20)
+    wrong_phi = _vibration_prior([(4.0, 0.02, 0.01)])
+    compared = TwoKernelGPR(BOX, cycle_time_prior=CycleTimePrior.from_cell(Cell()),
+                            vibration_prior=wrong_phi).fit(X, Y, Yvar)
+    assert compared.prior_choice_["cycle_time"]["prior"] and not compared.prior_choice_["vibration"]["prior"]
+    same = TwoKernelGPR(BOX, cycle_time_prior=CycleTimePrior.from_cell(Cell()), vibration_prior=wrong_phi,
+                        keep_priors={"cycle_time": True, "vibration": False}).fit(X, Y, Yvar)
+    assert same.prior_choice_ == {"cycle_time": {"prior": True, "reused": True},
+                                  "vibration": {"prior": False, "reused": True}}
+    assert same.vibration_prior_ is None and same.cycle_time_prior_ is not None
+    assert same.hyperparameters() == compared.hyperparameters()
+    np.testing.assert_array_equal(same.predict(X)[0], compared.predict(X)[0])
+
+    followed = TwoKernelGPR(BOX, vibration_prior=wrong_phi, keep_priors={"vibration": True}).fit(X, Y, Yvar)
+    assert followed.vibration_prior_ is wrong_phi  # the given choice, not the comparison's
+
+
 def _mismatched_campaign(tmp_path: Path, budget: int, warnings: list[str]):
     from agent.campaign import Campaign
 

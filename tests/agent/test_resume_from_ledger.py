@@ -62,21 +62,28 @@ def test_a_rebuilt_experiment_proposes_what_the_live_one_would(write_config, tmp
 
 
 @pytest.mark.timeout(600)
-def test_a_resumed_physics_campaign_fits_the_frames_the_live_one_did(write_config, tmp_path, monkeypatch):
-    # Between two multi-starts the physics prior's frame fit starts from the state's record of
-    # the last one (agent.model.priors.frame_start; here from the first fit on, not from trial 8).
-    # Resumed at trial 5, two trials after the multi-start, the fit must start from that record
-    # as the live one's did: multi-started there instead, its frame (and the next trial, by 45 %
-    # in a) is another. The record is renewed by the next multi-start only (trial 7's).
-    monkeypatch.setattr(priors, "FRAME_MULTISTART_UNTIL", 3)
+def test_a_resumed_physics_campaign_fits_the_models_the_live_one_did(write_config, tmp_path, monkeypatch):
+    # Between two full fits the physics prior reuses the state's records of the last one: its
+    # multi-start frame (cell.frame_multistart) and its model choice (model_fit.choice;
+    # agent.model.priors.between_full_fits; here from the first fit on, not from trial 8).
+    # Resumed at trial 5, two trials after the full fit, the fit must reuse those records as the
+    # live one's did: multi-started there instead, its frame (and the next trial, by 45 % in a)
+    # is another; compared afresh, the ledger's choice record says so. The records are renewed by
+    # the next full fit only (trial 7's).
+    monkeypatch.setattr(priors, "FULL_FIT_UNTIL", 3)
     config = _config(write_config, "explore_every = 0", budget=3, initial=3, repeats=2)
     live, resumed = _live_and_resumed(lambda _: config, tmp_path, (5, 7))
     kinds = ["initial"] * 3 + ["model", "confirm"] * 2
     assert [t.kind for t in resumed] == [t.kind for t in live] == kinds
     assert np.array_equal(_params(resumed), _params(live))
-    cells = [load_state(tmp_path / f"{name}.json").cell for name in ("live", "resumed")]
-    assert cells[0]["frame_multistart"] == cells[1]["frame_multistart"]
-    assert cells[0]["frame_multistart"]["trials"] == 7
+    assert [t.surrogate for t in resumed] == [t.surrogate for t in live]
+    # trial 3 chosen by the full fit to 3 trials, trial 5 by the fit to 5, between full fits
+    assert [bool(t.surrogate["vibration"].get("reused")) for t in live if t.kind == "model"] == [False, True]
+    states = [load_state(tmp_path / f"{name}.json") for name in ("live", "resumed")]
+    assert states[0].cell["frame_multistart"] == states[1].cell["frame_multistart"]
+    assert states[0].cell["frame_multistart"]["trials"] == 7
+    assert states[0].model_fit["choice"] == states[1].model_fit["choice"]
+    assert states[0].model_fit["choice"]["trials"] == 7
 
 
 def test_the_sobol_sequence_goes_on_after_a_failed_initial_trial(write_config, tmp_path):

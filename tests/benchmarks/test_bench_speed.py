@@ -1,10 +1,10 @@
 """The speed benchmark's simulated campaign state: real simulator, real state file."""
 
 from agent.config import Config
-from agent.ledger import training_data, trial_recordings
-from agent.model.priors import FRAME_MULTISTART_UNTIL, frame_start
+from agent.ledger import reused_choice, training_data, trial_recordings
+from agent.model.priors import FULL_FIT_UNTIL, reused_frame
 from agent.state import load_state
-from benchmarks.bench_speed import between_multistarts, fitted_as_a_campaign, simulated_state
+from benchmarks.bench_speed import after_a_full_fit, fitted_as_a_campaign, simulated_state
 
 
 def test_simulated_state_is_a_loadable_campaign_with_recordings(tmp_path):
@@ -31,9 +31,11 @@ def test_the_timed_status_reads_a_state_as_a_campaign_leaves_it(tmp_path):
     assert kept.cell["measured"] and kept.cell["dwell_s"] > 0 and "frame_law" in kept.cell
 
 
-def test_the_warm_proposal_is_timed_on_the_record_of_the_trials_but_the_last(tmp_path):
-    n, path = FRAME_MULTISTART_UNTIL + 1, tmp_path / "S.json"
+def test_the_proposal_between_full_fits_is_timed_on_the_records_of_the_trials_but_the_last(tmp_path):
+    n, path = FULL_FIT_UNTIL + 1, tmp_path / "S.json"
     state = simulated_state(Config(), n, path)
-    warm = between_multistarts(state, path)
-    assert warm.cell["frame_multistart"]["trials"] == n - 1 and state.cell is None
-    assert frame_start(warm.cell["frame_multistart"], n) is not None  # the frame fit starts from it
+    between = after_a_full_fit(state, path)
+    assert state.cell is None and state.model_fit is None
+    assert between.cell["frame_multistart"]["trials"] == n - 1 == between.model_fit["choice"]["trials"]
+    assert reused_frame(between.cell["frame_multistart"], n) is not None  # the frame reused as it is
+    assert set(reused_choice(between.model_fit["choice"], n)) == {"cycle_time", "vibration"}

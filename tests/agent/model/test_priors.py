@@ -15,12 +15,12 @@ from agent.config import Cell, Config, ConfigError, load_config, parse_config
 from agent.ledger import fit_surrogate
 from agent.model.acquisition import propose
 from agent.model.priors import (
-    FRAME_MULTISTART_EVERY,
-    FRAME_MULTISTART_UNTIL,
+    FULL_FIT_EVERY,
+    FULL_FIT_UNTIL,
     CycleTimePrior,
     cycle_time_prior_for,
-    frame_start,
     multistart_record,
+    reused_frame,
 )
 from agent.model.surrogate import TwoKernelGPR
 from agent.state import load_state
@@ -161,18 +161,56 @@ def test_short_cycle_time_prior_campaign_completes_and_recommends_a_feasible_poi
     assert gp.loo_summary()["cycle_time"]["rmse"] < 3e-3
 
 
-def test_the_frame_fit_starts_from_the_last_multistart_only_between_two_of_them():
+def test_the_frame_is_reused_from_the_last_multistart_only_between_two_full_fits():
     frame = ModalFrame((FrameMode(7.6, 0.02, 0.01), FrameMode(21.0, 0.03, -0.004)))
-    m = FRAME_MULTISTART_UNTIL
+    m = FULL_FIT_UNTIL
     record = json.loads(json.dumps(multistart_record(frame, m)))  # as the state file holds it
-    assert frame_start(record, m + 1) == frame  # exactly: JSON keeps every bit of a float
-    assert frame_start(record, m + FRAME_MULTISTART_EVERY - 1) == frame
-    assert frame_start(record, m + FRAME_MULTISTART_EVERY) is None  # the next multi-start is due
-    assert frame_start(record, m) is None  # a resume at the multi-start repeats it
-    assert frame_start(record, m - 1) is None  # fewer trials than it saw (a trial was dropped)
+    assert reused_frame(record, m + 1) == frame  # exactly: JSON keeps every bit of a float
+    assert reused_frame(record, m + FULL_FIT_EVERY - 1) == frame
+    assert reused_frame(record, m + FULL_FIT_EVERY) is None  # the next full fit is due
+    assert reused_frame(record, m) is None  # a resume at the full fit repeats it
+    assert reused_frame(record, m - 1) is None  # fewer trials than it saw (a trial was dropped)
     early = multistart_record(frame, m - 1)
-    assert frame_start(early, m) is None  # below FRAME_MULTISTART_UNTIL every fit multi-starts
-    assert frame_start(None, m + 1) is None
+    assert reused_frame(early, m) is None  # below FULL_FIT_UNTIL every fit is full
+    assert reused_frame(None, m + 1) is None
+
+
+def test_the_model_choice_is_reused_between_two_full_fits_only():
+    from agent.ledger import reused_choice
+
+    m = FULL_FIT_UNTIL
+    record = {"trials": m, "cycle_time": True, "vibration": False}
+    assert reused_choice(record, m + 1) == {"cycle_time": True, "vibration": False}
+    assert reused_choice(record, m + FULL_FIT_EVERY - 1) == {"cycle_time": True, "vibration": False}
+    assert reused_choice({"trials": m, "vibration": True}, m + 1) == {"vibration": True}
+    for n in (m - 1, m, m + FULL_FIT_EVERY):  # a dropped trial, a resume at the full fit, the next one
+        assert reused_choice(record, n) is None
+    assert reused_choice({**record, "trials": m - 1}, m) is None
+    assert reused_choice(None, m + 1) is None
+
+
+@pytest.mark.parametrize("record", [{"vibration": True}, {"trials": "eight", "vibration": True},
+                                    {"trials": 8, "vibration": "yes"}, ["not", "a", "record"]])
+def test_a_broken_choice_record_is_refused_in_one_line(record):
+    from agent.ledger import reused_choice
+
+    with pytest.raises(ValueError, match=r"^model_fit.choice is not \{trials") as caught:
+        reused_choice(record, 9)
+    assert "\n" not in str(caught.value)
+
+
+def test_a_fit_with_a_broken_choice_record_warns_and_compares(tmp_path, caplog):
+    from agent.ledger import choice_record, fit_surrogate
+    from agent.state import load_state
+    from benchmarks.bench_speed import simulated_state
+
+    path = tmp_path / "S.json"
+    simulated_state(Config(), 9, path)
+    state = load_state(path)
+    state.model_fit = {"choice": {"trials": 8, "vibration": "hand-edited"}}
+    gp = fit_surrogate(state, str(path))
+    assert "model_fit.choice is not" in caplog.text and "the model choice is made afresh" in caplog.text
+    assert set(choice_record(gp, 9)) == {"trials", "cycle_time", "vibration"}  # compared: recorded anew
 
 
 @pytest.mark.parametrize("record", [
@@ -180,7 +218,7 @@ def test_the_frame_fit_starts_from_the_last_multistart_only_between_two_of_them(
     {"trials": 9, "modes": [[-7.6, 0.02, 0.01]]}, {"trials": 9, "modes": []}, ["not", "a", "record"]])
 def test_a_broken_multistart_record_is_refused_in_one_line(record):
     with pytest.raises(ValueError, match=r"^cell.frame_multistart is not \{trials") as caught:
-        frame_start(record, 10)
+        reused_frame(record, 10)
     assert "\n" not in str(caught.value)
 
 
@@ -196,3 +234,21 @@ def test_a_campaign_with_a_broken_record_warns_multistarts_and_records_that_fit(
     priors = physics_priors(state, str(path))
     assert "cell.frame_multistart is not" in caplog.text and "the frame fit multi-starts" in caplog.text
     assert priors.frame_multistart == multistart_record(priors.vibration.frame, 3)
+
+
+def test_between_full_fits_the_vibration_prior_keeps_the_reused_frame_as_it_is(tmp_path):
+    from agent.ledger import physics_priors
+    from agent.state import load_state
+    from benchmarks.bench_speed import simulated_state
+
+    path, n = tmp_path / "S.json", FULL_FIT_UNTIL + 1
+    simulated_state(Config(), n, path)
+    state = load_state(path)
+    earlier = physics_priors(state.model_copy(update={"trials": state.trials[:-1]}), str(path))
+    state.cell = {"frame_multistart": earlier.frame_multistart}
+    between = physics_priors(state, str(path))
+    assert between.vibration.frame == earlier.vibration.frame  # not refitted to the n-th trial
+    assert between.frame_multistart == earlier.frame_multistart  # the record stays the full fit's
+    state.cell = None
+    full = physics_priors(state, str(path))  # multi-started on all n: another frame
+    assert full.vibration.frame != earlier.vibration.frame and full.frame_multistart["trials"] == n
