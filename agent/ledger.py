@@ -238,32 +238,22 @@ def fit_surrogate(
 
 
 def reused_choice(last_choice: Mapping[str, Any] | None, n_trials: int) -> dict[str, bool] | None:
-    """The model choice the fit to ``n_trials`` trials reuses (``TwoKernelGPR(keep_priors=)``).
-
-    ``last_choice`` is the state's record of the last full fit's choice (``state.model_fit
+    """The model choice the fit to ``n_trials`` trials reuses (``TwoKernelGPR(keep_priors=)``):
+    that of ``last_choice``, the state's record of the last full fit's choice (``state.model_fit
     ["choice"]``, :func:`choice_record`: ``{"trials": m, output: bool, ...}``, True where the
-    output kept its prior), or None: its choice while :func:`~agent.model.priors.
-    between_full_fits` of ``m`` and ``n_trials``, else None (compare).
-
-    Raises
-    ------
-    ValueError
-        A record that is not of that form (a hand-edited state file), in one line.
-    """
-    from agent.model.priors import between_full_fits
+    output kept its prior), between two full fits (:func:`~agent.model.priors.reused_record`; a
+    malformed record is a one-line ValueError)."""
+    from agent.model.priors import reused_record
     from agent.model.surrogate import OUTPUTS
 
-    if not last_choice:
-        return None
-    try:
-        m = int(last_choice["trials"])
-        kept = {name: last_choice[name] for name in OUTPUTS if name in last_choice}
+    def read(record: Mapping[str, Any]) -> dict[str, bool]:
+        kept = {name: record[name] for name in OUTPUTS if name in record}
         if not all(isinstance(keep, bool) for keep in kept.values()):
             raise TypeError(f"not true or false: {kept}")
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"model_fit.choice is not {{trials: int, cycle_time: bool, vibration: bool}} "
-                         f"({type(exc).__name__}: {exc})") from None
-    return kept if between_full_fits(m, n_trials) else None
+        return kept
+
+    return reused_record(last_choice, n_trials, "model_fit.choice",
+                         "{trials: int, cycle_time: bool, vibration: bool}", read)
 
 
 def choice_record(gp: TwoKernelGPR, n_trials: int) -> dict[str, Any] | None:

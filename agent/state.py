@@ -107,7 +107,8 @@ class Trial(_Data):
     predicted: dict[str, Any] | None = None  # the surrogate's view, for GA-polished trials
     expected_improvement: float | None = None  # of a model trial (agent/model/acquisition.py)
     # The surrogate that chose a model trial, per output: {"used": "physics" | "plain", and the
-    # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats)};
+    # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats), or
+    # "reused": true where the fit reused an earlier one's choice (between two full fits)};
     # "explore": true where [campaign] explore_every left the vibration prior out;
     # "amplitude_law": true where that prior integrated the frame's nonlinear main mode.
     surrogate: dict[str, dict[str, Any]] | None = None

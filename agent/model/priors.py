@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -65,6 +65,8 @@ from objectives.frame import (
 )
 from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops
+
+R = TypeVar("R")
 
 # Ours: φ is floored at this fraction of the median measured vibration before its logarithm is
 # taken. The steady-state response of a modal model can cancel almost exactly at one (v, a, j);
@@ -346,10 +348,10 @@ def cycle_time_prior_for(config: Any) -> CycleTimePrior | None:
 # Ours: a fit to fewer than FULL_FIT_UNTIL trials, and then every FULL_FIT_EVERY-th, is a full
 # fit: the frame's multi-start least squares (objectives.frame.identify_frame) and the model
 # choice of each output with a prior (agent.model.surrogate.TwoKernelGPR). The fits in between
-# reuse the last full fit's frame and choice as they are (the multi-start costs 5–8 frame fits,
-# the choice two GP fits). From 8 trials on, one trial more moves φ by 0.05–3 % (median 0.1–0.7
-# %), which the log-ratio GP absorbs; a frame of 3 trials can be a poor local fit (two coincident
-# modes of opposite gains) that the multi-start of 5 leaves (docs/method.md §9.2).
+# reuse the last full fit's frame and choice as they are (the multi-start costs 0.3–0.6 s,
+# the choice two GP fits). From 8 trials on, a reused frame's φ is within 3 % of a full fit's
+# (median < 1 %), which the log-ratio GP learns; a frame of 3 trials can be a poor local fit (two
+# coincident modes of opposite gains) that the multi-start of 5 leaves (docs/method.md §9.2).
 FULL_FIT_UNTIL = 8
 FULL_FIT_EVERY = 4
 
@@ -362,27 +364,35 @@ def between_full_fits(last_full_fit: int, n_trials: int) -> bool:
     return FULL_FIT_UNTIL <= last_full_fit < n_trials < last_full_fit + FULL_FIT_EVERY
 
 
-def reused_frame(last_multistart: Mapping[str, Any] | None, n_trials: int) -> ModalFrame | None:
-    """The frame the fit to ``n_trials`` trials reuses as it is (:meth:`VibrationPrior.identify`).
-
-    ``last_multistart`` is the state's record of the last multi-start fit (``state.cell
-    ["frame_multistart"]``: ``{"trials": m, "modes": [[f_Hz, ζ, g], ...]}``, or None): its frame
-    while :func:`between_full_fits` of ``m`` and ``n_trials``, else None (multi-start).
+def reused_record(record: Any, n_trials: int, name: str, form: str, read: Callable[[Any], R]) -> R | None:
+    """What the fit to ``n_trials`` trials reuses of the state's record ``record`` of the last
+    full fit (``{"trials": m, ...}``, or None): ``read(record)`` while :func:`between_full_fits`
+    of ``m`` and ``n_trials``, else None (a full fit).
 
     Raises
     ------
     ValueError
-        A record that is not of that form (a hand-edited state file), in one line.
+        A record that is not of that form (a hand-edited state file: no ``trials``, or ``read``
+        raises KeyError, TypeError or ValueError), in one line naming it (``name``, ``form``).
     """
-    if not last_multistart:
+    if not record:
         return None
     try:
-        m = int(last_multistart["trials"])
-        frame = ModalFrame(tuple(FrameMode(*map(float, row)) for row in last_multistart["modes"]))
+        m = int(record["trials"])
+        value = read(record)
     except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"cell.frame_multistart is not {{trials: int, modes: [[f_Hz, ζ, g], ...]}} "
-                         f"({type(exc).__name__}: {exc})") from None
-    return frame if between_full_fits(m, n_trials) else None
+        raise ValueError(f"{name} is not {form} ({type(exc).__name__}: {exc})") from None
+    return value if between_full_fits(m, n_trials) else None
+
+
+def reused_frame(last_multistart: Mapping[str, Any] | None, n_trials: int) -> ModalFrame | None:
+    """The frame the fit to ``n_trials`` trials reuses as it is (:meth:`VibrationPrior.identify`):
+    that of ``last_multistart``, the state's record of the last multi-start fit (``state.cell
+    ["frame_multistart"]``: ``{"trials": m, "modes": [[f_Hz, ζ, g], ...]}``), between two full
+    fits (:func:`reused_record`; a malformed record is a one-line ValueError)."""
+    return reused_record(last_multistart, n_trials, "cell.frame_multistart",
+                         "{trials: int, modes: [[f_Hz, ζ, g], ...]}",
+                         lambda r: ModalFrame(tuple(FrameMode(*map(float, row)) for row in r["modes"])))
 
 
 def multistart_record(frame: ModalFrame, n_trials: int) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from scipy.stats import qmc
 from adapters.simulated import SimulatedCell
 from agent.campaign import Campaign
 from agent.config import Cell, Config, ConfigError, load_config, parse_config
-from agent.ledger import fit_surrogate
+from agent.ledger import fit_surrogate, reused_choice
 from agent.model.acquisition import propose
 from agent.model.priors import (
     FULL_FIT_EVERY,
@@ -176,8 +176,6 @@ def test_the_frame_is_reused_from_the_last_multistart_only_between_two_full_fits
 
 
 def test_the_model_choice_is_reused_between_two_full_fits_only():
-    from agent.ledger import reused_choice
-
     m = FULL_FIT_UNTIL
     record = {"trials": m, "cycle_time": True, "vibration": False}
     assert reused_choice(record, m + 1) == {"cycle_time": True, "vibration": False}
@@ -189,51 +187,38 @@ def test_the_model_choice_is_reused_between_two_full_fits_only():
     assert reused_choice(None, m + 1) is None
 
 
-@pytest.mark.parametrize("record", [{"vibration": True}, {"trials": "eight", "vibration": True},
-                                    {"trials": 8, "vibration": "yes"}, ["not", "a", "record"]])
-def test_a_broken_choice_record_is_refused_in_one_line(record):
-    from agent.ledger import reused_choice
+BROKEN_FRAMES = [{"trials": 9}, {"trials": "nine", "modes": [[7.6, 0.02, 0.01]]},
+                 {"trials": 9, "modes": [[7.6, 0.02]]}, {"trials": 9, "modes": [[-7.6, 0.02, 0.01]]},
+                 {"trials": 9, "modes": []}, ["not", "a", "record"]]
+BROKEN_CHOICES = [{"vibration": True}, {"trials": "eight", "vibration": True},
+                  {"trials": 8, "vibration": "yes"}, ["not", "a", "record"]]
 
-    with pytest.raises(ValueError, match=r"^model_fit.choice is not \{trials") as caught:
-        reused_choice(record, 9)
+
+@pytest.mark.parametrize(("reader", "name", "record"),
+                         [(reused_frame, "cell.frame_multistart", r) for r in BROKEN_FRAMES]
+                         + [(reused_choice, "model_fit.choice", r) for r in BROKEN_CHOICES])
+def test_a_broken_record_of_the_last_full_fit_is_refused_in_one_line(reader, name, record):
+    with pytest.raises(ValueError, match=rf"^{name} is not {{trials") as caught:
+        reader(record, 10)
     assert "\n" not in str(caught.value)
 
 
-def test_a_fit_with_a_broken_choice_record_warns_and_compares(tmp_path, caplog):
-    from agent.ledger import choice_record, fit_surrogate
+def test_a_campaign_with_broken_records_warns_fits_fully_and_records_that_fit(tmp_path, caplog):
+    from agent.ledger import choice_record, physics_priors
     from agent.state import load_state
     from benchmarks.bench_speed import simulated_state
 
-    path = tmp_path / "S.json"
-    simulated_state(Config(), 9, path)
+    path, n = tmp_path / "S.json", FULL_FIT_UNTIL + 1
+    simulated_state(Config(), n, path)
     state = load_state(path)
-    state.model_fit = {"choice": {"trials": 8, "vibration": "hand-edited"}}
-    gp = fit_surrogate(state, str(path))
-    assert "model_fit.choice is not" in caplog.text and "the model choice is made afresh" in caplog.text
-    assert set(choice_record(gp, 9)) == {"trials", "cycle_time", "vibration"}  # compared: recorded anew
-
-
-@pytest.mark.parametrize("record", [
-    {"trials": 9}, {"trials": "nine", "modes": [[7.6, 0.02, 0.01]]}, {"trials": 9, "modes": [[7.6, 0.02]]},
-    {"trials": 9, "modes": [[-7.6, 0.02, 0.01]]}, {"trials": 9, "modes": []}, ["not", "a", "record"]])
-def test_a_broken_multistart_record_is_refused_in_one_line(record):
-    with pytest.raises(ValueError, match=r"^cell.frame_multistart is not \{trials") as caught:
-        reused_frame(record, 10)
-    assert "\n" not in str(caught.value)
-
-
-def test_a_campaign_with_a_broken_record_warns_multistarts_and_records_that_fit(tmp_path, caplog):
-    from agent.ledger import physics_priors
-    from agent.state import load_state
-    from benchmarks.bench_speed import simulated_state
-
-    path = tmp_path / "S.json"
-    simulated_state(Config(), 3, path)
-    state = load_state(path)
-    state.cell = {"frame_multistart": {"trials": 2, "modes": "hand-edited"}}
+    state.cell = {"frame_multistart": {"trials": n - 1, "modes": "hand-edited"}}
+    state.model_fit = {"choice": {"trials": n - 1, "vibration": "hand-edited"}}
     priors = physics_priors(state, str(path))
+    gp = fit_surrogate(state, str(path), priors=priors)
     assert "cell.frame_multistart is not" in caplog.text and "the frame fit multi-starts" in caplog.text
-    assert priors.frame_multistart == multistart_record(priors.vibration.frame, 3)
+    assert "model_fit.choice is not" in caplog.text and "the model choice is made afresh" in caplog.text
+    assert priors.frame_multistart == multistart_record(priors.vibration.frame, n)
+    assert set(choice_record(gp, n)) == {"trials", "cycle_time", "vibration"}  # compared: recorded anew
 
 
 def test_between_full_fits_the_vibration_prior_keeps_the_reused_frame_as_it_is(tmp_path):
