@@ -148,7 +148,7 @@ class Priors:
     cell: CellEstimate | None
     frame_law: AmplitudeLaw | None = None
     # The state's record of the last multi-start frame fit, this one's or an earlier one's
-    # (agent.model.priors.reused_frame).
+    # (agent.model.priors.frame_start).
     frame_multistart: dict[str, Any] | None = None
 
 
@@ -161,19 +161,19 @@ def physics_priors(
     identified from the trials first (stroke, dwell, Y span: :func:`~agent.model.priors.
     identify_cell`), then that cell's time law and the frame model identified from the
     recordings, read from beside the state file ``source`` unless ``recordings`` (trial index
-    -> repeats, filled as read) holds them. Between two full fits the frame is the state's last
-    multi-start fit as it is (``state.cell["frame_multistart"]``, :func:`~agent.model.priors.
-    reused_frame`). Without readable recordings, or when they do not show the frame, there is
-    no vibration prior (logged as a warning).
+    -> repeats, filled as read) holds them. Between two full fits the frame's fit starts from
+    the state's last multi-start fit (``state.cell["frame_multistart"]``, :func:`~agent.model.
+    priors.frame_start`). Without readable recordings, or when they do not show the frame, there
+    is no vibration prior (logged as a warning).
     """
     from agent.model.priors import (
         CycleTimePrior,
         VibrationPrior,
         cycle_time_prior_for,
         frame_amplitude_law,
+        frame_start,
         identify_cell,
         multistart_record,
-        reused_frame,
     )
 
     config = load_campaign_config(state, source)
@@ -188,12 +188,12 @@ def physics_priors(
     cell = identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), per_trial)
     multistart = (state.cell or {}).get("frame_multistart")
     try:
-        start = reused_frame(multistart, len(X))
+        start = frame_start(multistart, len(X))
     except ValueError as exc:  # a hand-edited state: fit afresh, and record that fit
         log.warning("%s: %s; the frame fit multi-starts", source, exc)
         start = multistart = None
     try:
-        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], frame=start)
+        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], start_frame=start)
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None

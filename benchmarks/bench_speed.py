@@ -8,9 +8,9 @@ folder, and times, on the default physics surrogate:
 * **cell** — identifying the cell (stroke, dwell, Y span) from the trials (``identify_cell``;
   its Y-span fit is remembered between proposals once its inputs stop changing);
 * **frame** / **frame, between** — identifying the modal frame from every recording and the
-  executed profile's low-pass (``VibrationPrior.identify``): multi-started, and with the
-  multi-start's frame of all trials but the last as it is (as between two full fits,
-  docs/method.md §9.2: a campaign fits fully every fit below 8 trials and one in 4 after);
+  executed profile's low-pass (``VibrationPrior.identify``): multi-started, and started from the
+  multi-start's frame of all trials but the last (as between two full fits, docs/method.md
+  §9.2: a campaign fits fully every fit below 8 trials and one in 4 after);
 * **GP fit** / **GP fit, between** — fitting both GPs with their physics priors and the plain
   GPs they are compared with (``TwoKernelGPR.fit``), and with the choice of the full fit to all
   trials but the last (``keep_priors``: the chosen GPs only);
@@ -191,8 +191,8 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         CellEstimate,
         VibrationPrior,
         cycle_time_prior_for,
+        frame_start,
         identify_cell,
-        reused_frame,
     )
     from agent.model.surrogate import TwoKernelGPR
     from agent.polish import polish_with_curve
@@ -212,7 +212,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
 
     fitted_state = load_state(path)  # with the records of its full fit (fitted_as_a_campaign)
     between = after_a_full_fit(fitted_state, path)
-    frame = reused_frame(between.cell["frame_multistart"], n)
+    start = frame_start(between.cell["frame_multistart"], n)
     choice = reused_choice(between.model_fit["choice"], n)
 
     def gp_fit(keep_priors: dict[str, bool] | None = None) -> None:
@@ -229,7 +229,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "cell": _median_s(lambda: identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), recordings)),
         "frame": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1])),
         "frame, between": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1],
-                                                                    frame=frame)),
+                                                                    start_frame=start)),
         "GP fit": _median_s(gp_fit),
         "GP fit, between": _median_s(lambda: gp_fit(choice)),
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
@@ -349,8 +349,8 @@ def main(argv: list[str] | None = None) -> None:
           for n in SIZES],
         "",
         "cell: identify stroke, dwell and Y span from the trials; frame: identify the modal frame "
-        "from all recordings, multi-started; frame, between: the same with the multi-start's "
-        "frame of all trials but the last as it is (as a campaign does between two full fits, "
+        "from all recordings, multi-started; frame, between: the same started from the multi-start's "
+        "frame of all trials but the last (as a campaign does between two full fits, "
         "docs/method.md §9.2); GP fit: both GPs with their priors and the plain GPs they are "
         "compared with; GP fit, between: with the choice of the full fit to all trials but the "
         f"last (the chosen GPs only); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates; "

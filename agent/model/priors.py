@@ -348,10 +348,11 @@ def cycle_time_prior_for(config: Any) -> CycleTimePrior | None:
 # Ours: a fit to fewer than FULL_FIT_UNTIL trials, and then every FULL_FIT_EVERY-th, is a full
 # fit: the frame's multi-start least squares (objectives.frame.identify_frame) and the model
 # choice of each output with a prior (agent.model.surrogate.TwoKernelGPR). The fits in between
-# reuse the last full fit's frame and choice as they are (the multi-start costs 0.3–0.6 s,
-# the choice two GP fits). From 8 trials on, a reused frame's φ is within 3 % of a full fit's
-# (median < 1 %), which the log-ratio GP learns; a frame of 3 trials can be a poor local fit (two
-# coincident modes of opposite gains) that the multi-start of 5 leaves (docs/method.md §9.2).
+# start the frame's least squares from the last multi-start's frame alone and reuse its choice
+# (the multi-start costs 5–8 frame fits, the choice two GP fits). From 8 trials on, the frame
+# fitted so lands within 2e-9–1e-6 relative of the multi-start's φ; a frame of 3 trials can be a
+# poor local fit (two coincident modes of opposite gains) that the multi-start of 5 leaves and a
+# fit started from it does not (docs/method.md §9.2).
 FULL_FIT_UNTIL = 8
 FULL_FIT_EVERY = 4
 
@@ -385,18 +386,18 @@ def reused_record(record: Any, n_trials: int, name: str, form: str, read: Callab
     return value if between_full_fits(m, n_trials) else None
 
 
-def reused_frame(last_multistart: Mapping[str, Any] | None, n_trials: int) -> ModalFrame | None:
-    """The frame the fit to ``n_trials`` trials reuses as it is (:meth:`VibrationPrior.identify`):
+def frame_start(last_multistart: Mapping[str, Any] | None, n_trials: int) -> ModalFrame | None:
+    """The frame the fit to ``n_trials`` trials starts from (:meth:`VibrationPrior.identify`):
     that of ``last_multistart``, the state's record of the last multi-start fit (``state.cell
     ["frame_multistart"]``: ``{"trials": m, "modes": [[f_Hz, ζ, g], ...]}``), between two full
-    fits (:func:`reused_record`; a malformed record is a one-line ValueError)."""
+    fits (:func:`reused_record`; a malformed record is a one-line ValueError); None: multi-start."""
     return reused_record(last_multistart, n_trials, "cell.frame_multistart",
                          "{trials: int, modes: [[f_Hz, ζ, g], ...]}",
                          lambda r: ModalFrame(tuple(FrameMode(*map(float, row)) for row in r["modes"])))
 
 
 def multistart_record(frame: ModalFrame, n_trials: int) -> dict[str, Any]:
-    """The state's record of a multi-start frame fit to ``n_trials`` trials (:func:`reused_frame`)."""
+    """The state's record of a multi-start frame fit to ``n_trials`` trials (:func:`frame_start`)."""
     return {"trials": n_trials, "modes": frame.parameters().tolist()}
 
 
@@ -479,7 +480,7 @@ class VibrationPrior:
     @classmethod
     def identify(
         cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike,
-        frame: ModalFrame | None = None,
+        start_frame: ModalFrame | None = None,
     ) -> VibrationPrior:
         """Identify the executed profile's low-pass, the frame and the vertical drive from the trials.
 
@@ -499,8 +500,8 @@ class VibrationPrior:
            motion, so whatever the model of the motion misses (a robot whose executed motion
            is not the S-curve near the modes, docs/method.md §9.2) goes into the frame that
            ``φ`` uses, not into a frame that ``φ`` then drives with the wrong motion.
-           Multi-started; or ``frame`` as it is when given (between two full fits:
-           :func:`reused_frame`), and only the rest is fitted to the trials.
+           Multi-started, or from ``start_frame`` alone when given (between two full fits:
+           :func:`frame_start`).
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
@@ -541,8 +542,7 @@ class VibrationPrior:
                 executed.append(_fitted_to(motion, r.frame_acc.size))
                 vertical.append(_fitted_to(lift, r.frame_acc.size))
                 frame_acc.append(r.frame_acc)
-        if frame is None:
-            frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False)
+        frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False, start=start_frame)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)

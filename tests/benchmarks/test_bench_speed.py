@@ -2,7 +2,7 @@
 
 from agent.config import Config
 from agent.ledger import reused_choice, training_data, trial_recordings
-from agent.model.priors import FULL_FIT_UNTIL, reused_frame
+from agent.model.priors import FULL_FIT_UNTIL, frame_start
 from agent.state import load_state
 from benchmarks.bench_speed import after_a_full_fit, fitted_as_a_campaign, simulated_state
 
@@ -37,5 +37,5 @@ def test_the_proposal_between_full_fits_is_timed_on_the_records_of_the_trials_bu
     between = after_a_full_fit(state, path)
     assert state.cell is None and state.model_fit is None
     assert between.cell["frame_multistart"]["trials"] == n - 1 == between.model_fit["choice"]["trials"]
-    assert reused_frame(between.cell["frame_multistart"], n) is not None  # the frame reused as it is
+    assert frame_start(between.cell["frame_multistart"], n) is not None  # the frame fit starts from it
     assert set(reused_choice(between.model_fit["choice"], n)) == {"cycle_time", "vibration"}

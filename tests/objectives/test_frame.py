@@ -208,6 +208,21 @@ def test_identify_returns_the_frames_of_the_finite_difference_fit(cells, identif
                                PAPER_ONE_MODE_AT_393CF21, rtol=1e-5)
 
 
+@pytest.mark.parametrize("name", PROBLEMS)
+def test_a_fit_from_the_frame_of_fewer_trials_lands_where_the_multistart_does(cells, name):
+    """``start``: the frame of the first 4 trials, refitted to all 5 from there alone, is the
+    multi-start's frame of the 5 to the solver's tolerance (1e-5 where the trials scatter the
+    frames by ≈ 1e-2); a start with another number of modes is ignored."""
+    c, repeats = cells[name], 4
+    fewer = identify_frame(c["robot"][:-repeats], c["frame"][:-repeats], FS_HZ)
+    full = identify_frame(c["robot"], c["frame"], FS_HZ)
+    warm = identify_frame(c["robot"], c["frame"], FS_HZ, start=fewer)
+    assert not np.allclose(fewer.parameters(), full.parameters(), rtol=1e-4)
+    np.testing.assert_allclose(warm.parameters(), full.parameters(), rtol=1e-5)
+    one_mode = ModalFrame(fewer.modes[:1])
+    assert identify_frame(c["robot"], c["frame"], FS_HZ, start=one_mode) == full
+
+
 def _random_theta(rng, n_modes):
     """(f, ζ, g) per mode inside identify_frame's bounds over 1–40 Hz: f uniform, ζ and |g|
     log-uniform, either sign."""

@@ -19,8 +19,8 @@ from agent.model.priors import (
     FULL_FIT_UNTIL,
     CycleTimePrior,
     cycle_time_prior_for,
+    frame_start,
     multistart_record,
-    reused_frame,
 )
 from agent.model.surrogate import TwoKernelGPR
 from agent.state import load_state
@@ -161,18 +161,18 @@ def test_short_cycle_time_prior_campaign_completes_and_recommends_a_feasible_poi
     assert gp.loo_summary()["cycle_time"]["rmse"] < 3e-3
 
 
-def test_the_frame_is_reused_from_the_last_multistart_only_between_two_full_fits():
+def test_the_frame_fit_starts_from_the_last_multistart_only_between_two_full_fits():
     frame = ModalFrame((FrameMode(7.6, 0.02, 0.01), FrameMode(21.0, 0.03, -0.004)))
     m = FULL_FIT_UNTIL
     record = json.loads(json.dumps(multistart_record(frame, m)))  # as the state file holds it
-    assert reused_frame(record, m + 1) == frame  # exactly: JSON keeps every bit of a float
-    assert reused_frame(record, m + FULL_FIT_EVERY - 1) == frame
-    assert reused_frame(record, m + FULL_FIT_EVERY) is None  # the next full fit is due
-    assert reused_frame(record, m) is None  # a resume at the full fit repeats it
-    assert reused_frame(record, m - 1) is None  # fewer trials than it saw (a trial was dropped)
+    assert frame_start(record, m + 1) == frame  # exactly: JSON keeps every bit of a float
+    assert frame_start(record, m + FULL_FIT_EVERY - 1) == frame
+    assert frame_start(record, m + FULL_FIT_EVERY) is None  # the next full fit is due
+    assert frame_start(record, m) is None  # a resume at the full fit repeats it
+    assert frame_start(record, m - 1) is None  # fewer trials than it saw (a trial was dropped)
     early = multistart_record(frame, m - 1)
-    assert reused_frame(early, m) is None  # below FULL_FIT_UNTIL every fit is full
-    assert reused_frame(None, m + 1) is None
+    assert frame_start(early, m) is None  # below FULL_FIT_UNTIL every fit is full
+    assert frame_start(None, m + 1) is None
 
 
 def test_the_model_choice_is_reused_between_two_full_fits_only():
@@ -195,7 +195,7 @@ BROKEN_CHOICES = [{"vibration": True}, {"trials": "eight", "vibration": True},
 
 
 @pytest.mark.parametrize(("reader", "name", "record"),
-                         [(reused_frame, "cell.frame_multistart", r) for r in BROKEN_FRAMES]
+                         [(frame_start, "cell.frame_multistart", r) for r in BROKEN_FRAMES]
                          + [(reused_choice, "model_fit.choice", r) for r in BROKEN_CHOICES])
 def test_a_broken_record_of_the_last_full_fit_is_refused_in_one_line(reader, name, record):
     with pytest.raises(ValueError, match=rf"^{name} is not {{trials") as caught:
@@ -221,7 +221,7 @@ def test_a_campaign_with_broken_records_warns_fits_fully_and_records_that_fit(tm
     assert set(choice_record(gp, n)) == {"trials", "cycle_time", "vibration"}  # compared: recorded anew
 
 
-def test_between_full_fits_the_vibration_prior_keeps_the_reused_frame_as_it_is(tmp_path):
+def test_between_full_fits_the_frame_fit_starts_from_the_multistart_and_lands_where_it_would(tmp_path):
     from agent.ledger import physics_priors
     from agent.state import load_state
     from benchmarks.bench_speed import simulated_state
@@ -232,8 +232,10 @@ def test_between_full_fits_the_vibration_prior_keeps_the_reused_frame_as_it_is(t
     earlier = physics_priors(state.model_copy(update={"trials": state.trials[:-1]}), str(path))
     state.cell = {"frame_multistart": earlier.frame_multistart}
     between = physics_priors(state, str(path))
-    assert between.vibration.frame == earlier.vibration.frame  # not refitted to the n-th trial
     assert between.frame_multistart == earlier.frame_multistart  # the record stays the full fit's
     state.cell = None
-    full = physics_priors(state, str(path))  # multi-started on all n: another frame
-    assert full.vibration.frame != earlier.vibration.frame and full.frame_multistart["trials"] == n
+    full = physics_priors(state, str(path))  # multi-started on all n trials
+    assert full.frame_multistart["trials"] == n
+    fitted = [prior.vibration.frame.parameters() for prior in (earlier, between, full)]
+    assert not np.allclose(fitted[0], fitted[2], rtol=1e-4)  # the n-th trial moves the frame
+    np.testing.assert_allclose(fitted[1], fitted[2], rtol=1e-5)  # and the started fit follows it
