@@ -698,6 +698,50 @@ def steady_state_peaks(
 
 
 
+def _waveform_correlations(
+    frame: ModalFrame, ys: Sequence[NDArray[np.float64]], zs: Sequence[NDArray[np.float64]],
+    readings: Sequence[NDArray[np.float64]], fs: float, bounds: tuple[float, float],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp], NDArray[np.float64]]:
+    """The terms of :func:`fit_z_gain_to_waveforms`' agreement for ``κ`` within ``bounds``.
+
+    Returns ``xcorr_y``, ``xcorr_z`` (L,): the recordings' frame readings' cross-correlations
+    with their modelled signals ``G·a_Y`` and ``G·a_Z`` (their means removed), one recording
+    after the other from ``starts`` (R,), each at the lags where ``xcorr_y + κ·xcorr_z`` can peak
+    for some ``κ`` in ``bounds``; and ``gram`` (R, 4): ``(m_y·m_y, m_y·m_z, m_z·m_z, |y|)``. Linear in
+    ``κ``, a lag's value can only peak where its larger value at the two bounds reaches the
+    largest smaller value of any lag; the rest cannot change the maximum and are dropped (with
+    a margin of rounding). The recordings of one length (a trial's repeats) share each FFT call.
+    """
+    lo, hi = bounds
+    sizes = np.array([u.size for u in ys])
+    kept: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = [(np.empty(0), np.empty(0))] * len(ys)
+    gram = np.empty((len(ys), 4))
+    for size in np.unique(sizes):
+        rows = np.flatnonzero(sizes == size)
+        n_fft = sp_fft.next_fast_len(2 * int(size), real=True)
+        transfer = frame.frf(sp_fft.rfftfreq(n_fft, 1.0 / fs))
+        drives = np.stack([ys[k] for k in rows] + [zs[k] for k in rows])  # (2r, size): Y rows, then Z
+        models = sp_fft.irfft(sp_fft.rfft(drives, n_fft, axis=1) * transfer, n_fft, axis=1)[:, :size]
+        models = models - models.mean(axis=1, keepdims=True)
+        y = np.stack([readings[k] - np.median(readings[k]) for k in rows])
+        spec = sp_fft.rfft(y, n_fft, axis=1)
+        conj = np.conj(sp_fft.rfft(models, n_fft, axis=1))
+        # Row by row, as one recording's product alone: numpy multiplies a whole (r, bins)
+        # array in one flat pass, whose vector blocks straddle the rows and round a few
+        # complex products differently (fused multiply-add).
+        xcorr = sp_fft.irfft(np.stack([spec[i % len(rows)] * c for i, c in enumerate(conj)]), n_fft, axis=1)
+        for i, k in enumerate(rows):
+            xy, xz, my, mz = xcorr[i], xcorr[len(rows) + i], models[i], models[len(rows) + i]
+            at_lo, at_hi = xy + lo * xz, xy + hi * xz
+            margin = 1e-9 * (np.abs(xy).max() + max(abs(lo), abs(hi)) * np.abs(xz).max())
+            can_peak = np.maximum(at_lo, at_hi) >= np.minimum(at_lo, at_hi).max() - margin
+            kept[k] = (xy[can_peak], xz[can_peak])
+            gram[k] = (my @ my, my @ mz, mz @ mz, np.linalg.norm(y[i]))
+    starts = np.cumsum([0] + [len(xy) for xy, _ in kept[:-1]])
+    return (np.concatenate([xy for xy, _ in kept]), np.concatenate([xz for _, xz in kept]),
+            starts, gram)
+
+
 def fit_z_gain_to_waveforms(
     frame: ModalFrame,
     drive_y: Sequence[ArrayLike],
@@ -720,7 +764,8 @@ def fit_z_gain_to_waveforms(
 
     ``G`` is linear, so a recording's modelled signal is ``G·a_Y + κ·G·a_Z`` and its
     cross-correlation with the reading ``xcorr_y + κ·xcorr_z``: two inverse FFTs per recording,
-    then each ``κ`` of the grid and the polish costs a weighted sum and a maximum.
+    then each ``κ`` of the grid and the polish costs a weighted sum and a maximum, over the few
+    lags where that maximum can lie for a ``κ`` within ``bounds`` (:func:`_waveform_correlations`).
 
     Parameters
     ----------
@@ -746,27 +791,17 @@ def fit_z_gain_to_waveforms(
     if not Z_GAIN_BOUNDS[0] <= lo < hi <= Z_GAIN_BOUNDS[1]:
         raise ValueError(f"bounds must satisfy {Z_GAIN_BOUNDS[0]} <= lo < hi <= {Z_GAIN_BOUNDS[1]}, "
                          f"got {bounds!r}")
-    parts = []  # per recording: the reading's cross-correlations with both model signals, the Gram terms
-    for u_y, u_z, reading in zip(ys, zs, readings, strict=True):
-        n_fft = sp_fft.next_fast_len(2 * u_y.size, real=True)
-        transfer = frame.frf(sp_fft.rfftfreq(n_fft, 1.0 / fs))
-        models = [sp_fft.irfft(sp_fft.rfft(u, n_fft) * transfer, n_fft)[: u.size] for u in (u_y, u_z)]
-        m_y, m_z = (m - m.mean() for m in models)
-        y = reading - np.median(reading)
-        spec = sp_fft.rfft(y, n_fft)
-        xcorr_y, xcorr_z = (sp_fft.irfft(spec * np.conj(sp_fft.rfft(m, n_fft)), n_fft) for m in (m_y, m_z))
-        parts.append((xcorr_y, xcorr_z, float(m_y @ m_y), float(m_y @ m_z), float(m_z @ m_z),
-                      float(np.linalg.norm(y))))
+    xcorr_y, xcorr_z, starts, gram = _waveform_correlations(frame, ys, zs, readings, fs, (lo, hi))
+    yy, yz, zz, norm_y = gram.T
 
     def agreement(z_gains: NDArray[np.float64]) -> NDArray[np.float64]:
         """Mean peak normalised cross-correlation per ``κ`` of ``z_gains`` (k,): the model
         signal is linear in ``κ``, so its cross-correlation is ``xcorr_y + κ·xcorr_z``."""
-        peaks = np.zeros(z_gains.size)
-        for xcorr_y, xcorr_z, yy, yz, zz, norm_y in parts:
-            norm = np.sqrt(np.maximum(yy + 2.0 * z_gains * yz + z_gains * z_gains * zz, 0.0)) * norm_y
-            peak = (xcorr_y[None, :] + z_gains[:, None] * xcorr_z[None, :]).max(axis=1)
-            peaks += np.divide(peak, norm, out=np.zeros_like(peak), where=norm > 0)
-        return peaks / len(parts)
+        z = z_gains[:, None]
+        peak = np.maximum.reduceat(xcorr_y + z * xcorr_z, starts, axis=1)  # (k, R)
+        norm = np.sqrt(np.maximum(yy + 2.0 * z * yz + z * z * zz, 0.0)) * norm_y
+        ratio = np.divide(peak, norm, out=np.zeros_like(peak), where=norm > 0)
+        return np.cumsum(ratio, axis=1)[:, -1] / len(readings)  # summed in the recordings' order
 
     grid = np.linspace(lo, hi, max(2, round((hi - lo) / Z_GAIN_STEP) + 1))
     values = agreement(grid)

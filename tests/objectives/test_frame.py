@@ -353,6 +353,31 @@ def test_the_waveforms_recover_the_simulators_coupling_from_three_trials(z_coupl
     assert fit_z_gain_to_waveforms(frame, ys, zs, frame_acc, FS_HZ) == pytest.approx(z_coupling, abs=0.03)
 
 
+def test_the_lags_kept_for_the_waveform_fit_hold_every_peak_within_its_bounds():
+    """Three trials' repeats (two lengths): for every κ of the bounds, the peak over the few lags
+    kept is the peak over all lags of the cross-correlation computed recording by recording."""
+    cell = SimulatedCell({"frame": {"z_coupling": 0.1}}, seed=2)
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 4, seed=1)[:3]
+    _, frame_acc = _recordings(cell, X)
+    ys, zs = (_cut(d, [y.size for y in frame_acc]) for d in _drives(cell, X))
+    bounds = (-0.3, 0.5)
+    xcorr_y, xcorr_z, starts, _ = frame_module._waveform_correlations(frame, ys, zs, frame_acc, FS_HZ, bounds)
+    ends = [*starts[1:], xcorr_y.size]
+    assert xcorr_y.size < 0.1 * sum(2 * y.size for y in ys)  # few lags kept
+    for k, (u_y, u_z, reading) in enumerate(zip(ys, zs, frame_acc, strict=True)):
+        n_fft = sp_fft.next_fast_len(2 * u_y.size, real=True)
+        transfer = frame.frf(sp_fft.rfftfreq(n_fft, 1.0 / FS_HZ))
+        spec = sp_fft.rfft(reading - np.median(reading), n_fft)
+        full = []
+        for u in (u_y, u_z):
+            model = sp_fft.irfft(sp_fft.rfft(u, n_fft) * transfer, n_fft)[: u.size]
+            full.append(sp_fft.irfft(spec * np.conj(sp_fft.rfft(model - model.mean(), n_fft)), n_fft))
+        kept = slice(starts[k], ends[k])
+        for z_gain in np.linspace(*bounds, 33):
+            assert np.max(xcorr_y[kept] + z_gain * xcorr_z[kept]) == np.max(full[0] + z_gain * full[1])
+
+
 def test_the_waveforms_tell_a_negative_drive_and_the_fit_keeps_its_bounds():
     """A frame IMU that reads ``G·(a_Y − 0.2·a_Z)``, 35 ms late, biased and noisy: κ = −0.2,
     which the peaks tell poorly (the return move's ``−a_Y + κ·a_Z`` swaps the moves' peaks)."""
