@@ -2,7 +2,8 @@
 
 ``kernels`` (the two-length-scale RBF kernel), ``priors`` (the physics priors ``T_model`` and
 ``φ`` and the cell they are identified from), ``surrogate`` (the two-kernel GPs with those
-priors), ``acquisition`` (expected improvement of the fused fitness and the search for its
-maximum) and ``search`` (the local searches shared with the GA polish). Nothing here knows
+priors), ``posterior`` (the draws of its one-point posterior), ``acquisition`` (expected
+improvement of the fused fitness and the search for its maximum) and ``search`` (the local
+searches shared with the GA polish). Nothing here knows
 about a campaign, a ledger or Ax's experiment.
 """

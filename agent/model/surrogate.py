@@ -51,6 +51,7 @@ from linear_operator.operators import DiagLinearOperator
 from numpy.typing import ArrayLike, NDArray
 
 from agent.model.kernels import TwoScaleRBFKernel
+from agent.model.posterior import IndependentNormalPosterior
 from agent.model.priors import CycleTimePrior, VibrationPrior
 
 INPUTS: tuple[str, ...] = ("v", "a", "j")  # mm/s, mm/s², mm/s³
@@ -326,11 +327,14 @@ class SurrogateModel(Model):
                                         variance_transform=variance)
         return post if posterior_transform is None else posterior_transform(post)
 
-    def _latent_posterior(self, raw: torch.Tensor) -> GPyTorchPosterior:
+    def _latent_posterior(self, raw: torch.Tensor) -> Posterior:
         """The GPs' latent posterior at raw ``batch... x q x 3``; for ``q = 1`` (rows
         independent, covariance diagonal) from :meth:`latent_moments`, the numbers of
-        ``ModelListGP.posterior`` (same distribution type, so the same base samples give the
-        same draws) without its per-call machinery; joint (``q > 1``) from the GPs."""
+        ``ModelListGP.posterior`` without its per-call machinery: an
+        :class:`~agent.model.posterior.IndependentNormalPosterior` where no gradient is asked
+        for (the gradient-free search, the same draws bit for bit), else gpytorch's
+        distribution type (the same draws; its gradient goes through the Cholesky root, which
+        rounds differently); joint (``q > 1``) from the GPs."""
         if raw.shape[-2] != 1:
             return self.gps.posterior(raw)
         mean, var = self.latent_moments(raw.reshape(-1, len(INPUTS)))  # (m, 2) each
@@ -338,6 +342,9 @@ class SurrogateModel(Model):
         # the floor keeps the draws' σ = √var (and its gradient) finite.
         var = var.clamp_min(MIN_VARIANCE)
         batch = raw.shape[:-1]  # batch... x 1
+        if not (torch.is_grad_enabled() and raw.requires_grad):
+            shape = (*batch, len(OUTPUTS))
+            return IndependentNormalPosterior(mean.reshape(shape), var.reshape(shape))
         mvns = [MultivariateNormal(mean[:, k].reshape(batch), DiagLinearOperator(var[:, k].reshape(batch)))
                 for k in range(len(OUTPUTS))]
         return GPyTorchPosterior(MultitaskMultivariateNormal.from_independent_mvns(mvns))
