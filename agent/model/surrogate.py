@@ -400,13 +400,11 @@ class TwoKernelGPR:
         the standardised cycle time, as published (docs/method.md §5).
     vibration_prior : VibrationPrior, optional
         Predicted vibration ``φ(x)``, m/s²; the vibration GP then models ``log(A/φ)``.
-    select_priors : bool, default True
-        Choose per output between its prior and the plain GP (below); False keeps the priors.
     keep_priors : mapping, optional
         A choice to apply without comparing, per output name (``"cycle_time"``,
         ``"vibration"``): True the output's prior, False the plain GP (a campaign between two
-        full fits reuses the last one's: :func:`agent.model.priors.between_full_fits`). Outputs
-        it does not name are chosen as ``select_priors`` says.
+        full fits reuses the last one's: :func:`agent.model.priors.between_full_fits`). Each
+        output with a prior that it does not name is chosen by comparison (below).
 
     Attributes
     ----------
@@ -438,14 +436,12 @@ class TwoKernelGPR:
         seed: int = 0,
         cycle_time_prior: CycleTimePrior | None = None,
         vibration_prior: VibrationPrior | None = None,
-        select_priors: bool = True,
         keep_priors: Mapping[str, bool] | None = None,
     ) -> None:
         self.bounds = bounds
         self.seed = seed
         self.cycle_time_prior = cycle_time_prior
         self.vibration_prior = vibration_prior
-        self.select_priors = select_priors
         self.keep_priors = keep_priors
 
     # ---------------------------------------------------------------- fit
@@ -509,7 +505,7 @@ class TwoKernelGPR:
                 continue
             gp = fitted(k, target, target_var)
             models[k], used[k] = gp, prior
-            if not self.select_priors or X.shape[0] < MIN_TRIALS_FOR_CHOICE:
+            if X.shape[0] < MIN_TRIALS_FOR_CHOICE:
                 self.prior_choice_[OUTPUTS[k]] = None
                 continue
             plain = fitted(k, Y[:, k], raw_var[k])

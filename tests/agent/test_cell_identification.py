@@ -122,10 +122,6 @@ def test_model_choice_follows_the_prior_where_it_is_right_and_drops_it_where_it_
     plain = TwoKernelGPR(BOX).fit(X, Y, Yvar)  # what the campaign then follows
     np.testing.assert_allclose(wrong.predict(X[:3])[0], plain.predict(X[:3])[0], rtol=1e-6)
 
-    kept = TwoKernelGPR(BOX, vibration_prior=_vibration_prior([(4.0, 0.02, 0.01)]),
-                        select_priors=False).fit(X, Y, Yvar)
-    assert kept.vibration_prior_ is not None and kept.prior_choice_["vibration"] is None
-
 
 def test_a_kept_choice_fits_only_the_chosen_gp_and_is_the_comparing_fit() -> None:
     """``keep_priors`` (a campaign between two full fits): the output follows the given choice,

@@ -42,7 +42,7 @@ def test_a_gradient_free_acquisition_gives_the_gradient_paths_values_to_the_bit(
     X, Y = data(12, seed=2)
     gp = TwoKernelGPR(BOX, cycle_time_prior=CycleTimePrior(stroke_mm=457.08, dwell_s=0.05),
                       vibration_prior=lambda X: 1.0 + np.asarray(X)[..., 0] / 1000.0,
-                      select_priors=False).fit(X, Y, np.tile(SEM**2, (12, 1)))
+                      keep_priors={"cycle_time": True, "vibration": True}).fit(X, Y, np.tile(SEM**2, (12, 1)))
     acquisition = build_acquisition(gp, float(np.median(Y[:, 0])), seed=4).function
     unit = torch.rand(50, 1, 3, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
     with torch.no_grad():

@@ -124,7 +124,7 @@ def test_the_model_adds_the_prior_and_its_gradient_and_the_search_uses_it() -> N
     X = _sobol(6)
     T, A = SimulatedCell().true_features_many(X)
     Yvar = np.broadcast_to([SEM["cycle_time"] ** 2, SEM["vibration"] ** 2], (6, 2))
-    gp = TwoKernelGPR(BOX, cycle_time_prior=PRIOR, select_priors=False).fit(X, np.c_[T, A], Yvar)
+    gp = TwoKernelGPR(BOX, cycle_time_prior=PRIOR, keep_priors={"cycle_time": True}).fit(X, np.c_[T, A], Yvar)
     assert gp.model_.differentiable  # T_model is torch operators: optimize_acqf's gradients
     unit = torch.tensor([[0.3, 0.6, 0.4]], dtype=torch.float64, requires_grad=True)
     mean = gp.model_.posterior(unit).mean[0, 0]

@@ -77,7 +77,7 @@ def test_closed_form_gives_the_botorch_posteriors_numbers(noise: str, with_prior
     X, Y = data(12, seed=2)
     priors = {"cycle_time_prior": CycleTimePrior(stroke_mm=457.08, dwell_s=0.05),
               "vibration_prior": lambda X: 1.0 + np.asarray(X)[..., 0] / 1000.0,
-              "select_priors": False} if with_priors else {}
+              "keep_priors": {"cycle_time": True, "vibration": True}} if with_priors else {}
     gp = TwoKernelGPR(BOX, **priors).fit(X, Y, np.tile(SEM**2, (12, 1)) if noise == "fixed" else None)
     X_new = np.vstack([data(40, seed=9)[0], X[:3]])  # new points and training points
     mean, std = gp.predict(X_new)
