@@ -17,6 +17,7 @@ import json
 import multiprocessing
 import os
 import tempfile
+import threading
 import time
 import traceback
 import warnings
@@ -36,6 +37,8 @@ ROOT = Path(__file__).resolve().parents[2]
 # the agent does not throw hours of results away; the report lists the versions it mixes).
 CODE_DIRS = ("agent", "adapters", "objectives", "benchmarks/ttt")
 _CODE_VERSION: str | None = None
+# Ours: how often a worker checks that its parent is alive (exit_with_parent).
+PARENT_POLL_S = 1.0
 
 
 def code_version() -> str:
@@ -91,12 +94,34 @@ def write_json(path: Path, data: Any, indent: int | None = None) -> None:
 # ------------------------------------------------------------------ work in a worker
 
 
+def exit_with_parent(poll_s: float = PARENT_POLL_S) -> threading.Thread:
+    """Leave this process (``os._exit``) once its parent has gone, checked every ``poll_s``.
+
+    A benchmark stopped by a signal (``kill``, a closed terminal) ends without shutting its
+    pool down: its spawned workers would finish their task and then wait for the next one
+    forever, each holding the hundreds of MB a campaign left behind. The parent's death
+    re-parents them, which changes ``os.getppid()``. Returns the (daemon) watching thread.
+    """
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    watcher = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
+    watcher.start()
+    return watcher
+
+
 def init_worker() -> None:
-    """Per-process set-up: one BLAS/torch thread (2 workers on 2 cores), quiet libraries.
+    """Per-process set-up: one BLAS/torch thread (2 workers on 2 cores), quiet libraries, and
+    an exit when the parent has gone (:func:`exit_with_parent`).
 
     Warnings are silenced too: BoTorch's "ABNORMAL line search" and jitter warnings fire on
     most proposals (see agent.ax_engine) and would bury the progress log.
     """
+    exit_with_parent()
     warnings.filterwarnings("ignore")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("MKL_NUM_THREADS", "1")

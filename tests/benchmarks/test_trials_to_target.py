@@ -112,3 +112,53 @@ def test_ground_truth_for_a_subset_keeps_the_other_problems_entries(tmp_path: Pa
     assert truth_is_current(entry, problem, tds["paper"]["hard"]) and entry["procedure"] == "sobol-nm"
     assert entry["cycle_time_s"] <= entry["td_s"] and stored["paper"]["landscape"] == tds["paper"]
     assert len(entry["polish_runs"]) == 3 and entry["evaluations"] < 1000
+
+
+_ORPHANED_WORKER = """
+import multiprocessing, os, sys, time
+from benchmarks.ttt.runner import exit_with_parent
+
+def work():
+    exit_with_parent(poll_s=0.05)
+    print(os.getpid(), flush=True)  # watching: the parent may go now
+    time.sleep(600)
+
+if __name__ == "__main__":
+    multiprocessing.get_context("spawn").Process(target=work).start()
+    time.sleep(600)
+"""
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie has exited: its new parent may not reap it at once)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_a_worker_leaves_when_its_benchmark_is_killed(tmp_path: Path) -> None:
+    """A spawned worker whose parent is killed (SIGKILL: no clean-up runs) exits by itself."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(_ORPHANED_WORKER)
+    root = Path(__file__).resolve().parents[2]
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, cwd=root,
+                              env={**os.environ, "PYTHONPATH": str(root)})
+    worker = int(parent.stdout.readline())  # type: ignore[union-attr]
+    try:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 60.0  # a bound for a loaded machine, not a speed
+        while _running(worker) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _running(worker)
+    finally:
+        if _running(worker):
+            os.kill(worker, signal.SIGKILL)
