@@ -17,26 +17,40 @@ benchmark cache (``benchmarks/results/cache/<problem>/<td>/qf-physics/``), and r
 measured index. Where a recommendation several per cent above the true optimum measures lower
 than the optimum itself, no method that minimises the measured index can be expected within
 that distance. Results: ``benchmarks/results/noise_limit.md``.
+
+Whether the bias could be told apart from the frame's own vibration: each point is also
+recorded by the same cell without sensor noise and outliers, and the frame IMU's noise (the
+cell's own model: white at the internal rate through the chip's low-pass, read at the output
+rate, :func:`adapters.mpu9250.read_axis`) is added to those recordings :data:`NOISE_DRAWS`
+times: the mean peak of signal + noise is the index that noise predicts, and the measured
+index times noise-free over predicted is the measurement with that bias divided out. An
+oracle check (the noise level and the noise-free waveform are the simulator's), not a method.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from adapters import MotionParams
+from adapters.mpu9250 import read_axis
+from adapters.simulated import SimulatedCell
 from agent.measure import trial_features
-from benchmarks.ttt.problems import all_problems
+from benchmarks.ttt.problems import Problem, all_problems
 
 RESULTS = Path(__file__).resolve().parent / "results"
 INPUTS = ("v", "a", "j")
 # Ours: the simulated cell's seed for these measurements (not one of the campaigns' 0–9).
 CELL_SEED = 11
+# Ours: noise draws added to each noise-free recording for the index the noise predicts.
+NOISE_DRAWS = 100
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -48,10 +62,45 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def noise_free_cell(problem: Problem) -> SimulatedCell:
+    """``problem``'s cell with its IMUs' noise and its outlier repeats off, all else as it is."""
+    options = copy.deepcopy(dict(problem.options))
+    for imu in ("platform_imu", "frame_imu"):
+        options[imu] = {**options.get(imu, {}), "noise_ug_rthz": 0.0}
+    options["outliers"] = {**options.get("outliers", {}), "probability": 0.0}
+    return cast(SimulatedCell, dataclasses.replace(problem, options=options).simulator(seed=CELL_SEED))
+
+
+def noise_predicted_index(cell: SimulatedCell, clean: SimulatedCell, x: list[float],
+                          rng: np.random.Generator) -> tuple[float, float]:
+    """The vibration index of ``x`` that ``cell``'s frame IMU noise predicts, and the noise-free
+    one: over the repeats of one trial on ``clean`` (``cell`` without noise), the mean of
+    ``max |s + n − median(s + n)|`` over :data:`NOISE_DRAWS` noise series ``n`` and
+    ``max |s − median(s)|``, m/s²."""
+    o = cell.options
+    imu, step = o.frame_imu, round(o.internal_fs_hz / o.fs_hz)
+    dlpf = imu.dlpf(o.internal_fs_hz)
+    noisy, free = [], []
+    for rec in clean.run_trial(MotionParams(*x), repeats=4):
+        s = rec.frame_acc
+        t_fine = np.arange(s.size * step) / o.internal_fs_hz
+        t_read = np.arange(s.size) / o.fs_hz
+        peaks = []
+        for _ in range(NOISE_DRAWS):
+            n, _ = read_axis(np.zeros(t_fine.size), t_fine, t_read, imu, o.internal_fs_hz, dlpf, 0.0, rng)
+            peaks.append(float(np.max(np.abs(s + n - np.median(s + n)))))
+        noisy.append(float(np.mean(peaks)))
+        free.append(float(np.max(np.abs(s - np.median(s)))))
+    return float(np.mean(noisy)), float(np.mean(free))
+
+
 def measure(problem_name: str, cache: Path, n_trials: int) -> dict[str, list[dict[str, Any]]]:
-    """Per Td: the optimum and each cached recommendation, measured and true, by measured index."""
+    """Per Td: the optimum and each cached recommendation, measured and true, by measured index,
+    with the index its noise predicts (:func:`noise_predicted_index`)."""
     problem = all_problems()[problem_name]
     cell = problem.simulator(seed=CELL_SEED)
+    clean = noise_free_cell(problem)
+    rng = np.random.default_rng(CELL_SEED)
     truth = json.loads((RESULTS / "ground_truth.json").read_text())[problem_name]
     out: dict[str, list[dict[str, Any]]] = {}
     for td in ("hard", "loose"):
@@ -65,11 +114,22 @@ def measure(problem_name: str, cache: Path, n_trials: int) -> dict[str, list[dic
             measured = [trial_features(cell.run_trial(MotionParams(*x), repeats=4)).mean["vibration"]
                         for _ in range(n_trials)]
             true_t, true_a = cell.true_features(x)
+            predicted, free = noise_predicted_index(cell, clean, x, rng)
             rows.append({"point": label, "params": [float(v) for v in x],
                          "measured": float(np.median(measured)), "true": float(true_a),
-                         "excess": float(true_a / optimum["vibration"] - 1), "cycle_time_s": float(true_t)})
+                         "excess": float(true_a / optimum["vibration"] - 1), "cycle_time_s": float(true_t),
+                         "noise_predicted": predicted, "noise_free": free,
+                         "debiased": float(np.median(measured)) * free / predicted})
         out[td] = sorted(rows, key=lambda r: r["measured"])
     return out
+
+
+def _ranked_below_optimum(rows: list[dict[str, Any]], key: str) -> tuple[int, float]:
+    """How many recommendations read lower than the true optimum by ``key``, and the largest true
+    excess among them."""
+    ranked = sorted(rows, key=lambda r: r[key])
+    below = ranked[: [r["point"] for r in ranked].index("true optimum")]
+    return len(below), max((r["excess"] for r in below), default=0.0)
 
 
 def markdown(problem_name: str, n_trials: int, results: dict[str, list[dict[str, Any]]]) -> str:
@@ -78,17 +138,24 @@ def markdown(problem_name: str, n_trials: int, results: dict[str, list[dict[str,
              f"`{command}`. "
              "Points: the true optimum and the default campaigns' final recommendations (benchmark cache), "
              f"each measured in {n_trials} trials of 4 repeats on the simulated cell; sorted by the median "
-             "measured vibration index. *excess*: the true vibration above the true optimum's.", ""]
+             "measured vibration index. *excess*: the true vibration above the true optimum's. "
+             "*noise predicts*: the index of one noise-free trial of the point with the frame IMU's noise "
+             f"model added, mean of {NOISE_DRAWS} draws per repeat; *noise-free*: that trial's own index; "
+             "*bias divided out*: measured × noise-free / noise predicts (an oracle check: the simulator's "
+             "noise level and waveforms).", ""]
     for td, rows in results.items():
-        lines += [f"## {td} Td", "", "| point | measured index m/s² | true m/s² | excess |",
-                  "|---|---|---|---|"]
-        lines += [f"| {r['point']} | {r['measured']:.3f} | {r['true']:.3f} | {100 * r['excess']:.1f} % |"
+        lines += [f"## {td} Td", "",
+                  "| point | measured index m/s² | true m/s² | excess | noise predicts m/s² "
+                  "| noise-free m/s² | bias divided out m/s² |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['point']} | {r['measured']:.3f} | {r['true']:.3f} | {100 * r['excess']:.1f} % "
+                  f"| {r['noise_predicted']:.3f} | {r['noise_free']:.3f} | {r['debiased']:.3f} |"
                   for r in rows]
-        rank = [r["point"] for r in rows].index("true optimum")
-        below = rows[:rank]
-        worst = max((r["excess"] for r in below), default=0.0)
-        lines += ["", f"{rank} of {len(rows) - 1} recommendations measure lower than the true optimum"
-                  + (f"; the worst of them is {100 * worst:.1f} % above it." if below else "."), ""]
+        n_low, worst = _ranked_below_optimum(rows, "measured")
+        lines += ["", f"{n_low} of {len(rows) - 1} recommendations measure lower than the true optimum"
+                  + (f"; the worst of them is {100 * worst:.1f} % above it." if n_low else ".")]
+        n_low, worst = _ranked_below_optimum(rows, "debiased")
+        lines += [f"With the noise's bias divided out, {n_low} read lower"
+                  + (f", the worst of them {100 * worst:.1f} % above it." if n_low else "."), ""]
     return "\n".join(lines)
 
 
