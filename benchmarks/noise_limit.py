@@ -38,12 +38,14 @@ from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 from adapters import MotionParams
 from adapters.mpu9250 import read_axis
 from adapters.simulated import SimulatedCell
 from agent.measure import trial_features
 from benchmarks.ttt.problems import Problem, all_problems
+from objectives.features import expected_vibration_index
 
 RESULTS = Path(__file__).resolve().parent / "results"
 INPUTS = ("v", "a", "j")
@@ -51,6 +53,8 @@ INPUTS = ("v", "a", "j")
 CELL_SEED = 11
 # Ours: noise draws added to each noise-free recording for the index the noise predicts.
 NOISE_DRAWS = 100
+# Ours: samples of the noise alone whose RMS the formula is given.
+NOISE_RMS_SAMPLES = 100_000
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -72,26 +76,30 @@ def noise_free_cell(problem: Problem) -> SimulatedCell:
 
 
 def noise_predicted_index(cell: SimulatedCell, clean: SimulatedCell, x: list[float],
-                          rng: np.random.Generator) -> tuple[float, float]:
-    """The vibration index of ``x`` that ``cell``'s frame IMU noise predicts, and the noise-free
-    one: over the repeats of one trial on ``clean`` (``cell`` without noise), the mean of
-    ``max |s + n − median(s + n)|`` over :data:`NOISE_DRAWS` noise series ``n`` and
-    ``max |s − median(s)|``, m/s²."""
+                          rng: np.random.Generator) -> tuple[float, float, float]:
+    """The vibration index of ``x`` that ``cell``'s frame IMU noise predicts, by drawing and by
+    formula, and the noise-free one: over the repeats of one trial on ``clean`` (``cell``
+    without noise), the mean of ``max |s + n − median(s + n)|`` over :data:`NOISE_DRAWS` noise
+    series ``n``, :func:`objectives.features.expected_vibration_index` of ``s − median(s)`` at
+    the noise's RMS, and ``max |s − median(s)|``, m/s²."""
     o = cell.options
     imu, step = o.frame_imu, round(o.internal_fs_hz / o.fs_hz)
     dlpf = imu.dlpf(o.internal_fs_hz)
-    noisy, free = [], []
+
+    def noise(n_samples: int) -> NDArray[np.float64]:
+        t_fine = np.arange(n_samples * step) / o.internal_fs_hz
+        return read_axis(np.zeros(t_fine.size), t_fine, np.arange(n_samples) / o.fs_hz, imu,
+                         o.internal_fs_hz, dlpf, 0.0, rng)[0]
+
+    rms = float(np.std(noise(NOISE_RMS_SAMPLES)))
+    drawn, formula, free = [], [], []
     for rec in clean.run_trial(MotionParams(*x), repeats=4):
         s = rec.frame_acc
-        t_fine = np.arange(s.size * step) / o.internal_fs_hz
-        t_read = np.arange(s.size) / o.fs_hz
-        peaks = []
-        for _ in range(NOISE_DRAWS):
-            n, _ = read_axis(np.zeros(t_fine.size), t_fine, t_read, imu, o.internal_fs_hz, dlpf, 0.0, rng)
-            peaks.append(float(np.max(np.abs(s + n - np.median(s + n)))))
-        noisy.append(float(np.mean(peaks)))
+        drawn.append(float(np.mean([np.max(np.abs(s + n - np.median(s + n)))
+                                    for n in (noise(s.size) for _ in range(NOISE_DRAWS))])))
+        formula.append(expected_vibration_index(s - np.median(s), rms))
         free.append(float(np.max(np.abs(s - np.median(s)))))
-    return float(np.mean(noisy)), float(np.mean(free))
+    return float(np.mean(drawn)), float(np.mean(formula)), float(np.mean(free))
 
 
 def measure(problem_name: str, cache: Path, n_trials: int) -> dict[str, list[dict[str, Any]]]:
@@ -114,11 +122,11 @@ def measure(problem_name: str, cache: Path, n_trials: int) -> dict[str, list[dic
             measured = [trial_features(cell.run_trial(MotionParams(*x), repeats=4)).mean["vibration"]
                         for _ in range(n_trials)]
             true_t, true_a = cell.true_features(x)
-            predicted, free = noise_predicted_index(cell, clean, x, rng)
+            predicted, formula, free = noise_predicted_index(cell, clean, x, rng)
             rows.append({"point": label, "params": [float(v) for v in x],
                          "measured": float(np.median(measured)), "true": float(true_a),
                          "excess": float(true_a / optimum["vibration"] - 1), "cycle_time_s": float(true_t),
-                         "noise_predicted": predicted, "noise_free": free,
+                         "noise_predicted": predicted, "noise_formula": formula, "noise_free": free,
                          "debiased": float(np.median(measured)) * free / predicted})
         out[td] = sorted(rows, key=lambda r: r["measured"])
     return out
@@ -140,15 +148,17 @@ def markdown(problem_name: str, n_trials: int, results: dict[str, list[dict[str,
              f"each measured in {n_trials} trials of 4 repeats on the simulated cell; sorted by the median "
              "measured vibration index. *excess*: the true vibration above the true optimum's. "
              "*noise predicts*: the index of one noise-free trial of the point with the frame IMU's noise "
-             f"model added, mean of {NOISE_DRAWS} draws per repeat; *noise-free*: that trial's own index; "
+             f"model added, mean of {NOISE_DRAWS} draws per repeat; *formula*: the same from the noise's RMS "
+             "(objectives.features.expected_vibration_index); *noise-free*: that trial's own index; "
              "*bias divided out*: measured × noise-free / noise predicts (an oracle check: the simulator's "
              "noise level and waveforms).", ""]
     for td, rows in results.items():
         lines += [f"## {td} Td", "",
-                  "| point | measured index m/s² | true m/s² | excess | noise predicts m/s² "
-                  "| noise-free m/s² | bias divided out m/s² |", "|---|---|---|---|---|---|---|"]
+                  "| point | measured index m/s² | true m/s² | excess | noise predicts m/s² | formula m/s² "
+                  "| noise-free m/s² | bias divided out m/s² |", "|---|---|---|---|---|---|---|---|"]
         lines += [f"| {r['point']} | {r['measured']:.3f} | {r['true']:.3f} | {100 * r['excess']:.1f} % "
-                  f"| {r['noise_predicted']:.3f} | {r['noise_free']:.3f} | {r['debiased']:.3f} |"
+                  f"| {r['noise_predicted']:.3f} | {r['noise_formula']:.3f} | {r['noise_free']:.3f} "
+                  f"| {r['debiased']:.3f} |"
                   for r in rows]
         n_low, worst = _ranked_below_optimum(rows, "measured")
         lines += ["", f"{n_low} of {len(rows) - 1} recommendations measure lower than the true optimum"

@@ -14,8 +14,8 @@ from typing import Any
 
 _NAMES_BY_MODULE: dict[str, tuple[str, ...]] = {
     "features": ("FrequencyResponse", "RepeatSummary", "Resonance", "estimate_cycle_time_s",
-                 "find_resonance", "frequency_response", "is_saturated", "saturation_fraction",
-                 "summarize_repeats", "vibration_index"),
+                 "expected_vibration_index", "find_resonance", "frequency_response", "is_saturated",
+                 "saturation_fraction", "summarize_repeats", "vibration_index"),
     "fitness": ("cycle_time_penalty", "fused_fitness", "normalised_vibration", "vibration_range"),
     "frame": ("FrameMode", "ModalFrame", "identify_frame", "steady_state_peaks"),
     "path": ("DEFAULT_BLEND_RADIUS_MM", "DEFAULT_DWELL_S", "PAPER_PATH_MM", "CartesianSamples", "DoorPath",

@@ -1,7 +1,8 @@
 """Features of a trial from the two IMU signals: arrays in, numbers out (docs/method.md §4).
 
 * cycle time from the moving-platform acceleration (:func:`estimate_cycle_time_s`);
-* vibration index from the frame acceleration (:func:`vibration_index`);
+* vibration index from the frame acceleration (:func:`vibration_index`), and the one a
+  noise-free signal reads through sensor noise (:func:`expected_vibration_index`);
 * mean and standard error over repeats (:func:`summarize_repeats`);
 * sensor saturation (:func:`saturation_fraction`, :func:`is_saturated`);
 * the frame's frequency response robot → frame and its resonance (docs/method.md §3;
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import signal as sps
+from scipy import special
 
 # Ours: window of the moving average that smooths |acc − rest| before the threshold, s.
 SMOOTH_WINDOW_S = 0.05
@@ -222,6 +224,56 @@ def vibration_index(frame_acc: ArrayLike) -> float:
     """
     x = as_signal("frame_acc", frame_acc)
     return float(np.max(np.abs(x - np.median(x))))
+
+
+def expected_vibration_index(frame_acc: ArrayLike, noise_rms_m_s2: float, *,
+                             samples_per_point: float = 1.0, grid: int = 64) -> float:
+    """The vibration index (:func:`vibration_index`) that a noise-free frame signal reads through
+    additive Gaussian sensor noise, in expectation: ``E[max_k |s_k + n_k|]``, m/s².
+
+    The peak of signal + noise exceeds the signal's, by more where many samples come close to
+    it (a flat steady state) than where one transient sets it, so the bias moves from one
+    ``(v, a, j)`` to another (``benchmarks/results/noise_limit.md``). With the noise independent
+    between samples, ``P(max ≤ m) = Π_k P(|s_k + n_k| ≤ m)`` and ``E[max] = ∫ (1 − P(max ≤ m)) dm``,
+    integrated over ``grid`` points from 3σ below the signal's peak (where ``P`` ≈ 0) to 7σ above
+    it, over the samples within 6σ of the peak (the others' factors are 1 to rounding). The
+    MPU9250's low-pass correlates neighbouring output samples (lag-1 ≈ 0.5 at 200 Hz); the
+    independent form is within 1 % of the correlated noise's mean peak on the noisy benchmark
+    cell (``tests/objectives/test_features.py``).
+
+    Parameters
+    ----------
+    frame_acc : array_like of shape (n_samples,)
+        The noise-free frame acceleration about its rest, m/s², at the sensor's output rate (or
+        on a grid of ``samples_per_point`` output samples per point).
+    noise_rms_m_s2 : float
+        The sensor noise's standard deviation at its output rate, m/s², >= 0.
+    samples_per_point : float
+        Output samples each point of ``frame_acc`` stands for (its factor's power): 1 for a
+        signal at the output rate.
+    grid : int
+        Points of the integral over the peak, >= 16.
+
+    Returns
+    -------
+    float
+        ``E[max |s + n|]``, m/s²; ``max |s|`` without noise.
+    """
+    s = as_signal("frame_acc", frame_acc)
+    if not (math.isfinite(noise_rms_m_s2) and noise_rms_m_s2 >= 0):
+        raise ValueError(f"noise_rms_m_s2 must be finite and >= 0, got {noise_rms_m_s2!r}")
+    if not (math.isfinite(samples_per_point) and samples_per_point > 0) or grid < 16:
+        raise ValueError(f"samples_per_point must be > 0 and grid >= 16, got {samples_per_point!r}, {grid!r}")
+    top = float(np.max(np.abs(s)))
+    if noise_rms_m_s2 == 0:
+        return top
+    sigma = noise_rms_m_s2
+    near = s[np.abs(s) > top - 6.0 * sigma]
+    m = np.linspace(max(0.0, top - 3.0 * sigma), top + 7.0 * sigma, grid)
+    scale = math.sqrt(2.0) * sigma
+    inside = 0.5 * (special.erf((m[:, None] - near) / scale) - special.erf((-m[:, None] - near) / scale))
+    below = np.exp(samples_per_point * np.log(np.maximum(inside, 1e-300)).sum(axis=1))  # P(max ≤ m)
+    return float(m[0] + np.trapezoid(1.0 - below, m))
 
 
 @dataclass(frozen=True)

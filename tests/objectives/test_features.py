@@ -11,6 +11,7 @@ from scipy import signal as sps
 from objectives.features import (
     RepeatSummary,
     estimate_cycle_time_s,
+    expected_vibration_index,
     find_resonance,
     frequency_response,
     is_saturated,
@@ -118,6 +119,47 @@ def test_vibration_index_recovers_the_peak(noise_fraction, bias, lead_s, v, seed
     assert vibration_index(x) == pytest.approx(peak, rel=0.02)
 
 
+def _noisy_peaks(frame, draw, n_draws, rng):
+    return np.mean([np.max(np.abs(frame + draw(rng))) for _ in range(n_draws)])
+
+
+def test_the_expected_index_through_noise_is_the_mean_noisy_peak():
+    """A ringing frame (a single transient's peak) and a steady one (many peaks near the top),
+    through the MPU9250's noise (white at 1 kHz, its 44.8 Hz low-pass, read at 200 Hz: lag-1
+    correlation ≈ 0.5) and through white noise of the same RMS: the formula is the mean peak of
+    2,000 draws within 1 % (white: 0.5 %), the steady signal's bias the larger."""
+    from adapters.mpu9250 import ImuOptions, read_axis
+
+    robot, _ = _platform_acc(2000.0, 50000.0, 1e6, 0.02, 4)
+    b, a = _frame_filter()
+    ringing = sps.lfilter(b, a, robot) * 0.05
+    steady = np.max(np.abs(ringing)) * np.sin(2 * np.pi * 7.6 * np.arange(ringing.size) / FS_HZ)
+    imu, internal_hz = ImuOptions(noise_ug_rthz=2500.0), 1000.0
+    step = round(internal_hz / FS_HZ)
+    t_fine, t_read = np.arange(ringing.size * step) / internal_hz, np.arange(ringing.size) / FS_HZ
+
+    dlpf = imu.dlpf(internal_hz)
+
+    def chip(rng):
+        return read_axis(np.zeros(t_fine.size), t_fine, t_read, imu, internal_hz, dlpf, 0.0, rng)[0]
+
+    def white(rng):
+        return rms * rng.standard_normal(t_read.size)
+
+    rng = np.random.default_rng(4)
+    rms = float(np.std(np.concatenate([chip(rng) for _ in range(20)])))
+    biases = []
+    for frame in (ringing, steady):
+        expected = expected_vibration_index(frame, rms)
+        assert expected == pytest.approx(_noisy_peaks(frame, chip, 2000, rng), rel=0.01)
+        assert expected == pytest.approx(_noisy_peaks(frame, white, 2000, rng), rel=0.005)
+        biases.append(expected - np.max(np.abs(frame)))
+    assert 0.0 < biases[0] < biases[1]
+    assert expected_vibration_index(ringing, 0.0) == np.max(np.abs(ringing))
+    doubled = expected_vibration_index(np.repeat(ringing, 2), rms)
+    assert expected_vibration_index(ringing, rms, samples_per_point=2.0) == pytest.approx(doubled, rel=1e-9)
+
+
 @settings(max_examples=50, deadline=None)
 @given(st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=10))
 def test_summarize_repeats(values):
@@ -222,6 +264,9 @@ _OK = np.sin(np.arange(1200) / 10.0)
         (lambda: estimate_cycle_time_s(_OK, FS_HZ, 2.5), "n_cycles"),
         (lambda: vibration_index([]), "frame_acc"),
         (lambda: vibration_index([1.0, np.inf]), "non-finite"),
+        (lambda: expected_vibration_index(_OK, -0.1), "noise_rms_m_s2"),
+        (lambda: expected_vibration_index(_OK, 0.1, samples_per_point=0.0), "samples_per_point"),
+        (lambda: expected_vibration_index(_OK, 0.1, grid=8), "grid"),
         (lambda: summarize_repeats([]), "values"),
         (lambda: summarize_repeats([1.0, np.nan]), "non-finite"),
         (lambda: saturation_fraction(_OK, 0.0), "range_m_s2"),
