@@ -430,11 +430,9 @@ class Campaign:
         from agent.polish import polish
 
         campaign = self.config.campaign
-        return polish(self.surrogate(), self.td_s if td_s is None else td_s, self._vibrations(),
+        gp = self.surrogate().noise_free()
+        return polish(gp, self.td_s if td_s is None else td_s, list(gp.Y_train_[:, 1]),
                       kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=cross_check)
-
-    def _vibrations(self) -> list[float]:
-        return [t.mean["vibration"] for t in self.state.counted()]
 
     def surrogate(self) -> TwoKernelGPR:
         """The surrogates fitted to the completed trials (refitted only when data changed)."""
@@ -446,7 +444,7 @@ class Campaign:
             self._record_cell(priors)
             gp = fit_surrogate(self.state, str(self.state_path), priors=priors, transfer=self.transfer)
             self._surrogate = (n, gp)
-            mean, _ = gp.predict(gp.X_train_)
+            mean, _ = gp.noise_free().predict(gp.X_train_)  # what the incumbent is chosen by
             # the last full fit's choice, which the fits up to the next one reuse (reused_choice)
             choice = choice_record(gp, n) or (self.state.model_fit or {}).get("choice")
             self.state.model_fit = {"completed": n, "loo": gp.loo_summary(),
@@ -502,13 +500,23 @@ class Campaign:
             self.warn(f"the frame's main mode changes with its amplitude ({law.describe()}): bolted joints "
                       "that slip? The physics prior follows the measured law")
             law_warned = True
+        noise = None if priors.vibration is None else priors.vibration.sensor_noise
+        noise_warned = bool(self.state.cell and self.state.cell.get("sensor_noise_warned"))
+        if noise is not None and not noise_warned:
+            self.warn(f"the frame IMU reads {noise[0]:.3g} m/s² RMS of noise at rest: its peaks inflate "
+                      "the vibration index by a share that moves with (v, a, j); the prior models the "
+                      "reading and the search minimises the frame's own vibration (check the sensor's "
+                      "mounting and cable)")
+            noise_warned = True
         z_gain = None if priors.vibration is None else priors.vibration.z_gain
         self.state.cell = {**priors.cell.as_record(), "mismatches": mismatches,
                            "profile": None if profile is None else profile.as_record(), "z_gain": z_gain,
                            "frame_law": None if law is None else {**law.as_record(), "significant": nonlinear,
                                                                    "summary": law.describe()},
                            "warned": warned, "frame_law_warned": law_warned,
-                           "frame_multistart": priors.frame_multistart}
+                           "frame_multistart": priors.frame_multistart,
+                           "sensor_noise": noise and {"rms_m_s2": noise[0], "fs_hz": noise[1]},
+                           "sensor_noise_warned": noise_warned}
 
     def polish_targets(
         self, targets: list[float] | None, *, confirm: bool = False, curve_points: int = 10
@@ -534,8 +542,9 @@ class Campaign:
         if confirm:  # lazily: each target's polish follows the previous confirmation
             each: Iterable[Polished] = (self.polish(td, cross_check=True) for td in targets)
         else:
+            gp = self.surrogate().noise_free()
             each, curve = polish_with_curve(
-                self.surrogate(), targets, self._vibrations(), curve_points=curve_points,
+                gp, targets, list(gp.Y_train_[:, 1]), curve_points=curve_points,
                 kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=True)
         for polished in each:
             row: dict[str, Any] = polished.as_dict()
@@ -546,7 +555,8 @@ class Campaign:
                 row["confirm_trial"] = {"index": trial.index, "status": trial.status, "error": trial.error}
             rows.append(row)
         if curve is None:
-            curve = tradeoff_curve(self.surrogate(), self._vibrations(), n_points=curve_points,
+            gp = self.surrogate().noise_free()
+            curve = tradeoff_curve(gp, list(gp.Y_train_[:, 1]), n_points=curve_points,
                                    kappa=campaign.polish_kappa, seed=campaign.seed)
         return {"targets": rows, "tradeoff": curve}
 

@@ -123,7 +123,8 @@ def describe_measurement(name: str, configured: float, value: float, sd: float) 
 def cell_summary(cell: dict[str, Any]) -> str:
     """``[cell]`` against the cell the trials measure (``state.cell``), one line of plain text,
     for ``status`` and the report: every measured quantity against the configured one, the
-    verdict, the vertical drive and, when the frame's main mode is not linear, its law."""
+    verdict, the vertical drive, when the frame's main mode is not linear its law, and when the
+    frame IMU's noise enters the vibration prior its RMS (docs/method.md §9.9)."""
     parts = [describe_measurement(name, cell["configured"][name], m["value"], m["sd"])
              for name, m in cell["measured"].items()]
     verdict = ("differs from the config's [cell]; the prior uses the measured one" if cell["mismatches"]
@@ -133,8 +134,10 @@ def cell_summary(cell: dict[str, Any]) -> str:
     drive = "" if z_gain is None else f"; frame driven by a_Y {sign} {abs(z_gain):.2f}·a_Z"
     law = cell.get("frame_law")  # absent in states written before the ringing was read
     nonlinear = f"; main frame mode not linear: {law['summary']}" if law and law["significant"] else ""
+    noise = cell.get("sensor_noise")  # absent in states written before the noise was read
+    noisy = (f"; frame IMU noise {noise['rms_m_s2']:.3g} m/s² RMS, modelled in the index" if noise else "")
     measured = ", ".join(parts) or "not yet measured"
-    return f"cell, configured vs measured: {measured} — {verdict}{drive}{nonlinear}"
+    return f"cell, configured vs measured: {measured} — {verdict}{drive}{nonlinear}{noisy}"
 
 
 @dataclass(frozen=True)

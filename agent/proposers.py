@@ -108,7 +108,9 @@ class ModelProposer:
         if explore:
             gp = campaign.surrogate_without_vibration_prior()
         choice = surrogate_choice(gp, explore=explore)
-        found = propose(gp, campaign.td_s, q=q, seed=settings.seed + len(campaign.state.trials),
+        # What the search minimises is the frame's own vibration, the sensor noise's bias of the
+        # index divided out where the prior reads one (TwoKernelGPR.noise_free).
+        found = propose(gp.noise_free(), campaign.td_s, q=q, seed=settings.seed + len(campaign.state.trials),
                         objective=settings.acquisition)
         return [Proposal(campaign.optimizer.attach(p.params), p.params, "model",
                          p.expected_improvement, choice) for p in found]

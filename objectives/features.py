@@ -55,6 +55,12 @@ OUTLIER_Z = 4.0
 # ... and never within this fraction of the median (four repeats that agree to 0.1 % give a
 # MAD of almost nothing; the cycle-to-cycle scatter of real cells is a few percent).
 OUTLIER_FLOOR = 0.05
+# Ours: the rest rest_noise_rms reads: from REST_SKIP_S into the recording (a sensor low-pass
+# started at the window's first sample settles within it) to REST_GUARD_S before the motion's
+# detected start, and at least REST_MIN_SAMPLES samples of it (0.1 s at 200 Hz).
+REST_SKIP_S = 0.05
+REST_GUARD_S = 0.05
+REST_MIN_SAMPLES = 20
 # Ours: zero-padding factor of the FRF (finer frequency grid for the peak search).
 FRF_ZERO_PAD = 4
 # Ours: a resonance is only looked for where the input PSD is at least this fraction of its
@@ -224,6 +230,23 @@ def vibration_index(frame_acc: ArrayLike) -> float:
     """
     x = as_signal("frame_acc", frame_acc)
     return float(np.max(np.abs(x - np.median(x))))
+
+
+def rest_noise_rms(robot_acc: ArrayLike, frame_acc: ArrayLike, fs_hz: float) -> float | None:
+    """The frame IMU's noise RMS (m/s²) from the rest before the platform moves: a robust
+    spread (1.4826 · MAD) of the frame signal from :data:`REST_SKIP_S` into the recording to
+    :data:`REST_GUARD_S` before the platform's motion starts (:func:`motion_bounds` of
+    ``robot_acc``); None when that rest holds fewer than :data:`REST_MIN_SAMPLES` samples.
+
+    At rest the frame reads its bias and the noise; the skip leaves out a sensor filter's
+    start, the guard the motion's onset."""
+    robot, frame = as_signal("robot_acc", robot_acc), as_signal("frame_acc", frame_acc)
+    fs = check_fs(fs_hz)
+    start, _ = motion_bounds(robot, fs)
+    rest = frame[round(REST_SKIP_S * fs) : max(0, start - round(REST_GUARD_S * fs))]
+    if rest.size < REST_MIN_SAMPLES:
+        return None
+    return float(1.4826 * np.median(np.abs(rest - np.median(rest))))
 
 
 def expected_vibration_index(frame_acc: ArrayLike, noise_rms_m_s2: float, *,

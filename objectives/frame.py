@@ -539,9 +539,25 @@ def _response(
     return sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
 
 
+def _peaks(response: NDArray[np.float64], period_s: NDArray[np.float64], n_samples: int,
+           noise: tuple[float, float] | None) -> NDArray[np.float64]:
+    """Per row of ``response`` (r, m), m/s²: ``max_t |response|``, or with ``noise`` = (RMS,
+    m/s²; output rate, Hz) the peak a sensor reading it through that noise shows in expectation
+    (:func:`objectives.features.expected_vibration_index`; each of the row's samples, ``period_s
+    / n_samples`` apart, stands for that many output samples)."""
+    if noise is None:
+        return np.max(np.abs(response), axis=1)
+    from objectives.features import expected_vibration_index
+
+    rms, fs_hz = noise
+    return np.array([expected_vibration_index(row, rms, samples_per_point=fs_hz * float(t) / n_samples)
+                     for row, t in zip(response, period_s, strict=True)])
+
+
 def _backbone_peaks(
     acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: NDArray[np.int64], n_cycles: int,
     frame: ModalFrame, lowpass_hz: float | None, profile: ProfileFilter | None, mode: int, law: AmplitudeLaw,
+    noise: tuple[float, float] | None = None,
 ) -> NDArray[np.float64]:
     """``max_t |G·u|`` (n,), m/s², of rows ``acc`` (n, n_samples) as :func:`_response` (burst) with
     ``n_fft`` (n,) samples each, mode ``mode`` following ``law``: the other modes in the frequency
@@ -586,7 +602,7 @@ def _backbone_peaks(
                                                          n=size, axis=1)
         after = np.arange(mode_acc.shape[1]) >= n_end[rows, None]
         total[np.repeat(after, LAW_DECIMATION, axis=1)] = 0.0
-        peaks[rows] = np.max(np.abs(total), axis=1)
+        peaks[rows] = _peaks(total, period_s[rows], n_samples, noise)
     return peaks
 
 
@@ -615,6 +631,7 @@ def steady_state_peaks(
     profile: ProfileFilter | None = None,
     z_gain: float = 0.0,
     amplitude_law: tuple[int, AmplitudeLaw] | None = None,
+    noise: tuple[float, float] | None = None,
 ) -> NDArray[np.float64]:
     """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
     platform Y acceleration (plus ``z_gain`` times the Z one), for rows X (n, 3) of (v, a, j).
@@ -659,6 +676,10 @@ def steady_state_peaks(
         ``(m, law)``: mode ``m`` of ``frame`` changes its frequency and damping with its
         amplitude as ``law`` says and is integrated in time (docs/method.md §9.8); needs
         ``n_cycles``. None: every mode linear.
+    noise : tuple (float, float), optional
+        ``(rms, fs_hz)``: the frame IMU's noise RMS (m/s²) at its output rate (Hz); the peak is
+        then the one the sensor reads through that noise in expectation (docs/method.md §9.9).
+        None: the response's own peak.
 
     Returns
     -------
@@ -667,6 +688,9 @@ def steady_state_peaks(
     """
     if not math.isfinite(z_gain):
         raise ValueError(f"z_gain must be finite, got {z_gain!r}")
+    if noise is not None and not (len(noise) == 2 and all(math.isfinite(v) for v in noise)
+                                  and noise[0] >= 0 and noise[1] > 0):
+        raise ValueError(f"noise must be None or (rms >= 0 m/s², fs_hz > 0), got {noise!r}")
     rows = _as_rows(X)
     _check_options(n_samples, n_cycles, lowpass_hz)
     if not isinstance(frame, ModalFrame):
@@ -687,12 +711,12 @@ def steady_state_peaks(
             n_fft = np.array([LAW_DECIMATION * sp_fft.next_fast_len(-(-int(n) // LAW_DECIMATION), real=True)
                               for n in n_fft])
             out[lo : lo + len(period)] = _backbone_peaks(u, period, n_fft, n_cycles, frame, lowpass_hz,
-                                                         profile, *amplitude_law)
+                                                         profile, *amplitude_law, noise)
             continue
         for size in np.unique(n_fft):  # rows of equal FFT length at once
             same = n_fft == size
             response = _response(u[same], period[same], int(size), n_cycles or 1, frame, lowpass_hz, profile)
-            out[lo + np.flatnonzero(same)] = np.max(np.abs(response), axis=1)
+            out[lo + np.flatnonzero(same)] = _peaks(response, period[same], n_samples, noise)
     return out
 
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, TypeVar
 
@@ -73,6 +73,15 @@ R = TypeVar("R")
 # the real frame, with its transients, start-up and unmodelled modes, never does, and log φ
 # would otherwise dive towards −∞ there and drag the GP with it.
 VIBRATION_FLOOR_FRACTION = 0.05
+# Ours: the sensor's noise enters φ (docs/method.md §9.9) when its RMS exceeds this fraction of the
+# trials' median measured index. The benchmark's noisy cell (8× the MPU9250 datasheet's noise)
+# reads 8–15 %, where the noise's bias of the index moves by 10 % between points; the datasheet's
+# own noise, on every other benchmark cell, 1–2 %.
+NOISE_GATE = 0.05
+# Ours: the noise level is read from the rest of the first this many repeats (a property of the
+# sensor, settled by then; reading every repeat again at every proposal would cost ~0.1 s at 100
+# trials).
+NOISE_REPEATS = 40
 
 
 # Ours: the measured cell replaces a configured quantity only where the two disagree by more
@@ -437,6 +446,11 @@ class VibrationPrior:
     law_mode : int
         The mode ``amplitude_law`` describes; without a law, the first whose ringing
         :meth:`identify` read (the one that dominates the trials' response).
+    sensor_noise : tuple (float, float), optional
+        ``(rms, fs_hz)``: the frame IMU's noise RMS (m/s²) at its output rate (Hz), where it
+        inflates the measured index by a share that moves with ``(v, a, j)`` (docs/method.md
+        §9.9): ``φ`` is then the index that sensor reads in expectation, and
+        :meth:`noise_free` the frame's own peak. None: the frame's own peak.
     """
 
     path: DoorPath
@@ -449,6 +463,7 @@ class VibrationPrior:
     z_gain: float = 0.0
     amplitude_law: AmplitudeLaw | None = None
     law_mode: int = 0
+    sensor_noise: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.floor_m_s2) and self.floor_m_s2 > 0):
@@ -465,8 +480,12 @@ class VibrationPrior:
         peaks = steady_state_peaks(self.path, unique, self.dwell_s, self.frame, n_cycles=self.n_cycles,
                                    lowpass_hz=self.lowpass_hz, profile=self.profile, z_gain=self.z_gain,
                                    amplitude_law=None if self.amplitude_law is None
-                                   else (self.law_mode, self.amplitude_law))
+                                   else (self.law_mode, self.amplitude_law), noise=self.sensor_noise)
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
+
+    def noise_free(self) -> VibrationPrior:
+        """The frame's own peak: this prior without its sensor noise (what a decision minimises)."""
+        return self if self.sensor_noise is None else replace(self, sensor_noise=None)
 
     def mode_amplitudes(self, X: ArrayLike) -> NDArray[np.float64]:
         """Each frame mode's amplitude over rows ``X`` (n, 3) of ``(v, a, j)`` (mm/s, mm/s², mm/s³):
@@ -545,7 +564,9 @@ class VibrationPrior:
         frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False, start=start_frame)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
-        linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain)
+        noise = sensor_noise(flat[:NOISE_REPEATS], fs, measured_vib)
+        linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain,
+                     sensor_noise=noise)
         amplitudes = linear.mode_amplitudes(trials)
         modes = tuple(dict.fromkeys((int(np.argmax(amplitudes)), frame.main_mode)))
         return _with_amplitude_law(linear, modes, amplitudes, recordings, trials, measured_vib)
@@ -603,6 +624,24 @@ def _fitted_law_knot(prior: VibrationPrior, ringing: AmplitudeLaw, amplitude_m_s
                             options={"initial_simplex": LAW_KNOT_SIMPLEX, "xatol": LAW_KNOT_XTOL,
                                      "fatol": 1e-9, "maxfev": LAW_KNOT_MAX_EVALUATIONS})
     return with_knot(fit.x)  # the simplex holds the start: never a worse spread than the linear mode's
+
+
+def sensor_noise(recordings: Sequence[Recording], fs_hz: float, vibrations: ArrayLike
+                 ) -> tuple[float, float] | None:
+    """The frame IMU's noise as :class:`VibrationPrior` takes it, ``(rms, fs_hz)``, when it is
+    large enough to move the measured index (docs/method.md §9.9): the median over the repeats
+    of the noise RMS at rest before the motion (:func:`objectives.features.rest_noise_rms`),
+    kept above :data:`NOISE_GATE` of the trials' median measured vibration ``vibrations``
+    (m/s²); None below it or without a rest to read."""
+    from objectives.features import rest_noise_rms
+
+    levels = [level for r in recordings
+              if (level := rest_noise_rms(r.robot_acc, r.frame_acc, r.fs)) is not None]
+    if not levels:
+        return None
+    rms = float(np.median(levels))
+    typical = float(np.median(np.asarray(vibrations, dtype=float)))
+    return (rms, float(fs_hz)) if rms > NOISE_GATE * typical else None
 
 
 def frame_amplitude_law(mode: FrameMode, recordings: list[list[Recording]]) -> AmplitudeLaw | None:

@@ -33,6 +33,7 @@ public stays in raw units (s, m/s²).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 
@@ -538,6 +539,30 @@ class TwoKernelGPR:
         lo = torch.as_tensor(self.bounds_[0], dtype=X.dtype)
         span = torch.as_tensor(self.bounds_[1] - self.bounds_[0], dtype=X.dtype)
         return self.model_.posterior((X - lo) / span)
+
+    def noise_free(self) -> TwoKernelGPR:
+        """This surrogate predicting the frame's own vibration, where its vibration prior reads
+        the sensor's noise into the index (``VibrationPrior.sensor_noise``, docs/method.md §9.9);
+        itself otherwise. The same GPs, with the prior's :meth:`~agent.model.priors.
+        VibrationPrior.noise_free` in their predictions, and the trials' vibrations (``Y_train_``,
+        ``Yvar_train_``) with the noise's bias divided out, ``A · φ_free(x) / φ(x)``: what a
+        search or the polish minimises and normalises its fitness with."""
+        self._check_fitted()
+        prior = self.vibration_prior_
+        if getattr(prior, "sensor_noise", None) is None:
+            return self
+        free_prior = prior.noise_free()  # type: ignore[union-attr]
+        share = free_prior(self.X_train_) / prior(self.X_train_)  # type: ignore[misc]
+        free = copy.copy(self)
+        free.vibration_prior_ = free_prior
+        free.Y_train_ = self.Y_train_.copy()
+        free.Y_train_[:, 1] *= share
+        if self.Yvar_train_ is not None:
+            free.Yvar_train_ = self.Yvar_train_.copy()
+            free.Yvar_train_[:, 1] *= share**2
+        bounds = torch.as_tensor(self.bounds_, dtype=DTYPE)
+        free.model_ = SurrogateModel(self.model_.gps, bounds, self.cycle_time_prior_, free_prior).eval()
+        return free
 
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean and standard deviation of both outputs, one batched call.

@@ -174,6 +174,7 @@ def test_the_mismatch_line_appears_once_lands_in_the_state_and_the_ledger_record
     assert state.cell["measured"]["stroke_mm"]["value"] == pytest.approx(512.0, rel=0.01)
     assert -0.5 <= state.cell["z_gain"] <= 0.5  # the vertical drive the prior used (0: none)
     assert not state.cell["frame_law"]["significant"]  # a linear frame: nothing said of it
+    assert state.cell["sensor_noise"] is None  # the datasheet's noise: nothing said of it either
     model_trials = [t for t in state.trials if t.kind == "model"]
     assert model_trials and all(t.surrogate and t.surrogate["cycle_time"]["used"] in ("physics", "plain")
                                 for t in model_trials)
@@ -544,3 +545,91 @@ def test_a_mode_whose_ringing_shows_no_law_hands_over_to_the_next() -> None:
     assert handed.law_mode == low and handed.amplitude_law is not None and handed.amplitude_law.significant
     alone = priors._with_amplitude_law(linear, (high,), amplitudes, recs, THREE, vibrations)
     assert alone.amplitude_law is None and alone.law_mode == high
+
+
+# ---------------------------------------------------------------- the sensor's noise (method §9.9)
+_NOISY_IMU = {"noise_ug_rthz": 2500.0}
+
+
+def _measured_trials(cell: SimulatedCell, n: int) -> tuple[np.ndarray, np.ndarray, list[list]]:
+    lo, hi = BOX_LO_HI
+    X = lo + np.random.default_rng(1).random((n, 3)) * (hi - lo)
+    recordings = [cell.run_trial(MotionParams(*x), repeats=4) for x in X]
+    return X, np.array([trial_features(r).mean["vibration"] for r in recordings]), recordings
+
+
+BOX_LO_HI = (np.array([BOX[k][0] for k in ("v", "a", "j")]), np.array([BOX[k][1] for k in ("v", "a", "j")]))
+
+
+def test_the_prior_reads_a_noisy_sensor_and_a_quiet_one_not() -> None:
+    """8× the datasheet's IMU noise: the identified prior carries the noise RMS read at rest
+    (within 10 % of the chip's, 0.172 m/s² at 200 Hz), its φ is the index that sensor reads
+    (above the noise-free φ, which ``noise_free`` gives back, and with half the spread of
+    ``log(A/φ)`` over the trials); the datasheet's noise: none."""
+    from agent.model.priors import sensor_noise
+
+    noisy = SimulatedCell({"frame_imu": _NOISY_IMU, "platform_imu": _NOISY_IMU}, seed=3)
+    X, vib, recordings = _measured_trials(noisy, 5)
+    prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), recordings, X, vib)
+    assert prior.sensor_noise is not None
+    rms, fs = prior.sensor_noise
+    assert fs == 200.0 and rms == pytest.approx(0.172, rel=0.1)
+    free = prior.noise_free()
+    assert free.sensor_noise is None and free.frame == prior.frame
+    assert np.all(prior(X) > free(X))
+    # what the vibration GP has to learn, log(A/φ), the flatter with the noise in φ
+    assert np.std(np.log(vib / prior(X))) < 0.5 * np.std(np.log(vib / free(X)))
+
+    quiet = SimulatedCell(seed=3)
+    X, vib, recordings = _measured_trials(quiet, 3)
+    assert sensor_noise([r for recs in recordings for r in recs], 200.0, vib) is None
+    prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), recordings, X, vib)
+    assert prior.sensor_noise is None and prior.noise_free() is prior
+
+
+def test_the_noise_free_surrogate_divides_the_noises_bias_out_of_the_trials() -> None:
+    """``TwoKernelGPR.noise_free``: the same GPs through the noise-free φ, the trials' vibrations
+    times ``φ_free/φ`` (nearer the true vibration than the measured ones); without the sensor's
+    noise in its prior, the surrogate itself."""
+    noisy = SimulatedCell({"frame_imu": _NOISY_IMU, "platform_imu": _NOISY_IMU}, seed=4)
+    X, vib, recordings = _measured_trials(noisy, 8)
+    T = noisy.true_features_many(X)[0]
+    Y, Yvar = np.column_stack([T, vib]), np.column_stack([np.full(8, 4e-8), (0.02 * vib) ** 2])
+    prior = VibrationPrior.identify(CellEstimate.from_config(Cell()), recordings, X, vib)
+    gp = TwoKernelGPR(BOX, vibration_prior=prior, keep_priors={"vibration": True}).fit(X, Y, Yvar)
+    free = gp.noise_free()
+    share = prior.noise_free()(X) / prior(X)
+    np.testing.assert_allclose(free.Y_train_[:, 1], vib * share)
+    np.testing.assert_allclose(free.Yvar_train_[:, 1], Yvar[:, 1] * share**2)
+    np.testing.assert_array_equal(free.Y_train_[:, 0], gp.Y_train_[:, 0])
+    truth = noisy.true_features_many(X)[1]
+    assert np.median(np.abs(free.Y_train_[:, 1] / truth - 1)) < 0.5 * np.median(np.abs(vib / truth - 1))
+    np.testing.assert_allclose(free.predict(X)[0][:, 1] / gp.predict(X)[0][:, 1], share, rtol=1e-9)
+    assert gp.Y_train_[0, 1] == vib[0]  # the surrogate itself keeps the measurements
+    plain = TwoKernelGPR(BOX).fit(X, Y, Yvar)
+    assert plain.noise_free() is plain
+
+
+def test_a_noisy_frame_imu_is_said_once_recorded_and_the_recommendation_is_the_frames(tmp_path) -> None:
+    """A campaign through 8× the datasheet's IMU noise: one line on stderr (twice run), the noise
+    RMS in the state and in ``status``' cell line, and a recommendation whose predicted vibration
+    is the frame's own: below what the sensor then reads there."""
+    from agent.campaign import Campaign
+    from agent.ledger import cell_summary
+    from agent.state import load_state
+
+    def noisy(_: dict) -> SimulatedCell:
+        return SimulatedCell({"frame_imu": _NOISY_IMU, "platform_imu": _NOISY_IMU}, seed=0)
+
+    warnings: list[str] = []
+    for budget in (5, 6):  # the second run resumes the first with a larger budget
+        config = parse_config({"campaign": {"budget": budget, "repeats": 2, "confirm_repeats": 2, "seed": 0},
+                               "objective": {"cycle_time_max_s": 0.8}})
+        Campaign(config, tmp_path / "S.json", adapter_factory=noisy, warn=warnings.append).run()
+    noise_lines = [w for w in warnings if "frame IMU reads" in w]
+    assert len(noise_lines) == 1 and "\n" not in noise_lines[0], warnings
+    state = load_state(tmp_path / "S.json")
+    assert state.cell["sensor_noise"]["rms_m_s2"] == pytest.approx(0.172, rel=0.15)
+    assert state.cell["sensor_noise_warned"] and "frame IMU noise 0.1" in cell_summary(state.cell)
+    rec = state.recommendation
+    assert rec["measured"] and rec["predicted"]["vibration"] < rec["measured"]["vibration"]

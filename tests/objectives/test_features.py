@@ -15,6 +15,7 @@ from objectives.features import (
     find_resonance,
     frequency_response,
     is_saturated,
+    rest_noise_rms,
     saturation_fraction,
     summarize_repeats,
     vibration_index,
@@ -121,6 +122,18 @@ def test_vibration_index_recovers_the_peak(noise_fraction, bias, lead_s, v, seed
 
 def _noisy_peaks(frame, draw, n_draws, rng):
     return np.mean([np.max(np.abs(frame + draw(rng))) for _ in range(n_draws)])
+
+
+def test_the_noise_is_read_from_the_rest_before_the_motion():
+    """A recording with 0.4 s of rest before the motion: the frame's noise RMS within 10 % (the
+    frame's bias left out); a recording that moves from its first samples: None."""
+    robot, _ = _platform_acc(2000.0, 50000.0, 1e6, 0.02, 4, lead_s=0.4)
+    b, a = _frame_filter()
+    rng = np.random.default_rng(2)
+    frame = sps.lfilter(b, a, robot) * 0.05 + 0.3 + 0.04 * rng.standard_normal(robot.size)
+    assert rest_noise_rms(robot, frame, FS_HZ) == pytest.approx(0.04, rel=0.1)
+    moving, _ = _platform_acc(2000.0, 50000.0, 1e6, 0.02, 4, lead_s=0.05)
+    assert rest_noise_rms(moving, 0.04 * rng.standard_normal(moving.size), FS_HZ) is None
 
 
 def test_the_expected_index_through_noise_is_the_mean_noisy_peak():

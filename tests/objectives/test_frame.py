@@ -305,6 +305,30 @@ def test_burst_with_sensor_lowpass_reproduces_the_simulator():
     np.testing.assert_allclose(phi, cell.true_features_many(X)[1], rtol=0.04)
 
 
+def test_with_the_sensors_noise_the_burst_is_the_noisy_simulators_measured_index():
+    """Through 8× the datasheet's IMU noise (the noisy benchmark cell's), the simulator's measured
+    index is its noise-free one plus a bias that moves from point to point; with the noise RMS
+    read from the recordings' rest, φ predicts the measured index (4 %), without it not (8 %)."""
+    from agent.measure import trial_features
+    from objectives.features import rest_noise_rms
+
+    noisy = {"noise_ug_rthz": 2500.0}
+    cell = SimulatedCell({"frame": {"z_coupling": 0.0}, "frame_imu": noisy, "platform_imu": noisy}, seed=5)
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 6, seed=3)
+    trials = [[cell.run_trial(MotionParams(*x), repeats=4) for _ in range(4)] for x in X]
+    measured = np.array([np.mean([trial_features(t).mean["vibration"] for t in four]) for four in trials])
+    rms = float(np.median([rest_noise_rms(r.robot_acc, r.frame_acc, r.fs)
+                           for four in trials for t in four for r in t]))
+    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
+    with_noise = steady_state_peaks(cell.path, X, cell.dwell_s, frame, noise=(rms, FS_HZ), **kw)
+    np.testing.assert_allclose(with_noise, measured, rtol=0.04)
+    alone = steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kw)
+    assert np.max(np.abs(alone / measured - 1)) > 0.08
+    no_noise = steady_state_peaks(cell.path, X, cell.dwell_s, frame, noise=(0.0, FS_HZ), **kw)
+    np.testing.assert_array_equal(no_noise, alone)
+
+
 def test_vertical_drive_reproduces_the_simulators_z_coupling():
     """With ``z_gain`` = the simulator's Z coupling, the burst through the true frame is the
     simulator's index; without it, it is not (the lift and lower push the frame too)."""
@@ -541,6 +565,8 @@ def test_identify_refuses_bad_input(robot, frame, kwargs, match):
         ([[2000.0, 5e4, 1e6]], {"n_samples": 4}, "n_samples"),
         ([[2000.0, 5e4, 1e6]], {"n_cycles": 0}, "n_cycles"),
         ([[2000.0, 5e4, 1e6]], {"lowpass_hz": -5.0}, "lowpass_hz"),
+        ([[2000.0, 5e4, 1e6]], {"noise": (-0.1, 200.0)}, "noise"),
+        ([[2000.0, 5e4, 1e6]], {"noise": (0.1, 0.0)}, "noise"),
     ],
 )
 def test_steady_state_peaks_refuses_bad_input(X, kwargs, match):
