@@ -104,7 +104,8 @@ SPAN_ACCURACY = 0.01
 # trial costs a synthetic recording per pass of objectives.cell_fit.identify_y_span.
 MAX_SPAN_TRIALS = 6
 # Ours: frame_amplitude_law's band-pass centre grid (relative; the band is ±25 % wide) and the
-# recordings whose windows it remembers (256 trials of 4 repeats, a few kB each).
+# recordings whose windows it remembers (256 trials of 4 repeats, a few kB each), as many as
+# sensor_noise remembers the rest's noise of.
 BAND_CENTRE_STEP = 0.01
 DECAY_CACHE_SIZE = 1024
 # Ours: the law's knot at the trials' amplitude is fitted to the trials (_fitted_law_knot) from
@@ -635,8 +636,16 @@ def sensor_noise(recordings: Sequence[Recording], fs_hz: float, vibrations: Arra
     (m/s²); None below it or without a rest to read."""
     from objectives.features import rest_noise_rms
 
-    levels = [level for r in recordings
-              if (level := rest_noise_rms(r.robot_acc, r.frame_acc, r.fs)) is not None]
+    def level(r: Recording) -> float | None:  # remembered by the recording's content, as the windows below
+        key = _recording_key(r)
+        if key not in _REST_NOISE:
+            found = rest_noise_rms(r.robot_acc, r.frame_acc, r.fs)
+            if len(_REST_NOISE) >= DECAY_CACHE_SIZE:
+                return found
+            _REST_NOISE[key] = found
+        return _REST_NOISE[key]
+
+    levels = [found for r in recordings if (found := level(r)) is not None]
     if not levels:
         return None
     rms = float(np.median(levels))
@@ -656,8 +665,7 @@ def frame_amplitude_law(mode: FrameMode, recordings: list[list[Recording]]) -> A
     centre = math.exp(step * round(math.log(mode.freq_hz) / step))
     windows = []
     for r in (r for recs in recordings for r in recs):
-        key = (hashlib.blake2b(r.frame_acc.tobytes() + b"|" + r.robot_acc.tobytes(), digest_size=16).digest(),
-               float(r.fs), centre)
+        key = (_recording_key(r), centre)
         found = _DECAY_WINDOWS.get(key)
         if found is None:
             found = free_decay_windows(r.frame_acc, r.robot_acc, r.fs, centre)
@@ -667,4 +675,11 @@ def frame_amplitude_law(mode: FrameMode, recordings: list[list[Recording]]) -> A
     return fit_amplitude_law(windows)
 
 
-_DECAY_WINDOWS: dict[tuple[bytes, float, float], DecayWindows] = {}
+def _recording_key(r: Recording) -> tuple[bytes, float]:
+    """A recording's content: a digest of both signals, and its rate."""
+    digest = hashlib.blake2b(r.frame_acc.tobytes() + b"|" + r.robot_acc.tobytes(), digest_size=16).digest()
+    return digest, float(r.fs)
+
+
+_DECAY_WINDOWS: dict[tuple[tuple[bytes, float], float], DecayWindows] = {}
+_REST_NOISE: dict[tuple[bytes, float], float | None] = {}
