@@ -430,9 +430,16 @@ class Campaign:
         from agent.polish import polish
 
         campaign = self.config.campaign
-        gp = self.surrogate().noise_free()
-        return polish(gp, self.td_s if td_s is None else td_s, list(gp.Y_train_[:, 1]),
+        gp, vibrations = self._to_decide_on()
+        return polish(gp, self.td_s if td_s is None else td_s, vibrations,
                       kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=cross_check)
+
+    def _to_decide_on(self) -> tuple[TwoKernelGPR, list[float]]:
+        """The surrogate a polish minimises and the trials' vibrations (m/s²) that normalise its
+        fitness: the frame's own, the sensor noise's bias divided out where the prior models
+        one (:meth:`TwoKernelGPR.noise_free`, docs/method.md §9.9)."""
+        gp = self.surrogate().noise_free()
+        return gp, list(gp.Y_train_[:, 1])
 
     def surrogate(self) -> TwoKernelGPR:
         """The surrogates fitted to the completed trials (refitted only when data changed)."""
@@ -542,9 +549,9 @@ class Campaign:
         if confirm:  # lazily: each target's polish follows the previous confirmation
             each: Iterable[Polished] = (self.polish(td, cross_check=True) for td in targets)
         else:
-            gp = self.surrogate().noise_free()
+            gp, vibrations = self._to_decide_on()
             each, curve = polish_with_curve(
-                gp, targets, list(gp.Y_train_[:, 1]), curve_points=curve_points,
+                gp, targets, vibrations, curve_points=curve_points,
                 kappa=campaign.polish_kappa, seed=campaign.seed, cross_check=True)
         for polished in each:
             row: dict[str, Any] = polished.as_dict()
@@ -555,8 +562,7 @@ class Campaign:
                 row["confirm_trial"] = {"index": trial.index, "status": trial.status, "error": trial.error}
             rows.append(row)
         if curve is None:
-            gp = self.surrogate().noise_free()
-            curve = tradeoff_curve(gp, list(gp.Y_train_[:, 1]), n_points=curve_points,
+            curve = tradeoff_curve(*self._to_decide_on(), n_points=curve_points,
                                    kappa=campaign.polish_kappa, seed=campaign.seed)
         return {"targets": rows, "tradeoff": curve}
 

@@ -100,12 +100,17 @@ def check_band(band_hz: tuple[float, float], fs_hz: float) -> tuple[float, float
 # --------------------------------------------------------------------------- cycle time
 
 
+def _robust_sigma(x: NDArray[np.float64]) -> float:
+    """σ of a Gaussian sample from its median absolute deviation, ``1.4826 · MAD``."""
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
 def _noise_sigma(x: NDArray[np.float64]) -> float:
     """Robust white-noise σ from the MAD of first differences (rest, cruise and dwell dominate)."""
     d = np.diff(x)
     if d.size == 0:
         return 0.0
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
+    return _robust_sigma(d) / math.sqrt(2.0)
 
 
 def motion_bounds(x: NDArray[np.float64], fs_hz: float) -> tuple[int, int]:
@@ -233,8 +238,8 @@ def vibration_index(frame_acc: ArrayLike) -> float:
 
 
 def rest_noise_rms(robot_acc: ArrayLike, frame_acc: ArrayLike, fs_hz: float) -> float | None:
-    """The frame IMU's noise RMS (m/s²) from the rest before the platform moves: a robust
-    spread (1.4826 · MAD) of the frame signal from :data:`REST_SKIP_S` into the recording to
+    """The frame IMU's noise RMS (m/s²) from the rest before the platform moves (docs/method.md
+    §9.9): a robust spread (1.4826 · MAD) of the frame signal from :data:`REST_SKIP_S` into the recording to
     :data:`REST_GUARD_S` before the platform's motion starts (:func:`motion_bounds` of
     ``robot_acc``); None when that rest holds fewer than :data:`REST_MIN_SAMPLES` samples.
 
@@ -246,13 +251,14 @@ def rest_noise_rms(robot_acc: ArrayLike, frame_acc: ArrayLike, fs_hz: float) -> 
     rest = frame[round(REST_SKIP_S * fs) : max(0, start - round(REST_GUARD_S * fs))]
     if rest.size < REST_MIN_SAMPLES:
         return None
-    return float(1.4826 * np.median(np.abs(rest - np.median(rest))))
+    return _robust_sigma(rest)
 
 
 def expected_vibration_index(frame_acc: ArrayLike, noise_rms_m_s2: float, *,
                              samples_per_point: float = 1.0, grid: int = 64) -> float:
     """The vibration index (:func:`vibration_index`) that a noise-free frame signal reads through
-    additive Gaussian sensor noise, in expectation: ``E[max_k |s_k + n_k|]``, m/s².
+    additive Gaussian sensor noise, in expectation: ``E[max_k |s_k + n_k|]``, m/s²
+    (docs/method.md §9.9).
 
     The peak of signal + noise exceeds the signal's, by more where many samples come close to
     it (a flat steady state) than where one transient sets it, so the bias moves from one
@@ -362,7 +368,7 @@ def outlier_repeats(values: ArrayLike) -> NDArray[np.bool_]:
     if arr.size < 3:
         return out
     centre = float(np.median(arr))
-    spread = max(1.4826 * float(np.median(np.abs(arr - centre))), OUTLIER_FLOOR * abs(centre))
+    spread = max(_robust_sigma(arr), OUTLIER_FLOOR * abs(centre))
     distance = np.abs(arr - centre)
     for k in np.argsort(-distance)[: (arr.size - 1) // 2]:
         out[k] = distance[k] > OUTLIER_Z * spread

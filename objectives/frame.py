@@ -43,7 +43,13 @@ from scipy import signal as sps
 
 from objectives.backbone import AmplitudeLaw, backbone_mode_acc
 from objectives.cell_fit import ProfileFilter
-from objectives.features import as_signal, check_band, check_fs, frequency_response
+from objectives.features import (
+    as_signal,
+    check_band,
+    check_fs,
+    expected_vibration_index,
+    frequency_response,
+)
 from objectives.path import DoorPath, cycle_velocities, interval_mean_acc
 
 # Ours: fit bounds of the damping ratio (lightly damped steel frames: 0.2 %–30 %).
@@ -547,8 +553,6 @@ def _peaks(response: NDArray[np.float64], period_s: NDArray[np.float64], n_sampl
     / n_samples`` apart, stands for that many output samples)."""
     if noise is None:
         return np.max(np.abs(response), axis=1)
-    from objectives.features import expected_vibration_index
-
     rms, fs_hz = noise
     return np.array([expected_vibration_index(row, rms, samples_per_point=fs_hz * float(t) / n_samples)
                      for row, t in zip(response, period_s, strict=True)])

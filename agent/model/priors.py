@@ -67,6 +67,7 @@ from objectives.path import DoorPath
 from objectives.profiles import cycle_time_ops
 
 R = TypeVar("R")
+K = TypeVar("K")
 
 # Ours: φ is floored at this fraction of the median measured vibration before its logarithm is
 # taken. The steady-state response of a modal model can cancel almost exactly at one (v, a, j);
@@ -105,7 +106,7 @@ SPAN_ACCURACY = 0.01
 MAX_SPAN_TRIALS = 6
 # Ours: frame_amplitude_law's band-pass centre grid (relative; the band is ±25 % wide) and the
 # recordings whose windows it remembers (256 trials of 4 repeats, a few kB each), as many as
-# sensor_noise remembers the rest's noise of.
+# sensor_noise remembers the rest's noise of (_remembered).
 BAND_CENTRE_STEP = 0.01
 DECAY_CACHE_SIZE = 1024
 # Ours: the law's knot at the trials' amplitude is fitted to the trials (_fitted_law_knot) from
@@ -636,14 +637,9 @@ def sensor_noise(recordings: Sequence[Recording], fs_hz: float, vibrations: Arra
     (m/s²); None below it or without a rest to read."""
     from objectives.features import rest_noise_rms
 
-    def level(r: Recording) -> float | None:  # remembered by the recording's content, as the windows below
-        key = _recording_key(r)
-        if key not in _REST_NOISE:
-            found = rest_noise_rms(r.robot_acc, r.frame_acc, r.fs)
-            if len(_REST_NOISE) >= DECAY_CACHE_SIZE:
-                return found
-            _REST_NOISE[key] = found
-        return _REST_NOISE[key]
+    def level(r: Recording) -> float | None:  # remembered by the recording's content
+        return _remembered(_REST_NOISE, _recording_key(r),
+                           lambda: rest_noise_rms(r.robot_acc, r.frame_acc, r.fs))
 
     levels = [found for r in recordings if (found := level(r)) is not None]
     if not levels:
@@ -665,14 +661,20 @@ def frame_amplitude_law(mode: FrameMode, recordings: list[list[Recording]]) -> A
     centre = math.exp(step * round(math.log(mode.freq_hz) / step))
     windows = []
     for r in (r for recs in recordings for r in recs):
-        key = (_recording_key(r), centre)
-        found = _DECAY_WINDOWS.get(key)
-        if found is None:
-            found = free_decay_windows(r.frame_acc, r.robot_acc, r.fs, centre)
-            if len(_DECAY_WINDOWS) < DECAY_CACHE_SIZE:
-                _DECAY_WINDOWS[key] = found
-        windows.append(found)
+        windows.append(_remembered(_DECAY_WINDOWS, (_recording_key(r), centre),
+                                   lambda r=r: free_decay_windows(r.frame_acc, r.robot_acc, r.fs, centre)))
     return fit_amplitude_law(windows)
+
+
+def _remembered(cache: dict[K, R], key: K, compute: Callable[[], R]) -> R:
+    """``cache[key]``, computed and kept on first use while the cache holds fewer than
+    :data:`DECAY_CACHE_SIZE` entries (computed afresh beyond)."""
+    if key in cache:
+        return cache[key]
+    value = compute()
+    if len(cache) < DECAY_CACHE_SIZE:
+        cache[key] = value
+    return value
 
 
 def _recording_key(r: Recording) -> tuple[bytes, float]:

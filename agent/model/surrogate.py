@@ -524,6 +524,7 @@ class TwoKernelGPR:
         self.bounds_ = box
         gps = ModelListGP(*(models[k] for k in range(len(OUTPUTS)))).eval()
         self.model_ = SurrogateModel(gps, bounds_t, used[0], used[1]).eval()  # type: ignore[arg-type]
+        self._noise_free: TwoKernelGPR | None = None  # made on first use (noise_free)
         return self
 
     def _check_fitted(self) -> None:
@@ -546,11 +547,13 @@ class TwoKernelGPR:
         itself otherwise. The same GPs, with the prior's :meth:`~agent.model.priors.
         VibrationPrior.noise_free` in their predictions, and the trials' vibrations (``Y_train_``,
         ``Yvar_train_``) with the noise's bias divided out, ``A · φ_free(x) / φ(x)``: what a
-        search or the polish minimises and normalises its fitness with."""
+        search or the polish minimises and normalises its fitness with. Made once per fit."""
         self._check_fitted()
         prior = self.vibration_prior_
         if getattr(prior, "sensor_noise", None) is None:
             return self
+        if self._noise_free is not None:
+            return self._noise_free
         free_prior = prior.noise_free()  # type: ignore[union-attr]
         share = free_prior(self.X_train_) / prior(self.X_train_)  # type: ignore[misc]
         free = copy.copy(self)
@@ -562,6 +565,7 @@ class TwoKernelGPR:
             free.Yvar_train_[:, 1] *= share**2
         bounds = torch.as_tensor(self.bounds_, dtype=DTYPE)
         free.model_ = SurrogateModel(self.model_.gps, bounds, self.cycle_time_prior_, free_prior).eval()
+        self._noise_free = free
         return free
 
     def predict(self, X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
