@@ -368,6 +368,7 @@ def identify_frame(
     band_hz: tuple[float, float] = (1.0, 40.0),
     input_sees_frame: bool = True,
     start: ModalFrame | None = None,
+    held_damping: Mapping[int, float] | None = None,
 ) -> ModalFrame:
     """Fit a modal frame model (docs/method.md §3, eq. 14) to the recordings (one or many repeats/trials).
 
@@ -413,6 +414,11 @@ def identify_frame(
         runs from it alone, to convergence, instead of the multi-start (5–8× faster; the fit
         of one more trial lands where the multi-start would, to the solver's tolerance).
         Ignored unless it has ``n_modes`` modes.
+    held_damping : mapping, optional
+        Damping ratios to hold, by index of ``start``'s modes (sorted by frequency): the fit
+        from ``start`` then moves only the other parameters. For a damping measured otherwise
+        where these recordings leave it open (the free ringing, docs/method.md §9.10).
+        Needs ``start``.
 
     Returns
     -------
@@ -454,7 +460,21 @@ def identify_frame(
                                       jac=lambda theta: _log_model_jacobian(f, theta, s_p), x_scale="jac",
                                       max_nfev=max_nfev)
 
-    if start is not None and len(start.modes) == n_modes:
+    if held_damping:
+        if start is None or len(start.modes) != n_modes:
+            raise ValueError(f"held_damping needs a start frame of {n_modes} modes")
+        theta0, free = _held(np.ravel(start.parameters()), held_damping)
+
+        def whole(p: NDArray) -> NDArray:
+            theta = theta0.copy()
+            theta[free] = p
+            return theta
+
+        best = optimize.least_squares(lambda p: residuals(whole(p)), np.clip(theta0, lower, upper)[free],
+                                      bounds=(lower[free], upper[free]), x_scale="jac",
+                                      jac=lambda p: _log_model_jacobian(f, whole(p), s_p)[:, free])
+        best.x = whole(best.x)
+    elif start is not None and len(start.modes) == n_modes:
         best = fit(np.ravel(start.parameters()), None)
     else:
         tried = [fit(theta0, START_MAX_NFEV) for theta0 in _start_points(f, h, n_modes, (lo, hi))]
@@ -464,6 +484,18 @@ def identify_frame(
     main = max(modes, key=lambda m: abs(m.gain) / m.damping)
     sign = 1.0 if main.gain > 0 else -1.0
     return ModalFrame(tuple(FrameMode(m.freq_hz, m.damping, sign * m.gain) for m in modes))
+
+
+def _held(theta0: NDArray, held_damping: Mapping[int, float]) -> tuple[NDArray, NDArray[np.bool_]]:
+    """``θ₀`` with the dampings of ``held_damping`` (mode index → ζ, clipped to DAMPING_BOUNDS) in
+    place, and the mask of the parameters left free."""
+    theta0, free = theta0.copy(), np.ones(theta0.size, dtype=bool)
+    for k, zeta in held_damping.items():
+        if not 0 <= k < theta0.size // 3:
+            raise ValueError(f"held_damping names mode {k}; the frame has {theta0.size // 3}")
+        theta0[3 * k + 1] = float(np.clip(zeta, *DAMPING_BOUNDS))
+        free[3 * k + 1] = False
+    return theta0, free
 
 
 # --------------------------------------------------------------------------- prediction

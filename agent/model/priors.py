@@ -57,6 +57,7 @@ from objectives.cell_fit import (
     y_excursion_mm,
 )
 from objectives.frame import (
+    DAMPING_BOUNDS,
     FrameMode,
     ModalFrame,
     fit_z_gain_to_waveforms,
@@ -83,6 +84,11 @@ NOISE_GATE = 0.05
 # sensor, settled by then; reading every repeat again at every proposal would cost ~0.1 s at 100
 # trials).
 NOISE_REPEATS = 40
+# Ours: a mode whose fitted damping ratio lies within this fraction of objectives.frame's lower
+# bound was not told by the recordings (docs/method.md §9.10): trials that avoid the resonance
+# leave it no input, and noise over that little input reads as a sharp peak (the noisy cell:
+# ζ 0.002 where the frame has 0.025).
+DAMPING_AT_BOUND = 0.01
 
 
 # Ours: the measured cell replaces a configured quantity only where the two disagree by more
@@ -564,6 +570,7 @@ class VibrationPrior:
                 vertical.append(_fitted_to(lift, r.frame_acc.size))
                 frame_acc.append(r.frame_acc)
         frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False, start=start_frame)
+        frame = _ringing_damped(frame, recordings, executed, frame_acc, fs)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         noise = sensor_noise(flat[:NOISE_REPEATS], fs, measured_vib)
@@ -572,6 +579,25 @@ class VibrationPrior:
         amplitudes = linear.mode_amplitudes(trials)
         modes = tuple(dict.fromkeys((int(np.argmax(amplitudes)), frame.main_mode)))
         return _with_amplitude_law(linear, modes, amplitudes, recordings, trials, measured_vib)
+
+
+def _ringing_damped(frame: ModalFrame, recordings: list[list[Recording]], executed: list[NDArray[np.float64]],
+                    frame_acc: list[NDArray[np.float64]], fs_hz: float) -> ModalFrame:
+    """``frame`` refitted with the damping of each mode that its fit left at the lower bound held at
+    what the mode's free ringing shows (docs/method.md §9.10): the ringing's law
+    (:func:`frame_amplitude_law`) at its loudest knot, where the sensor's noise slows the
+    envelope's decay least; ``frame`` itself when no mode sits there or its ringing is too
+    little to read. ``executed`` and ``frame_acc`` are the frame fit's own signals, per repeat."""
+    held = {}
+    for k, mode in enumerate(frame.modes):
+        if mode.damping > DAMPING_BOUNDS[0] * (1.0 + DAMPING_AT_BOUND):
+            continue
+        law = frame_amplitude_law(mode, recordings)
+        if law is not None:
+            held[k] = law.damping[-1]
+    if not held:
+        return frame
+    return identify_frame(executed, frame_acc, fs_hz, input_sees_frame=False, start=frame, held_damping=held)
 
 
 def _with_amplitude_law(
