@@ -182,10 +182,13 @@ def minimize_ga(
         return np.where(np.isfinite(values), values, np.inf)
 
     pop = rng.random((n, d))
+    n_seeded = 0
     if initial is not None:
         seeds = np.clip((np.atleast_2d(np.asarray(initial, dtype=float)) - lo) / width, 0.0, 1.0)
-        pop[: min(len(seeds), n)] = seeds[:n]
+        n_seeded = min(len(seeds), n)
+        pop[:n_seeded] = seeds[:n]
     scores = evaluate(pop)
+    seeded, seeded_scores = pop[:n_seeded].copy(), scores[:n_seeded].copy()
     evaluations, step = n, settings.initial_step
     n_cross = round(settings.crossover_fraction * (n - settings.elite_count))
     n_mut = n - settings.elite_count - n_cross
@@ -212,15 +215,23 @@ def minimize_ga(
     order = np.argsort(scores, kind="stable")
     best_u, best_f = pop[order[0]], float(scores[order[0]])
     if settings.hybrid:
-        def hybrid(k: int) -> Callable[[BatchFitness], tuple[NDArray, float, int]]:
+        def hybrid(start: NDArray, start_f: float) -> Callable[[BatchFitness], tuple[NDArray, float, int]]:
             # It stops when the simplex is within hybrid_xtol and its values within the GA's own
             # function tolerance: tighter, it crawls along the fitness' step at T = Td for
             # hundreds of calls that improve F by < 1e-5.
-            return lambda request: nelder_mead_polish(lambda u: float(request(u[None, :])[0]), pop[k],
-                                                      float(scores[k]), xatol=settings.hybrid_xtol,
+            return lambda request: nelder_mead_polish(lambda u: float(request(u[None, :])[0]), start,
+                                                      start_f, xatol=settings.hybrid_xtol,
                                                       fatol=settings.function_tolerance)
 
-        polished = run_in_lockstep(evaluate, [hybrid(k) for k in distinct_starts(pop, order, HYBRID_STARTS)])
+        chosen = distinct_starts(pop, order, HYBRID_STARTS)
+        # The seeded points start a polish too where the population left their basin: a GA drawn
+        # to the basin of many good trials can lose a better one beside the constraint that one
+        # trial found (docs/method.md §7).
+        away = distinct_starts(seeded, np.argsort(seeded_scores, kind="stable"), n_seeded,
+                               taken=[pop[k] for k in chosen])
+        starts = [(pop[k], float(scores[k])) for k in chosen]
+        starts += [(seeded[k], float(seeded_scores[k])) for k in away]
+        polished = run_in_lockstep(evaluate, [hybrid(u, f) for u, f in starts])
         for u, f, used in polished:
             evaluations += used
             if f < best_f:

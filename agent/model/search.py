@@ -21,11 +21,13 @@ BatchFitness = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 T = TypeVar("T")
 
 
-def distinct_starts(pop: NDArray, order: NDArray, n: int, min_distance: float = 0.05) -> list[int]:
-    """Up to ``n`` of the best individuals, each at least ``min_distance`` (unit cube) apart."""
+def distinct_starts(pop: NDArray, order: NDArray, n: int, min_distance: float = 0.05,
+                    taken: Sequence[NDArray] = ()) -> list[int]:
+    """Up to ``n`` of the best individuals, each at least ``min_distance`` (unit cube) from the
+    others and from the points ``taken`` (starts chosen elsewhere)."""
     chosen: list[int] = []
     for k in order:
-        if all(np.linalg.norm(pop[k] - pop[c]) >= min_distance for c in chosen):
+        if all(np.linalg.norm(pop[k] - other) >= min_distance for other in [*taken, *pop[chosen]]):
             chosen.append(int(k))
             if len(chosen) == n:
                 break
