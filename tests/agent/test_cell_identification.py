@@ -610,6 +610,52 @@ def test_the_noise_free_surrogate_divides_the_noises_bias_out_of_the_trials() ->
     assert plain.noise_free() is plain
 
 
+def _near_the_loose_optimum(cell: SimulatedCell, seed: int) -> tuple[np.ndarray, np.ndarray, list[list]]:
+    """3 trials anywhere in the box and 5 where a campaign on the noisy cell at its loose Td runs
+    them (v at the top, a and j low: motions that leave the 8.4 Hz mode almost no input)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = BOX_LO_HI
+    anywhere = lo + rng.random((3, 3)) * (hi - lo)
+    near = np.column_stack([np.full(5, 3000.0), rng.uniform(20000, 23000, 5), rng.uniform(6e5, 2.5e6, 5)])
+    X = np.vstack([anywhere, near])
+    recordings = [cell.run_trial(MotionParams(*x), repeats=4) for x in X]
+    return X, np.array([trial_features(r).mean["vibration"] for r in recordings]), recordings
+
+
+def test_a_damping_the_trials_leave_at_the_bound_is_read_from_the_ringing(monkeypatch) -> None:
+    """The benchmark's noisy cell (8.4 Hz, ζ 0.025; 8× the datasheet's IMU noise, knocks), 8
+    trials mostly near its loose optimum: the frame fit alone puts the main mode's damping at
+    the lower bound, the prior's frame has the damping the free ringing shows (within 30 % of
+    the cell's: the ringing of motions this quiet is weak) and its noise-free φ follows the
+    cell's own vibration over the trials far better (docs/method.md §9.10). Where the fit
+    leaves the damping inside the bounds (another draw), the frame is the fit's."""
+    from agent.model import priors
+    from benchmarks.ttt.problems import all_problems
+
+    problem = all_problems()["noisy_outliers"]
+    cell_estimate = CellEstimate.from_config(parse_config(problem.config(0.792, seed=0, budget=5)).cell)
+
+    def identified(seed: int) -> tuple[VibrationPrior, VibrationPrior, np.ndarray, np.ndarray]:
+        simulator = problem.simulator(seed)
+        X, vib, recordings = _near_the_loose_optimum(simulator, seed)
+        found = VibrationPrior.identify(cell_estimate, recordings, X, vib)
+        with monkeypatch.context() as patched:
+            patched.setattr(priors, "_ringing_damped", lambda frame, *_: frame)
+            bare = VibrationPrior.identify(cell_estimate, recordings, X, vib)
+        return found, bare, X, simulator.true_features_many(X)[1]
+
+    found, bare, X, truth = identified(7)
+    main = bare.frame.main_mode
+    at_bound = priors.DAMPING_BOUNDS[0] * (1 + priors.DAMPING_AT_BOUND)
+    assert bare.frame.modes[main].damping <= at_bound
+    assert found.frame.modes[main].damping == pytest.approx(0.025, rel=0.3)
+    spread = [np.std(np.log(truth / prior.noise_free()(X))) for prior in (found, bare)]
+    assert spread[0] < 0.25 * spread[1]
+
+    found, bare, *_ = identified(0)
+    assert bare.frame.modes[main].damping > 2 * at_bound and found.frame == bare.frame
+
+
 def test_a_noisy_frame_imu_is_said_once_recorded_and_the_recommendation_is_the_frames(tmp_path) -> None:
     """A campaign through 8× the datasheet's IMU noise: one line on stderr (twice run), the noise
     RMS in the state and in ``status``' cell line, and a recommendation whose predicted vibration

@@ -70,6 +70,30 @@ def test_ga_is_seeded_and_stays_in_bounds():
     assert np.all(allx <= np.array(BRANIN_BOX[1]) + 1e-12)
 
 
+BOWL_CENTRE, WELL_CENTRE, WELL_WIDTH = np.array([0.8, 0.8, 0.8]), np.array([0.15, 0.2, 0.1]), 0.03
+
+
+def bowl_and_well(X):
+    """A broad bowl (minimum 0.02) times a narrow well to 0 far from it: a population drawn to
+    the bowl never sees the well."""
+    well = np.exp(-np.sum((X - WELL_CENTRE) ** 2, axis=1) / (2 * WELL_WIDTH**2))
+    return (0.02 + np.sum((X - BOWL_CENTRE) ** 2, axis=1)) * (1 - well)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_seeded_point_whose_basin_the_population_left_is_polished_too(seed):
+    """A seeded point two well widths from the well's bottom scores 1.05, far worse than the
+    bowl's 0.02, so the GA's population leaves it and converges on the bowl (the GA alone ends
+    there); the hybrid's Nelder-Mead from that seed finds the well (docs/method.md §7)."""
+    box = [[0.0] * 3, [1.0] * 3]
+    seed_point = WELL_CENTRE + np.array([2 * WELL_WIDTH, 0.0, 0.0])
+    alone = minimize_ga(bowl_and_well, box, seed=seed)
+    assert alone.fitness == pytest.approx(0.02, abs=1e-6)
+    seeded = minimize_ga(bowl_and_well, box, seed=seed, initial=[seed_point])
+    assert bowl_and_well(seed_point[None])[0] > 1.0 > 1e-6 > seeded.fitness
+    np.testing.assert_allclose(seeded.x, WELL_CENTRE, atol=1e-3)
+
+
 def test_multistart_lbfgsb_does_not_beat_the_ga():
     ga = minimize_ga(hartmann3, [[0, 0, 0], [1, 1, 1]], seed=0)
     _, lbfgsb = multistart_lbfgsb(hartmann3, [[0, 0, 0], [1, 1, 1]], n_starts=10)

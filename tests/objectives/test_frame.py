@@ -223,6 +223,28 @@ def test_a_fit_from_the_frame_of_fewer_trials_lands_where_the_multistart_does(ce
     assert identify_frame(c["robot"], c["frame"], FS_HZ, start=one_mode) == full
 
 
+def test_a_held_damping_stays_and_the_other_parameters_refit_to_it(cells, identified):
+    """``held_damping``: the main mode's damping held at twice its fitted value stays there to the
+    bit, the other parameters move (the gain of the main mode up, to keep its flanks where the
+    data put them: |G| ≈ g·ω²/|ω_m² − ω²| there); held at the free fit's own value it lands on
+    the free fit. A held damping needs a start frame of
+    as many modes, and names one of its modes."""
+    c, free = cells["paper"], identified["paper"]
+    main = free.main_mode
+    zeta = 2.0 * free.modes[main].damping
+    held = identify_frame(c["robot"], c["frame"], FS_HZ, start=free, held_damping={main: zeta})
+    assert held.modes[main].damping == zeta
+    assert held.modes[main].gain > free.modes[main].gain
+    assert held.modes[1 - main].damping != free.modes[1 - main].damping
+    same = identify_frame(c["robot"], c["frame"], FS_HZ, start=free,
+                          held_damping={main: free.modes[main].damping})
+    np.testing.assert_allclose(same.parameters(), free.parameters(), rtol=1e-6)
+    with pytest.raises(ValueError, match="held_damping needs a start frame of 2 modes"):
+        identify_frame(c["robot"], c["frame"], FS_HZ, held_damping={0: 0.02})
+    with pytest.raises(ValueError, match="held_damping names mode 2"):
+        identify_frame(c["robot"], c["frame"], FS_HZ, start=free, held_damping={2: 0.02})
+
+
 def _random_theta(rng, n_modes):
     """(f, ζ, g) per mode inside identify_frame's bounds over 1–40 Hz: f uniform, ζ and |g|
     log-uniform, either sign."""
