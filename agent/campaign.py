@@ -603,7 +603,10 @@ class Campaign:
         from ``polish --confirm --target``, answer another question) is recommended when it
         met Td on the adapter and its measured vibration is no worse than the best observed
         feasible trial's by more than ``CONFIRM_NOISE_MARGIN`` combined standard errors;
-        otherwise the best observed trial (the incumbent) is, and ``note`` says why.
+        otherwise the best observed trial (the incumbent) is, and ``note`` says why. Where the
+        prior models the sensor's noise the two are compared with its bias divided out
+        (:meth:`_frame_vibrations`): the reading of a point beside Td may exceed that of a
+        louder frame.
         """
         best = self.incumbent()
         if best is None:
@@ -612,11 +615,13 @@ class Campaign:
         chosen, note = best, "best observed trial"
         if confirms:
             confirm = confirms[-1]
-            noise = float(np.hypot(confirm.sem["vibration"], best.sem["vibration"]))
+            frame = self._frame_vibrations()
+            (confirm_vib, confirm_sem), (best_vib, best_sem) = frame[confirm.index], frame[best.index]
+            noise = float(np.hypot(confirm_sem, best_sem))
             if not is_feasible(confirm, self.td_s):
                 note = (f"the GA optimum measured T = {confirm.mean['cycle_time_s']:.4f} s > Td; "
                         "recommending the best observed trial")
-            elif confirm.mean["vibration"] <= best.mean["vibration"] + CONFIRM_NOISE_MARGIN * noise:
+            elif confirm_vib <= best_vib + CONFIRM_NOISE_MARGIN * noise:
                 chosen, note = confirm, "GA optimum on the final surrogate, confirmed on the adapter"
             else:
                 note = "an observed trial measured less vibration than the GA optimum"
@@ -629,6 +634,19 @@ class Campaign:
             "predicted": {"cycle_time": predicted["cycle_time"], "vibration": predicted["vibration"]},
             "measured": {"cycle_time": chosen.mean["cycle_time_s"], "vibration": chosen.mean["vibration"]},
         }
+
+    def _frame_vibrations(self) -> dict[int, tuple[float, float]]:
+        """Trial index → mean and standard error (m/s²) of each completed trial's vibration as
+        measured, with the sensor noise's bias divided out where the surrogate's prior models it
+        (the reading times ``φ_free/φ`` there: :meth:`TwoKernelGPR.noise_free`, docs/method.md
+        §9.9)."""
+        done = self.state.counted()
+        share = np.ones(len(done))
+        if len(done) >= 2:
+            gp = self.surrogate()
+            share = gp.noise_free().Y_train_[:, 1] / gp.Y_train_[:, 1]
+        return {t.index: (t.mean["vibration"] * k, t.sem["vibration"] * k)
+                for t, k in zip(done, share, strict=True)}
 
     def _predict(self, params: dict[str, float]) -> dict[str, float | None]:
         if len(self.state.counted()) < 2:

@@ -661,7 +661,7 @@ def test_a_noisy_frame_imu_is_said_once_recorded_and_the_recommendation_is_the_f
     RMS in the state and in ``status``' cell line, and a recommendation whose predicted vibration
     is the frame's own: below what the sensor then reads there."""
     from agent.campaign import Campaign
-    from agent.ledger import cell_summary
+    from agent.ledger import cell_summary, is_feasible
     from agent.state import load_state
 
     def noisy(_: dict) -> SimulatedCell:
@@ -679,3 +679,22 @@ def test_a_noisy_frame_imu_is_said_once_recorded_and_the_recommendation_is_the_f
     assert state.cell["sensor_noise_warned"] and "frame IMU noise 0.1" in cell_summary(state.cell)
     rec = state.recommendation
     assert rec["measured"] and rec["predicted"]["vibration"] < rec["measured"]["vibration"]
+
+    # The confirmation is weighed against the best trial with the noise's bias divided out of both.
+    campaign = Campaign(config, tmp_path / "S.json", adapter_factory=noisy)
+    gp = campaign.surrogate()
+    frame = campaign._frame_vibrations()
+    done = campaign.state.counted()
+    share = gp.noise_free().Y_train_[:, 1] / gp.Y_train_[:, 1]
+    assert np.all(share < 1.0)
+    np.testing.assert_allclose([frame[t.index] for t in done],
+                               [(t.mean["vibration"] * k, t.sem["vibration"] * k)
+                                for t, k in zip(done, share, strict=True)])
+    confirm = done[-1]
+    other = min((t for t in done[:-1] if is_feasible(t, 0.8)), key=lambda t: frame[t.index][0])
+    assert confirm.kind == "confirm" and is_feasible(confirm, 0.8)
+    campaign.incumbent = lambda: other  # type: ignore[method-assign]
+    vib, sem = frame[other.index]
+    for confirm_vib, chosen in ((vib + 10 * sem + 1.0, other.index), (0.5 * vib, confirm.index)):
+        campaign._frame_vibrations = lambda v=confirm_vib: {**frame, confirm.index: (v, sem)}  # type: ignore
+        assert campaign.recommend()["trial"] == chosen
