@@ -455,25 +455,28 @@ def identify_frame(
     def residuals(theta: NDArray) -> NDArray:
         return np.log(_measured_model(f, theta, s_p) + _TINY) - log_h
 
-    def fit(theta0: NDArray, max_nfev: int | None) -> optimize.OptimizeResult:
-        return optimize.least_squares(residuals, np.clip(theta0, lower, upper), bounds=(lower, upper),
-                                      jac=lambda theta: _log_model_jacobian(f, theta, s_p), x_scale="jac",
-                                      max_nfev=max_nfev)
-
-    if held_damping:
-        if start is None or len(start.modes) != n_modes:
-            raise ValueError(f"held_damping needs a start frame of {n_modes} modes")
-        theta0, free = _held(np.ravel(start.parameters()), held_damping)
+    def fit(theta0: NDArray, max_nfev: int | None, free: NDArray[np.bool_] | None = None
+            ) -> optimize.OptimizeResult:
+        """Least squares from ``theta0`` over the parameters ``free`` (all by default), the others
+        held at their ``theta0`` values; the result's ``x`` is the whole ``θ``."""
+        free = np.ones(theta0.size, dtype=bool) if free is None else free
 
         def whole(p: NDArray) -> NDArray:
             theta = theta0.copy()
             theta[free] = p
             return theta
 
-        best = optimize.least_squares(lambda p: residuals(whole(p)), np.clip(theta0, lower, upper)[free],
-                                      bounds=(lower[free], upper[free]), x_scale="jac",
-                                      jac=lambda p: _log_model_jacobian(f, whole(p), s_p)[:, free])
-        best.x = whole(best.x)
+        result = optimize.least_squares(lambda p: residuals(whole(p)), np.clip(theta0, lower, upper)[free],
+                                        bounds=(lower[free], upper[free]), x_scale="jac", max_nfev=max_nfev,
+                                        jac=lambda p: _log_model_jacobian(f, whole(p), s_p)[:, free])
+        result.x = whole(result.x)
+        return result
+
+    if held_damping:
+        if start is None or len(start.modes) != n_modes:
+            raise ValueError(f"held_damping needs a start frame of {n_modes} modes")
+        theta0, free = _held(np.ravel(start.parameters()), held_damping)
+        best = fit(theta0, None, free)
     elif start is not None and len(start.modes) == n_modes:
         best = fit(np.ravel(start.parameters()), None)
     else:

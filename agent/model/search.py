@@ -9,6 +9,7 @@ paid once for all of them.
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 from collections.abc import Callable, Sequence
@@ -27,7 +28,8 @@ def distinct_starts(pop: NDArray, order: NDArray, n: int, min_distance: float = 
     others and from the points ``taken`` (starts chosen elsewhere)."""
     chosen: list[int] = []
     for k in order:
-        if all(np.linalg.norm(pop[k] - other) >= min_distance for other in [*taken, *pop[chosen]]):
+        if all(np.linalg.norm(pop[k] - other) >= min_distance
+               for other in itertools.chain(taken, (pop[c] for c in chosen))):
             chosen.append(int(k))
             if len(chosen) == n:
                 break
