@@ -4,10 +4,12 @@ imported when φ first runs.
 numba compiles it on first use and caches the machine code beside this module. It performs the
 floating-point operations of the numpy motion the simulator samples
 (:func:`objectives.profiles.sample_moves` in :func:`objectives.path._arc_motions`, then the
-tangent of :meth:`objectives.path.DoorPath.geometry`), in the same order, with the same library
-``pow``, ``cos`` and ``sin``: its velocities are that code's to the bit
-(tests/objectives/test_path.py), in one pass over φ's (cycles × samples) grid instead of some
-forty numpy passes (2.3 → 0.8 ms for 15 cycles of 513 samples).
+tangent of :meth:`objectives.path.DoorPath.geometry`), in the same order, with the C library's
+``pow``, ``cos`` and ``sin``: its velocities are that code's to the bit where numpy calls the
+same library, and within 1e-12 relative where numpy has its own SIMD ``pow`` (AVX-512 CPUs: a
+last-bit difference in one ``τ³`` in twenty; tests/objectives/test_path.py), in one pass over
+φ's (cycles × samples) grid instead of some forty numpy passes (2.3 → 0.8 ms for 15 cycles of
+513 samples).
 """
 
 from __future__ import annotations

@@ -1,5 +1,7 @@
 """Door-shaped path and the cyclic PPM along it (docs/method.md §1)."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -128,10 +130,11 @@ def test_batched_cycles_match_one_cycle_at_a_time():
 
 @pytest.mark.parametrize("path", [DoorPath(), DoorPath(blend_radius_mm=0.0), DoorPath(blend_radius_mm=20.0),
                                   DoorPath([(0.0, 0.0, 0.0), (0.0, 400.0, 0.0)], 0.0)])
-def test_the_compiled_cycle_velocities_are_the_simulated_motions_to_the_bit(path):
+def test_the_compiled_cycle_velocities_are_the_simulated_motions(path):
     """φ's compiled loop and the numpy motion the simulator samples (move, mirrored return,
-    dwells, rest before 0, the tangent of the path's geometry) agree to the bit, before the
-    cycle, through it and after it."""
+    dwells, rest before 0, the tangent of the path's geometry) agree before the cycle, through
+    it and after it: to the bit where numpy's ``τ**3`` is the C library's ``pow``, which the
+    loop calls, and to the last bits where numpy has a SIMD ``pow`` of its own (AVX-512)."""
     X = _box_rows(30, seed=7)
     phase = np.r_[-0.05, -0.5 / 512, np.linspace(0.0, 1.3, 700)]
     vel, period = cycle_velocities(path, *X.T, 0.05, phase)
@@ -139,7 +142,11 @@ def test_the_compiled_cycle_velocities_are_the_simulated_motions_to_the_bit(path
     t = phase[None, :] * period[:, None]
     arc = _arc_motions(move_segments_s(stroke, *X.T), X[:, 2].copy(), stroke, period, t)
     tangent = path.geometry(arc.pos_mm.reshape(-1))[1].reshape(*arc.pos_mm.shape, 3)
-    np.testing.assert_array_equal(vel, tangent * arc.vel_mm_s[..., None])
+    want = tangent * arc.vel_mm_s[..., None]
+    np.testing.assert_allclose(vel, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    x = np.linspace(0.0, 0.3, 1001)
+    if np.array_equal(x**3, [math.pow(t, 3.0) for t in x]):  # numpy's pow is the loop's
+        np.testing.assert_array_equal(vel, want)
 
 
 def test_batched_cycles_refuse_bad_limits_and_dwell():
