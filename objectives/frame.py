@@ -70,6 +70,13 @@ START_DAMPINGS = (0.01, 0.04)
 # Ours: evaluations per start; good starts converge in < 40, starts that merge two modes into
 # one crawl for hundreds. The best start is then polished to convergence.
 START_MAX_NFEV = 50
+# Ours: every start runs this many evaluations, then only the SCREEN_KEEP lowest in cost go on
+# to START_MAX_NFEV (the 24 starts fall into a few basins, and after 10 evaluations the best
+# basin's starts already lead: on Sobol trials of 7 cells at 4-30 trials the screened
+# multi-start found the full one's optimum every time, at a quarter of its cost; after 5
+# evaluations it missed twice).
+SCREEN_NFEV = 10
+SCREEN_KEEP = 4
 # Ours: samples per period in steady_state_peaks (harmonics up to 256/T, ≥ 200 Hz for T ≤ 1.28 s).
 N_SAMPLES = 512
 # Ours: rows per batched FFT in steady_state_peaks (bounds memory: 256 × 8k samples ≈ 16 MB).
@@ -384,7 +391,8 @@ def identify_frame(
     3. Least squares (:func:`scipy.optimize.least_squares`, Jacobian :func:`_log_model_jacobian`,
        bounds: ``f_m`` in the band, ``ζ_m`` in DAMPING_BOUNDS, ``|g_m|`` ≤ MAX_GAIN) of
        ``log|G/(1+G)|`` (or ``log|G|``) against ``log|H|``, multi-started from the peaks of
-       ``|H|``; the lowest cost wins. Magnitudes only: the clock offset between the two signals
+       ``|H|`` (each start screened by SCREEN_NFEV evaluations, the SCREEN_KEEP lowest in cost
+       pursued); the lowest cost wins. Magnitudes only: the clock offset between the two signals
        (the IMUs', or a recording's start against the model's) changes the phase from repeat to
        repeat, not the magnitude, and log residuals weigh the weak upper mode like
        the main one. The overall sign of ``G`` is not observable (it does not change any peak ``|·|``):
@@ -480,7 +488,9 @@ def identify_frame(
     elif start is not None and len(start.modes) == n_modes:
         best = fit(np.ravel(start.parameters()), None)
     else:
-        tried = [fit(theta0, START_MAX_NFEV) for theta0 in _start_points(f, h, n_modes, (lo, hi))]
+        screened = [fit(theta0, SCREEN_NFEV) for theta0 in _start_points(f, h, n_modes, (lo, hi))]
+        leading = sorted(screened, key=lambda r: r.cost)[:SCREEN_KEEP]
+        tried = [r if r.status != 0 else fit(r.x, START_MAX_NFEV - SCREEN_NFEV) for r in leading]
         best = fit(min(tried, key=lambda r: r.cost).x, None)
     modes = sorted((FrameMode(float(fm), float(z), float(g)) for fm, z, g in best.x.reshape(-1, 3)),
                    key=lambda m: m.freq_hz)
