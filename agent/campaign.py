@@ -43,6 +43,7 @@ from agent.ledger import (
     Priors,
     choice_record,
     fit_surrogate,
+    hyperparameter_record,
     incumbent,
     is_feasible,
     physics_priors,
@@ -453,10 +454,13 @@ class Campaign:
             self._surrogate = (n, gp)
             mean, _ = gp.noise_free().predict(gp.X_train_)  # what the incumbent is chosen by
             # the last full fit's choice, which the fits up to the next one reuse (reused_choice)
-            choice = choice_record(gp, n) or (self.state.model_fit or {}).get("choice")
+            last = self.state.model_fit or {}
+            choice = choice_record(gp, n) or last.get("choice")
+            warm = hyperparameter_record(gp, n, last.get("hyperparameters"))  # the next fit's start
             self.state.model_fit = {"completed": n, "loo": gp.loo_summary(),
                                     "trials": [t.index for t in self.state.counted()],
-                                    "vibration_mean": [float(m) for m in mean[:, 1]], "choice": choice}
+                                    "vibration_mean": [float(m) for m in mean[:, 1]], "choice": choice,
+                                    "hyperparameters": warm}
         return self._surrogate[1]
 
     def surrogate_without_vibration_prior(self) -> TwoKernelGPR:

@@ -13,12 +13,14 @@ folder, and times, on the default physics surrogate:
   §9.2: a campaign fits fully every fit below 8 trials and one in 4 after);
 * **GP fit** / **GP fit, between** — fitting both GPs with their physics priors and the plain
   GPs they are compared with (``TwoKernelGPR.fit``), and with the choice of the full fit to all
-  trials but the last (``keep_priors``: the chosen GPs only);
+  trials but the last (``keep_priors``: the chosen GPs only); both started from the fit to all
+  trials but the last, as a campaign's fits are (``warm_start``, from 8 trials on);
 * **φ** — the vibration prior on one proposal's candidate set (Sobol + local points);
 * **search** — the physics-default search on the fitted GP (``agent.model.acquisition.propose``);
 * **proposal** / **proposal, between** — all of one physics-default proposal as the campaign
   makes it: cell, frame, GP fit and search (``fit_surrogate`` on the recordings held in memory,
-  then ``propose``), at a full fit / between two, against **plain** —
+  then ``propose``), at a full fit / between two (the GPs started from the fit before, as in
+  the GP fit columns), against **plain** —
   one plain-surrogate proposal (GP fit and gradient search, :mod:`benchmarks.bench_proposal`);
 * **GA** — polish of four targets (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B cross-check)
   and the 10-point trade-off curve, all side by side (``polish_with_curve``, as
@@ -113,18 +115,23 @@ def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> 
     return state
 
 
-def after_a_full_fit(state: CampaignState, state_path: Path) -> CampaignState:
-    """``state`` with the records a campaign holds between two full fits: those of the full fit to
-    all its trials but the last, its multi-start frame and its model choice
-    (:func:`agent.model.priors.between_full_fits`)."""
-    from agent.ledger import choice_record, fit_surrogate, physics_priors
+def after_the_fit_before(state: CampaignState, state_path: Path, *, full: bool) -> CampaignState:
+    """``state`` with the records a campaign holds after its fit to all its trials but the last:
+    the GPs' hyperparameters that the next fit starts from (:func:`agent.ledger.warm_start`), and
+    unless ``full`` (the next fit a full one) that fit's multi-start frame and its model choice,
+    which the fits between two full fits reuse (:func:`agent.model.priors.between_full_fits`)."""
+    from agent.ledger import choice_record, fit_surrogate, hyperparameter_record, physics_priors
 
     last = max(t.index for t in state.counted())
     earlier = state.model_copy(update={"trials": [t for t in state.trials if t.index != last]})
+    m = len(earlier.counted())
     priors = physics_priors(earlier, str(state_path))
-    choice = choice_record(fit_surrogate(earlier, str(state_path), priors=priors), len(earlier.counted()))
+    gp = fit_surrogate(earlier, str(state_path), priors=priors)
+    model_fit = {**(state.model_fit or {}), "hyperparameters": hyperparameter_record(gp, m, None)}
+    if full:
+        return state.model_copy(update={"model_fit": model_fit})
     cell = {**(state.cell or {}), "frame_multistart": priors.frame_multistart}
-    return state.model_copy(update={"cell": cell, "model_fit": {**(state.model_fit or {}), "choice": choice}})
+    return state.model_copy(update={"cell": cell, "model_fit": {**model_fit, "choice": choice_record(gp, m)}})
 
 
 def fitted_as_a_campaign(state_path: Path) -> TwoKernelGPR:
@@ -185,7 +192,7 @@ def _plain_proposal_s(n: int) -> Timing:
 
 def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     """Seconds per stage at ``n`` trials (see the module docstring)."""
-    from agent.ledger import fit_surrogate, reused_choice, training_data, trial_recordings
+    from agent.ledger import fit_surrogate, reused_choice, training_data, trial_recordings, warm_start
     from agent.model import acquisition as physics_search
     from agent.model.priors import (
         CellEstimate,
@@ -211,13 +218,17 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     unit = _sobol(N_CANDIDATES, 0)
 
     fitted_state = load_state(path)  # with the records of its full fit (fitted_as_a_campaign)
-    between = after_a_full_fit(fitted_state, path)
+    full = after_the_fit_before(fitted_state, path, full=True)
+    between = after_the_fit_before(fitted_state, path, full=False)
     start = frame_start(between.cell["frame_multistart"], n)
     choice = reused_choice(between.model_fit["choice"], n)
 
+    warm = warm_start(full.model_fit["hyperparameters"], n)  # the fit to n - 1 trials
+
     def gp_fit(keep_priors: dict[str, bool] | None = None) -> None:
         TwoKernelGPR(config.search.bounds(), seed=seed, cycle_time_prior=cycle_time_prior_for(config),
-                     vibration_prior=gp.vibration_prior, keep_priors=keep_priors).fit(X, Y, Yvar)
+                     vibration_prior=gp.vibration_prior, keep_priors=keep_priors,
+                     warm_start=warm).fit(X, Y, Yvar)
 
     def ga() -> None:  # as `quietframe polish --target ...` does it
         polish_with_curve(gp, TARGETS_S, vib, curve_points=10, kappa=kappa, seed=seed, cross_check=True)
@@ -234,7 +245,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "GP fit, between": _median_s(lambda: gp_fit(choice)),
         "φ": _median_s(lambda: gp.vibration_prior(lo + unit * span)),
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
-        "proposal": _median_s(lambda: proposal(fitted_state)),
+        "proposal": _median_s(lambda: proposal(full)),
         "proposal, between": _median_s(lambda: proposal(between)),
         "plain": _plain_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),

@@ -56,6 +56,8 @@ from agent.model.posterior import IndependentNormalPosterior
 from agent.model.priors import CycleTimePrior, VibrationPrior
 
 INPUTS: tuple[str, ...] = ("v", "a", "j")  # mm/s, mm/s², mm/s³
+# A GP's raw (unconstrained) hyperparameters by parameter name, each flattened: fit_gp's start.
+RawHyperparameters = Mapping[str, Sequence[float]]
 OUTPUTS: tuple[str, ...] = ("cycle_time", "vibration")  # s, m/s²
 DTYPE = torch.float64  # inputs reach 2.5e6: single precision loses the small length-scales
 # Measured by us (2 cores, torch 2.13 CPU, MKL + OpenMP): the GPs and acquisition functions here
@@ -149,17 +151,43 @@ def build_gp(
     )
 
 
-def fit_gp(model: SingleTaskGP, seed: int = 0) -> SingleTaskGP:
+def fit_gp(model: SingleTaskGP, seed: int = 0, start: RawHyperparameters | None = None) -> SingleTaskGP:
     """Maximise the log marginal likelihood (L-BFGS-B, BoTorch ``fit_gpytorch_mll``).
 
+    From ``start`` (:func:`raw_hyperparameters` of an earlier fit of the same GP, e.g. to one trial
+    fewer) where its names and sizes are this model's, else from the model's initial values.
     The restarts ``fit_gpytorch_mll`` draws from the priors after a failed attempt are seeded
     by ``seed``; a fit that converges at once is deterministic anyway. Returns ``model`` in
     eval mode.
     """
+    if start is not None:
+        _load_hyperparameters(model, start)
     with torch_threads(), torch.random.fork_rng():
         torch.manual_seed(seed)
         fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
     return model.eval()
+
+
+def gp_role(output: str, with_prior: bool) -> str:
+    """The name of one of a surrogate's GPs: its output (:data:`OUTPUTS`) and whether it models
+    the residual of that output's prior (``"vibration/prior"``) or the output itself
+    (``"vibration/plain"``)."""
+    return f"{output}/{'prior' if with_prior else 'plain'}"
+
+
+def raw_hyperparameters(model: SingleTaskGP) -> RawHyperparameters:
+    """The raw (unconstrained) hyperparameters of ``model``, by parameter name, each flattened."""
+    return {name: [float(x) for x in p.detach().reshape(-1)] for name, p in model.named_parameters()}
+
+
+def _load_hyperparameters(model: SingleTaskGP, start: RawHyperparameters) -> None:
+    """Set ``model``'s raw hyperparameters to ``start`` if it names exactly them, with their sizes."""
+    params = dict(model.named_parameters())
+    if set(start) != set(params) or any(len(start[name]) != p.numel() for name, p in params.items()):
+        return
+    with torch.no_grad():
+        for name, p in params.items():
+            p.copy_(torch.as_tensor(start[name], dtype=p.dtype).reshape(p.shape))
 
 
 def _as_inputs(X: ArrayLike) -> NDArray[np.float64]:
@@ -406,6 +434,11 @@ class TwoKernelGPR:
         ``"vibration"``): True the output's prior, False the plain GP (a campaign between two
         full fits reuses the last one's: :func:`agent.model.priors.between_full_fits`). Each
         output with a prior that it does not name is chosen by comparison (below).
+    warm_start : mapping, optional
+        Raw hyperparameters to start each GP's fit from, by role (:func:`gp_role`:
+        ``"cycle_time/prior"``, ``"vibration/plain"``, …): those of a fit to fewer of the same
+        trials (:attr:`raw_hyperparameters_`), so the fit converges in fewer steps. Roles it does
+        not name, and GPs whose parameters differ from it, start from the initial values.
 
     Attributes
     ----------
@@ -425,6 +458,9 @@ class TwoKernelGPR:
         the leave-one-out log predictive densities compared (``None`` below
         :data:`MIN_TRIALS_FOR_CHOICE` trials, where the prior is kept); ``{"prior": bool,
         "reused": True}`` where ``keep_priors`` chose.
+    raw_hyperparameters_ : dict
+        The fitted hyperparameters of every GP this fit fitted, by role (:func:`gp_role`), in
+        the form ``warm_start`` takes.
 
     Each output's prior is kept unless the plain GP's leave-one-out log predictive density of
     the trials beats it by more than :data:`PRIOR_LPD_MARGIN`. A prior that predicts the cell
@@ -438,12 +474,14 @@ class TwoKernelGPR:
         cycle_time_prior: CycleTimePrior | None = None,
         vibration_prior: VibrationPrior | None = None,
         keep_priors: Mapping[str, bool] | None = None,
+        warm_start: Mapping[str, RawHyperparameters] | None = None,
     ) -> None:
         self.bounds = bounds
         self.seed = seed
         self.cycle_time_prior = cycle_time_prior
         self.vibration_prior = vibration_prior
         self.keep_priors = keep_priors
+        self.warm_start = warm_start
 
     # ---------------------------------------------------------------- fit
     def fit(self, X: ArrayLike, Y: ArrayLike, Yvar: ArrayLike | None = None) -> TwoKernelGPR:
@@ -481,9 +519,15 @@ class TwoKernelGPR:
         raw_var = [None if Yvar is None else torch.as_tensor(Yvar[:, k : k + 1], dtype=DTYPE)
                    for k in range(len(OUTPUTS))]
 
-        def fitted(k: int, target: NDArray, target_var: torch.Tensor | None) -> SingleTaskGP:
+        self.raw_hyperparameters_: dict[str, RawHyperparameters] = {}
+
+        def fitted(k: int, target: NDArray, target_var: torch.Tensor | None, prior: bool) -> SingleTaskGP:
+            role = gp_role(OUTPUTS[k], prior)
             y = torch.as_tensor(target.reshape(-1, 1), dtype=DTYPE)
-            return fit_gp(build_gp(X_t, y, target_var, bounds_t), seed=self.seed + k)
+            gp = fit_gp(build_gp(X_t, y, target_var, bounds_t), seed=self.seed + k,
+                        start=(self.warm_start or {}).get(role))
+            self.raw_hyperparameters_[role] = raw_hyperparameters(gp)
+            return gp
 
         # Per output with a prior: (column, prior, target, its variance, log-Jacobian to raw units).
         with_prior = []
@@ -501,15 +545,15 @@ class TwoKernelGPR:
         for k, prior, target, target_var, log_jac in with_prior:
             given = (self.keep_priors or {}).get(OUTPUTS[k])
             if given is not None:  # the plain GP, if chosen, is fitted below
-                models[k], used[k] = (fitted(k, target, target_var), prior) if given else (None, None)
+                models[k], used[k] = (fitted(k, target, target_var, True), prior) if given else (None, None)
                 self.prior_choice_[OUTPUTS[k]] = {"prior": given, "reused": True}
                 continue
-            gp = fitted(k, target, target_var)
+            gp = fitted(k, target, target_var, True)
             models[k], used[k] = gp, prior
             if X.shape[0] < MIN_TRIALS_FOR_CHOICE:
                 self.prior_choice_[OUTPUTS[k]] = None
                 continue
-            plain = fitted(k, Y[:, k], raw_var[k])
+            plain = fitted(k, Y[:, k], raw_var[k], False)
             lpd_prior, lpd_plain = _loo_log_density(gp, log_jac), _loo_log_density(plain)
             keep = not lpd_plain > lpd_prior + PRIOR_LPD_MARGIN
             if not keep:
@@ -517,7 +561,7 @@ class TwoKernelGPR:
             self.prior_choice_[OUTPUTS[k]] = {"prior": keep, "lpd_prior": lpd_prior, "lpd_plain": lpd_plain}
         for k, gp in models.items():
             if gp is None:
-                models[k] = fitted(k, Y[:, k], raw_var[k])
+                models[k] = fitted(k, Y[:, k], raw_var[k], False)
         self.cycle_time_prior_ = used[0]
         self.vibration_prior_ = used[1]
         self.X_train_, self.Y_train_, self.Yvar_train_ = X, Y, Yvar

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from cli_process import run_cli
 
+from agent import ledger
 from agent.campaign import Campaign
 from agent.cli import main
 from agent.config import Config, load_config
@@ -69,8 +70,12 @@ def test_a_resumed_physics_campaign_fits_the_models_the_live_one_did(write_confi
     # Resumed at trial 5, two trials after the full fit, the fit must reuse those records as the
     # live one's did: multi-started there instead, its frame (and the next trial, by 45 % in a)
     # is another; compared afresh, the ledger's choice record says so. The records are renewed by
-    # the next full fit only (trial 7's).
+    # the next full fit only (trial 7's). Each fit starts its GPs from the last fit's
+    # hyperparameters (model_fit.hyperparameters; agent.ledger.warm_start, here from the first
+    # fit on): a fit the resumed process repeats (the recommendation's fit to 5 trials) starts
+    # from where the live one's did, not from where it ended.
     monkeypatch.setattr(priors, "FULL_FIT_UNTIL", 3)
+    monkeypatch.setattr(ledger, "WARM_START_FROM", 3)
     config = _config(write_config, "explore_every = 0", budget=3, initial=3, repeats=2)
     live, resumed = _live_and_resumed(lambda _: config, tmp_path, (5, 7))
     kinds = ["initial"] * 3 + ["model", "confirm"] * 2
@@ -84,6 +89,10 @@ def test_a_resumed_physics_campaign_fits_the_models_the_live_one_did(write_confi
     assert states[0].cell["frame_multistart"]["trials"] == 7
     assert states[0].model_fit["choice"] == states[1].model_fit["choice"]
     assert states[0].model_fit["choice"]["trials"] == 7
+    assert states[0].model_fit["hyperparameters"] == states[1].model_fit["hyperparameters"]
+    warm = states[0].model_fit["hyperparameters"]
+    assert warm["trials"] == 7 and set(warm["start"]) == set(warm["fitted"]) == {
+        "cycle_time/prior", "cycle_time/plain", "vibration/prior", "vibration/plain"}
 
 
 def test_the_sobol_sequence_goes_on_after_a_failed_initial_trial(write_config, tmp_path):

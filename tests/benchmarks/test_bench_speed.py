@@ -1,10 +1,10 @@
 """The speed benchmark's simulated campaign state: real simulator, real state file."""
 
 from agent.config import Config
-from agent.ledger import reused_choice, training_data, trial_recordings
+from agent.ledger import reused_choice, training_data, trial_recordings, warm_start
 from agent.model.priors import FULL_FIT_UNTIL, frame_start
 from agent.state import load_state
-from benchmarks.bench_speed import after_a_full_fit, fitted_as_a_campaign, simulated_state
+from benchmarks.bench_speed import after_the_fit_before, fitted_as_a_campaign, simulated_state
 
 
 def test_simulated_state_is_a_loadable_campaign_with_recordings(tmp_path):
@@ -31,11 +31,17 @@ def test_the_timed_status_reads_a_state_as_a_campaign_leaves_it(tmp_path):
     assert kept.cell["measured"] and kept.cell["dwell_s"] > 0 and "frame_law" in kept.cell
 
 
-def test_the_proposal_between_full_fits_is_timed_on_the_records_of_the_trials_but_the_last(tmp_path):
+def test_the_proposals_are_timed_on_the_records_of_the_fit_to_the_trials_but_the_last(tmp_path):
     n, path = FULL_FIT_UNTIL + 1, tmp_path / "S.json"
     state = simulated_state(Config(), n, path)
-    between = after_a_full_fit(state, path)
+    between = after_the_fit_before(state, path, full=False)
     assert state.cell is None and state.model_fit is None
     assert between.cell["frame_multistart"]["trials"] == n - 1 == between.model_fit["choice"]["trials"]
     assert frame_start(between.cell["frame_multistart"], n) is not None  # the frame fit starts from it
     assert set(reused_choice(between.model_fit["choice"], n)) == {"cycle_time", "vibration"}
+    full = after_the_fit_before(state, path, full=True)  # a full fit: no frame or choice to reuse
+    assert full.cell is None and "choice" not in full.model_fit
+    for records in (full, between):  # the GPs start from the fit to n - 1 trials either way
+        assert records.model_fit["hyperparameters"]["trials"] == n - 1
+        assert set(warm_start(records.model_fit["hyperparameters"], n)) == {
+            "cycle_time/prior", "cycle_time/plain", "vibration/prior", "vibration/plain"}
