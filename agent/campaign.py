@@ -42,13 +42,12 @@ from agent.config import Config, ConfigError, parse_config
 from agent.ledger import (
     Priors,
     choice_record,
+    exploring_surrogate,
     fit_surrogate,
     hyperparameter_record,
     incumbent,
     is_feasible,
-    newest_hyperparameters,
     physics_priors,
-    training_data,
     trial_recordings,
 )
 from agent.measure import trial_features
@@ -465,20 +464,10 @@ class Campaign:
         return self._surrogate[1]
 
     def surrogate_without_vibration_prior(self) -> TwoKernelGPR:
-        """The surrogate of the completed trials with the cycle-time prior the campaign's
-        surrogate uses but no vibration prior (the vibration GP learns from the data alone),
-        for the exploring proposals of ``[campaign] explore_every``. Its GPs start from the
-        campaign surrogate's newest hyperparameters (``model_fit.hyperparameters``: its
-        cycle-time GP, fitted to the same data, and the plain vibration GP of the last full
-        fit), as that surrogate's own GPs do (:func:`agent.ledger.newest_hyperparameters`)."""
-        from agent.model.surrogate import TwoKernelGPR
-
-        X, Y, Yvar = training_data(self.state)
-        prior = self.surrogate().cycle_time_prior_  # chosen already: not compared again
-        start = newest_hyperparameters((self.state.model_fit or {}).get("hyperparameters"), len(X))
-        return TwoKernelGPR(self.config.search.bounds(), seed=self.config.campaign.seed,
-                            cycle_time_prior=prior, keep_priors={"cycle_time": True},
-                            warm_start=start).fit(X, Y, Yvar)
+        """The surrogate of the completed trials for the exploring proposals of ``[campaign]
+        explore_every``: :func:`agent.ledger.exploring_surrogate` of the campaign's surrogate."""
+        gp = self.surrogate()  # and its record in the state, which the exploring one starts from
+        return exploring_surrogate(self.state, gp, str(self.state_path))
 
     @property
     def model_from(self) -> int:

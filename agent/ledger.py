@@ -248,6 +248,24 @@ def fit_surrogate(
     return gp if transfer is None else transfer.better_of(gp, X, Y, Yvar, priors)
 
 
+def exploring_surrogate(state: CampaignState, gp: TwoKernelGPR, source: str = "<state>") -> TwoKernelGPR:
+    """The surrogate of a campaign's completed trials with the cycle-time prior its surrogate
+    ``gp`` uses (already chosen: not compared again) but no vibration prior, the vibration GP
+    learning from the data alone: the exploring proposals' (``[campaign] explore_every``,
+    docs/method.md §9.6). Its GPs start from ``gp``'s, as recorded in ``state.model_fit
+    ["hyperparameters"]`` (:func:`newest_hyperparameters`): its cycle-time GP is ``gp``'s (the
+    same prior, data and noise) and stays on it, its plain vibration GP starts from the last
+    full fit's."""
+    from agent.model.surrogate import TwoKernelGPR
+
+    config = load_campaign_config(state, source)
+    X, Y, Yvar = training_data(state)
+    start = newest_hyperparameters((state.model_fit or {}).get("hyperparameters"), len(X))
+    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed,
+                        cycle_time_prior=gp.cycle_time_prior_, keep_priors={"cycle_time": True},
+                        warm_start=start).fit(X, Y, Yvar)
+
+
 def reused_choice(last_choice: Mapping[str, Any] | None, n_trials: int) -> dict[str, bool] | None:
     """The model choice the fit to ``n_trials`` trials reuses (``TwoKernelGPR(keep_priors=)``):
     that of ``last_choice``, the state's record of the last full fit's choice (``state.model_fit
@@ -290,7 +308,7 @@ def warm_start(last: Any, n_trials: int) -> dict[str, dict[str, list[float]]] | 
 def newest_hyperparameters(last: Any, n_trials: int) -> dict[str, dict[str, list[float]]] | None:
     """The hyperparameters of every GP role in ``last``, the record of the fit to ``n_trials``
     trials just made, for another surrogate of the same trials to start from (the exploring
-    one, :meth:`agent.campaign.Campaign.surrogate_without_vibration_prior`): from
+    one, :func:`exploring_surrogate`): from
     :data:`WARM_START_FROM` trials on, else None. Raises as :func:`warm_start`."""
     if _record_trials(last) != n_trials:
         return None

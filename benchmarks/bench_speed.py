@@ -20,7 +20,10 @@ folder, and times, on the default physics surrogate:
 * **proposal** / **proposal, between** — all of one physics-default proposal as the campaign
   makes it: cell, frame, GP fit and search (``fit_surrogate`` on the recordings held in memory,
   then ``propose``), at a full fit / between two (the GPs started from the fit before, as in
-  the GP fit columns), against **plain** —
+  the GP fit columns); **proposal, exploring** — one of the exploring proposals that every
+  third model trial from the sixth is (``[campaign] explore_every``): the same fit between two
+  full fits, then the surrogate without the vibration prior (``exploring_surrogate``) and its
+  gradient search; all against **plain** —
   one plain-surrogate proposal (GP fit and gradient search, :mod:`benchmarks.bench_proposal`);
 * **GA** — polish of four targets (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B cross-check)
   and the 10-point trade-off curve, all side by side (``polish_with_curve``, as
@@ -192,7 +195,15 @@ def _plain_proposal_s(n: int) -> Timing:
 
 def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     """Seconds per stage at ``n`` trials (see the module docstring)."""
-    from agent.ledger import fit_surrogate, reused_choice, training_data, trial_recordings, warm_start
+    from agent.ledger import (
+        exploring_surrogate,
+        fit_surrogate,
+        hyperparameter_record,
+        reused_choice,
+        training_data,
+        trial_recordings,
+        warm_start,
+    )
     from agent.model import acquisition as physics_search
     from agent.model.priors import (
         CellEstimate,
@@ -236,6 +247,12 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     def proposal(of: CampaignState) -> None:
         physics_search.propose(fit_surrogate(of, str(path), held), td, seed=seed)
 
+    def exploring(of: CampaignState) -> None:  # as Campaign.surrogate_without_vibration_prior
+        gp = fit_surrogate(of, str(path), held)
+        record = hyperparameter_record(gp, n, (of.model_fit or {}).get("hyperparameters"))
+        fitted = of.model_copy(update={"model_fit": {**(of.model_fit or {}), "hyperparameters": record}})
+        physics_search.propose(exploring_surrogate(fitted, gp, str(path)), td, seed=seed)
+
     return {
         "cell": _median_s(lambda: identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), recordings)),
         "frame": _median_s(lambda: VibrationPrior.identify(cell, recordings, X, Y[:, 1])),
@@ -247,6 +264,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "search": _median_s(lambda: physics_search.propose(gp, td, seed=seed)),
         "proposal": _median_s(lambda: proposal(full)),
         "proposal, between": _median_s(lambda: proposal(between)),
+        "proposal, exploring": _median_s(lambda: exploring(between)),
         "plain": _plain_proposal_s(n),
         "GA": _median_s(ga, HEAVY_REPEATS),
         "status": _cli_s("status", str(path)),
@@ -368,7 +386,9 @@ def main(argv: list[str] | None = None) -> None:
         "search: the physics-default search on the fitted GP; proposal: all of one physics-default "
         "proposal (cell + frame + GP fit + search, recordings in memory as in a campaign); "
         "proposal, between: the same between two full fits (frame and GP fit as in their "
-        "between columns); "
+        "between columns); proposal, exploring: an exploring proposal between two full fits "
+        "(`explore_every`: the campaign's surrogate as in proposal, between, then the surrogate "
+        "without the vibration prior and its gradient search); "
         "plain: one plain-surrogate proposal, GP fit and gradient search (bench_proposal's): "
         "the column to compare with proposal; GA: polish of "
         f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) and the 10-point trade-off "
