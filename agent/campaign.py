@@ -466,8 +466,7 @@ class Campaign:
     def surrogate_without_vibration_prior(self) -> TwoKernelGPR:
         """The surrogate of the completed trials for the exploring proposals of ``[campaign]
         explore_every``: :func:`agent.ledger.exploring_surrogate` of the campaign's surrogate."""
-        gp = self.surrogate()  # and its record in the state, which the exploring one starts from
-        return exploring_surrogate(self.state, gp, str(self.state_path))
+        return exploring_surrogate(self.state, self.surrogate(), str(self.state_path))
 
     @property
     def model_from(self) -> int:

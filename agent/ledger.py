@@ -252,18 +252,14 @@ def exploring_surrogate(state: CampaignState, gp: TwoKernelGPR, source: str = "<
     """The surrogate of a campaign's completed trials with the cycle-time prior its surrogate
     ``gp`` uses (already chosen: not compared again) but no vibration prior, the vibration GP
     learning from the data alone: the exploring proposals' (``[campaign] explore_every``,
-    docs/method.md §9.6). Its GPs start from ``gp``'s, as recorded in ``state.model_fit
-    ["hyperparameters"]`` (:func:`newest_hyperparameters`): its cycle-time GP is ``gp``'s (the
-    same prior, data and noise) and stays on it, its plain vibration GP starts from the last
-    full fit's."""
+    docs/method.md §9.6)."""
     from agent.model.surrogate import TwoKernelGPR
 
     config = load_campaign_config(state, source)
     X, Y, Yvar = training_data(state)
-    start = newest_hyperparameters((state.model_fit or {}).get("hyperparameters"), len(X))
-    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed,
-                        cycle_time_prior=gp.cycle_time_prior_, keep_priors={"cycle_time": True},
-                        warm_start=start).fit(X, Y, Yvar)
+    prior = gp.cycle_time_prior_
+    return TwoKernelGPR(config.search.bounds(), seed=config.campaign.seed, cycle_time_prior=prior,
+                        keep_priors={"cycle_time": True}).fit(X, Y, Yvar)
 
 
 def reused_choice(last_choice: Mapping[str, Any] | None, n_trials: int) -> dict[str, bool] | None:
@@ -298,51 +294,21 @@ def warm_start(last: Any, n_trials: int) -> dict[str, dict[str, list[float]]] | 
     ValueError
         A record that is not of that form (a hand-edited state), in one line.
     """
-    m = _record_trials(last)
-    if m is None:
-        return None
-    start = _read_hyperparameters(last, "fitted" if m < n_trials else "start" if m == n_trials else None)
-    return start if n_trials >= WARM_START_FROM and start else None
-
-
-def newest_hyperparameters(last: Any, n_trials: int) -> dict[str, dict[str, list[float]]] | None:
-    """The hyperparameters of every GP role in ``last``, the record of the fit to ``n_trials``
-    trials just made, for another surrogate of the same trials to start from (the exploring
-    one, :func:`exploring_surrogate`): from
-    :data:`WARM_START_FROM` trials on, else None. Raises as :func:`warm_start`."""
-    if _record_trials(last) != n_trials:
-        return None
-    fitted = _read_hyperparameters(last, "fitted")
-    return fitted if n_trials >= WARM_START_FROM and fitted else None
-
-
-_HYPERPARAMETERS_FORM = "{trials: int, start: null or H, fitted: H} with H = {role: {name: [float, ...]}}"
-
-
-def _record_trials(last: Any) -> int | None:
     if not last:
         return None
     try:
-        return int(last["trials"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"model_fit.hyperparameters is not {_HYPERPARAMETERS_FORM} "
-                         f"({type(exc).__name__}: {exc})") from None
-
-
-def _read_hyperparameters(last: Any, key: str | None) -> dict[str, dict[str, list[float]]] | None:
-    """``last[key]`` as ``{role: {name: [float]}}`` (None for no key or a null entry)."""
-    try:
-        record = None if key is None else last[key]
+        m = int(last["trials"])
+        record = last["fitted"] if m < n_trials else last["start"] if m == n_trials else None
         start = None if record is None else {
             str(role): {str(name): [float(x) for x in values] for name, values in params.items()}
             for role, params in record.items()}
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise ValueError(f"model_fit.hyperparameters is not {_HYPERPARAMETERS_FORM} "
-                         f"({type(exc).__name__}: {exc})") from None
+        form = "{trials: int, start: null or H, fitted: H} with H = {role: {name: [float, ...]}}"
+        raise ValueError(f"model_fit.hyperparameters is not {form} ({type(exc).__name__}: {exc})") from None
     if start is not None and not all(np.isfinite(x) for params in start.values()
                                      for values in params.values() for x in values):
         raise ValueError("model_fit.hyperparameters holds a value that is not finite")
-    return start
+    return start if n_trials >= WARM_START_FROM and start else None
 
 
 def hyperparameter_record(gp: TwoKernelGPR, n_trials: int, last: Any) -> dict[str, Any]:

@@ -198,7 +198,6 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     from agent.ledger import (
         exploring_surrogate,
         fit_surrogate,
-        hyperparameter_record,
         reused_choice,
         training_data,
         trial_recordings,
@@ -249,9 +248,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
 
     def exploring(of: CampaignState) -> None:  # as Campaign.surrogate_without_vibration_prior
         gp = fit_surrogate(of, str(path), held)
-        record = hyperparameter_record(gp, n, (of.model_fit or {}).get("hyperparameters"))
-        fitted = of.model_copy(update={"model_fit": {**(of.model_fit or {}), "hyperparameters": record}})
-        physics_search.propose(exploring_surrogate(fitted, gp, str(path)), td, seed=seed)
+        physics_search.propose(exploring_surrogate(of, gp, str(path)), td, seed=seed)
 
     return {
         "cell": _median_s(lambda: identify_cell(config.cell, X, Y[:, 0], np.sqrt(Yvar[:, 0]), recordings)),

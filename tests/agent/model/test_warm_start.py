@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.ledger import WARM_START_FROM, hyperparameter_record, newest_hyperparameters, warm_start
+from agent.ledger import WARM_START_FROM, hyperparameter_record, warm_start
 from agent.model.priors import CycleTimePrior
 from agent.model.surrogate import TwoKernelGPR
 from tests.agent.model.test_surrogate import BOX, SEM, data
@@ -52,10 +52,6 @@ def test_the_record_gives_the_next_fit_its_start_and_a_repeated_fit_the_same_sta
     assert warm_start(record, n - 2) is None  # a record of more trials than the fit has
     assert warm_start({**record, "trials": WARM_START_FROM - 2}, WARM_START_FROM - 1) is None  # too few
     assert warm_start(None, n) is None
-    # another surrogate of the same trials (the exploring one) starts from what this fit fitted
-    assert newest_hyperparameters(record, n - 1) == full.raw_hyperparameters_
-    assert newest_hyperparameters(record, n) is None  # not this record's fit
-    assert newest_hyperparameters({**record, "trials": WARM_START_FROM - 1}, WARM_START_FROM - 1) is None
     # between two full fits only the chosen GPs are fitted: the plain one keeps its last fit's values
     between = _fit(n, warm=warm_start(record, n), keep={"cycle_time": True})
     assert set(between.raw_hyperparameters_) == {"cycle_time/prior", "vibration/plain"}
@@ -77,27 +73,3 @@ def test_a_broken_record_is_refused_in_one_line(record):
         warm_start(record, 10)
     assert "\n" not in str(caught.value)
 
-
-def test_the_exploring_surrogate_starts_from_the_campaign_surrogates_fit(write_config, tmp_path, monkeypatch):
-    # Its cycle-time GP is the campaign surrogate's (the same prior, data and noise): started
-    # from that fit's hyperparameters it stays on them, where a cold start lands elsewhere.
-    from agent import ledger
-    from agent.campaign import Campaign
-    from agent.config import load_config
-
-    def cycle_time_gp(gp: TwoKernelGPR) -> np.ndarray:
-        return np.concatenate([np.ravel(v) for v in gp.raw_hyperparameters_["cycle_time/prior"].values()])
-
-    monkeypatch.setattr(ledger, "WARM_START_FROM", 3)
-    config = load_config(write_config(budget=4, initial=3, repeats=2))
-    campaign = Campaign(config, tmp_path / "S.json")
-    campaign.run(budget=4)
-    main = campaign.surrogate()
-    assert main.warm_start is not None  # started from the fit to 3 trials
-    explore = campaign.surrogate_without_vibration_prior()
-    assert explore.vibration_prior_ is None and explore.warm_start is not None
-    np.testing.assert_allclose(cycle_time_gp(explore), cycle_time_gp(main), rtol=1e-6, atol=1e-9)
-    monkeypatch.setattr(ledger, "WARM_START_FROM", 99)
-    cold = campaign.surrogate_without_vibration_prior()
-    assert cold.warm_start is None
-    assert not np.allclose(cycle_time_gp(cold), cycle_time_gp(main), rtol=1e-6, atol=1e-9)
