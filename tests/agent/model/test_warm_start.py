@@ -72,4 +72,3 @@ def test_a_broken_record_is_refused_in_one_line(record):
     with pytest.raises(ValueError, match=broken) as caught:
         warm_start(record, 10)
     assert "\n" not in str(caught.value)
-
