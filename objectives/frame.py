@@ -419,7 +419,7 @@ def identify_frame(
         is the executed motion alone.
     start : ModalFrame, optional
         A frame fitted to most of these recordings (the same trials but the newest): step 3
-        runs from it alone, to convergence, instead of the multi-start (5–8× faster; the fit
+        runs from it alone, to convergence, instead of the multi-start (3–4× faster; the fit
         of one more trial lands where the multi-start would, to the solver's tolerance).
         Ignored unless it has ``n_modes`` modes.
     held_damping : mapping, optional
