@@ -206,6 +206,7 @@ def report(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any],
     runs = []
     missing: dict[str, int] = {}
     codes: dict[str, int] = {}
+    cpus: dict[str, int] = {}
     for task in tasks:
         cached = load_cached(args.cache, task)
         if cached is None:
@@ -213,6 +214,8 @@ def report(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any],
             continue
         code = cached.get("code", "unrecorded")
         codes[code] = codes.get(code, 0) + 1
+        cpu = cached.get("cpu", "unrecorded")
+        cpus[cpu] = cpus.get(cpu, 0) + 1
         gt = truth[task.problem.name][task.td_label]
         s = metrics.score(cached["trace"], gt["vibration"], task.td_s)
         runs.append({"task": task.key(), "problem": task.problem.name, "td": task.td_label,
@@ -221,7 +224,7 @@ def report(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any],
                      if args.cache.is_relative_to(args.out) else str(cache_path(args.cache, task))})
         cells.setdefault((task.problem.name, task.td_label), {}).setdefault(task.method, []).append(s)  # type: ignore[arg-type]
     summary = {key: {m: metrics.summarize(v) for m, v in by.items()} for key, by in cells.items()}
-    args.codes = codes
+    args.codes, args.cpus = codes, cpus
     md = _markdown(args, tasks, truth, summary, missing, errors, wall_s)
     stem = result_stem(args)
     (args.out / f"{stem}.md").write_text(md, encoding="utf-8")
@@ -276,7 +279,7 @@ def _meta(args: argparse.Namespace, tasks: list[Task], missing: dict[str, int],
             "budget": args.budget, "problems": args.problems, "tds": args.tds, "methods": args.methods,
             "tasks_planned": len(tasks), "tasks_missing": missing, "errors": len(errors),
             "this_invocation_wall_s": round(wall_s, 1), "note": args.note,
-            "code_versions": getattr(args, "codes", {})}
+            "code_versions": getattr(args, "codes", {}), "cpu_models": getattr(args, "cpus", {})}
 
 
 def _markdown(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any],
@@ -306,6 +309,9 @@ def _markdown(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any]
     if codes:
         lines.append("* Code (sha256 of agent/, adapters/, objectives/, benchmarks/ttt/ sources when the "
                      "worker started): " + ", ".join(f"{c} ({n} runs)" for c, n in codes.items()))
+    cpus = getattr(args, "cpus", {})
+    if cpus:  # another CPU rounds the last bit otherwise: its campaigns are another draw
+        lines.append("* CPU the campaigns ran on: " + ", ".join(f"{c} ({n} runs)" for c, n in cpus.items()))
     for run in getattr(args, "history", []):
         lines.append(f"* Run {run['date']}: `{run['command']}` — {run['tasks_run']} tasks, "
                      f"{run['errors']} errors, {run['wall_s'] / 60:.0f} min")

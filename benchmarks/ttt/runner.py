@@ -16,6 +16,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import platform
 import tempfile
 import threading
 import time
@@ -53,6 +54,19 @@ def code_version() -> str:
                 digest.update(path.read_bytes())
         _CODE_VERSION = digest.hexdigest()[:12]
     return _CODE_VERSION
+
+
+def cpu_model() -> str:
+    """The CPU the campaigns run on (``/proc/cpuinfo``'s model name, else ``platform``'s): the
+    same code on another CPU rounds its vector maths otherwise in the last bit, and a
+    campaign's search amplifies that, so a run elsewhere is another draw of each campaign."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace").splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
 
 
 def task_spec(task: Task) -> dict[str, Any]:
@@ -151,7 +165,7 @@ def run_task(task: Task) -> dict[str, Any]:
     code = code_version()
     try:
         trace = METHODS[task.method].run(task)
-        return {"spec": task_spec(task), "code": code, "trace": trace}
+        return {"spec": task_spec(task), "code": code, "cpu": cpu_model(), "trace": trace}
     except Exception as exc:  # a failed task is reported, the others go on
         return {"spec": task_spec(task), "error": f"{type(exc).__name__}: {exc}",
                 "traceback": traceback.format_exc(limit=8),

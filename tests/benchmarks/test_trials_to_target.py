@@ -50,6 +50,9 @@ def test_smoke_run_writes_cache_tables_and_resumes(tmp_path: Path) -> None:
     assert len(trace["trials"]) == len(trace["recs"]) == len(trace["rec_truth"]) == 6
     md = (out / "trials_to_target.md").read_text()
     assert "| method | seeds | trials to 5 % (first)" in md and "| random | 1 |" in md
+    cpu = json.loads(caches[0].read_text())["cpu"]  # where it ran: another CPU is another draw
+    assert cpu and f"* CPU the campaigns ran on: {cpu} (2 runs)" in md
+    assert data["meta"]["cpu_models"] == {cpu: 2}
     stamps = [c.stat().st_mtime_ns for c in caches]
     assert trials_to_target.main(_args(tmp_path)) == 0  # resumes: nothing re-run
     assert [c.stat().st_mtime_ns for c in caches] == stamps
