@@ -118,11 +118,12 @@ def simulated_state(config: Config, n: int, state_path: Path, seed: int = 0) -> 
     return state
 
 
-def after_the_fit_before(state: CampaignState, state_path: Path, *, full: bool) -> CampaignState:
-    """``state`` with the records a campaign holds after its fit to all its trials but the last:
-    the GPs' hyperparameters that the next fit starts from (:func:`agent.ledger.warm_start`), and
-    unless ``full`` (the next fit a full one) that fit's multi-start frame and its model choice,
-    which the fits between two full fits reuse (:func:`agent.model.priors.between_full_fits`)."""
+def after_the_fit_before(state: CampaignState, state_path: Path) -> tuple[CampaignState, CampaignState]:
+    """``state`` with the records a campaign holds after its fit to all its trials but the last,
+    for a full fit next and for a fit between two full fits: both with the GPs' hyperparameters
+    that the next fit starts from (:func:`agent.ledger.warm_start`), the second also with that
+    fit's multi-start frame and its model choice, which the fits between two full fits reuse
+    (:func:`agent.model.priors.between_full_fits`)."""
     from agent.ledger import choice_record, fit_surrogate, hyperparameter_record, physics_priors
 
     last = max(t.index for t in state.counted())
@@ -131,10 +132,9 @@ def after_the_fit_before(state: CampaignState, state_path: Path, *, full: bool) 
     priors = physics_priors(earlier, str(state_path))
     gp = fit_surrogate(earlier, str(state_path), priors=priors)
     model_fit = {**(state.model_fit or {}), "hyperparameters": hyperparameter_record(gp, m, None)}
-    if full:
-        return state.model_copy(update={"model_fit": model_fit})
     cell = {**(state.cell or {}), "frame_multistart": priors.frame_multistart}
-    return state.model_copy(update={"cell": cell, "model_fit": {**model_fit, "choice": choice_record(gp, m)}})
+    between = {"cell": cell, "model_fit": {**model_fit, "choice": choice_record(gp, m)}}
+    return state.model_copy(update={"model_fit": model_fit}), state.model_copy(update=between)
 
 
 def fitted_as_a_campaign(state_path: Path) -> TwoKernelGPR:
@@ -228,8 +228,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
     unit = _sobol(N_CANDIDATES, 0)
 
     fitted_state = load_state(path)  # with the records of its full fit (fitted_as_a_campaign)
-    full = after_the_fit_before(fitted_state, path, full=True)
-    between = after_the_fit_before(fitted_state, path, full=False)
+    full, between = after_the_fit_before(fitted_state, path)
     start = frame_start(between.cell["frame_multistart"], n)
     choice = reused_choice(between.model_fit["choice"], n)
 

@@ -25,6 +25,7 @@ import shlex
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -205,17 +206,15 @@ def report(args: argparse.Namespace, tasks: list[Task], truth: dict[str, Any],
     cells: dict[tuple[str, str], dict[str, dict[str, Any]]] = {}
     runs = []
     missing: dict[str, int] = {}
-    codes: dict[str, int] = {}
-    cpus: dict[str, int] = {}
+    codes: Counter[str] = Counter()  # the code and the CPU each cached task ran on
+    cpus: Counter[str] = Counter()
     for task in tasks:
         cached = load_cached(args.cache, task)
         if cached is None:
             missing[task.method] = missing.get(task.method, 0) + 1
             continue
-        code = cached.get("code", "unrecorded")
-        codes[code] = codes.get(code, 0) + 1
-        cpu = cached.get("cpu", "unrecorded")
-        cpus[cpu] = cpus.get(cpu, 0) + 1
+        codes[cached.get("code", "unrecorded")] += 1
+        cpus[cached.get("cpu", "unrecorded")] += 1
         gt = truth[task.problem.name][task.td_label]
         s = metrics.score(cached["trace"], gt["vibration"], task.td_s)
         runs.append({"task": task.key(), "problem": task.problem.name, "td": task.td_label,

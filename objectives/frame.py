@@ -71,10 +71,9 @@ START_DAMPINGS = (0.01, 0.04)
 # one crawl for hundreds. The best start is then polished to convergence.
 START_MAX_NFEV = 50
 # Ours: every start runs this many evaluations, then only the SCREEN_KEEP lowest in cost go on
-# to START_MAX_NFEV (the 24 starts fall into a few basins, and after 10 evaluations the best
-# basin's starts already lead: on Sobol trials of 7 cells at 4-30 trials the screened
-# multi-start found the full one's optimum every time, at a quarter of its cost; after 5
-# evaluations it missed twice).
+# to START_MAX_NFEV: the 24 starts fall into a few basins, and running all of them to 50 cost
+# four times as much for frames that change no campaign measurably (the screen and its checks:
+# benchmarks/results/method_changes.md).
 SCREEN_NFEV = 10
 SCREEN_KEEP = 4
 # Ours: samples per period in steady_state_peaks (harmonics up to 256/T, ≥ 200 Hz for T ≤ 1.28 s).

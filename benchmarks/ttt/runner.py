@@ -12,6 +12,7 @@ torch thread each), or, with a Dask scheduler address, Dask's ``concurrent.futur
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import multiprocessing
@@ -56,8 +57,10 @@ def code_version() -> str:
     return _CODE_VERSION
 
 
+@functools.cache
 def cpu_model() -> str:
-    """The CPU the campaigns run on (``/proc/cpuinfo``'s model name, else ``platform``'s): the
+    """The CPU the campaigns run on (``/proc/cpuinfo``'s model name, else ``platform``'s; read
+    once per process): the
     same code on another CPU rounds its vector maths otherwise in the last bit, and a
     campaign's search amplifies that, so a run elsewhere is another draw of each campaign."""
     try:

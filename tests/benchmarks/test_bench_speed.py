@@ -34,12 +34,12 @@ def test_the_timed_status_reads_a_state_as_a_campaign_leaves_it(tmp_path):
 def test_the_proposals_are_timed_on_the_records_of_the_fit_to_the_trials_but_the_last(tmp_path):
     n, path = FULL_FIT_UNTIL + 1, tmp_path / "S.json"
     state = simulated_state(Config(), n, path)
-    between = after_the_fit_before(state, path, full=False)
+    full, between = after_the_fit_before(state, path)
     assert state.cell is None and state.model_fit is None
     assert between.cell["frame_multistart"]["trials"] == n - 1 == between.model_fit["choice"]["trials"]
     assert frame_start(between.cell["frame_multistart"], n) is not None  # the frame fit starts from it
     assert set(reused_choice(between.model_fit["choice"], n)) == {"cycle_time", "vibration"}
-    full = after_the_fit_before(state, path, full=True)  # a full fit: no frame or choice to reuse
+    # a full fit: no frame or choice to reuse
     assert full.cell is None and "choice" not in full.model_fit
     for records in (full, between):  # the GPs start from the fit to n - 1 trials either way
         assert records.model_fit["hyperparameters"]["trials"] == n - 1
