@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from typing import Any
 
 import gpytorch
@@ -20,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import qmc
 
+from agent.forked import run_forked
 from agent.ga import GAResult, GASettings, minimize_ga
 from agent.model.search import BatchFitness, distinct_starts, multistart_lbfgsb, run_in_lockstep
 from agent.model.surrogate import INPUTS, TwoKernelGPR
@@ -40,6 +42,12 @@ CROSS_CHECK_SPACING = 0.1
 # Ours: the GA of the trade-off curve, without the Nelder-Mead hybrid (~600 one-point surrogate
 # calls per Td); the GA alone lands within a few per cent, which a curve for the eye does not show.
 TRADEOFF_GA = GASettings(stall_generations=10, hybrid=False)
+# Ours: a polish of several targets (and the curve) splits its runs over this many processes, one
+# per core of the 2-core machines the tool runs on: the runs are CPU-bound Python, which threads
+# cannot spread over cores. A constant, not the machine's core count, so that a polish gives the
+# same result on every machine (each lockstep group pools its own points, and pooled predictions
+# round differently from a group's to another's).
+POLISH_PROCESSES = 2
 
 
 @dataclass(frozen=True)
@@ -213,10 +221,12 @@ def polish_many(
 ) -> list[Polished]:
     """:func:`polish` for several required cycle times at once, one result per target.
 
-    The targets' searches run side by side (:func:`agent.model.search.run_in_lockstep`): each round, the
-    points all of them ask for are predicted in one surrogate call, each distinct point once.
-    Each result is that of :func:`polish` for its target alone, up to the last digits of the
-    predictions (batched products round differently), which a GA's ranking can amplify.
+    The targets' searches run side by side: every :data:`POLISH_PROCESSES`-th target in one
+    process (:func:`agent.forked.run_forked`), the targets of a process in one lockstep
+    (:func:`agent.model.search.run_in_lockstep`: each round, the points all of them ask for are
+    predicted in one surrogate call, each distinct point once). Each result is that of
+    :func:`polish` for its target alone, up to the last digits of the predictions (batched
+    products round differently), which a GA's ranking can amplify.
     """
     return _side_by_side(gp, [(float(td), settings, cross_check) for td in targets_s], vibration_data,
                          kappa, seed)
@@ -235,9 +245,10 @@ def polish_with_curve(
     cross_check: bool = True,
 ) -> tuple[list[Polished], list[dict[str, Any]]]:
     """:func:`polish_many` of ``targets_s`` and :func:`tradeoff_curve` of ``curve_points``, every
-    search side by side: ``quietframe polish`` (the paper's Table 2 and the curve) pays the
-    surrogate's per-call cost once per round for all of them, not once for the targets and
-    again for the curve.
+    search side by side (the targets' runs, then the curve's, dealt over the processes as in
+    :func:`polish_many`): ``quietframe polish`` (the paper's Table 2 and the curve) pays the
+    surrogate's per-call cost once per round in each process for all of its runs, not once for
+    the targets and again for the curve.
 
     Returns
     -------
@@ -252,6 +263,22 @@ def polish_with_curve(
 
 
 def _side_by_side(
+    gp: TwoKernelGPR, runs: Sequence[tuple[float, GASettings | None, bool]], vibration_data: Sequence[float],
+    kappa: float, seed: int,
+) -> list[Polished]:
+    """One :func:`polish` per ``(td_s, settings, cross_check)`` of ``runs``: every
+    :data:`POLISH_PROCESSES`-th run from the first, second, … in one lockstep each, the lockstep
+    groups in processes of their own (:func:`agent.forked.run_forked`)."""
+    groups = [list(range(first, len(runs), POLISH_PROCESSES)) for first in range(POLISH_PROCESSES)]
+    groups = [group for group in groups if group]
+    results = run_forked([partial(_in_lockstep, gp, [runs[k] for k in group], vibration_data, kappa, seed)
+                          for group in groups])
+    by_run = {k: polished for group, part in zip(groups, results, strict=True)
+              for k, polished in zip(group, part, strict=True)}
+    return [by_run[k] for k in range(len(runs))]
+
+
+def _in_lockstep(
     gp: TwoKernelGPR, runs: Sequence[tuple[float, GASettings | None, bool]], vibration_data: Sequence[float],
     kappa: float, seed: int,
 ) -> list[Polished]:

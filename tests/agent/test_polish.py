@@ -8,6 +8,11 @@ from agent.ga import GASettings
 from agent.model.surrogate import TwoKernelGPR
 from agent.polish import (
     CROSS_CHECK_TOLERANCE,
+    POLISH_PROCESSES,
+    TRADEOFF_GA,
+    _curve_targets,
+    _in_lockstep,
+    _monotone_curve,
     cross_check_search,
     polish,
     polish_many,
@@ -119,6 +124,20 @@ def test_targets_polished_side_by_side_match_one_at_a_time(fitted):
         assert both.fitness == pytest.approx(alone.fitness, abs=CROSS_CHECK_TOLERANCE)
         for name in ("v", "a", "j"):
             assert both.params[name] == pytest.approx(alone.params[name], rel=0.02)
+
+
+def test_a_polish_over_processes_is_each_process_s_lockstep_run_here_to_the_bit(fitted):
+    gp, A = fitted
+    targets, curve = polish_with_curve(gp, [0.8, 0.75, 0.3], A, curve_points=3, seed=0, cross_check=True)
+    curve_td = _curve_targets(gp, 3)
+    runs = [(0.8, None, True), (0.75, None, True), (0.3, None, True)]
+    runs += [(float(td), TRADEOFF_GA, False) for td in curve_td]
+    assert POLISH_PROCESSES == 2
+    first, second = (_in_lockstep(gp, runs[k::2], A, 0.0, 0) for k in (0, 1))
+    here = [first[0], second[0], first[1], second[1], first[2], second[2]]  # dealt in turn
+    assert targets == here[:3]
+    assert curve == _monotone_curve(curve_td, here[3:])
+    assert not targets[2].feasible and targets[2].message  # the infeasible target's message made in a child
 
 
 def test_targets_and_curve_in_one_lockstep_match_them_apart(fitted):

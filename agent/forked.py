@@ -1,0 +1,89 @@
+"""Independent jobs side by side in forked processes: one core each.
+
+A polish of several required cycle times is a dozen searches on one fitted surrogate, CPU-bound
+Python whose threads share one core under the GIL. A forked child inherits the surrogate as it
+is in memory (nothing is pickled on the way in, and a child starts in milliseconds); only each
+job's result comes back, pickled through a pipe. Where the platform cannot fork (Windows), the
+jobs run one after the other in this process, with the same results.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ForkedJobError(RuntimeError):
+    """A job's process ended without an answer (killed, or its result could not be pickled)."""
+
+
+def run_forked(jobs: Sequence[Callable[[], T]]) -> list[T]:
+    """The results of ``jobs``, in order: each but the last in a forked child process, the last
+    in this one meanwhile.
+
+    A job sees the memory of this process as it was at the fork; what it changes there stays
+    in its child. The first exception of a job (in job order) is raised here once every job
+    has ended; a child that dies without an answer raises :class:`ForkedJobError`. An exception
+    in this process (the last job's, or Ctrl-C) stops the children.
+    """
+    if len(jobs) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return [job() for job in jobs]
+    context = multiprocessing.get_context("fork")
+    children: list[tuple[multiprocessing.process.BaseProcess, Connection]] = []
+    try:
+        for job in jobs[:-1]:
+            receive, send = context.Pipe(duplex=False)
+            child = context.Process(target=_answer, args=(job, send), daemon=True)
+            child.start()
+            send.close()  # the child holds the sending end: its exit closes the pipe
+            children.append((child, receive))
+        own: tuple[str, Any] = _outcome(jobs[-1])
+        outcomes = [_collected(child, receive) for child, receive in children] + [own]
+    finally:
+        for child, receive in children:
+            if child.is_alive():
+                child.terminate()
+            child.join()
+            receive.close()
+    for kind, value in outcomes:
+        if kind == "error":
+            raise value
+    return [value for _, value in outcomes]
+
+
+def _outcome(job: Callable[[], T]) -> tuple[str, Any]:
+    """``("result", value)``, or ``("error", exception)`` for an exception (not for Ctrl-C or
+    an exit, which end the caller)."""
+    try:
+        return "result", job()
+    except Exception as exc:
+        return "error", exc
+
+
+def _answer(job: Callable[[], Any], send: Connection) -> None:
+    """The child's whole life: run ``job`` and send its outcome."""
+    outcome = _outcome(job)
+    try:
+        send.send(outcome)
+    except Exception as exc:  # the result or the exception does not pickle
+        send.send(("error", ForkedJobError(f"a forked job's {outcome[0]} could not be sent back: "
+                                           f"{type(exc).__name__}: {exc}")))
+    finally:
+        send.close()
+
+
+def _collected(child: multiprocessing.process.BaseProcess, receive: Connection) -> tuple[str, Any]:
+    """The outcome a child sent, or an error naming how it ended without one."""
+    try:
+        return receive.recv()
+    except EOFError:
+        child.join()
+        return "error", ForkedJobError(f"a forked job's process (pid {child.pid}) ended with exit code "
+                                       f"{child.exitcode} before sending its result")
+    except Exception as exc:  # what it sent does not unpickle here (an exception's own arguments)
+        return "error", ForkedJobError(f"a forked job's answer could not be read: "
+                                       f"{type(exc).__name__}: {exc}")

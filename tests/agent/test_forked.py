@@ -1,0 +1,64 @@
+"""Jobs in forked processes (agent.forked): results, errors and dead children, with real forks."""
+
+import os
+import signal
+
+import pytest
+
+from agent.forked import ForkedJobError, run_forked
+
+
+def test_each_job_but_the_last_runs_in_a_child_and_the_results_come_back_in_order():
+    parent = os.getpid()
+    pids = run_forked([os.getpid, os.getpid, os.getpid])
+    assert pids[-1] == parent
+    assert len(set(pids)) == 3  # two children of their own
+
+
+def test_a_child_sees_this_process_s_memory_and_its_changes_stay_there():
+    seen = [1, 2, 3]
+
+    def grow() -> int:
+        seen.append(4)
+        return len(seen)
+
+    assert run_forked([grow, grow]) == [4, 4]
+    assert seen == [1, 2, 3, 4]  # the last job's change only: it ran here
+
+
+def test_a_child_s_exception_is_raised_here_with_its_type_and_message():
+    def fails() -> None:
+        raise ValueError("no feasible point")
+
+    with pytest.raises(ValueError, match="no feasible point"):
+        run_forked([fails, lambda: 1])
+
+
+def test_the_first_job_s_exception_wins_and_every_job_ends_first():
+    def fails(message: str):
+        def job() -> None:
+            raise KeyError(message)
+        return job
+
+    with pytest.raises(KeyError, match="first"):
+        run_forked([lambda: 0, fails("first"), fails("second")])
+
+
+def test_a_child_that_dies_without_an_answer_is_a_one_line_error_naming_its_exit():
+    def killed() -> None:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    with pytest.raises(ForkedJobError, match=r"exit code -9 before sending its result"):
+        run_forked([killed, lambda: 1])
+    with pytest.raises(ForkedJobError, match=r"exit code 3 "):
+        run_forked([lambda: os._exit(3), lambda: 1])
+
+
+def test_a_result_that_does_not_pickle_is_an_error_not_a_hang():
+    with pytest.raises(ForkedJobError, match="could not be sent back"):
+        run_forked([lambda: (lambda: None), lambda: 1])
+
+
+def test_one_job_runs_here():
+    assert run_forked([os.getpid]) == [os.getpid()]
+    assert run_forked([]) == []
