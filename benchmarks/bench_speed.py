@@ -27,7 +27,8 @@ folder, and times, on the default physics surrogate:
   one plain-surrogate proposal (GP fit and gradient search, :mod:`benchmarks.bench_proposal`);
 * **GA** — polish of four targets (Td = 0.7, 0.75, 0.8, 0.9 s, with the L-BFGS-B cross-check)
   and the 10-point trade-off curve, all side by side (``polish_with_curve``, as
-  ``quietframe polish --target …``), on the fitted surrogate;
+  ``quietframe polish --target …``: half of the runs in a forked process), on the fitted
+  surrogate; its CPU seconds include the forked process's;
 * **status** / **status, refit** / **polish CLI** — ``quietframe status`` (on a state holding
   the stored model fit and the measured cell's record, as a campaign leaves it; and on one
   without them, where it fits the
@@ -165,6 +166,10 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+def _own_and_children_cpu_s() -> float:
+    return time.process_time() + _children_cpu_s()
+
+
 def _median_s(run: Callable[[], Any], repeats: int = REPEATS, cpu: Callable[[], float] = time.process_time,
               ) -> Timing:
     """Median wall and CPU seconds of ``repeats`` calls of ``run``."""
@@ -262,7 +267,7 @@ def time_stages(config: Config, n: int, folder: Path) -> dict[str, Timing]:
         "proposal, between": _median_s(lambda: proposal(between)),
         "proposal, exploring": _median_s(lambda: exploring(between)),
         "plain": _plain_proposal_s(n),
-        "GA": _median_s(ga, HEAVY_REPEATS),
+        "GA": _median_s(ga, HEAVY_REPEATS, cpu=_own_and_children_cpu_s),  # its forked half too
         "status": _cli_s("status", str(path)),
         "status, refit": status_refit,
         **({"polish CLI": _cli_s("polish", str(path), "--target", *map(str, TARGETS_S),
@@ -388,7 +393,7 @@ def main(argv: list[str] | None = None) -> None:
         "plain: one plain-surrogate proposal, GP fit and gradient search (bench_proposal's): "
         "the column to compare with proposal; GA: polish of "
         f"Td = {', '.join(map(str, TARGETS_S))} s (with L-BFGS-B cross-check) and the 10-point trade-off "
-        "curve side by side; "
+        "curve side by side, half of the runs in a forked process (its CPU counted); "
         "status: the command in a fresh process, on a state holding the campaign's stored "
         "leave-one-out summary; status, refit: the same on a state without it (or with one from "
         "fewer trials), where status fits the surrogate itself; "
