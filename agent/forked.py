@@ -2,9 +2,10 @@
 
 A polish of several required cycle times is a dozen searches on one fitted surrogate, CPU-bound
 Python whose threads share one core under the GIL. A forked child inherits the surrogate as it
-is in memory (nothing is pickled on the way in, and a child starts in milliseconds); only each
-job's result comes back, pickled through a pipe. Where the platform cannot fork (Windows), the
-jobs run one after the other in this process, with the same results.
+is in memory (nothing is pickled on the way in; a fork of a process with torch loaded and its
+exit cost 20–40 ms on the 2-core machine, against seconds of polish); only each job's result
+comes back, pickled through a pipe. Where the platform cannot fork (Windows), and inside a
+forked job itself, the jobs run one after the other in that process, with the same results.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+_in_forked_job = False  # set in a child: a job's own run_forked runs its jobs there, one by one
 
 
 class ForkedJobError(RuntimeError):
@@ -27,10 +29,10 @@ def run_forked(jobs: Sequence[Callable[[], T]]) -> list[T]:
 
     A job sees the memory of this process as it was at the fork; what it changes there stays
     in its child. The first exception of a job (in job order) is raised here once every job
-    has ended; a child that dies without an answer raises :class:`ForkedJobError`. An exception
-    in this process (the last job's, or Ctrl-C) stops the children.
+    has ended; a child that dies without an answer raises :class:`ForkedJobError`. Ctrl-C (or
+    an exit) in this process stops the children.
     """
-    if len(jobs) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+    if len(jobs) < 2 or _in_forked_job or "fork" not in multiprocessing.get_all_start_methods():
         return [job() for job in jobs]
     context = multiprocessing.get_context("fork")
     children: list[tuple[multiprocessing.process.BaseProcess, Connection]] = []
@@ -66,6 +68,8 @@ def _outcome(job: Callable[[], T]) -> tuple[str, Any]:
 
 def _answer(job: Callable[[], Any], send: Connection) -> None:
     """The child's whole life: run ``job`` and send its outcome."""
+    global _in_forked_job
+    _in_forked_job = True  # a daemonic process may not start processes of its own
     outcome = _outcome(job)
     try:
         send.send(outcome)

@@ -59,6 +59,15 @@ def test_a_result_that_does_not_pickle_is_an_error_not_a_hang():
         run_forked([lambda: (lambda: None), lambda: 1])
 
 
+def test_a_job_s_own_jobs_run_in_its_process_one_after_the_other():
+    def nested() -> list[int]:
+        return run_forked([os.getpid, os.getpid])
+
+    inner, here = run_forked([nested, nested])
+    assert len(set(inner)) == 1 and inner[0] != os.getpid()  # both in the child, none forked again
+    assert len(set(here)) == 2 and here[-1] == os.getpid()  # this process still forks
+
+
 def test_one_job_runs_here():
     assert run_forked([os.getpid]) == [os.getpid()]
     assert run_forked([]) == []
