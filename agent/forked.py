@@ -11,6 +11,7 @@ forked job itself, the jobs run one after the other in that process, with the sa
 from __future__ import annotations
 
 import multiprocessing
+import signal
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import Any, TypeVar
@@ -70,6 +71,9 @@ def _answer(job: Callable[[], Any], send: Connection) -> None:
     """The child's whole life: run ``job`` and send its outcome."""
     global _in_forked_job
     _in_forked_job = True  # a daemonic process may not start processes of its own
+    # Ctrl-C reaches the whole process group: the parent stops its children itself (SIGTERM,
+    # run_forked's finally), so a child must not print a KeyboardInterrupt traceback of its own.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     outcome = _outcome(job)
     try:
         send.send(outcome)

@@ -20,6 +20,9 @@ from numpy.typing import ArrayLike, NDArray
 
 BatchFitness = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 T = TypeVar("T")
+# Ours: run_in_lockstep's caller wakes this often while its tasks run, to see a Ctrl-C (a signal
+# that the OS hands to a task's thread leaves a plain join asleep until that task ends).
+JOIN_POLL_S = 0.1
 
 
 def distinct_starts(pop: NDArray, order: NDArray, n: int, min_distance: float = 0.05,
@@ -106,6 +109,10 @@ def multistart_lbfgsb(
     return lo + best_u * width, best_f
 
 
+class LockstepStopped(RuntimeError):
+    """Raised by a task's ``request`` once :func:`run_in_lockstep`'s caller was interrupted."""
+
+
 class _Lockstep:
     """Pools the points of tasks in threads: a round ends when every running task waits.
 
@@ -123,6 +130,7 @@ class _Lockstep:
         self.asked: dict[int, NDArray[np.float64]] = {}
         self.answers: dict[int, NDArray[np.float64]] = {}
         self.error: BaseException | None = None  # the fitness's: answers no task, raised to the caller
+        self.stopped = False  # the caller was interrupted: every request raises from now on
         self.lock = threading.Lock()
         self.tasks = [threading.Condition(self.lock) for _ in range(n_tasks)]
 
@@ -146,13 +154,24 @@ class _Lockstep:
 
     def request(self, task: int, points: NDArray[np.float64]) -> NDArray[np.float64]:
         with self.lock:
+            if self.stopped:
+                raise LockstepStopped("the searches were stopped")
             self.asked[task] = np.atleast_2d(points)
             self._evaluate_if_round_complete()
-            while task not in self.answers and self.error is None:
+            while task not in self.answers and self.error is None and not self.stopped:
                 self.tasks[task].wait()
             if self.error is not None:
                 raise RuntimeError("the pooled fitness evaluation failed")
+            if self.stopped:
+                raise LockstepStopped("the searches were stopped")
             return self.answers.pop(task)
+
+    def stop(self) -> None:
+        """End every task at its next request (or now, where it waits for one)."""
+        with self.lock:
+            self.stopped = True
+            for waiting in self.tasks:
+                waiting.notify()
 
     def finished(self) -> None:
         with self.lock:
@@ -176,7 +195,8 @@ def run_in_lockstep(fitness: BatchFitness, tasks: Sequence[Callable[[BatchFitnes
     -------
     list
         The tasks' results, in order. The first exception of a task (or of ``fitness``) is
-        raised after every task has ended.
+        raised after every task has ended. An interruption of the caller (Ctrl-C) ends every
+        task at its next request (:class:`LockstepStopped`) and is raised once they all have.
     """
     pool = _Lockstep(fitness, len(tasks))
     results: list[T | None] = [None] * len(tasks)
@@ -196,8 +216,17 @@ def run_in_lockstep(fitness: BatchFitness, tasks: Sequence[Callable[[BatchFitnes
     threads = [threading.Thread(target=work, args=(k, task), daemon=True) for k, task in enumerate(tasks)]
     for thread in threads:
         thread.start()
-    for thread in threads:
-        thread.join()
+    try:
+        for thread in threads:
+            while thread.is_alive():  # a join with a timeout wakes for Ctrl-C; a plain one may not
+                thread.join(JOIN_POLL_S)
+    except BaseException:
+        # Ctrl-C in the caller's thread: the tasks end at their next request, before the
+        # interpreter may shut down under them (threads left inside torch abort the process).
+        pool.stop()
+        for thread in threads:
+            thread.join()
+        raise
     if pool.error is not None:
         raise pool.error
     if errors:

@@ -84,3 +84,46 @@ def test_polish_confirm_runs_the_optimum_on_the_adapter(finished, tmp_path, caps
     assert main(["status", str(copy), "--json"]) == 0
     ledger = json.loads(capsys.readouterr().out)["trials"]
     assert len(ledger) == 7 and ledger[-1]["kind"] == "confirm" and ledger[-1]["predicted"]["td_s"] == 0.8
+
+
+def _group_size(pgid: int) -> int:
+    """Processes in process group ``pgid`` (from /proc)."""
+    from pathlib import Path
+
+    count = 0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        count += int(fields[2]) == pgid  # the fields after the command: state, ppid, pgrp
+    return count
+
+
+def test_ctrl_c_during_a_polish_ends_it_and_its_forked_half_in_one_line(finished):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    _cfg, state = finished
+    command = [sys.executable, "-c", "import sys; from agent.cli import main; sys.exit(main())",
+               "polish", str(state), "--target", "0.7", "0.75", "0.8", "0.9"]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True,  # its own group, which the Ctrl-C below goes to
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 240  # start-up and the fit, on a busy machine
+        while _group_size(proc.pid) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)  # until the polish has forked its second process
+        assert proc.poll() is None and _group_size(proc.pid) >= 2, "the polish never forked"
+        os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole group
+        _out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130
+    assert err.decode().strip() == "quietframe: interrupted"  # no traceback, no abort
+    assert _group_size(proc.pid) == 0
+

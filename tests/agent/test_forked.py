@@ -68,6 +68,14 @@ def test_a_job_s_own_jobs_run_in_its_process_one_after_the_other():
     assert len(set(here)) == 2 and here[-1] == os.getpid()  # this process still forks
 
 
+def test_a_child_ignores_ctrl_c_which_the_parent_handles_for_the_whole_group():
+    def interrupted() -> str:
+        os.kill(os.getpid(), signal.SIGINT)  # as a Ctrl-C sends it to every process of the group
+        return "finished"
+
+    assert run_forked([interrupted, lambda: "here"]) == ["finished", "here"]
+
+
 def test_one_job_runs_here():
     assert run_forked([os.getpid]) == [os.getpid()]
     assert run_forked([]) == []

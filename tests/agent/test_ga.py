@@ -183,3 +183,25 @@ def test_lockstep_raises_the_first_error_after_every_task_ends():
     with pytest.raises(ZeroDivisionError, match="surrogate failed"):
         run_in_lockstep(failing_fitness, [fine, fine])
     assert run_in_lockstep(hartmann3, []) == []
+
+
+def test_ctrl_c_in_the_caller_ends_every_task_before_it_is_raised():
+    import _thread
+    import threading
+
+    asked = threading.Event()
+    ended: list[str] = []
+
+    def forever(request):
+        try:
+            while True:  # a search that would run for ever
+                request(np.full((1, 3), 0.5))
+                asked.set()
+        finally:
+            ended.append(threading.current_thread().name)
+
+    threading.Thread(target=lambda: asked.wait() and _thread.interrupt_main(), daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        run_in_lockstep(hartmann3, [forever, forever, forever])
+    assert len(ended) == 3  # each task left at its next request, none still running
+
