@@ -9,6 +9,7 @@ paid once for all of them.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import threading
@@ -214,18 +215,23 @@ def run_in_lockstep(fitness: BatchFitness, tasks: Sequence[Callable[[BatchFitnes
                 errors.append(exc)
 
     threads = [threading.Thread(target=work, args=(k, task), daemon=True) for k, task in enumerate(tasks)]
-    for thread in threads:
-        thread.start()
+    starting: list[threading.Thread] = []
     try:
+        for thread in threads:
+            starting.append(thread)  # before start(): a Ctrl-C can land inside it, the thread running
+            thread.start()
         for thread in threads:
             while thread.is_alive():  # a join with a timeout wakes for Ctrl-C; a plain one may not
                 thread.join(JOIN_POLL_S)
     except BaseException:
-        # Ctrl-C in the caller's thread: the tasks end at their next request, before the
-        # interpreter may shut down under them (threads left inside torch abort the process).
+        # Ctrl-C in the caller's thread, while it starts the tasks or waits for them: the
+        # started ones end at their next request (the others never run), before the interpreter
+        # may shut down under them (threads left inside torch abort the process).
         pool.stop()
-        for thread in threads:
-            thread.join()
+        for thread in starting:
+            # RuntimeError: its start() was interrupted before it ran; it ends at its first request.
+            with contextlib.suppress(RuntimeError):
+                thread.join()
         raise
     if pool.error is not None:
         raise pool.error

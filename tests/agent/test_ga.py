@@ -189,19 +189,21 @@ def test_ctrl_c_in_the_caller_ends_every_task_before_it_is_raised():
     import _thread
     import threading
 
-    asked = threading.Event()
-    ended: list[str] = []
+    running: set[str] = set()
 
-    def forever(request):
+    def forever(request, interrupt: bool = False):
+        running.add(threading.current_thread().name)
         try:
+            if interrupt:  # Ctrl-C while the caller may still be starting the other tasks
+                _thread.interrupt_main()
             while True:  # a search that would run for ever
                 request(np.full((1, 3), 0.5))
-                asked.set()
         finally:
-            ended.append(threading.current_thread().name)
+            running.discard(threading.current_thread().name)
 
-    threading.Thread(target=lambda: asked.wait() and _thread.interrupt_main(), daemon=True).start()
-    with pytest.raises(KeyboardInterrupt):
-        run_in_lockstep(hartmann3, [forever, forever, forever])
-    assert len(ended) == 3  # each task left at its next request, none still running
-
+    for first in (0, 2):  # the interrupting task first (the others not started yet) or last
+        tasks = [forever, forever, forever]
+        tasks[first] = lambda request: forever(request, interrupt=True)
+        with pytest.raises(KeyboardInterrupt):
+            run_in_lockstep(hartmann3, tasks)
+        assert not running  # every task that ran has left, none still running
