@@ -187,6 +187,7 @@ def test_lockstep_raises_the_first_error_after_every_task_ends():
 
 def test_ctrl_c_in_the_caller_ends_every_task_before_it_is_raised():
     import _thread
+    import signal
     import threading
 
     running: set[str] = set()
@@ -201,9 +202,15 @@ def test_ctrl_c_in_the_caller_ends_every_task_before_it_is_raised():
         finally:
             running.discard(threading.current_thread().name)
 
-    for first in (0, 2):  # the interrupting task first (the others not started yet) or last
-        tasks = [forever, forever, forever]
-        tasks[first] = lambda request: forever(request, interrupt=True)
-        with pytest.raises(KeyboardInterrupt):
-            run_in_lockstep(hartmann3, tasks)
-        assert not running  # every task that ran has left, none still running
+    # interrupt_main acts only where SIGINT has Python's handler: a process started in the
+    # background (as a CI job may be) inherits SIGINT ignored.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        for first in (0, 2):  # the interrupting task first (the others not started yet) or last
+            tasks = [forever, forever, forever]
+            tasks[first] = lambda request: forever(request, interrupt=True)
+            with pytest.raises(KeyboardInterrupt):
+                run_in_lockstep(hartmann3, tasks)
+            assert not running  # every task that ran has left, none still running
+    finally:
+        signal.signal(signal.SIGINT, previous)
