@@ -36,6 +36,8 @@ from benchmarks.ttt.methods import METHODS, Task
 from benchmarks.ttt.problems import TD_QUANTILES, Problem, all_problems, targets, truth_is_current
 from benchmarks.ttt.runner import (
     cache_path,
+    code_version,
+    cpu_model,
     executor,
     load_cached,
     run_all,
@@ -69,6 +71,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--cache", type=Path, default=RESULTS / "cache", help="per-task result files")
     p.add_argument("--out", type=Path, default=RESULTS, help="where the tables and ground truth go")
     p.add_argument("--report-only", action="store_true", help="no new runs: tables from the cache")
+    p.add_argument("--rerun-stale", action="store_true",
+                   help="rerun cached tasks that other code or another CPU made (default: reuse them; "
+                        "the tables' header counts both)")
     p.add_argument("--note", default="", help="free text for the results header (what was cut, why)")
     p.add_argument("--tag", default="", help="suffix of the result files, e.g. a tuning run's name")
     args = p.parse_args(argv)
@@ -148,11 +153,20 @@ def plan(args: argparse.Namespace, problems: dict[str, Problem],
     return tasks
 
 
+def _to_run(cached: dict[str, Any] | None, rerun_stale: bool) -> bool:
+    """Whether a task runs: nothing cached, or (``rerun_stale``) its result made by other code
+    (:func:`~benchmarks.ttt.runner.code_version`) or on another CPU
+    (:func:`~benchmarks.ttt.runner.cpu_model`: a campaign there is another draw)."""
+    if cached is None:
+        return True
+    return rerun_stale and (cached.get("code") != code_version() or cached.get("cpu") != cpu_model())
+
+
 def run_tasks(args: argparse.Namespace, tasks: list[Task], console: Any) -> tuple[int, list[dict[str, Any]]]:
     """Run the tasks not in the cache, with a progress bar; returns how many ran and the errors."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    todo = [t for t in tasks if load_cached(args.cache, t) is None]
+    todo = [t for t in tasks if _to_run(load_cached(args.cache, t), args.rerun_stale)]
     console.print(f"{len(tasks)} tasks, {len(tasks) - len(todo)} cached, {len(todo)} to run "
                   f"on {'dask ' + args.dask_scheduler if args.dask_scheduler else f'{args.workers} workers'}")
     if not todo:

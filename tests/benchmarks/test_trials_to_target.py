@@ -58,6 +58,23 @@ def test_smoke_run_writes_cache_tables_and_resumes(tmp_path: Path) -> None:
     assert [c.stat().st_mtime_ns for c in caches] == stamps
 
 
+def test_a_cached_result_of_other_code_is_rerun_only_when_asked(tmp_path: Path) -> None:
+    (tmp_path / "out").mkdir()
+    if RECORDED_TRUTH.exists():
+        shutil.copy(RECORDED_TRUTH, tmp_path / "out" / "ground_truth.json")
+    assert trials_to_target.main(_args(tmp_path)) == 0
+    stale, kept = sorted((tmp_path / "cache").rglob("*.json"))
+    data = json.loads(stale.read_text())
+    current = data["code"]
+    stale.write_text(json.dumps({**data, "code": "0" * 12}))  # as if another version had made it
+    stamps = [stale.stat().st_mtime_ns, kept.stat().st_mtime_ns]
+    assert trials_to_target.main(_args(tmp_path)) == 0  # the default: reused
+    assert [stale.stat().st_mtime_ns, kept.stat().st_mtime_ns] == stamps
+    assert trials_to_target.main([*_args(tmp_path), "--rerun-stale"]) == 0
+    assert json.loads(stale.read_text())["code"] == current  # rerun by this code
+    assert kept.stat().st_mtime_ns == stamps[1]  # current already: not rerun
+
+
 def test_score_counts_first_and_stays_and_infeasible() -> None:
     td, best = 0.6, 1.0
     truth = [[0.61, 0.9], [0.59, 1.2], [0.59, 1.04], [0.59, 1.2], [0.59, 1.03]]
