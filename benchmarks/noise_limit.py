@@ -142,23 +142,25 @@ def measure(problem_name: str, caches: Sequence[Path], n_trials: int, tds: Seque
     out: dict[str, list[dict[str, Any]]] = {}
     for td in tds:
         optimum = truth[td]
-        points = [("true optimum", [optimum["params"][k] for k in INPUTS])]
+        points: list[tuple[str, str | None, list[float]]] = [
+            ("true optimum", None, [optimum["params"][k] for k in INPUTS])]
         for method in methods:
             prefix = f"{method} " if len(methods) > 1 else ""
-            points += [(f"{prefix}seed {seed}", x)
+            points += [(f"{prefix}seed {seed}", method, x)
                        for seed, x in final_recommendations(caches, problem_name, td, method)]
         rows = []
-        for label, x in points:
+        for label, method, x in points:
             measured = [trial_features(cell.run_trial(MotionParams(*x), repeats=4)).mean["vibration"]
                         for _ in range(n_trials)]
+            median = float(np.median(measured))
             true_t, true_a = cell.true_features(x)
             predicted, formula, free = noise_predicted_index(cell, clean, x, rng)
-            rows.append({"point": label, "params": [float(v) for v in x],
-                         "measured": float(np.median(measured)), "true": float(true_a),
+            rows.append({"point": label, "method": method, "params": [float(v) for v in x],
+                         "measured": median, "true": float(true_a),
                          "trial_sd": float(np.std(measured, ddof=1)) if n_trials > 1 else float("nan"),
                          "excess": float(true_a / optimum["vibration"] - 1), "cycle_time_s": float(true_t),
                          "noise_predicted": predicted, "noise_formula": formula, "noise_free": free,
-                         "debiased": float(np.median(measured)) * free / predicted})
+                         "debiased": median * free / predicted})
         out[td] = sorted(rows, key=lambda r: r["measured"])
     return out
 
@@ -172,13 +174,13 @@ def _ranked_below_optimum(rows: list[dict[str, Any]], key: str) -> tuple[int, fl
 
 
 def _per_method(rows: list[dict[str, Any]]) -> list[str]:
-    """Per method (the points' label before `` seed``, where there are several): the median true
-    excess of its recommendations and the median of their measured index above the true optimum's."""
-    measured_optimum = next(r["measured"] for r in rows if r["point"] == "true optimum")
-    methods = sorted({r["point"].rsplit(" seed ", 1)[0] for r in rows if " seed " in r["point"]})
+    """Per method, where the rows hold several: the median true excess of its recommendations and
+    the median of their measured index above the true optimum's."""
+    measured_optimum = next(r["measured"] for r in rows if r["method"] is None)
+    methods = sorted({r["method"] for r in rows if r["method"] is not None})
     lines = []
-    for method in methods:
-        own = [r for r in rows if r["point"].startswith(f"{method} seed ")]
+    for method in methods if len(methods) > 1 else []:
+        own = [r for r in rows if r["method"] == method]
         true = 100 * float(np.median([r["excess"] for r in own]))
         read = 100 * float(np.median([r["measured"] / measured_optimum - 1 for r in own]))
         lines.append(f"{method}: median true excess {true:.2f} %, measured {read:+.2f} % against the "
