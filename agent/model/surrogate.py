@@ -45,10 +45,8 @@ from botorch.models import ModelListGP, SingleTaskGP
 from botorch.models.model import Model
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
-from botorch.posteriors import GPyTorchPosterior, Posterior, TransformedPosterior
-from gpytorch.distributions import MultitaskMultivariateNormal, MultivariateNormal
+from botorch.posteriors import Posterior, TransformedPosterior
 from gpytorch.mlls import ExactMarginalLogLikelihood
-from linear_operator.operators import DiagLinearOperator
 from numpy.typing import ArrayLike, NDArray
 
 from agent.model.kernels import TwoScaleRBFKernel
@@ -339,7 +337,9 @@ class SurrogateModel(Model):
 
         Returns
         -------
-        GPyTorchPosterior or TransformedPosterior
+        Posterior
+            An :class:`~agent.model.posterior.IndependentNormalPosterior` for ``q = 1``, else the
+            GPs' joint ``GPyTorchPosterior``; wrapped in a ``TransformedPosterior`` with a prior.
             ``mean`` of shape ``batch... x q x 2`` (s, m/s²), latent function (no noise);
             with a cycle-time prior, the GP's posterior shifted by ``T_model(x)`` in column 0
             (a deterministic shift: variances and sample spreads are unchanged); with a
@@ -358,25 +358,20 @@ class SurrogateModel(Model):
 
     def _latent_posterior(self, raw: torch.Tensor) -> Posterior:
         """The GPs' latent posterior at raw ``batch... x q x 3``; for ``q = 1`` (rows
-        independent, covariance diagonal) from :meth:`latent_moments`, the numbers of
-        ``ModelListGP.posterior`` without its per-call machinery: an
-        :class:`~agent.model.posterior.IndependentNormalPosterior` where no gradient is asked
-        for (the gradient-free search, the same draws bit for bit), else gpytorch's
-        distribution type (the same draws; its gradient goes through the Cholesky root, which
-        rounds differently); joint (``q > 1``) from the GPs."""
+        independent, covariance diagonal) an :class:`~agent.model.posterior.
+        IndependentNormalPosterior` of :meth:`latent_moments`: the draws of
+        ``ModelListGP.posterior`` bit for bit, without its per-call machinery, and with
+        autograd's gradient of ``μ + σ·ε`` for the gradient search (gpytorch's distribution
+        reached the same draws through a Cholesky root, whose gradient rounds differently and
+        cost ≈ 40 % of each evaluation); joint (``q > 1``) from the GPs."""
         if raw.shape[-2] != 1:
             return self.gps.posterior(raw)
         mean, var = self.latent_moments(raw.reshape(-1, len(INPUTS)))  # (m, 2) each
         # Rounding leaves a variance a hair below 0 at a training point of a near-noiseless GP;
         # the floor keeps the draws' σ = √var (and its gradient) finite.
         var = var.clamp_min(MIN_VARIANCE)
-        batch = raw.shape[:-1]  # batch... x 1
-        if not (torch.is_grad_enabled() and raw.requires_grad):
-            shape = (*batch, len(OUTPUTS))
-            return IndependentNormalPosterior(mean.reshape(shape), var.reshape(shape))
-        mvns = [MultivariateNormal(mean[:, k].reshape(batch), DiagLinearOperator(var[:, k].reshape(batch)))
-                for k in range(len(OUTPUTS))]
-        return GPyTorchPosterior(MultitaskMultivariateNormal.from_independent_mvns(mvns))
+        shape = (*raw.shape[:-1], len(OUTPUTS))  # batch... x 1 x 2
+        return IndependentNormalPosterior(mean.reshape(shape), var.reshape(shape))
 
     def latent_moments(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Both GPs' latent mean and variance at raw points ``raw`` (m, 3): (m, 2) each, the

@@ -35,22 +35,52 @@ def test_draws_are_gpytorchs_to_the_bit() -> None:
     assert ours.rsample(torch.Size([7])).shape == (7, 40, 1, 2)
 
 
-def test_a_gradient_free_acquisition_gives_the_gradient_paths_values_to_the_bit() -> None:
-    """The log-EI of a fitted surrogate with both priors at 50 points alone: through
-    IndependentNormalPosterior (no gradient asked for) and through gpytorch's distribution
-    (inputs that ask for a gradient), the same numbers."""
+def _surrogate() -> TwoKernelGPR:
     X, Y = data(12, seed=2)
-    gp = TwoKernelGPR(BOX, cycle_time_prior=CycleTimePrior(stroke_mm=457.08, dwell_s=0.05),
-                      vibration_prior=lambda X: 1.0 + np.asarray(X)[..., 0] / 1000.0,
-                      keep_priors={"cycle_time": True, "vibration": True}).fit(X, Y, np.tile(SEM**2, (12, 1)))
-    acquisition = build_acquisition(gp, float(np.median(Y[:, 0])), seed=4).function
-    unit = torch.rand(50, 1, 3, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+    return TwoKernelGPR(BOX, cycle_time_prior=CycleTimePrior(stroke_mm=457.08, dwell_s=0.05),
+                        keep_priors={"cycle_time": True}).fit(X, Y, np.tile(SEM**2, (12, 1)))
+
+
+def test_the_gradient_search_gets_gpytorchs_values_and_their_gradient() -> None:
+    """The log-EI of a fitted surrogate (cycle-time prior: differentiable) at 50 points alone,
+    through IndependentNormalPosterior with and without a gradient asked for, and through
+    gpytorch's distribution (what the gradient search used before): the same values bit for
+    bit, and autograd's input gradient equal to gpytorch's to rounding — and to the central
+    difference of the values, so neither is wrong the same way."""
+    gp = _surrogate()
+    acquisition = build_acquisition(gp, float(np.median(gp.Y_train_[:, 0])), seed=4).function
+    unit = torch.rand(50, 1, 3, generator=torch.Generator().manual_seed(5), dtype=torch.float64) * 0.9 + 0.05
     with torch.no_grad():
         fast = acquisition(unit)
-    assert isinstance(gp.model_._latent_posterior(gp.model_.lo + unit * gp.model_.span),
+    ours = unit.clone().requires_grad_(True)
+    values = acquisition(ours)
+    assert isinstance(gp.model_._latent_posterior(gp.model_.lo + ours * gp.model_.span),
                       IndependentNormalPosterior)
-    through_gpytorch = acquisition(unit.clone().requires_grad_(True)).detach()
-    assert torch.equal(fast, through_gpytorch)
+    assert torch.equal(fast, values.detach())
+    (gradient,) = torch.autograd.grad(values.sum(), ours)
+
+    model = gp.model_
+    latent = model._latent_posterior
+
+    def through_gpytorch(raw: torch.Tensor) -> GPyTorchPosterior:
+        post = latent(raw)
+        return _gpytorch_posterior(post.mean, post.variance)
+
+    model._latent_posterior = through_gpytorch  # type: ignore[method-assign]
+    try:
+        theirs = unit.clone().requires_grad_(True)
+        their_values = acquisition(theirs)
+        (their_gradient,) = torch.autograd.grad(their_values.sum(), theirs)
+    finally:
+        del model._latent_posterior
+    assert torch.equal(their_values.detach(), fast)
+    assert torch.isfinite(gradient).all() and gradient.abs().max() > 0
+    torch.testing.assert_close(gradient, their_gradient, rtol=1e-9, atol=1e-12)
+    step = 1e-6
+    with torch.no_grad():
+        central = torch.stack([(acquisition(unit + step * e) - acquisition(unit - step * e)) / (2 * step)
+                               for e in torch.eye(3, dtype=torch.float64)], -1)
+    torch.testing.assert_close(gradient.squeeze(1), central, rtol=1e-4, atol=1e-6)
 
 
 def test_a_mean_and_variance_of_other_shapes_are_refused() -> None:
