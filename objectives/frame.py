@@ -32,6 +32,7 @@ import hashlib
 import itertools
 import math
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -680,6 +681,7 @@ def steady_state_peaks(
     z_gain: float = 0.0,
     amplitude_law: tuple[int, AmplitudeLaw] | None = None,
     noise: tuple[float, float] | None = None,
+    threads: int = 1,
 ) -> NDArray[np.float64]:
     """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
     platform Y acceleration (plus ``z_gain`` times the Z one), for rows X (n, 3) of (v, a, j).
@@ -728,6 +730,10 @@ def steady_state_peaks(
         ``(rms, fs_hz)``: the frame IMU's noise RMS (m/s²) at its output rate (Hz); the peak is
         then the one the sensor reads through that noise in expectation (docs/method.md §9.9).
         None: the response's own peak.
+    threads : int
+        The rows go in chunks of :data:`CHUNK_ROWS`; with more than one, up to this many are
+        computed at once in threads (the FFTs and compiled loops release the GIL): the same
+        chunks, so the same numbers. 1: in this thread.
 
     Returns
     -------
@@ -746,8 +752,11 @@ def steady_state_peaks(
     if amplitude_law is not None and not (n_cycles is not None and 0 <= amplitude_law[0] < len(frame.modes)):
         raise ValueError(f"amplitude_law needs n_cycles and one of the frame's {len(frame.modes)} modes, got "
                          f"mode {amplitude_law[0]}, n_cycles {n_cycles}")
+    if isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1:
+        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
     out = np.empty(rows.shape[0])
-    for lo in range(0, rows.shape[0], CHUNK_ROWS):
+
+    def chunk(lo: int) -> None:
         acc, period = _one_period(path, rows[lo : lo + CHUNK_ROWS], dwell_s, n_samples)
         if n_cycles is None:
             n_fft = np.full(len(period), n_samples)
@@ -760,11 +769,19 @@ def steady_state_peaks(
                               for n in n_fft])
             out[lo : lo + len(period)] = _backbone_peaks(u, period, n_fft, n_cycles, frame, lowpass_hz,
                                                          profile, *amplitude_law, noise)
-            continue
+            return
         for size in np.unique(n_fft):  # rows of equal FFT length at once
             same = n_fft == size
             response = _response(u[same], period[same], int(size), n_cycles or 1, frame, lowpass_hz, profile)
             out[lo + np.flatnonzero(same)] = _peaks(response, period[same], n_samples, noise)
+
+    starts = range(0, rows.shape[0], CHUNK_ROWS)
+    if threads == 1 or len(starts) == 1:
+        for lo in starts:
+            chunk(lo)
+    else:  # the same chunks, so the same arrays and numbers, whichever thread computes each
+        with ThreadPoolExecutor(min(threads, len(starts))) as pool:
+            list(pool.map(chunk, starts))
     return out
 
 

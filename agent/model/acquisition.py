@@ -55,6 +55,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.stats import qmc
 from torch import Tensor
 
+from agent.model.priors import phi_threads
 from agent.model.search import BatchFitness, distinct_starts, nelder_mead_polish, run_in_lockstep
 from agent.model.surrogate import DTYPE, INPUTS, TwoKernelGPR, torch_threads
 from objectives.fitness import fused_fitness, vibration_range
@@ -269,7 +270,8 @@ def _gradient_free_search(
     def value(u: NDArray[np.float64]) -> NDArray[np.float64]:
         return log_ei_of_unit(acquisition, np.clip(u, 0.0, 1.0))
 
-    values = value(unit)
+    with phi_threads():  # the candidates' φ over the cores: the same numbers, sooner
+        values = value(unit)
     order = np.argsort(-values, kind="stable")
 
     def refine(i: int) -> Callable[[BatchFitness], tuple[float, NDArray[np.float64]]]:

@@ -32,7 +32,10 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Callable, Mapping, Sequence
+import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, replace
 from typing import Any, TypeVar
 
@@ -89,6 +92,25 @@ NOISE_REPEATS = 40
 # leave it no input, and noise over that little input reads as a sharp peak (the noisy cell:
 # ζ 0.002 where the frame has 0.025).
 DAMPING_AT_BOUND = 0.01
+
+
+# The threads φ may use where the caller asks for it (phi_threads): one per core, up to two.
+PHI_THREADS = min(2, os.cpu_count() or 1)
+_phi_threads: ContextVar[int] = ContextVar("phi_threads", default=1)
+
+
+@contextmanager
+def phi_threads(n: int = PHI_THREADS) -> Iterator[None]:
+    """In the block (this thread only; threads it starts do not inherit it), a
+    :class:`VibrationPrior` computes the row chunks of a call in up to ``n`` threads
+    (:func:`objectives.frame.steady_state_peaks`' ``threads``: the same numbers). For a caller
+    that has the machine to itself (a proposal's candidates), not for work already spread over
+    the cores (the polish's forked half)."""
+    token = _phi_threads.set(max(1, int(n)))
+    try:
+        yield
+    finally:
+        _phi_threads.reset(token)
 
 
 # Ours: the measured cell replaces a configured quantity only where the two disagree by more
@@ -488,7 +510,8 @@ class VibrationPrior:
         peaks = steady_state_peaks(self.path, unique, self.dwell_s, self.frame, n_cycles=self.n_cycles,
                                    lowpass_hz=self.lowpass_hz, profile=self.profile, z_gain=self.z_gain,
                                    amplitude_law=None if self.amplitude_law is None
-                                   else (self.law_mode, self.amplitude_law), noise=self.sensor_noise)
+                                   else (self.law_mode, self.amplitude_law), noise=self.sensor_noise,
+                                   threads=_phi_threads.get())
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
 
     def noise_free(self) -> VibrationPrior:

@@ -589,6 +589,8 @@ def test_identify_refuses_bad_input(robot, frame, kwargs, match):
         ([[2000.0, 5e4, 1e6]], {"lowpass_hz": -5.0}, "lowpass_hz"),
         ([[2000.0, 5e4, 1e6]], {"noise": (-0.1, 200.0)}, "noise"),
         ([[2000.0, 5e4, 1e6]], {"noise": (0.1, 0.0)}, "noise"),
+        ([[2000.0, 5e4, 1e6]], {"threads": 0}, "threads"),
+        ([[2000.0, 5e4, 1e6]], {"threads": 1.5}, "threads"),
     ],
 )
 def test_steady_state_peaks_refuses_bad_input(X, kwargs, match):

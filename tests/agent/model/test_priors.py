@@ -239,3 +239,49 @@ def test_between_full_fits_the_frame_fit_starts_from_the_multistart_and_lands_wh
     fitted = [prior.vibration.frame.parameters() for prior in (earlier, between, full)]
     assert not np.allclose(fitted[0], fitted[2], rtol=1e-4)  # the n-th trial moves the frame
     np.testing.assert_allclose(fitted[1], fitted[2], rtol=1e-5)  # and the started fit follows it
+
+
+@pytest.mark.parametrize("variant", ["burst", "profile", "noise", "law"])
+def test_phi_over_threads_gives_the_same_numbers(variant: str) -> None:
+    """A proposal's candidates' φ in two threads (``phi_threads``): the same chunks of rows, so
+    no bit changes, also where a row's last bits depend on its batch (the profile's and the
+    amplitude law's products); one chunk, and threads started inside the block, stay in one
+    thread."""
+    import threading
+
+    import objectives.frame as frame_module
+    from agent.model.priors import VibrationPrior, phi_threads
+    from objectives.backbone import AmplitudeLaw
+    from objectives.cell_fit import ProfileFilter
+    from objectives.frame import CHUNK_ROWS, FrameMode, ModalFrame
+    from objectives.path import DoorPath
+
+    options = {"burst": {}, "profile": {"profile": ProfileFilter(0.03, 15.0, 0.7)},
+               "noise": {"sensor_noise": (0.05, 1000.0)},
+               "law": {"amplitude_law": AmplitudeLaw((0.05, 1.5), (7.6, 6.6), (0.03, 0.03), -0.7, -15.0, 40)}}
+    frame = ModalFrame((FrameMode(7.6, 0.02, 0.01), FrameMode(21.0, 0.03, 0.004)))
+    prior = VibrationPrior(DoorPath(), 0.05, frame, 0.05, 4, 44.8, z_gain=0.1, **options[variant])
+    rng = np.random.default_rng(7)
+    X = np.array([1000.0, 20000.0, 5e5]) + rng.random((2 * CHUNK_ROWS + 37, 3)) * [2000.0, 6e4, 2e6]
+    alone = prior(X)
+    callers: list[int] = []
+    one_period = frame_module._one_period
+
+    def counted(*args: object) -> object:
+        callers.append(threading.get_ident())
+        return one_period(*args)
+
+    frame_module._one_period = counted  # type: ignore[assignment]
+    try:
+        with phi_threads(2):
+            split = prior(X)
+            assert len(callers) == 3 and len(set(callers)) == 2
+            callers.clear()
+            prior(X[:CHUNK_ROWS])
+            inside = threading.Thread(target=prior, args=(X,))
+            inside.start()
+            inside.join()
+            assert len(callers) == 4 and len(set(callers)) == 2  # the short call, then the thread's
+    finally:
+        frame_module._one_period = one_period
+    assert np.array_equal(split, alone)
