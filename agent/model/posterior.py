@@ -8,6 +8,9 @@ block-diagonal lazy covariance, its Cholesky root (``√σ²`` per 1×1 block) a
 step. :class:`IndependentNormalPosterior` does the arithmetic alone, to the same numbers bit for
 bit (``tests/agent/model/test_posterior.py``): a correctly rounded square root, one product, one
 sum, and the base samples in the layout BoTorch's samplers give a ``batch... x 1 x m`` posterior.
+Its input gradient is autograd's through those three operations (gpytorch's went through the
+Cholesky root and the lazy product: equal to rounding, ≈ 40 % of each of the gradient search's
+evaluations; the same test).
 """
 
 from __future__ import annotations
