@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
@@ -38,12 +40,13 @@ def run_forked(jobs: Sequence[Callable[[], T]]) -> list[T]:
     context = multiprocessing.get_context("fork")
     children: list[tuple[multiprocessing.process.BaseProcess, Connection]] = []
     try:
-        for job in jobs[:-1]:
-            receive, send = context.Pipe(duplex=False)
-            child = context.Process(target=_answer, args=(job, send), daemon=True)
-            child.start()
-            send.close()  # the child holds the sending end: its exit closes the pipe
-            children.append((child, receive))
+        with _interrupts_after_forking():
+            for job in jobs[:-1]:
+                receive, send = context.Pipe(duplex=False)
+                child = context.Process(target=_answer, args=(job, send), daemon=True)
+                child.start()
+                send.close()  # the child holds the sending end: its exit closes the pipe
+                children.append((child, receive))
         own: tuple[str, Any] = _outcome(jobs[-1])
         outcomes = [_collected(child, receive) for child, receive in children] + [own]
     finally:
@@ -56,6 +59,30 @@ def run_forked(jobs: Sequence[Callable[[], T]]) -> list[T]:
         if kind == "error":
             raise value
     return [value for _, value in outcomes]
+
+
+@contextmanager
+def _interrupts_after_forking() -> Iterator[None]:
+    """Hold a Ctrl-C that arrives in the block until its end, then raise it as the handler
+    before would have (in the main thread; elsewhere signals are not delivered to Python).
+
+    ``os.fork`` runs the at-fork handlers that libraries register (logging's, filelock's, …) as
+    Python code, and an exception raised in one is printed as "Exception ignored" and dropped:
+    a Ctrl-C that landed there was lost, and the polish ran on to its end."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held:
+        if callable(previous):
+            previous(signal.SIGINT, None)  # Python's default handler raises KeyboardInterrupt
+        elif previous == signal.SIG_DFL:
+            signal.raise_signal(signal.SIGINT)
 
 
 def _outcome(job: Callable[[], T]) -> tuple[str, Any]:

@@ -1,7 +1,9 @@
 """Jobs in forked processes (agent.forked): results, errors and dead children, with real forks."""
 
+import multiprocessing
 import os
 import signal
+import time
 
 import pytest
 
@@ -79,3 +81,34 @@ def test_a_child_ignores_ctrl_c_which_the_parent_handles_for_the_whole_group():
 def test_one_job_runs_here():
     assert run_forked([os.getpid]) == [os.getpid()]
     assert run_forked([]) == []
+
+
+_INTERRUPT_AT_FORK: list[bool] = []  # armed by the test below; the at-fork handler stays registered
+
+
+def _interrupt_in_the_fork() -> None:
+    if _INTERRUPT_AT_FORK:
+        _INTERRUPT_AT_FORK.clear()
+        signal.raise_signal(signal.SIGINT)
+
+
+os.register_at_fork(after_in_parent=_interrupt_in_the_fork)
+
+
+def test_a_ctrl_c_inside_the_fork_is_raised_after_it_not_lost():
+    """A Ctrl-C that lands while os.fork runs its at-fork handlers (Python code, whose exceptions
+    os.fork prints and drops) ends run_forked with KeyboardInterrupt, its child stopped; before,
+    the jobs ran on to their end. Python's own SIGINT handler installed (a test run started in
+    the background inherits SIGINT ignored)."""
+    ran: list[str] = []
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _INTERRUPT_AT_FORK.append(True)
+        with pytest.raises(KeyboardInterrupt):
+            # The child waits a while: without the fix the test fails (does not hang).
+            run_forked([lambda: time.sleep(3), lambda: ran.append("here")])
+    finally:
+        _INTERRUPT_AT_FORK.clear()
+        signal.signal(signal.SIGINT, previous)
+    assert ran == []  # raised before this process's own job
+    assert multiprocessing.active_children() == []  # the child was stopped and reaped
