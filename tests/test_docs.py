@@ -147,9 +147,8 @@ def test_readme_seed_counts_match_the_results_file():
 def test_readme_table_of_the_cells_outside_the_prior_matches_its_results_files():
     rows = _markdown_table(README.read_text(encoding="utf-8"), "| problem (Td) |")
     results: dict[tuple[str, str], str] = {}
-    # Both columns from runs on one CPU: the default's and the plain surrogate's (README's caption).
-    for name in ("trials_to_target_speed_warm.md", "trials_to_target_plain_intel.md"):
-        results.update(_results_overview(RESULTS.parent / name)[0])
+    # Both columns from one run on one CPU (README's caption).
+    results.update(_results_overview(RESULTS.parent / "trials_to_target_ind_grad.md")[0])
     assert len(rows) > 2, "README has no '| problem (Td) |' table"
     for row in rows[1:]:
         for method, cell in (("qf-physics", row[1]), ("qf-fused", row[2])):
