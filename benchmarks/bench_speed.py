@@ -15,7 +15,8 @@ folder, and times, on the default physics surrogate:
   GPs they are compared with (``TwoKernelGPR.fit``), and with the choice of the full fit to all
   trials but the last (``keep_priors``: the chosen GPs only); both started from the fit to all
   trials but the last, as a campaign's fits are (``warm_start``, from 8 trials on);
-* **φ** — the vibration prior on one proposal's candidate set (Sobol + local points);
+* **φ** — the vibration prior on one proposal's candidate set (Sobol + local points), in one
+  thread (the search's candidate scoring splits it over two: ``phi_threads``);
 * **search** — the physics-default search on the fitted GP (``agent.model.acquisition.propose``);
 * **proposal** / **proposal, between** — all of one physics-default proposal as the campaign
   makes it: cell, frame, GP fit and search (``fit_surrogate`` on the recordings held in memory,
@@ -383,7 +384,8 @@ def main(argv: list[str] | None = None) -> None:
         "frame of all trials but the last (as a campaign does between two full fits, "
         "docs/method.md §9.2); GP fit: both GPs with their priors and the plain GPs they are "
         "compared with; GP fit, between: with the choice of the full fit to all trials but the "
-        f"last (the chosen GPs only); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates; "
+        f"last (the chosen GPs only); φ: the vibration prior on one proposal's {N_CANDIDATES} candidates, "
+        "in one thread (the search scores them in two, agent.model.priors.phi_threads); "
         "search: the physics-default search on the fitted GP; proposal: all of one physics-default "
         "proposal (cell + frame + GP fit + search, recordings in memory as in a campaign); "
         "proposal, between: the same between two full fits (frame and GP fit as in their "
