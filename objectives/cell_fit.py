@@ -251,11 +251,13 @@ def effective_path(configured: DoorPath, stroke_mm: float, y_span_mm: float) -> 
 
 def synthetic_platform_acc(
     path: DoorPath, params: ArrayLike, dwell_s: float, n_cycles: int, fs_hz: float, lowpass_hz: float,
-    axis: Literal["y", "z"] = "y",
+    axis: Literal["y", "z", "w"] = "y",
 ) -> NDArray[np.float64]:
     """The platform Y acceleration a trial of ``params`` would record, noise-free, m/s²; with
     ``axis="z"`` its vertical acceleration on the same clock (no sensor reads it: the drive of
-    the frame's ``κ``, docs/method.md §3).
+    the frame's ``κ``, docs/method.md §3); with ``axis="w"`` the moment drive ``w = y·a_Z − z·a_Y``
+    of the platform at ``(y, z)`` (m, the path's coordinates) on that clock, m²/s² (the drive of a
+    mode that rocks about an axis, :func:`objectives.frame.fit_mode_drive`, docs/method.md §9.11).
 
     ``n_cycles`` cycles along ``path`` (docs/method.md §1) between ``SYNTHETIC_REST_S`` of rest,
     computed at ``SYNTHETIC_FS_HZ``, through a 2nd-order Butterworth low-pass at
@@ -267,7 +269,12 @@ def synthetic_platform_acc(
     t = np.arange(-SYNTHETIC_REST_S, span_s + 2 * SYNTHETIC_REST_S, 1.0 / SYNTHETIC_FS_HZ)
     acc = np.zeros_like(t)
     moving = (t >= 0.0) & (t < span_s)
-    acc[moving] = cycle.mean_acc_mm_s2(t[moving], 1.0 / SYNTHETIC_FS_HZ)[:, _AXES[axis]] * 1e-3
+    if axis == "w":  # at rest the platform sits at the path's start, unaccelerated: w = 0
+        mean_acc = cycle.mean_acc_mm_s2(t[moving], 1.0 / SYNTHETIC_FS_HZ) * 1e-3
+        pos_m = cycle.sample(t[moving]).pos_mm * 1e-3
+        acc[moving] = pos_m[:, 1] * mean_acc[:, 2] - pos_m[:, 2] * mean_acc[:, 1]
+    else:
+        acc[moving] = cycle.mean_acc_mm_s2(t[moving], 1.0 / SYNTHETIC_FS_HZ)[:, _AXES[axis]] * 1e-3
     b, a_coef = sps.butter(2, min(lowpass_hz, 0.45 * SYNTHETIC_FS_HZ), fs=SYNTHETIC_FS_HZ)
     filtered = sps.lfilter(b, a_coef, acc)
     return np.interp(np.arange(0.0, t[-1] - t[0], 1.0 / fs_hz) + t[0], t, filtered)

@@ -33,7 +33,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -175,6 +175,11 @@ class ModalFrame:
         f = np.asarray(freq_hz, dtype=float)
         params = self.parameters()
         return _modal_frf(f, params[:, 0], params[:, 1], params[:, 2])
+
+    def with_gains(self, gains: ArrayLike) -> ModalFrame:
+        """These modes with gains ``gains`` (modes,) instead of their own."""
+        values = np.asarray(gains, dtype=float)
+        return ModalFrame(tuple(replace(m, gain=float(g)) for m, g in zip(self.modes, values, strict=True)))
 
     @property
     def main_mode(self) -> int:
@@ -525,18 +530,28 @@ def _as_rows(X: ArrayLike) -> NDArray[np.float64]:
 
 
 def _one_period(
-    path: DoorPath, rows: NDArray[np.float64], dwell_s: float, n_samples: int
+    path: DoorPath, rows: NDArray[np.float64], dwell_s: float, n_samples: int, moment: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Commanded platform Y and Z acceleration over one period of each row's PPM (docs/method.md §1).
 
     Returns ``acc`` of shape (n, n_samples, 2), m/s², the mean over ``t = (k ± 1/2)·T/n_samples``
     (:func:`objectives.path.interval_mean_acc`: point samples would make ``φ`` jump where a
-    blend's centripetal step crosses a sample), and ``T`` (n,), s.
+    blend's centripetal step crosses a sample), and ``T`` (n,), s. With ``moment``, shape
+    (n, n_samples, 3): a third channel, the moment drive ``w = y·a_Z − z·a_Y``, m²/s²
+    (docs/method.md §9.11), the position ``(y, z)`` (m) in the middle of each interval from the
+    edge velocities by the trapezoid rule, from the path's start (where the period begins, at rest).
     """
     edges, period = cycle_velocities(path, rows[:, 0], rows[:, 1], rows[:, 2], dwell_s,
                                      (np.arange(n_samples + 1) - 0.5) / n_samples)
     dt_s = (period / n_samples)[:, None, None]
-    return interval_mean_acc(edges[..., 1:], dt_s) * 1e-3, period  # Y and Z only
+    acc = interval_mean_acc(edges[..., 1:], dt_s) * 1e-3  # Y and Z only
+    if not moment:
+        return acc, period
+    steps = 0.5 * (edges[:, 1:, 1:] + edges[:, :-1, 1:]) * dt_s  # mm per interval
+    at_edges = np.concatenate([np.zeros_like(steps[:, :1]), np.cumsum(steps, axis=1)], axis=1)
+    pos_m = (path.geometry(0.0)[0][0, 1:] + 0.5 * (at_edges[:, 1:] + at_edges[:, :-1])) * 1e-3
+    w = pos_m[..., 0] * acc[..., 1] - pos_m[..., 1] * acc[..., 0]
+    return np.concatenate([acc, w[..., None]], axis=2), period
 
 
 def _butterworth2(freq_hz: NDArray, cutoff_hz: float) -> NDArray[np.complex128]:
@@ -588,6 +603,26 @@ def _response(
     if profile is not None:
         transfer = transfer * profile.response(freq)
     return sp_fft.irfft(spectrum * transfer, n=n_fft, axis=1)
+
+
+def _driven_response(
+    acc: NDArray[np.float64], period_s: NDArray[np.float64], n_fft: int, n_cycles: int,
+    frame: ModalFrame, mode_drive: NDArray[np.float64], lowpass_hz: float | None,
+    profile: ProfileFilter | None = None,
+) -> NDArray[np.float64]:
+    """:func:`_response` with each mode driven by its own mix of the inputs (docs/method.md §9.11):
+    ``Σ_s (Σ_m b_ms·H_m)·U_s`` for the channels ``U_s`` of ``acc`` (n, n_samples, 3), ``a_Y``,
+    ``a_Z`` (m/s²) and ``w`` (m²/s²), with ``H_m`` the modes of ``frame`` at unit gain and
+    ``b_ms = mode_drive[m, s]`` their gains (modes, 3); shape (n, n_fft), m/s²."""
+    total: NDArray[np.complex128] | None = None
+    for channel in range(3):
+        spectrum, freq = _burst_spectrum(acc[..., channel], period_s, n_fft, n_cycles)
+        term = spectrum * _frame_and_sensor(freq, frame.with_gains(mode_drive[:, channel]), lowpass_hz)
+        total = term if total is None else total + term
+    assert total is not None
+    if profile is not None:
+        total = total * profile.response(freq)
+    return sp_fft.irfft(total, n=n_fft, axis=1)
 
 
 def _peaks(response: NDArray[np.float64], period_s: NDArray[np.float64], n_samples: int,
@@ -655,6 +690,18 @@ def _backbone_peaks(
     return peaks
 
 
+def _check_mode_drive(mode_drive: ArrayLike, frame: ModalFrame, z_gain: float,
+                      amplitude_law: tuple[int, AmplitudeLaw] | None) -> NDArray[np.float64]:
+    """``mode_drive`` of :func:`steady_state_peaks` as an array (modes, 3), checked."""
+    drive = np.asarray(mode_drive, dtype=float)
+    if drive.shape != (len(frame.modes), 3) or not np.all(np.isfinite(drive)):
+        raise ValueError(f"mode_drive must be finite gains (b_Y, b_Z, b_W) per mode, shape "
+                         f"({len(frame.modes)}, 3), got {np.shape(mode_drive)}")
+    if z_gain != 0.0 or amplitude_law is not None:
+        raise ValueError("mode_drive replaces z_gain (give 0) and cannot drive an amplitude_law mode")
+    return drive
+
+
 def _check_options(n_samples: int, n_cycles: int | None, lowpass_hz: float | None) -> None:
     def is_int(x: object) -> bool:
         return isinstance(x, int | np.integer) and not isinstance(x, bool)
@@ -682,6 +729,7 @@ def steady_state_peaks(
     amplitude_law: tuple[int, AmplitudeLaw] | None = None,
     noise: tuple[float, float] | None = None,
     threads: int = 1,
+    mode_drive: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """φ(x): peak |frame acceleration| (m/s²) of the steady periodic response to the commanded
     platform Y acceleration (plus ``z_gain`` times the Z one), for rows X (n, 3) of (v, a, j).
@@ -734,6 +782,13 @@ def steady_state_peaks(
         The rows go in chunks of :data:`CHUNK_ROWS`; with more than one, up to this many are
         computed at once in threads (the FFTs and compiled loops release the GIL): the same
         chunks, so the same numbers. 1: in this thread.
+    mode_drive : array_like of shape (modes, 3), optional
+        Each mode driven by its own mix ``b_Y·a_Y + b_Z·a_Z + b_W·w`` of the commanded Y and Z
+        accelerations and the moment drive ``w = y·a_Z − z·a_Y`` (m²/s², the platform at
+        ``(y, z)`` m on the path; a mode that rocks about an axis, docs/method.md §9.11): row
+        ``m`` is ``(b_Y, b_Z, b_W)`` of mode ``m`` (dimensionless, dimensionless, 1/m, from
+        :func:`fit_mode_drive`) and replaces that mode's gain and ``z_gain`` (which must then
+        be 0). Not with ``amplitude_law``. None: every mode driven by ``a_Y + z_gain·a_Z``.
 
     Returns
     -------
@@ -754,16 +809,17 @@ def steady_state_peaks(
                          f"mode {amplitude_law[0]}, n_cycles {n_cycles}")
     if isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1:
         raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    drive = None if mode_drive is None else _check_mode_drive(mode_drive, frame, z_gain, amplitude_law)
     out = np.empty(rows.shape[0])
 
     def chunk(lo: int) -> None:
-        acc, period = _one_period(path, rows[lo : lo + CHUNK_ROWS], dwell_s, n_samples)
+        acc, period = _one_period(path, rows[lo : lo + CHUNK_ROWS], dwell_s, n_samples, drive is not None)
         if n_cycles is None:
             n_fft = np.full(len(period), n_samples)
         else:  # each row's own rest, so a row's φ does not depend on the rows batched with it
             rest = np.ceil(BURST_RINGING_S * n_samples / period).astype(int)
             n_fft = np.array([sp_fft.next_fast_len(n_cycles * n_samples + int(r), real=True) for r in rest])
-        u = acc[..., 0] + z_gain * acc[..., 1]
+        u = acc[..., 0] + z_gain * acc[..., 1] if drive is None else acc[..., 0]
         if amplitude_law is not None:  # n_cycles is set; whole coarse steps
             n_fft = np.array([LAW_DECIMATION * sp_fft.next_fast_len(-(-int(n) // LAW_DECIMATION), real=True)
                               for n in n_fft])
@@ -772,7 +828,12 @@ def steady_state_peaks(
             return
         for size in np.unique(n_fft):  # rows of equal FFT length at once
             same = n_fft == size
-            response = _response(u[same], period[same], int(size), n_cycles or 1, frame, lowpass_hz, profile)
+            if drive is None:
+                response = _response(u[same], period[same], int(size), n_cycles or 1, frame, lowpass_hz,
+                                     profile)
+            else:
+                response = _driven_response(acc[same], period[same], int(size), n_cycles or 1, frame, drive,
+                                            lowpass_hz, profile)
             out[lo + np.flatnonzero(same)] = _peaks(response, period[same], n_samples, noise)
 
     starts = range(0, rows.shape[0], CHUNK_ROWS)
@@ -900,3 +961,103 @@ def fit_z_gain_to_waveforms(
     found = optimize.minimize_scalar(lambda k: -float(agreement(np.array([k]))[0]), bounds=near,
                                      method="bounded", options={"xatol": Z_GAIN_XTOL})
     return float(found.x) if -found.fun >= values[best] else float(grid[best])
+
+
+@dataclass(frozen=True)
+class ModeDriveFit:
+    """What :func:`fit_mode_drive` found (docs/method.md §9.11).
+
+    Attributes
+    ----------
+    mode_drive : ndarray of shape (modes, 3)
+        Per mode its gains ``(b_Y, b_Z, b_W)`` of ``a_Y``, ``a_Z`` (dimensionless) and the moment
+        drive ``w`` (1/m), as :func:`steady_state_peaks` takes them.
+    residual : float
+        RMS of the readings' misfit by those drives over the readings' RMS, dimensionless.
+    shared_residual : float
+        The same of the best fit in which every mode keeps the shared drive ``a_Y + κ·a_Z``
+        (a gain per mode, at the same lags): what the per-mode drives are measured against.
+    """
+
+    mode_drive: NDArray[np.float64]
+    residual: float
+    shared_residual: float
+
+
+def fit_mode_drive(
+    frame: ModalFrame,
+    drive_y: Sequence[ArrayLike],
+    drive_z: Sequence[ArrayLike],
+    drive_w: Sequence[ArrayLike],
+    frame_acc: Sequence[ArrayLike],
+    fs_hz: float,
+    z_gain: float,
+) -> ModeDriveFit:
+    """Each mode's own drive ``b_Y·a_Y + b_Z·a_Z + b_W·w``, fitted linearly to the frame IMU's
+    waveforms (docs/method.md §9.11).
+
+    A mode that rocks about an axis is pushed by the platform's inertia forces through a lever
+    that depends on where the platform is: for a rigid rotation of the mount, ``a_Y`` and ``a_Z``
+    and their moment ``w = y·a_Z − z·a_Y`` about the path's origin span its drive, with another
+    mix per mode. Each recording is aligned with the frame IMU at the lag where the shared model
+    ``G·(a_Y + κ·a_Z)`` of :func:`fit_z_gain_to_waveforms` correlates best with it (the two
+    clocks start at different times); then the reading (median removed) is a linear function
+    of the ``3·modes`` signals ``H_m·a_Y``, ``H_m·a_Z``, ``H_m·w`` (each mode of ``frame`` at unit
+    gain, zero-padded FFT, mean removed, shifted by the lag) plus a constant, fitted by least
+    squares over all recordings at once. The modes' frequencies and dampings stay ``frame``'s.
+
+    Parameters
+    ----------
+    frame : ModalFrame
+        The frame model ``G``.
+    drive_y, drive_z, drive_w : sequence of array_like of shape (n_samples_r,)
+        Per recording: the modelled executed ``a_Y``, ``a_Z`` (m/s²) and ``w`` (m²/s²) on the
+        recording's clock.
+    frame_acc : sequence of array_like of shape (n_samples_r,)
+        Per recording: the frame IMU's Y reading, m/s².
+    fs_hz : float
+        Sampling rate, Hz.
+    z_gain : float
+        The shared vertical drive ``κ`` that sets the lags (:func:`fit_z_gain_to_waveforms`).
+
+    Returns
+    -------
+    ModeDriveFit
+    """
+    ys, readings = _check_recordings(drive_y, frame_acc)
+    zs, _ = _check_recordings(drive_z, frame_acc)
+    ws, _ = _check_recordings(drive_w, frame_acc)
+    fs = check_fs(fs_hz)
+    n_modes = len(frame.modes)
+    unit = [ModalFrame((mode,)).with_gains([1.0]) for mode in frame.modes]
+    gains = np.array([m.gain for m in frame.modes])
+    columns, targets = [], []
+    for y_acc, z_acc, w, reading in zip(ys, zs, ws, readings, strict=True):
+        size = reading.size
+        n_fft = sp_fft.next_fast_len(2 * size, real=True)
+        freq = sp_fft.rfftfreq(n_fft, 1.0 / fs)
+        spectra = sp_fft.rfft(np.stack([y_acc, z_acc, w]), n_fft, axis=1)
+        signals = sp_fft.irfft(np.concatenate([spectra * mode.frf(freq) for mode in unit]), n_fft,
+                               axis=1)[:, :size]  # (3·modes, size): mode by mode, Y, Z, w
+        signals = signals - signals.mean(axis=1, keepdims=True)
+        shared = gains @ (signals[0::3] + z_gain * signals[1::3])
+        y = reading - np.median(reading)
+        xcorr = sp_fft.irfft(sp_fft.rfft(y, n_fft) * np.conj(sp_fft.rfft(shared, n_fft)), n_fft)
+        lag = int(np.argmax(xcorr))
+        lag = lag - n_fft if lag > n_fft // 2 else lag  # the reading y(t + lag) follows the model m(t)
+        model_t = np.arange(max(0, -lag), min(size, size - lag))
+        columns.append(signals[:, model_t].T)
+        targets.append(y[model_t + lag])
+    design, target = np.vstack(columns), np.concatenate(targets)
+    constant = np.ones((len(target), 1))
+    shared_columns = np.stack([design[:, 3 * m] + z_gain * design[:, 3 * m + 1] for m in range(n_modes)], 1)
+    norm = float(np.linalg.norm(target))
+
+    def misfit(basis: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+        full = np.hstack([basis, constant])
+        coef, *_ = np.linalg.lstsq(full, target, rcond=None)
+        return coef[:-1], float(np.linalg.norm(target - full @ coef)) / norm if norm > 0 else 0.0
+
+    coef, residual = misfit(design)
+    _, shared_residual = misfit(shared_columns)
+    return ModeDriveFit(coef.reshape(n_modes, 3), residual, shared_residual)

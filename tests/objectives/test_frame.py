@@ -24,6 +24,7 @@ from objectives.frame import (
     BURST_RINGING_S,
     FrameMode,
     ModalFrame,
+    fit_mode_drive,
     fit_z_gain_to_waveforms,
     identify_frame,
     steady_state_peaks,
@@ -442,6 +443,109 @@ def test_the_waveforms_tell_a_negative_drive_and_the_fit_keeps_its_bounds():
         fit_z_gain_to_waveforms(frame, [u_y], [u_z], [reading], FS_HZ, bounds=(-1.0, 0.0))
     with pytest.raises(ValueError, match="samples"):
         fit_z_gain_to_waveforms(frame, [u_y], [u_z], [reading[:-1]], FS_HZ)
+
+
+# The rocking cell's drive per mode (benchmarks/ttt/problems.py:_ROCKING_FRAME): mode 1 translates,
+# ``a_Y + 0.1·a_Z``; mode 2 rocks about (y, z) = (0, −1.8 m), ``φ_Y·a_Y + (φ_Z + 0.1)·a_Z`` with
+# ``φ_Y = 1 − z/z_c``, ``φ_Z = y/z_c``: ``a_Y + 0.1·a_Z + w/z_c`` (w = y·a_Z − z·a_Y, m²/s²), read
+# by a sensor 0.6 m up, where the mode's shape is 1 − 0.6/(−1.8) = 4/3. Gains 0.008.
+ROCKING_DRIVE = np.array([[0.008, 0.0008, 0.0], [0.008 * 4 / 3, 0.0008 * 4 / 3, -0.008 * 4 / 3 / 1.8]])
+
+
+def _unit_modes(cell):
+    return ModalFrame.from_options(cell.options.frame.modes).with_gains([1.0] * len(cell.options.frame.modes))
+
+
+def test_the_moment_drive_of_a_period_is_the_paths_position_times_its_acceleration():
+    """φ's third channel: ``y·a_Z − z·a_Y`` with the position from the edge velocities, against the
+    path's own positions (PickPlaceCycle.sample) at the intervals' middles."""
+    path, rows, n = DoorPath(), np.array([[2000.0, 40000.0, 1.5e6], [1200.0, 25000.0, 8e5]]), 512
+    acc, period = frame_module._one_period(path, rows, 0.05, n, moment=True)
+    plain, _ = frame_module._one_period(path, rows, 0.05, n)
+    np.testing.assert_array_equal(acc[..., :2], plain)
+    for row, row_acc, t_s in zip(rows, acc, period, strict=True):
+        pos_m = pick_place_cycle(path, *row, 0.05).sample(np.arange(n) * t_s / n).pos_mm * 1e-3
+        expected = pos_m[:, 1] * row_acc[:, 1] - pos_m[:, 2] * row_acc[:, 0]
+        assert np.max(np.abs(row_acc[:, 2] - expected)) < 1e-3 * np.max(np.abs(expected))
+
+
+def test_a_mode_drive_of_the_shared_mix_is_the_shared_drive():
+    """Rows ``(g_m, κ·g_m, 0)`` are ``z_gain = κ`` to rounding, steady and burst; a moment gain moves φ."""
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    gains = frame.parameters()[:, 2]
+    X = _sobol(all_problems()["paper"], 8, seed=3)
+    for kw in ({}, {"n_cycles": 4, "lowpass_hz": DLPF_HZ}):
+        shared = steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=0.15, **kw)
+        mixed = steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kw,
+                                   mode_drive=np.stack([gains, 0.15 * gains, 0 * gains], axis=1))
+        np.testing.assert_allclose(mixed, shared, rtol=1e-12)
+        rocked = steady_state_peaks(cell.path, X, cell.dwell_s, frame, **kw,
+                                    mode_drive=np.stack([gains, 0.15 * gains, -0.5 * gains], axis=1))
+        assert np.max(np.abs(rocked / shared - 1)) > 0.01
+
+
+def test_the_moment_drive_reproduces_the_simulators_rocking_mode():
+    """The rocking cell's true modes driven per mode (ROCKING_DRIVE) give the simulator's index
+    within 4 %; the best shared drive does not rank it as well."""
+    problem = all_problems()["coupled_rocking"]
+    cell = problem.simulator(0)
+    X = _sobol(problem, 16, seed=3)
+    truth = cell.true_features_many(X)[1]
+    kw = {"n_cycles": cell.n_cycles, "lowpass_hz": DLPF_HZ}
+    per_mode = steady_state_peaks(cell.path, X, cell.dwell_s, _unit_modes(cell), mode_drive=ROCKING_DRIVE,
+                                  **kw)
+    np.testing.assert_allclose(per_mode, truth, rtol=0.04)
+    shared = ModalFrame.from_options(cell.options.frame.modes).with_gains(ROCKING_DRIVE[:, 0])
+    errors = [steady_state_peaks(cell.path, X, cell.dwell_s, shared, z_gain=k, **kw) / truth - 1
+              for k in np.linspace(-0.3, 0.5, 17)]
+    best = min(np.max(np.abs(error)) for error in errors)
+    assert best > 0.05
+
+
+def _three_drives(cell, X, lengths):
+    ys, zs, ws = [], [], []
+    for x in X:
+        y, z, w = (synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, FS_HZ, DLPF_HZ, axis)
+                   for axis in "yzw")
+        ys, zs, ws = ys + [y] * 4, zs + [z] * 4, ws + [w] * 4
+    return [_cut(d, lengths) for d in (ys, zs, ws)]
+
+
+def test_the_waveforms_recover_each_modes_drive_on_the_rocking_cell():
+    """Recordings of four Sobol trials of the rocking cell (noise, clock offsets and all), its true
+    modes' frequencies and dampings: every gain of ROCKING_DRIVE within 5 % of its mode's Y gain, and
+    the misfit well below the shared drive's; on the paper's cell (one drive for all modes) the
+    per-mode drives fit no better and come out shared."""
+    problem = all_problems()["coupled_rocking"]
+    cell = problem.simulator(2)
+    X = _sobol(problem, 4, seed=1)
+    _, frame_acc = _recordings(cell, X)
+    ys, zs, ws = _three_drives(cell, X, [y.size for y in frame_acc])
+    fit = fit_mode_drive(_unit_modes(cell), ys, zs, ws, frame_acc, FS_HZ, z_gain=0.1)
+    scale = np.abs(ROCKING_DRIVE[:, :1])
+    assert np.max(np.abs(fit.mode_drive - ROCKING_DRIVE) / scale) < 0.05
+    assert fit.residual < 0.8 * fit.shared_residual
+    paper = SimulatedCell(seed=2)
+    _, frame_acc = _recordings(paper, X)
+    ys, zs, ws = _three_drives(paper, X, [y.size for y in frame_acc])
+    paper_frame = ModalFrame.from_options(paper.options.frame.modes)
+    fit = fit_mode_drive(paper_frame, ys, zs, ws, frame_acc, FS_HZ, 0.1)
+    assert fit.residual > 0.97 * fit.shared_residual
+    kappa = fit.mode_drive[:, 1] / fit.mode_drive[:, 0]
+    np.testing.assert_allclose(kappa, 0.1, atol=0.03)
+
+
+def test_steady_state_peaks_refuses_a_bad_mode_drive():
+    cell = SimulatedCell()
+    frame = ModalFrame.from_options(cell.options.frame.modes)
+    X = _sobol(all_problems()["paper"], 4, seed=1)
+    with pytest.raises(ValueError, match=r"mode_drive must be finite gains .* shape \(2, 3\)"):
+        steady_state_peaks(cell.path, X, cell.dwell_s, frame, mode_drive=np.ones((3, 3)))
+    with pytest.raises(ValueError, match="mode_drive must be finite"):
+        steady_state_peaks(cell.path, X, cell.dwell_s, frame, mode_drive=np.full((2, 3), np.nan))
+    with pytest.raises(ValueError, match="replaces z_gain"):
+        steady_state_peaks(cell.path, X, cell.dwell_s, frame, z_gain=0.1, mode_drive=np.ones((2, 3)))
 
 
 def test_steady_state_peaks_rejects_a_non_finite_drive():
