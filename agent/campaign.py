@@ -42,6 +42,7 @@ from agent.config import Config, ConfigError, parse_config
 from agent.ledger import (
     Priors,
     choice_record,
+    describe_mode_drive,
     exploring_surrogate,
     fit_surrogate,
     hyperparameter_record,
@@ -514,8 +515,16 @@ class Campaign:
                       "mounting and cable)")
             noise_warned = True
         z_gain = None if priors.vibration is None else priors.vibration.z_gain
+        drive = None if priors.vibration is None else priors.vibration.mode_drive_record()
+        drive_warned = bool(self.state.cell and self.state.cell.get("mode_drive_warned"))
+        if drive is not None and not drive_warned:
+            self.warn(f"the frame's modes are driven by where the platform is "
+                      f"({describe_mode_drive(drive)}): a mode that rocks about an axis? The physics prior "
+                      "drives each mode by its own mix")
+            drive_warned = True
         self.state.cell = {**priors.cell.as_record(), "mismatches": mismatches,
                            "profile": None if profile is None else profile.as_record(), "z_gain": z_gain,
+                           "mode_drive": drive, "mode_drive_warned": drive_warned,
                            "frame_law": None if law is None else {**law.as_record(), "significant": nonlinear,
                                                                    "summary": law.describe()},
                            "warned": warned, "frame_law_warned": law_warned,

@@ -17,6 +17,7 @@ each trial with its neighbours.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,6 +125,31 @@ def describe_measurement(name: str, configured: float, value: float, sd: float) 
     return f"{label} {configured:.0f} mm vs {value:.0f} ± {sd:.0f} mm"
 
 
+# Ours: a mode's rocking axis is named when it lies within this distance of the path's origin, m:
+# a frame a few metres tall. Farther, the moment's share of the drive is too small to place an
+# axis (the rocking cell's translating mode reads 8–19 m from 8 trials): a translation.
+ROCKING_AXIS_MAX_M = 5.0
+
+
+def describe_mode_drive(modes: list[dict[str, float]]) -> str:
+    """The per-mode drive of ``state.cell["mode_drive"]`` in words (docs/method.md §9.11): each
+    mode's ``a_Y + κ_m·a_Z``, and where its drive's moment places a rocking axis, the axis's
+    height against the path's origin (``b_Y/b_W``: a rigid rotation about an axis at height ``z_c``
+    is driven by ``φ_Y·a_Y + φ_Z·a_Z`` with ``φ_Y = 1 − z/z_c``, ``φ_Z = (y − y_c)/z_c``, so
+    ``b_W = b_Y/z_c``)."""
+    parts = []
+    for mode in modes:
+        b_y, b_z, b_w = mode["a_Y"], mode["a_Z"], mode["w_per_m"]
+        kappa = b_z / b_y if b_y else math.inf
+        text = f"{mode['freq_hz']:.1f} Hz a_Y {'+' if kappa >= 0 else '−'} {abs(kappa):.2f}·a_Z"
+        if b_w and abs(b_y / b_w) < ROCKING_AXIS_MAX_M:
+            height = b_y / b_w
+            side = "above" if height > 0 else "below"
+            text += f", rocking about an axis {abs(height):.1f} m {side} the path's origin"
+        parts.append(text)
+    return "; ".join(parts)
+
+
 def cell_summary(cell: dict[str, Any]) -> str:
     """``[cell]`` against the cell the trials measure (``state.cell``), one line of plain text,
     for ``status`` and the report: every measured quantity against the configured one, the
@@ -136,6 +162,8 @@ def cell_summary(cell: dict[str, Any]) -> str:
     z_gain = cell.get("z_gain")  # absent in states written before the vertical drive was fitted
     sign = "+" if (z_gain or 0.0) >= 0 else "−"
     drive = "" if z_gain is None else f"; frame driven by a_Y {sign} {abs(z_gain):.2f}·a_Z"
+    if cell.get("mode_drive"):  # absent in states written before the per-mode drive was fitted
+        drive = f"; frame modes driven each by its own mix: {describe_mode_drive(cell['mode_drive'])}"
     law = cell.get("frame_law")  # absent in states written before the ringing was read
     nonlinear = f"; main frame mode not linear: {law['summary']}" if law and law["significant"] else ""
     noise = cell.get("sensor_noise")  # absent in states written before the noise was read

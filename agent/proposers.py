@@ -146,7 +146,8 @@ def surrogate_choice(gp: TwoKernelGPR, *, explore: bool = False) -> dict[str, di
     """Which surrogate a fitted GP uses per output, for the ledger (``Trial.surrogate``);
     ``explore``: the vibration's prior was left out on purpose (:func:`explores`), marked
     ``"explore": True``; a vibration prior whose main mode follows the measured amplitude law
-    is marked ``"amplitude_law": True``."""
+    is marked ``"amplitude_law": True``, one that drives each frame mode by its own mix
+    ``"mode_drive": True``."""
     from agent.model.surrogate import OUTPUTS
 
     out: dict[str, dict[str, Any]] = {}
@@ -160,6 +161,8 @@ def surrogate_choice(gp: TwoKernelGPR, *, explore: bool = False) -> dict[str, di
             out[name]["reused"] = True
     if getattr(gp.vibration_prior_, "amplitude_law", None) is not None:
         out["vibration"]["amplitude_law"] = True  # its main mode integrated in time (method §9.8)
+    if getattr(gp.vibration_prior_, "mode_drive", None) is not None:
+        out["vibration"]["mode_drive"] = True  # each mode its own drive (method §9.11)
     if explore:
         out["vibration"]["explore"] = True
     return out

@@ -110,7 +110,8 @@ class Trial(_Data):
     # leave-one-out log predictive densities compared, "lpd_physics", "lpd_plain" (nats), or
     # "reused": true where the fit reused an earlier one's choice (between two full fits)};
     # "explore": true where [campaign] explore_every left the vibration prior out;
-    # "amplitude_law": true where that prior integrated the frame's nonlinear main mode.
+    # "amplitude_law": true where that prior integrated the frame's nonlinear main mode;
+    # "mode_drive": true where it drove each frame mode by its own mix (docs/method.md §9.11).
     surrogate: dict[str, dict[str, Any]] | None = None
     # This row's JSON as the state file holds it (see :meth:`json_text`); cleared on assignment.
     _json: str | None = PrivateAttr(default=None)

@@ -215,6 +215,8 @@ def _vibration_from_record(data: dict[str, Any]) -> VibrationPrior:
     else:
         profile = None
     law = None if data.get("amplitude_law") is None else AmplitudeLaw.from_record(data["amplitude_law"])
+    if rest.get("mode_drive") is not None:  # JSON's lists back to the prior's tuples
+        rest["mode_drive"] = tuple(tuple(float(b) for b in row) for row in rest["mode_drive"])
     return VibrationPrior(path=path, frame=ModalFrame.from_options(data["frame"]), profile=profile,
                           amplitude_law=law, **rest)
 
@@ -346,7 +348,7 @@ class Transfer:
             return None
         moved = VibrationPrior(cell.path, cell.dwell_s, old.frame, old.floor_m_s2, cell.n_cycles,
                                cell.lowpass_hz, old.profile, old.z_gain, old.amplitude_law,
-                               old.law_mode)
+                               old.law_mode, mode_drive=old.mode_drive)
         return TransferredPrior(moved, floor, str(source.path))
 
     # -- proposals ----------------------------------------------------------------------------
@@ -395,7 +397,8 @@ class Transfer:
         the frame through the mount, the robot's and the mount's more than the frame's modes,
         so at the second trial the earlier cell's estimate, from all its trials, stands in for
         the one of the new campaign's first; its own surrogate fits its own from the third trial
-        on.
+        on. A per-mode drive that the new trial's own waveforms ask for (docs/method.md §9.11)
+        replaces ``κ`` in ``φ`` and stays.
         """
         earlier = self.fitted(0).vibration_prior_
         if not isinstance(earlier, VibrationPrior):

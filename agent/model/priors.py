@@ -63,6 +63,7 @@ from objectives.frame import (
     DAMPING_BOUNDS,
     FrameMode,
     ModalFrame,
+    fit_mode_drive,
     fit_z_gain_to_waveforms,
     identify_frame,
     steady_state_peaks,
@@ -92,6 +93,11 @@ NOISE_REPEATS = 40
 # leave it no input, and noise over that little input reads as a sharp peak (the noisy cell:
 # ζ 0.002 where the frame has 0.025).
 DAMPING_AT_BOUND = 0.01
+# Ours: each mode gets its own drive (docs/method.md §9.11) when that explains the frame IMU's
+# waveforms with a misfit below this fraction of the shared drive's. The rocking cell: 0.73 from 8
+# trials; the cells without a rocking mode: 0.99–1.00 (three more gains per mode always fit a little
+# better).
+MODE_DRIVE_GATE = 0.9
 
 
 # The threads φ may use where the caller asks for it (phi_threads): one per core, up to two.
@@ -470,6 +476,10 @@ class VibrationPrior:
     z_gain : float
         The vertical drive ``κ``: the frame's equivalent Y drive per unit of commanded Z
         acceleration (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); 0: Y alone.
+    mode_drive : tuple of (b_Y, b_Z, b_W) per mode, optional
+        Each mode driven by its own mix of ``a_Y``, ``a_Z`` and the moment drive ``w = y·a_Z − z·a_Y``
+        (:func:`objectives.frame.fit_mode_drive`, docs/method.md §9.11), in place of the frame's
+        gains and ``z_gain``; None: every mode driven by ``a_Y + z_gain·a_Z``.
     amplitude_law : AmplitudeLaw, optional
         How mode ``law_mode`` of ``frame`` changes with its amplitude (:mod:`objectives.backbone`,
         docs/method.md §9.8), integrated in time; None: every mode linear.
@@ -494,10 +504,18 @@ class VibrationPrior:
     amplitude_law: AmplitudeLaw | None = None
     law_mode: int = 0
     sensor_noise: tuple[float, float] | None = None
+    mode_drive: tuple[tuple[float, float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.floor_m_s2) and self.floor_m_s2 > 0):
             raise ValueError(f"floor_m_s2 must be positive and finite, got {self.floor_m_s2!r}")
+
+    def _drive(self, modes: Sequence[int] | None = None) -> dict[str, Any]:
+        """The drive arguments of :func:`objectives.frame.steady_state_peaks` (of ``modes`` only)."""
+        if self.mode_drive is None:
+            return {"z_gain": self.z_gain}
+        rows = self.mode_drive if modes is None else [self.mode_drive[m] for m in modes]
+        return {"mode_drive": np.array(rows)}
 
     def __call__(self, X: ArrayLike) -> NDArray[np.float64]:
         """``φ`` of raw inputs ``X`` (..., 3) in mm/s, mm/s², mm/s³ -> shape (...), m/s².
@@ -508,11 +526,19 @@ class VibrationPrior:
         flat = rows.reshape(-1, 3)
         unique, inverse = np.unique(flat, axis=0, return_inverse=True)
         peaks = steady_state_peaks(self.path, unique, self.dwell_s, self.frame, n_cycles=self.n_cycles,
-                                   lowpass_hz=self.lowpass_hz, profile=self.profile, z_gain=self.z_gain,
+                                   lowpass_hz=self.lowpass_hz, profile=self.profile, **self._drive(),
                                    amplitude_law=None if self.amplitude_law is None
                                    else (self.law_mode, self.amplitude_law), noise=self.sensor_noise,
                                    threads=_phi_threads.get())
         return np.maximum(peaks, self.floor_m_s2)[inverse.reshape(-1)].reshape(rows.shape[:-1])
+
+    def mode_drive_record(self) -> list[dict[str, float]] | None:
+        """:attr:`mode_drive` as plain data (the state's ``cell``): per mode ``freq_hz`` and the
+        gains ``a_Y``, ``a_Z``, ``w_per_m``; None without one."""
+        if self.mode_drive is None:
+            return None
+        return [{"freq_hz": mode.freq_hz, "a_Y": b_y, "a_Z": b_z, "w_per_m": b_w}
+                for mode, (b_y, b_z, b_w) in zip(self.frame.modes, self.mode_drive, strict=True)]
 
     def noise_free(self) -> VibrationPrior:
         """The frame's own peak: this prior without its sensor noise (what a decision minimises)."""
@@ -524,8 +550,8 @@ class VibrationPrior:
         without a law; docs/method.md §9.8, which mode's ringing is read), shape (modes,), m/s²."""
         return np.array([np.median(steady_state_peaks(self.path, X, self.dwell_s, ModalFrame((mode,)),
                                                       n_cycles=self.n_cycles, lowpass_hz=self.lowpass_hz,
-                                                      profile=self.profile, z_gain=self.z_gain))
-                         for mode in self.frame.modes])
+                                                      profile=self.profile, **self._drive([m])))
+                         for m, mode in enumerate(self.frame.modes)])
 
     @classmethod
     def identify(
@@ -554,7 +580,10 @@ class VibrationPrior:
            :func:`frame_start`).
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
-           (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3).
+           (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); then each
+           mode's own drive of ``a_Y``, ``a_Z`` and the moment ``w`` (a mode that rocks,
+           :func:`objectives.frame.fit_mode_drive`, docs/method.md §9.11), kept when its
+           waveform misfit is below :data:`MODE_DRIVE_GATE` of the shared drive's.
         4. Whether the mode that dominates the trials' response (the largest median over the
            trials of its own peak response to them, its *amplitude*: :meth:`mode_amplitudes`;
            not always the highest resonance ``|g|/2ζ``, since a heavily damped low mode may
@@ -563,7 +592,8 @@ class VibrationPrior:
            at that amplitude that carries the linear mode, through the gate
            (:attr:`objectives.backbone.AmplitudeLaw.significant`). A law that passes has that
            knot's frequency and damping fitted to the trials from :data:`LAW_KNOT_MIN_TRIALS` on
-           (:func:`_fitted_law_knot`), and the mode is integrated in time (docs/method.md §9.8).
+           (:func:`_fitted_law_knot`), and the mode is integrated in time (docs/method.md §9.8),
+           driven by the shared drive (the per-mode drive is not modelled with a law).
         """
         flat = [r for recs in recordings for r in recs]
         if not flat:
@@ -582,23 +612,28 @@ class VibrationPrior:
         bandwidth = fit_profile_bandwidth(measured, commanded, fs)
         profile = (_fit_profile_filter(measured, commanded, fs) if bandwidth < PROFILE_FILTER_MAX_HZ
                    else None)
-        executed, vertical, frame_acc = [], [], []  # per repeat: the modelled Y and Z motion, the frame IMU
+        # per repeat: the modelled Y, Z and moment drive of the executed motion, the frame IMU
+        executed, vertical, moment, frame_acc = [], [], [], []
         for x, recs, signal in zip(trials, recordings, ideal, strict=False):
             motion = executed_platform_acc(signal, fs, profile)
-            ideal_z = _synthetic_platform_acc(cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz,
-                                              "z")
-            lift = executed_platform_acc(ideal_z, fs, profile)
+            lift, lever = (executed_platform_acc(_synthetic_platform_acc(
+                cell.path, x, cell.dwell_s, cell.n_cycles, fs, cell.lowpass_hz, axis), fs, profile)
+                for axis in ("z", "w"))
             for r in recs:
                 executed.append(_fitted_to(motion, r.frame_acc.size))
                 vertical.append(_fitted_to(lift, r.frame_acc.size))
+                moment.append(_fitted_to(lever, r.frame_acc.size))
                 frame_acc.append(r.frame_acc)
         frame = identify_frame(executed, frame_acc, fs, input_sees_frame=False, start=start_frame)
         frame = _ringing_damped(frame, recordings, executed, frame_acc, fs)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
+        per_mode = fit_mode_drive(frame, executed, vertical, moment, frame_acc, fs, z_gain)
+        mode_drive = (tuple(tuple(float(b) for b in row) for row in per_mode.mode_drive)
+                      if per_mode.residual < MODE_DRIVE_GATE * per_mode.shared_residual else None)
         noise = sensor_noise(flat[:NOISE_REPEATS], fs, measured_vib)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain,
-                     sensor_noise=noise)
+                     sensor_noise=noise, mode_drive=mode_drive)
         amplitudes = linear.mode_amplitudes(trials)
         modes = tuple(dict.fromkeys((int(np.argmax(amplitudes)), frame.main_mode)))
         return _with_amplitude_law(linear, modes, amplitudes, recordings, trials, measured_vib)
@@ -641,7 +676,7 @@ def _with_amplitude_law(
         anchored_law = law.anchored(amplitude, candidate.freq_hz, candidate.damping)
         if not anchored_law.significant:
             continue
-        anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode)
+        anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode, mode_drive=None)
         if len(anchored_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
             return anchored
         return _fitted_law_knot(anchored, law, amplitude, candidate, X, vibrations)

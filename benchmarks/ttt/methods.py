@@ -127,7 +127,8 @@ def finish_trace(task: Task, measured: list[list[float]], recs: list[Params | No
     ``n = 1..N``: ``[v, a, j]`` or None), ``rec_truth`` (their noise-free ``[T_s, A]``),
     ``propose_s`` (wall time of each proposal, s), ``wall_s`` and any ``extra`` (``ga_s``,
     ``fit_s``, ``note``, ``kinds``, ``amplitude_law``: per trial, whether the vibration prior
-    that proposed it integrated a nonlinear main mode).
+    that proposed it integrated a nonlinear main mode, ``mode_drive``: whether it drove each
+    frame mode by its own mix).
     """
     rec_rows = [None if rec is None else [float(rec[k]) for k in INPUTS] for rec in recs]
     # Each distinct recommendation once, in one batch (a MuJoCo evaluation costs ~80 ms).
@@ -379,6 +380,8 @@ def quietframe(overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
                             kinds=[t.kind for t in done], fit_s=round(fit_s, 3),
                             amplitude_law=[bool(t.surrogate and t.surrogate.get("vibration", {})
                                                 .get("amplitude_law")) for t in done],
+                            mode_drive=[bool(t.surrogate and t.surrogate.get("vibration", {})
+                                             .get("mode_drive")) for t in done],
                             ga_s=round(ga_s, 3) if polish.calls else None,
                             note=rec.get("note"))
 

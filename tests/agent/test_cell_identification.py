@@ -3,6 +3,7 @@ model choice between the physics prior and the plain GP (issue 13)."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -698,3 +699,50 @@ def test_a_noisy_frame_imu_is_said_once_recorded_and_the_recommendation_is_the_f
     for confirm_vib, chosen in ((vib + 10 * sem + 1.0, other.index), (0.5 * vib, confirm.index)):
         campaign._frame_vibrations = lambda v=confirm_vib: {**frame, confirm.index: (v, sem)}  # type: ignore
         assert campaign.recommend()["trial"] == chosen
+
+
+def _rocking_options() -> dict:
+    from benchmarks.ttt.problems import _ROCKING_FRAME
+
+    return {"frame": _ROCKING_FRAME}
+
+
+def test_a_rocking_modes_own_drive_is_kept_and_a_shared_drive_frame_keeps_one() -> None:
+    """Eight trials: on the rocking cell the prior drives each mode by its own mix (docs/method.md
+    §9.11), which explains the cell's vibration over the trials better than the shared drive; on
+    the paper's cell the shared drive stays and φ is the one of ``z_gain``."""
+    cell_estimate = CellEstimate.from_config(Cell())
+    rocking = SimulatedCell(_rocking_options(), seed=0)
+    X, vib, recordings = _measured_trials(rocking, 8)
+    prior = VibrationPrior.identify(cell_estimate, recordings, X, vib)
+    assert prior.mode_drive is not None and len(prior.mode_drive) == 2
+    lever = [b_w / b_y for b_y, _, b_w in prior.mode_drive]  # 1/z_c of each mode's axis, 1/m
+    assert abs(lever[0]) < 0.1 and lever[1] == pytest.approx(-1 / 1.8, rel=0.2)
+    truth = rocking.true_features_many(X)[1]
+    shared = replace(prior, mode_drive=None)
+    spread = [np.std(np.log(truth / p.noise_free()(X))) for p in (prior, shared)]
+    assert spread[0] < 0.7 * spread[1]
+    paper = SimulatedCell(seed=0)
+    X, vib, recordings = _measured_trials(paper, 8)
+    assert VibrationPrior.identify(cell_estimate, recordings, X, vib).mode_drive is None
+
+
+def test_a_rocking_frame_is_said_once_kept_in_the_state_and_shown_by_status(tmp_path) -> None:
+    """The per-mode drive: one line on stderr across a resume, the gains in the state, the
+    rocking mode's axis in ``status``' cell line."""
+    from rich.text import Text
+
+    from agent.cli import _cell_line
+    from agent.state import load_state
+
+    said: list[str] = []
+    _frame_campaign(tmp_path, 8, _rocking_options(), said).run()
+    _frame_campaign(tmp_path, 9, _rocking_options(), said).run()  # resumed with a larger budget
+    lines = [s for s in said if "driven by where the platform is" in s]
+    assert len(lines) == 1 and "\n" not in lines[0], said
+    cell = load_state(tmp_path / "S.json").cell
+    assert cell["mode_drive_warned"] and len(cell["mode_drive"]) == 2
+    line = Text.from_markup(_cell_line(cell)).plain
+    assert "frame modes driven each by its own mix: 7.6 Hz a_Y + 0.1" in line
+    axes = re.findall(r"rocking about an axis ([0-9.]+) m below the path's origin", line)
+    assert len(axes) == 1 and float(axes[0]) == pytest.approx(1.8, rel=0.2), line  # the 10.5 Hz mode's

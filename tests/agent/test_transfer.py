@@ -6,6 +6,7 @@ import hashlib
 import json
 import shutil
 import subprocess
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -31,8 +32,9 @@ def test_transferred_prior_broadcasts_and_floors():
 
 
 def test_a_vibration_prior_survives_the_state_file_and_older_records_keep_their_low_pass():
-    """The identified profile filter goes through JSON as its fields; a record of before the
-    filter's shape was fitted (``profile_bandwidth_hz``) gives the critically damped low-pass."""
+    """The identified profile filter goes through JSON as its fields, a per-mode drive as its
+    gains; a record of before the filter's shape was fitted (``profile_bandwidth_hz``) gives the
+    critically damped low-pass."""
     from agent.config import Cell
     from agent.model.priors import CellEstimate, VibrationPrior
     from agent.transfer import _vibration_from_record, _vibration_record
@@ -46,6 +48,9 @@ def test_a_vibration_prior_survives_the_state_file_and_older_records_keep_their_
     X = np.array([[2000.0, 4e4, 1.5e6], [2800.0, 7e4, 2.4e6]])
     back = _vibration_from_record(json.loads(json.dumps(_vibration_record(prior))))
     assert back.profile == prior.profile and np.array_equal(back(X), prior(X))
+    rocking = replace(prior, mode_drive=((0.012, 0.0012, 0.0), (0.004, 0.0004, -0.002)))
+    back = _vibration_from_record(json.loads(json.dumps(_vibration_record(rocking))))
+    assert back.mode_drive == rocking.mode_drive and np.array_equal(back(X), rocking(X)) and not np.allclose(back(X), prior(X))
     old = {**_vibration_record(prior), "profile_bandwidth_hz": 12.0}
     del old["profile"]
     assert _vibration_from_record(old).profile == ProfileFilter(0.0, 12.0, 1.0)
