@@ -1031,33 +1031,48 @@ def fit_mode_drive(
     n_modes = len(frame.modes)
     unit = [ModalFrame((mode,)).with_gains([1.0]) for mode in frame.modes]
     gains = np.array([m.gain for m in frame.modes])
-    columns, targets = [], []
+    # Column k of the signals: mode k // 3's response to input k % 3 (a_Y, a_Z, w); the shared
+    # drive's column m: mode m's response to a_Y + κ·a_Z.
+    to_shared = np.zeros((3 * n_modes, n_modes))
+    to_shared[0::3, :] = np.eye(n_modes)
+    to_shared[1::3, :] = z_gain * np.eye(n_modes)
+    n_cols = 3 * n_modes + 1  # and the constant
+    gram, moment, target_sq = np.zeros((n_cols, n_cols)), np.zeros(n_cols), 0.0
+    signals_of: dict[bytes, NDArray[np.float64]] = {}  # a trial's repeats share their drives
     for y_acc, z_acc, w, reading in zip(ys, zs, ws, readings, strict=True):
         size = reading.size
         n_fft = sp_fft.next_fast_len(2 * size, real=True)
-        freq = sp_fft.rfftfreq(n_fft, 1.0 / fs)
-        spectra = sp_fft.rfft(np.stack([y_acc, z_acc, w]), n_fft, axis=1)
-        signals = sp_fft.irfft(np.concatenate([spectra * mode.frf(freq) for mode in unit]), n_fft,
-                               axis=1)[:, :size]  # (3·modes, size): mode by mode, Y, Z, w
-        signals = signals - signals.mean(axis=1, keepdims=True)
-        shared = gains @ (signals[0::3] + z_gain * signals[1::3])
+        key = b"".join(np.ascontiguousarray(a).tobytes() for a in (y_acc, z_acc, w))
+        if key not in signals_of:
+            freq = sp_fft.rfftfreq(n_fft, 1.0 / fs)
+            spectra = sp_fft.rfft(np.stack([y_acc, z_acc, w]), n_fft, axis=1)
+            signals = sp_fft.irfft(np.concatenate([spectra * mode.frf(freq) for mode in unit]), n_fft,
+                                   axis=1)[:, :size]  # (3·modes, size)
+            signals_of[key] = signals - signals.mean(axis=1, keepdims=True)
+        signals = signals_of[key]
+        shared = gains @ (to_shared.T @ signals)
         y = reading - np.median(reading)
         xcorr = sp_fft.irfft(sp_fft.rfft(y, n_fft) * np.conj(sp_fft.rfft(shared, n_fft)), n_fft)
         lag = int(np.argmax(xcorr))
         lag = lag - n_fft if lag > n_fft // 2 else lag  # the reading y(t + lag) follows the model m(t)
         model_t = np.arange(max(0, -lag), min(size, size - lag))
-        columns.append(signals[:, model_t].T)
-        targets.append(y[model_t + lag])
-    design, target = np.vstack(columns), np.concatenate(targets)
-    constant = np.ones((len(target), 1))
-    shared_columns = np.stack([design[:, 3 * m] + z_gain * design[:, 3 * m + 1] for m in range(n_modes)], 1)
-    norm = float(np.linalg.norm(target))
+        columns = np.vstack([signals[:, model_t], np.ones(model_t.size)])  # (n_cols, samples)
+        target = y[model_t + lag]
+        gram += columns @ columns.T
+        moment += columns @ target
+        target_sq += float(target @ target)
 
     def misfit(basis: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-        full = np.hstack([basis, constant])
-        coef, *_ = np.linalg.lstsq(full, target, rcond=None)
-        return coef[:-1], float(np.linalg.norm(target - full @ coef)) / norm if norm > 0 else 0.0
+        """Least squares in the columns ``basis`` (n_cols, k) of the signals: the normal equations
+        (the signals of a straight stroke's ``w`` and ``a_Y`` are collinear: minimum norm), and the
+        misfit's RMS over the readings'."""
+        coef = np.linalg.lstsq(basis.T @ gram @ basis, basis.T @ moment, rcond=1e-12)[0]
+        left = max(target_sq - float(coef @ (basis.T @ moment)), 0.0)
+        return coef, math.sqrt(left / target_sq) if target_sq > 0 else 0.0
 
-    coef, residual = misfit(design)
-    _, shared_residual = misfit(shared_columns)
-    return ModeDriveFit(coef.reshape(n_modes, 3), residual, shared_residual)
+    full = np.eye(n_cols)
+    shared_basis = np.zeros((n_cols, n_modes + 1))
+    shared_basis[:-1, :-1], shared_basis[-1, -1] = to_shared, 1.0
+    coef, residual = misfit(full)
+    _, shared_residual = misfit(shared_basis)
+    return ModeDriveFit(coef[:-1].reshape(n_modes, 3), residual, shared_residual)
