@@ -614,12 +614,13 @@ def _driven_response(
     ``Σ_s (Σ_m b_ms·H_m)·U_s`` for the channels ``U_s`` of ``acc`` (n, n_samples, 3), ``a_Y``,
     ``a_Z`` (m/s²) and ``w`` (m²/s²), with ``H_m`` the modes of ``frame`` at unit gain and
     ``b_ms = mode_drive[m, s]`` their gains (modes, 3); shape (n, n_fft), m/s²."""
-    total: NDArray[np.complex128] | None = None
-    for channel in range(3):
+    def term(channel: int) -> tuple[NDArray[np.complex128], NDArray[np.float64]]:
         spectrum, freq = _burst_spectrum(acc[..., channel], period_s, n_fft, n_cycles)
-        term = spectrum * _frame_and_sensor(freq, frame.with_gains(mode_drive[:, channel]), lowpass_hz)
-        total = term if total is None else total + term
-    assert total is not None
+        return spectrum * _frame_and_sensor(freq, frame.with_gains(mode_drive[:, channel]), lowpass_hz), freq
+
+    total, freq = term(0)
+    for channel in (1, 2):
+        total = total + term(channel)[0]
     if profile is not None:
         total = total * profile.response(freq)
     return sp_fft.irfft(total, n=n_fft, axis=1)

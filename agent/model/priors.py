@@ -94,9 +94,9 @@ NOISE_REPEATS = 40
 # ζ 0.002 where the frame has 0.025).
 DAMPING_AT_BOUND = 0.01
 # Ours: each mode gets its own drive (docs/method.md §9.11) when that explains the frame IMU's
-# waveforms with a misfit below this fraction of the shared drive's. The rocking cell: 0.73 from 8
-# trials; the cells without a rocking mode: 0.99–1.00 (three more gains per mode always fit a little
-# better).
+# waveforms with a misfit below this fraction of the shared drive's. From 8 Sobol trials: the
+# rocking cell 0.73, the soft MuJoCo cell 0.75, the benchmark's other cells 0.99–1.00 (three more
+# gains per mode always fit a little better).
 MODE_DRIVE_GATE = 0.9
 
 
