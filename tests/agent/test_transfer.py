@@ -50,7 +50,8 @@ def test_a_vibration_prior_survives_the_state_file_and_older_records_keep_their_
     assert back.profile == prior.profile and np.array_equal(back(X), prior(X))
     rocking = replace(prior, mode_drive=((0.012, 0.0012, 0.0), (0.004, 0.0004, -0.002)))
     back = _vibration_from_record(json.loads(json.dumps(_vibration_record(rocking))))
-    assert back.mode_drive == rocking.mode_drive and np.array_equal(back(X), rocking(X)) and not np.allclose(back(X), prior(X))
+    assert back.mode_drive == rocking.mode_drive and np.array_equal(back(X), rocking(X))
+    assert not np.allclose(back(X), prior(X))
     old = {**_vibration_record(prior), "profile_bandwidth_hz": 12.0}
     del old["profile"]
     assert _vibration_from_record(old).profile == ProfileFilter(0.0, 12.0, 1.0)
