@@ -525,7 +525,6 @@ class Campaign:
         self.state.cell = {**priors.cell.as_record(), "mismatches": mismatches,
                            "profile": None if profile is None else profile.as_record(), "z_gain": z_gain,
                            "mode_drive": drive, "mode_drive_warned": drive_warned,
-                           "mode_drive_from": priors.mode_drive_from,
                            "frame_law": None if law is None else {**law.as_record(), "significant": nonlinear,
                                                                    "summary": law.describe()},
                            "warned": warned, "frame_law_warned": law_warned,

@@ -185,9 +185,6 @@ class Priors:
     # The state's record of the last multi-start frame fit, this one's or an earlier one's
     # (agent.model.priors.frame_start).
     frame_multistart: dict[str, Any] | None = None
-    # The trials from which the vibration prior keeps each mode's own drive (docs/method.md
-    # §9.11): the count at which it first passed its gate, this fit's or an earlier one's.
-    mode_drive_from: int | None = None
 
 
 def physics_priors(
@@ -230,11 +227,8 @@ def physics_priors(
     except ValueError as exc:  # a hand-edited state: fit afresh, and record that fit
         log.warning("%s: %s; the frame fit multi-starts", source, exc)
         start = multistart = None
-    since = (state.cell or {}).get("mode_drive_from")
-    keep_drive = isinstance(since, int) and since <= len(X)  # an earlier fit's drive passed its gate
     try:
-        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], start_frame=start,
-                                            keep_mode_drive=keep_drive)
+        vibration = VibrationPrior.identify(cell, per_trial, X, Y[:, 1], start_frame=start)
     except ValueError as exc:  # too little motion in them
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None
@@ -243,9 +237,7 @@ def physics_priors(
         law = frame_amplitude_law(vibration.frame.modes[vibration.law_mode], per_trial)
     if vibration is not None and start is None:
         multistart = multistart_record(vibration.frame, len(X))
-    drive_from = since if keep_drive else (
-        len(X) if vibration is not None and vibration.mode_drive is not None else None)
-    return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law, multistart, drive_from)
+    return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law, multistart)
 
 
 def fit_surrogate(

@@ -556,7 +556,7 @@ class VibrationPrior:
     @classmethod
     def identify(
         cls, cell: CellEstimate, recordings: list[list[Recording]], X: ArrayLike, vibrations: ArrayLike,
-        start_frame: ModalFrame | None = None, keep_mode_drive: bool = False,
+        start_frame: ModalFrame | None = None,
     ) -> VibrationPrior:
         """Identify the executed profile's low-pass, the frame and the vertical drive from the trials.
 
@@ -582,10 +582,8 @@ class VibrationPrior:
            of the executed motion match every repeat's frame IMU best
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); then each
            mode's own drive of ``a_Y``, ``a_Z`` and the moment ``w`` (a mode that rocks,
-           :func:`objectives.frame.fit_mode_drive`, docs/method.md §9.11), used when its
-           waveform misfit is below :data:`MODE_DRIVE_GATE` of the shared drive's, or whenever
-           ``keep_mode_drive`` (an earlier fit's passed: trials crowded near the optimum no
-           longer tell the drives apart, the earlier, more varied ones did).
+           :func:`objectives.frame.fit_mode_drive`, docs/method.md §9.11), kept when its
+           waveform misfit is below :data:`MODE_DRIVE_GATE` of the shared drive's.
         4. Whether the mode that dominates the trials' response (the largest median over the
            trials of its own peak response to them, its *amplitude*: :meth:`mode_amplitudes`;
            not always the highest resonance ``|g|/2ζ``, since a heavily damped low mode may
@@ -631,8 +629,8 @@ class VibrationPrior:
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
         per_mode = fit_mode_drive(frame, executed, vertical, moment, frame_acc, fs, z_gain)
-        passed = keep_mode_drive or per_mode.residual < MODE_DRIVE_GATE * per_mode.shared_residual
-        mode_drive = tuple(tuple(float(b) for b in row) for row in per_mode.mode_drive) if passed else None
+        mode_drive = (tuple(tuple(float(b) for b in row) for row in per_mode.mode_drive)
+                      if per_mode.residual < MODE_DRIVE_GATE * per_mode.shared_residual else None)
         noise = sensor_noise(flat[:NOISE_REPEATS], fs, measured_vib)
         linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain,
                      sensor_noise=noise, mode_drive=mode_drive)

@@ -710,8 +710,7 @@ def _rocking_options() -> dict:
 def test_a_rocking_modes_own_drive_is_kept_and_a_shared_drive_frame_keeps_one() -> None:
     """Eight trials: on the rocking cell the prior drives each mode by its own mix (docs/method.md
     §9.11), which explains the cell's vibration over the trials better than the shared drive; on
-    the paper's cell the shared drive stays, and kept there (``keep_mode_drive``) the per-mode
-    drives are the shared one's."""
+    the paper's cell the shared drive stays and φ is the one of ``z_gain``."""
     cell_estimate = CellEstimate.from_config(Cell())
     rocking = SimulatedCell(_rocking_options(), seed=0)
     X, vib, recordings = _measured_trials(rocking, 8)
@@ -725,12 +724,7 @@ def test_a_rocking_modes_own_drive_is_kept_and_a_shared_drive_frame_keeps_one() 
     assert spread[0] < 0.7 * spread[1]
     paper = SimulatedCell(seed=0)
     X, vib, recordings = _measured_trials(paper, 8)
-    shared = VibrationPrior.identify(cell_estimate, recordings, X, vib)
-    assert shared.mode_drive is None
-    # Kept from an earlier fit that passed the gate: the per-mode gains, here all but shared (the
-    # waveforms' level differs from the magnitude fit's by a factor, which the GP takes).
-    kept = VibrationPrior.identify(cell_estimate, recordings, X, vib, keep_mode_drive=True)
-    assert kept.mode_drive is not None and np.std(np.log(kept(X) / shared(X))) < 0.01
+    assert VibrationPrior.identify(cell_estimate, recordings, X, vib).mode_drive is None
 
 
 def test_a_rocking_frame_is_said_once_kept_in_the_state_and_shown_by_status(tmp_path) -> None:
@@ -747,7 +741,7 @@ def test_a_rocking_frame_is_said_once_kept_in_the_state_and_shown_by_status(tmp_
     lines = [s for s in said if "driven by where the platform is" in s]
     assert len(lines) == 1 and "\n" not in lines[0], said
     cell = load_state(tmp_path / "S.json").cell
-    assert cell["mode_drive_warned"] and len(cell["mode_drive"]) == 2 and 3 <= cell["mode_drive_from"] <= 8
+    assert cell["mode_drive_warned"] and len(cell["mode_drive"]) == 2
     line = Text.from_markup(_cell_line(cell)).plain
     assert "frame modes driven each by its own mix: 7.6 Hz a_Y + 0.1" in line
     axes = re.findall(r"rocking about an axis ([0-9.]+) m below the path's origin", line)
