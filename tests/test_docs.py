@@ -146,12 +146,13 @@ def test_readme_seed_counts_match_the_results_file():
 
 def test_readme_table_of_the_cells_outside_the_prior_matches_its_results_files():
     rows = _markdown_table(README.read_text(encoding="utf-8"), "| problem (Td) |")
-    results: dict[tuple[str, str], str] = {}
-    # Both columns from one run on one CPU (README's caption).
-    results.update(_results_overview(RESULTS.parent / "trials_to_target_ind_grad.md")[0])
+    # The default's column from its latest run, the plain surrogate's from the run of its current
+    # code, on one CPU (README's caption).
+    default = _results_overview(RESULTS.parent / "trials_to_target_mode_drive.md")[0]
+    plain = _results_overview(RESULTS.parent / "trials_to_target_ind_grad.md")[0]
     assert len(rows) > 2, "README has no '| problem (Td) |' table"
     for row in rows[1:]:
-        for method, cell in (("qf-physics", row[1]), ("qf-fused", row[2])):
+        for results, method, cell in ((default, "qf-physics", row[1]), (plain, "qf-fused", row[2])):
             assert results[row[0], method] == cell.replace("*", ""), (row[0], method)
 
 
