@@ -820,7 +820,8 @@ def steady_state_peaks(
         else:  # each row's own rest, so a row's φ does not depend on the rows batched with it
             rest = np.ceil(BURST_RINGING_S * n_samples / period).astype(int)
             n_fft = np.array([sp_fft.next_fast_len(n_cycles * n_samples + int(r), real=True) for r in rest])
-        u = acc[..., 0] + z_gain * acc[..., 1] if drive is None else acc[..., 0]
+        # The shared drive a_Y + κ·a_Z; with mode_drive (κ = 0) each mode mixes acc's channels itself.
+        u = acc[..., 0] + z_gain * acc[..., 1]
         if amplitude_law is not None:  # n_cycles is set; whole coarse steps
             n_fft = np.array([LAW_DECIMATION * sp_fft.next_fast_len(-(-int(n) // LAW_DECIMATION), real=True)
                               for n in n_fft])
