@@ -150,8 +150,10 @@ def test_safe_windows_keep_every_odd_harmonic_out_of_the_band(lo, width, max_ord
         assert t_range[0] <= w_lo < w_hi <= t_range[1]
         period = w_lo + u * (w_hi - w_lo)
         if w_lo < period < w_hi:
+            # A period one rounding inside a window's edge k/f can give k/period == f: the edges
+            # are the band's own, so "in the band" is beyond rounding of them.
             freqs = orders / period
-            assert not np.any((freqs >= band[0]) & (freqs <= band[1]))
+            assert not np.any((freqs > band[0] * (1 + 1e-12)) & (freqs < band[1] * (1 - 1e-12)))
     # Complement: a point of the range outside every window is resonant.
     period = t_range[0] + u * span
     if not any(w_lo <= period <= w_hi for w_lo, w_hi in windows):
