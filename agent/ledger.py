@@ -233,10 +233,11 @@ def physics_priors(
         log.warning("%s: no vibration prior this time (%s); the vibration GP goes without", source, exc)
         vibration = None
     law = None if vibration is None else vibration.amplitude_law
+    identified = None if vibration is None else vibration.identified_frame or vibration.frame
     if vibration is not None and law is None:  # the ringing the prior read, for the state's record
-        law = frame_amplitude_law(vibration.frame.modes[vibration.law_mode], per_trial)
-    if vibration is not None and start is None:
-        multistart = multistart_record(vibration.frame, len(X))
+        law = frame_amplitude_law(identified.modes[vibration.law_mode], per_trial)
+    if identified is not None and start is None:
+        multistart = multistart_record(identified, len(X))
     return Priors(CycleTimePrior.from_estimate(cell), vibration, cell, law, multistart)
 
 

@@ -192,7 +192,7 @@ def _vibration_record(prior: VibrationPrior) -> dict[str, Any]:
     as ``path_mm`` and ``blend_radius_mm``, the frame as its modes, the profile's filter as its
     fields, the frame's amplitude law as its record."""
     record = {f.name: getattr(prior, f.name) for f in fields(prior)
-              if f.name not in ("path", "frame", "profile", "amplitude_law")}
+              if f.name not in ("path", "frame", "profile", "amplitude_law", "identified_frame")}
     law = prior.amplitude_law
     return {**record, "path_mm": np.asarray(prior.path.points_mm, dtype=float).tolist(),
             "blend_radius_mm": float(prior.path.blend_radius_mm), "frame": prior.frame.as_options(),

@@ -108,6 +108,12 @@ Z_GAIN_BOUNDS = (-0.5, 0.5)
 # polish, and its tolerance.
 Z_GAIN_STEP = 0.05
 Z_GAIN_XTOL = 0.005
+# Ours: fit_modes_to_mode_drive moves a mode's frequency by at most this factor either way, in at
+# most this many L-BFGS-B iterations, stopping when one lowers the misfit by less than this fraction
+# of it (on the rocking cell at 20 trials 15 iterations reach its frequencies to 0.03 %, ≈ 0.4 s).
+MODE_REFIT_FREQ_RATIO = 1.15
+MODE_REFIT_MAXITER = 15
+MODE_REFIT_FTOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -979,11 +985,116 @@ class ModeDriveFit:
     shared_residual : float
         The same of the best fit in which every mode keeps the shared drive ``a_Y + κ·a_Z``
         (a gain per mode, at the same lags): what the per-mode drives are measured against.
+    shared_gains : ndarray of shape (modes,)
+        That fit's gain of each mode (dimensionless, as :class:`FrameMode`'s).
     """
 
     mode_drive: NDArray[np.float64]
     residual: float
     shared_residual: float
+    shared_gains: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _DriveTrial:
+    """One drive of :func:`fit_mode_drive`'s recordings (a trial's repeats share it): the three
+    inputs' spectra at ``n_fft`` and the readings (median removed) of its ``size``-sample
+    recordings, in the recordings' order."""
+
+    spectra: NDArray[np.complex128]  # (3, n_fft // 2 + 1): a_Y, a_Z, w
+    freq_hz: NDArray[np.float64]
+    n_fft: int
+    size: int
+    readings: list[NDArray[np.float64]]
+
+
+def _drive_trials(ys: Sequence[NDArray[np.float64]], zs: Sequence[NDArray[np.float64]],
+                  ws: Sequence[NDArray[np.float64]], readings: Sequence[NDArray[np.float64]],
+                  fs: float) -> list[_DriveTrial]:
+    """The recordings grouped by their drive, each group's spectra computed once."""
+    trials: dict[bytes, _DriveTrial] = {}
+    for y_acc, z_acc, w, reading in zip(ys, zs, ws, readings, strict=True):
+        key = b"".join(np.ascontiguousarray(a).tobytes() for a in (y_acc, z_acc, w))
+        if key not in trials:
+            size = reading.size
+            n_fft = sp_fft.next_fast_len(2 * size, real=True)
+            trials[key] = _DriveTrial(sp_fft.rfft(np.stack([y_acc, z_acc, w]), n_fft, axis=1),
+                                      sp_fft.rfftfreq(n_fft, 1.0 / fs), n_fft, size, [])
+        trials[key].readings.append(reading - np.median(reading))
+    return list(trials.values())
+
+
+def _mode_signals(trial: _DriveTrial, frfs: Sequence[NDArray[np.complex128]]) -> NDArray[np.float64]:
+    """Row ``3m + i``: mode ``m`` (its unit-gain FRF ``frfs[m]`` on ``trial``'s frequencies)
+    driven by input ``i`` of ``trial`` (a_Y, a_Z, w), mean removed, shape (3·modes, size)."""
+    signals = sp_fft.irfft(np.concatenate([trial.spectra * frf for frf in frfs]),
+                           trial.n_fft, axis=1)[:, : trial.size]
+    return signals - signals.mean(axis=1, keepdims=True)
+
+
+def _lag(reading: NDArray[np.float64], model: NDArray[np.float64], n_fft: int) -> int:
+    """The shift (samples) at which ``reading(t + lag)`` follows ``model(t)`` best."""
+    xcorr = sp_fft.irfft(sp_fft.rfft(reading, n_fft) * np.conj(sp_fft.rfft(model, n_fft)), n_fft)
+    lag = int(np.argmax(xcorr))
+    return lag - n_fft if lag > n_fft // 2 else lag
+
+
+def _shared_basis(n_modes: int, z_gain: float) -> NDArray[np.float64]:
+    """Column ``m`` of the signals' columns (3·modes + 1 with the constant): mode ``m``'s response
+    to ``a_Y + κ·a_Z``; the last, the constant."""
+    basis = np.zeros((3 * n_modes + 1, n_modes + 1))
+    basis[0:-1:3, :-1] = np.eye(n_modes)
+    basis[1:-1:3, :-1] = z_gain * np.eye(n_modes)
+    basis[-1, -1] = 1.0
+    return basis
+
+
+def _drive_normal_equations(
+    trials: Sequence[_DriveTrial], unit: Sequence[ModalFrame], lags: Sequence[int] | None = None,
+    shared: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float, list[int]]:
+    """``(gram, moment, target_sq, lags)`` of the least squares of the readings in the signals of
+    the ``unit`` modes plus a constant, each reading at its ``lags`` entry (in the readings'
+    order), or, without them, at the lag where the shared model correlates best with it:
+    ``shared = (to_shared, gains)``, the signals' mix (3·modes, modes) into each mode's shared
+    drive and the modes' gains (modes,)."""
+    n_cols = 3 * len(unit) + 1
+    gram, moment, target_sq = np.zeros((n_cols, n_cols)), np.zeros(n_cols), 0.0
+    found: list[int] = []
+    frfs: dict[int, list[NDArray[np.complex128]]] = {}  # per FFT length: the trials mostly share one
+    for trial in trials:
+        if trial.n_fft not in frfs:
+            frfs[trial.n_fft] = [mode.frf(trial.freq_hz) for mode in unit]
+        signals = _mode_signals(trial, frfs[trial.n_fft])
+        model = None if shared is None else shared[1] @ (shared[0].T @ signals)
+        for y in trial.readings:
+            lag = lags[len(found)] if lags is not None else _lag(y, model, trial.n_fft)
+            found.append(lag)
+            lo, hi = max(0, -lag), min(trial.size, trial.size - lag)
+            columns, target = signals[:, lo:hi], y[lo + lag : hi + lag]  # the constant's column apart
+            column_sums = columns.sum(axis=1)
+            gram[:-1, :-1] += columns @ columns.T
+            gram[:-1, -1] += column_sums
+            gram[-1, :-1] += column_sums
+            gram[-1, -1] += hi - lo
+            moment[:-1] += columns @ target
+            moment[-1] += target.sum()
+            target_sq += float(target @ target)
+    return gram, moment, target_sq, found
+
+
+def _drive_misfit(gram: NDArray[np.float64], moment: NDArray[np.float64], target_sq: float,
+                  basis: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+    """Least squares in the columns ``basis`` (n_cols, k) of the signals: the normal equations
+    (the signals of a straight stroke's ``w`` and ``a_Y`` are collinear: minimum norm), and the
+    misfit's RMS over the readings'."""
+    coef = np.linalg.lstsq(basis.T @ gram @ basis, basis.T @ moment, rcond=1e-12)[0]
+    left = max(target_sq - float(coef @ (basis.T @ moment)), 0.0)
+    return coef, math.sqrt(left / target_sq) if target_sq > 0 else 0.0
+
+
+def _unit_modes(frame: ModalFrame) -> list[ModalFrame]:
+    return [ModalFrame((mode,)).with_gains([1.0]) for mode in frame.modes]
 
 
 def fit_mode_drive(
@@ -1026,55 +1137,74 @@ def fit_mode_drive(
     -------
     ModeDriveFit
     """
+    trials = _drive_trials(*_drive_inputs(drive_y, drive_z, drive_w, frame_acc), check_fs(fs_hz))
+    n_modes = len(frame.modes)
+    shared_basis = _shared_basis(n_modes, z_gain)
+    gains = np.array([m.gain for m in frame.modes])
+    gram, moment, target_sq, _ = _drive_normal_equations(trials, _unit_modes(frame),
+                                                         shared=(shared_basis[:-1, :-1], gains))
+    coef, residual = _drive_misfit(gram, moment, target_sq, np.eye(3 * n_modes + 1))
+    shared_coef, shared_residual = _drive_misfit(gram, moment, target_sq, shared_basis)
+    return ModeDriveFit(coef[:-1].reshape(n_modes, 3), residual, shared_residual, shared_coef[:-1])
+
+
+def _drive_inputs(
+    drive_y: Sequence[ArrayLike], drive_z: Sequence[ArrayLike], drive_w: Sequence[ArrayLike],
+    frame_acc: Sequence[ArrayLike],
+) -> tuple[list[NDArray[np.float64]], ...]:
     ys, readings = _check_recordings(drive_y, frame_acc)
     zs, _ = _check_recordings(drive_z, frame_acc)
     ws, _ = _check_recordings(drive_w, frame_acc)
-    fs = check_fs(fs_hz)
+    return ys, zs, ws, readings
+
+
+def fit_modes_to_mode_drive(
+    frame: ModalFrame,
+    drive_y: Sequence[ArrayLike],
+    drive_z: Sequence[ArrayLike],
+    drive_w: Sequence[ArrayLike],
+    frame_acc: Sequence[ArrayLike],
+    fs_hz: float,
+    z_gain: float,
+) -> ModalFrame:
+    """``frame`` with each mode's frequency and damping refitted to the frame IMU's waveforms
+    with each mode's own drive (docs/method.md §9.11): variable projection, the gains linear.
+
+    :func:`identify_frame` fits the modes with one drive for all; a mode that rocks, driven
+    through another mix, is then read at another frequency and damping (on the benchmark's
+    rocking cell its 10.5 Hz as ≈ 10.1 Hz), and a per-mode drive fitted on those modes explains
+    little more than the shared one. Here the modes' ``(log f, log ζ)`` minimise the misfit
+    of :func:`fit_mode_drive`'s per-mode least squares (L-BFGS-B, numerical gradients), from
+    ``frame``'s, within :data:`MODE_REFIT_FREQ_RATIO` of its frequencies and
+    :data:`DAMPING_BOUNDS`; each recording stays at the lag of ``frame``'s shared model. The
+    returned modes carry ``frame``'s gains (the caller fits the drive on them).
+
+    Parameters are those of :func:`fit_mode_drive`. Returns the refitted :class:`ModalFrame`,
+    ``frame`` itself where no step lowers the misfit.
+    """
+    trials = _drive_trials(*_drive_inputs(drive_y, drive_z, drive_w, frame_acc), check_fs(fs_hz))
     n_modes = len(frame.modes)
-    unit = [ModalFrame((mode,)).with_gains([1.0]) for mode in frame.modes]
+    shared_basis = _shared_basis(n_modes, z_gain)
     gains = np.array([m.gain for m in frame.modes])
-    # Column k of the signals: mode k // 3's response to input k % 3 (a_Y, a_Z, w); the shared
-    # drive's column m: mode m's response to a_Y + κ·a_Z.
-    to_shared = np.zeros((3 * n_modes, n_modes))
-    to_shared[0::3, :] = np.eye(n_modes)
-    to_shared[1::3, :] = z_gain * np.eye(n_modes)
-    n_cols = 3 * n_modes + 1  # and the constant
-    gram, moment, target_sq = np.zeros((n_cols, n_cols)), np.zeros(n_cols), 0.0
-    signals_of: dict[bytes, NDArray[np.float64]] = {}  # a trial's repeats share their drives
-    for y_acc, z_acc, w, reading in zip(ys, zs, ws, readings, strict=True):
-        size = reading.size
-        n_fft = sp_fft.next_fast_len(2 * size, real=True)
-        key = b"".join(np.ascontiguousarray(a).tobytes() for a in (y_acc, z_acc, w))
-        if key not in signals_of:
-            freq = sp_fft.rfftfreq(n_fft, 1.0 / fs)
-            spectra = sp_fft.rfft(np.stack([y_acc, z_acc, w]), n_fft, axis=1)
-            signals = sp_fft.irfft(np.concatenate([spectra * mode.frf(freq) for mode in unit]), n_fft,
-                                   axis=1)[:, :size]  # (3·modes, size)
-            signals_of[key] = signals - signals.mean(axis=1, keepdims=True)
-        signals = signals_of[key]
-        shared = gains @ (to_shared.T @ signals)
-        y = reading - np.median(reading)
-        xcorr = sp_fft.irfft(sp_fft.rfft(y, n_fft) * np.conj(sp_fft.rfft(shared, n_fft)), n_fft)
-        lag = int(np.argmax(xcorr))
-        lag = lag - n_fft if lag > n_fft // 2 else lag  # the reading y(t + lag) follows the model m(t)
-        model_t = np.arange(max(0, -lag), min(size, size - lag))
-        columns = np.vstack([signals[:, model_t], np.ones(model_t.size)])  # (n_cols, samples)
-        target = y[model_t + lag]
-        gram += columns @ columns.T
-        moment += columns @ target
-        target_sq += float(target @ target)
+    gram, moment, target_sq, lags = _drive_normal_equations(trials, _unit_modes(frame),
+                                                            shared=(shared_basis[:-1, :-1], gains))
+    start_misfit = _drive_misfit(gram, moment, target_sq, np.eye(3 * n_modes + 1))[1]
+    full = np.eye(3 * n_modes + 1)
 
-    def misfit(basis: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-        """Least squares in the columns ``basis`` (n_cols, k) of the signals: the normal equations
-        (the signals of a straight stroke's ``w`` and ``a_Y`` are collinear: minimum norm), and the
-        misfit's RMS over the readings'."""
-        coef = np.linalg.lstsq(basis.T @ gram @ basis, basis.T @ moment, rcond=1e-12)[0]
-        left = max(target_sq - float(coef @ (basis.T @ moment)), 0.0)
-        return coef, math.sqrt(left / target_sq) if target_sq > 0 else 0.0
+    def with_modes(theta: NDArray[np.float64]) -> ModalFrame:
+        f, zeta = np.exp(theta[0::2]), np.exp(theta[1::2])
+        return ModalFrame(tuple(FrameMode(float(fm), float(z), float(g))
+                                for fm, z, g in zip(f, zeta, gains, strict=True)))
 
-    full = np.eye(n_cols)
-    shared_basis = np.zeros((n_cols, n_modes + 1))
-    shared_basis[:-1, :-1], shared_basis[-1, -1] = to_shared, 1.0
-    coef, residual = misfit(full)
-    _, shared_residual = misfit(shared_basis)
-    return ModeDriveFit(coef[:-1].reshape(n_modes, 3), residual, shared_residual)
+    def misfit(theta: NDArray[np.float64]) -> float:
+        unit = _unit_modes(with_modes(theta))
+        return _drive_misfit(*_drive_normal_equations(trials, unit, lags)[:3], full)[1]
+
+    start = np.log(frame.parameters()[:, :2]).reshape(-1)
+    ratio = math.log(MODE_REFIT_FREQ_RATIO)
+    bounds = [b for fm, _ in frame.parameters()[:, :2]
+              for b in ((math.log(fm) - ratio, math.log(fm) + ratio), tuple(np.log(DAMPING_BOUNDS)))]
+    start = np.clip(start, [lo for lo, _ in bounds], [hi for _, hi in bounds])
+    found = optimize.minimize(misfit, start, method="L-BFGS-B", bounds=bounds,
+                              options={"maxiter": MODE_REFIT_MAXITER, "ftol": MODE_REFIT_FTOL})
+    return with_modes(found.x) if found.fun < start_misfit else frame

@@ -64,6 +64,7 @@ from objectives.frame import (
     FrameMode,
     ModalFrame,
     fit_mode_drive,
+    fit_modes_to_mode_drive,
     fit_z_gain_to_waveforms,
     identify_frame,
     steady_state_peaks,
@@ -94,10 +95,14 @@ NOISE_REPEATS = 40
 # ζ 0.002 where the frame has 0.025).
 DAMPING_AT_BOUND = 0.01
 # Ours: each mode gets its own drive (docs/method.md §9.11) when that explains the frame IMU's
-# waveforms with a misfit below this fraction of the shared drive's. From 8 Sobol trials: the
-# rocking cell 0.73, the soft MuJoCo cell 0.75, the benchmark's other cells 0.99–1.00 (three more
-# gains per mode always fit a little better).
-MODE_DRIVE_GATE = 0.9
+# waveforms with a misfit below this fraction of the shared drive's, both on the modes refitted
+# with it. At 8 and 20 trials of seed-0 default campaigns (seed 10 on the rocking cell): the
+# rocking cell 0.66 / 0.59, the MuJoCo cells 0.90–0.92, the benchmark's other cells 0.985–1.00
+# (three more gains per mode always fit a little better).
+MODE_DRIVE_GATE = 0.95
+# Ours: the modes are refitted with each mode's own drive from this many trials on (three motions
+# at other (v, a, j) tell the drives' mixes apart; one trial's repeats fit any mix a little better).
+MODE_REFIT_MIN_TRIALS = 3
 
 
 # The threads φ may use where the caller asks for it (phi_threads): one per core, up to two.
@@ -491,6 +496,10 @@ class VibrationPrior:
         inflates the measured index by a share that moves with ``(v, a, j)`` (docs/method.md
         §9.9): ``φ`` is then the index that sensor reads in expectation, and
         :meth:`noise_free` the frame's own peak. None: the frame's own peak.
+    identified_frame : ModalFrame, optional
+        The frame as :meth:`identify` identified it, before its modes were refitted to the
+        waveforms (``frame``; docs/method.md §9.11): what the next fit starts from between two
+        full fits (:func:`frame_start`). None: ``frame`` itself.
     """
 
     path: DoorPath
@@ -505,6 +514,7 @@ class VibrationPrior:
     law_mode: int = 0
     sensor_noise: tuple[float, float] | None = None
     mode_drive: tuple[tuple[float, float, float], ...] | None = None
+    identified_frame: ModalFrame | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.floor_m_s2) and self.floor_m_s2 > 0):
@@ -580,10 +590,15 @@ class VibrationPrior:
            :func:`frame_start`).
         3. The vertical drive ``κ``: the value whose modelled frame waveforms ``G·(a_Y + κ·a_Z)``
            of the executed motion match every repeat's frame IMU best
-           (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); then each
-           mode's own drive of ``a_Y``, ``a_Z`` and the moment ``w`` (a mode that rocks,
-           :func:`objectives.frame.fit_mode_drive`, docs/method.md §9.11), kept when its
-           waveform misfit is below :data:`MODE_DRIVE_GATE` of the shared drive's.
+           (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); then the modes'
+           frequencies and dampings refitted to the same waveforms with each mode's own drive of
+           ``a_Y``, ``a_Z`` and the moment ``w`` (a mode that rocks is read at another frequency
+           through one drive for all: :func:`objectives.frame.fit_modes_to_mode_drive`,
+           docs/method.md §9.11), and on those modes each mode's own drive
+           (:func:`objectives.frame.fit_mode_drive`), kept when its waveform misfit is below
+           :data:`MODE_DRIVE_GATE` of the shared drive's on the same modes; otherwise those modes
+           keep the shared drive, each with its gain from the same least squares. Both from
+           :data:`MODE_REFIT_MIN_TRIALS` trials on; before, the frame as identified.
         4. Whether the mode that dominates the trials' response (the largest median over the
            trials of its own peak response to them, its *amplitude*: :meth:`mode_amplitudes`;
            not always the highest resonance ``|g|/2ζ``, since a heavily damped low mode may
@@ -628,15 +643,21 @@ class VibrationPrior:
         frame = _ringing_damped(frame, recordings, executed, frame_acc, fs)
         floor = VIBRATION_FLOOR_FRACTION * float(np.median(np.asarray(vibrations, dtype=float)))
         z_gain = fit_z_gain_to_waveforms(frame, executed, vertical, frame_acc, fs)
-        per_mode = fit_mode_drive(frame, executed, vertical, moment, frame_acc, fs, z_gain)
-        mode_drive = (tuple(tuple(float(b) for b in row) for row in per_mode.mode_drive)
-                      if per_mode.residual < MODE_DRIVE_GATE * per_mode.shared_residual else None)
         noise = sensor_noise(flat[:NOISE_REPEATS], fs, measured_vib)
-        linear = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile, z_gain,
-                     sensor_noise=noise, mode_drive=mode_drive)
-        amplitudes = linear.mode_amplitudes(trials)
+        identified = cls(cell.path, cell.dwell_s, frame, floor, cell.n_cycles, cell.lowpass_hz, profile,
+                         z_gain, sensor_noise=noise, identified_frame=frame)
+        linear = identified
+        if len(recordings) >= MODE_REFIT_MIN_TRIALS:
+            drives = (executed, vertical, moment, frame_acc, fs, z_gain)
+            refitted = fit_modes_to_mode_drive(frame, *drives)
+            per_mode = fit_mode_drive(refitted, *drives)
+            mode_drive = (tuple(tuple(float(b) for b in row) for row in per_mode.mode_drive)
+                          if per_mode.residual < MODE_DRIVE_GATE * per_mode.shared_residual else None)
+            linear = replace(identified, frame=refitted.with_gains(per_mode.shared_gains),
+                             mode_drive=mode_drive)
+        amplitudes = identified.mode_amplitudes(trials)
         modes = tuple(dict.fromkeys((int(np.argmax(amplitudes)), frame.main_mode)))
-        return _with_amplitude_law(linear, modes, amplitudes, recordings, trials, measured_vib)
+        return _with_amplitude_law(linear, identified, modes, amplitudes, recordings, trials, measured_vib)
 
 
 def _ringing_damped(frame: ModalFrame, recordings: list[list[Recording]], executed: list[NDArray[np.float64]],
@@ -659,24 +680,26 @@ def _ringing_damped(frame: ModalFrame, recordings: list[list[Recording]], execut
 
 
 def _with_amplitude_law(
-    linear: VibrationPrior, modes: tuple[int, ...], amplitudes: NDArray[np.float64],
-    recordings: list[list[Recording]], X: NDArray[np.float64], vibrations: NDArray[np.float64],
+    linear: VibrationPrior, identified: VibrationPrior, modes: tuple[int, ...],
+    amplitudes: NDArray[np.float64], recordings: list[list[Recording]], X: NDArray[np.float64],
+    vibrations: NDArray[np.float64],
 ) -> VibrationPrior:
-    """``linear`` with the amplitude law of the first of ``modes`` whose ringing passes the gate
-    (step 4 of :meth:`VibrationPrior.identify`, docs/method.md §9.8), anchored at that mode's
-    amplitude ``amplitudes[mode]`` (m/s²) and, from :data:`LAW_KNOT_MIN_TRIALS` trials on, with
-    that knot fitted to the trials ``X`` (n, 3) and their ``vibrations`` (n,), m/s²; ``linear``
-    itself (its ``law_mode`` the first of ``modes``) when none passes."""
+    """``identified`` (the frame as identified, the shared drive) with the amplitude law of the
+    first of ``modes`` whose ringing passes the gate (step 4 of :meth:`VibrationPrior.identify`,
+    docs/method.md §9.8), anchored at that mode's amplitude ``amplitudes[mode]`` (m/s²) and, from
+    :data:`LAW_KNOT_MIN_TRIALS` trials on, with that knot fitted to the trials ``X`` (n, 3) and
+    their ``vibrations`` (n,), m/s²; ``linear`` (the modes refitted to the waveforms, step 3)
+    with its ``law_mode`` the first of ``modes`` when none passes."""
     linear = replace(linear, law_mode=modes[0])
     for mode in modes:
-        candidate, amplitude = linear.frame.modes[mode], float(amplitudes[mode])
+        candidate, amplitude = identified.frame.modes[mode], float(amplitudes[mode])
         law = frame_amplitude_law(candidate, recordings)
         if law is None:
             continue
         anchored_law = law.anchored(amplitude, candidate.freq_hz, candidate.damping)
         if not anchored_law.significant:
             continue
-        anchored = replace(linear, amplitude_law=anchored_law, law_mode=mode, mode_drive=None)
+        anchored = replace(identified, amplitude_law=anchored_law, law_mode=mode)
         if len(anchored_law.freq_hz) == len(law.freq_hz) or len(recordings) < LAW_KNOT_MIN_TRIALS:
             return anchored
         return _fitted_law_knot(anchored, law, amplitude, candidate, X, vibrations)

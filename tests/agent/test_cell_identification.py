@@ -542,9 +542,9 @@ def test_a_mode_whose_ringing_shows_no_law_hands_over_to_the_next() -> None:
     low = 1 - high
     assert linear.frame.modes[high].freq_hz > 15 > linear.frame.modes[low].freq_hz
     amplitudes = linear.mode_amplitudes(THREE)
-    handed = priors._with_amplitude_law(linear, (high, low), amplitudes, recs, THREE, vibrations)
+    handed = priors._with_amplitude_law(linear, linear, (high, low), amplitudes, recs, THREE, vibrations)
     assert handed.law_mode == low and handed.amplitude_law is not None and handed.amplitude_law.significant
-    alone = priors._with_amplitude_law(linear, (high,), amplitudes, recs, THREE, vibrations)
+    alone = priors._with_amplitude_law(linear, linear, (high,), amplitudes, recs, THREE, vibrations)
     assert alone.amplitude_law is None and alone.law_mode == high
 
 
