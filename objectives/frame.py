@@ -110,9 +110,9 @@ Z_GAIN_STEP = 0.05
 Z_GAIN_XTOL = 0.005
 # Ours: fit_modes_to_mode_drive moves a mode's frequency by at most this factor either way, in at
 # most this many L-BFGS-B iterations, stopping when one lowers the misfit by less than this fraction
-# of it (on the rocking cell at 20 trials 15 iterations reach its frequencies to 0.03 %, ≈ 0.4 s).
+# of it (each iteration a few sums over the frequencies: ≈ 1 ms).
 MODE_REFIT_FREQ_RATIO = 1.15
-MODE_REFIT_MAXITER = 15
+MODE_REFIT_MAXITER = 30
 MODE_REFIT_FTOL = 1e-6
 
 
@@ -1001,7 +1001,8 @@ class _DriveTrial:
     inputs' spectra at ``n_fft`` and the readings (median removed) of its ``size``-sample
     recordings, in the recordings' order."""
 
-    spectra: NDArray[np.complex128]  # (3, n_fft // 2 + 1): a_Y, a_Z, w
+    drives: NDArray[np.float64]  # (3, size): a_Y, a_Z, w
+    spectra: NDArray[np.complex128]  # (3, n_fft // 2 + 1): their spectra
     freq_hz: NDArray[np.float64]
     n_fft: int
     size: int
@@ -1018,7 +1019,8 @@ def _drive_trials(ys: Sequence[NDArray[np.float64]], zs: Sequence[NDArray[np.flo
         if key not in trials:
             size = reading.size
             n_fft = sp_fft.next_fast_len(2 * size, real=True)
-            trials[key] = _DriveTrial(sp_fft.rfft(np.stack([y_acc, z_acc, w]), n_fft, axis=1),
+            drives = np.stack([y_acc, z_acc, w])
+            trials[key] = _DriveTrial(drives, sp_fft.rfft(drives, n_fft, axis=1),
                                       sp_fft.rfftfreq(n_fft, 1.0 / fs), n_fft, size, [])
         trials[key].readings.append(reading - np.median(reading))
     return list(trials.values())
@@ -1158,6 +1160,67 @@ def _drive_inputs(
     return ys, zs, ws, readings
 
 
+@dataclass(frozen=True)
+class _SpectralDriveTerms:
+    """:func:`fit_modes_to_mode_drive`'s least squares in the frequency domain: products of the
+    inputs' and the readings' spectra on one FFT grid, so that each trial of the modes costs a sum
+    over frequencies instead of a pass over every recording."""
+
+    freq_hz: NDArray[np.float64]  # (K,)
+    inputs: NDArray[np.complex128]  # (9, K): row 3s + t, Σ_r w_k·U_s·conj(U_t) / n
+    readings: NDArray[np.complex128]  # (3, K): Σ_r w_k·Y_r·e^{2πi·k·lag_r/n}·conj(U_s) / n
+    energy: float  # Σ_r Σ_t y_r², m²/s⁴
+
+
+def _spectral_drive_terms(trials: Sequence[_DriveTrial], lags: Sequence[int], fs: float
+                          ) -> _SpectralDriveTerms:
+    """The terms, every recording zero-padded to the longest one's FFT length ``n``.
+
+    By Parseval, ``Σ_t y(t + lag)·c(t) = (1/n) Σ_k w_k Re(Y_k·conj(C_k)·e^{2πi·k·lag/n})`` for
+    zero-padded signals (``w_k`` the one-sided weights), and a model signal is ``C = U_s·H_m``: the
+    normal equations of :func:`_drive_normal_equations` become sums over ``k`` of these products
+    times ``H_m·conj(H_m')``. They differ from the time domain's in what the windows cut (a
+    recording's few lag samples at its ends, the model's response beyond its end) and in the
+    mean (the zero-frequency bin left out in place of a constant): close enough to place the
+    modes, which :func:`fit_mode_drive` then fits exactly."""
+    n = max(trial.n_fft for trial in trials)
+    freq = sp_fft.rfftfreq(n, 1.0 / fs)
+    weight = np.full(freq.size, 2.0)
+    weight[0] = 0.0  # the mean: left to the constant of the time-domain fit
+    if n % 2 == 0:
+        weight[-1] = 1.0
+    shift = np.exp(2j * np.pi * np.arange(freq.size) / n)
+    inputs, readings = np.zeros((3, 3, freq.size), dtype=complex), np.zeros((3, freq.size), dtype=complex)
+    energy, index = 0.0, 0
+    for trial in trials:
+        u = sp_fft.rfft(trial.drives, n, axis=1)
+        aligned = np.zeros(freq.size, dtype=complex)
+        for y in trial.readings:
+            aligned += sp_fft.rfft(y, n) * shift ** lags[index]
+            energy += float(y @ y)
+            index += 1
+        inputs += len(trial.readings) * u[:, None, :] * np.conj(u[None, :, :])
+        readings += aligned * np.conj(u)
+    return _SpectralDriveTerms(freq, (weight * inputs / n).reshape(9, -1), weight * readings / n, energy)
+
+
+def _spectral_drive_misfit(terms: _SpectralDriveTerms, freq_hz: NDArray[np.float64],
+                           damping: NDArray[np.float64]) -> float:
+    """The misfit (RMS over the readings') of the per-mode drives' least squares on unit-gain
+    modes of ``freq_hz``, ``damping`` (modes,), from :func:`_spectral_drive_terms`."""
+    n_modes = freq_hz.size
+    h = np.array([_modal_frf(terms.freq_hz, np.array([f]), np.array([z]), np.ones(1))
+                  for f, z in zip(freq_hz, damping, strict=True)])  # (modes, K)
+    pairs = (h[:, None, :] * np.conj(h[None, :, :])).reshape(n_modes * n_modes, -1)
+    # gram[3m + s, 3n + t] = Re Σ_k inputs[s, t]·H_m·conj(H_n)
+    gram = (terms.inputs @ pairs.T).real.reshape(3, 3, n_modes, n_modes).transpose(2, 0, 3, 1)
+    gram = gram.reshape(3 * n_modes, 3 * n_modes)
+    moment = (np.conj(h) @ terms.readings.T).real.reshape(3 * n_modes)  # [3m + s]
+    coef = np.linalg.lstsq(gram, moment, rcond=1e-12)[0]
+    left = max(terms.energy - float(coef @ moment), 0.0)
+    return math.sqrt(left / terms.energy) if terms.energy > 0 else 0.0
+
+
 def fit_modes_to_mode_drive(
     frame: ModalFrame,
     drive_y: Sequence[ArrayLike],
@@ -1186,10 +1249,8 @@ def fit_modes_to_mode_drive(
     n_modes = len(frame.modes)
     shared_basis = _shared_basis(n_modes, z_gain)
     gains = np.array([m.gain for m in frame.modes])
-    gram, moment, target_sq, lags = _drive_normal_equations(trials, _unit_modes(frame),
-                                                            shared=(shared_basis[:-1, :-1], gains))
-    start_misfit = _drive_misfit(gram, moment, target_sq, np.eye(3 * n_modes + 1))[1]
-    full = np.eye(3 * n_modes + 1)
+    lags = _drive_normal_equations(trials, _unit_modes(frame), shared=(shared_basis[:-1, :-1], gains))[3]
+    terms = _spectral_drive_terms(trials, lags, check_fs(fs_hz))
 
     def with_modes(theta: NDArray[np.float64]) -> ModalFrame:
         f, zeta = np.exp(theta[0::2]), np.exp(theta[1::2])
@@ -1197,14 +1258,14 @@ def fit_modes_to_mode_drive(
                                 for fm, z, g in zip(f, zeta, gains, strict=True)))
 
     def misfit(theta: NDArray[np.float64]) -> float:
-        unit = _unit_modes(with_modes(theta))
-        return _drive_misfit(*_drive_normal_equations(trials, unit, lags)[:3], full)[1]
+        return _spectral_drive_misfit(terms, np.exp(theta[0::2]), np.exp(theta[1::2]))
 
     start = np.log(frame.parameters()[:, :2]).reshape(-1)
     ratio = math.log(MODE_REFIT_FREQ_RATIO)
     bounds = [b for fm, _ in frame.parameters()[:, :2]
               for b in ((math.log(fm) - ratio, math.log(fm) + ratio), tuple(np.log(DAMPING_BOUNDS)))]
     start = np.clip(start, [lo for lo, _ in bounds], [hi for _, hi in bounds])
+    start_misfit = misfit(start)
     found = optimize.minimize(misfit, start, method="L-BFGS-B", bounds=bounds,
                               options={"maxiter": MODE_REFIT_MAXITER, "ftol": MODE_REFIT_FTOL})
     return with_modes(found.x) if found.fun < start_misfit else frame

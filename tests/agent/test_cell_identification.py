@@ -629,22 +629,29 @@ def test_a_damping_the_trials_leave_at_the_bound_is_read_from_the_ringing(monkey
     the lower bound, the prior's frame has the damping the free ringing shows (within 30 % of
     the cell's: the ringing of motions this quiet is weak) and its noise-free φ follows the
     cell's own vibration over the trials far better (docs/method.md §9.10). Where the fit
-    leaves the damping inside the bounds (another draw), the frame is the fit's."""
+    leaves the damping inside the bounds (another draw), the frame is the fit's. (The modes'
+    refit to the waveforms after the identification, §9.11, finds that damping too.)"""
     from agent.model import priors
     from benchmarks.ttt.problems import all_problems
 
     problem = all_problems()["noisy_outliers"]
     cell_estimate = CellEstimate.from_config(parse_config(problem.config(0.792, seed=0, budget=5)).cell)
 
-    def identified(seed: int) -> tuple[VibrationPrior, VibrationPrior, np.ndarray, np.ndarray]:
+    def identified(seed: int, refit: bool = False) -> tuple[VibrationPrior, VibrationPrior, np.ndarray,
+                                                            np.ndarray]:
         simulator = problem.simulator(seed)
         X, vib, recordings = _near_the_loose_optimum(simulator, seed)
-        found = VibrationPrior.identify(cell_estimate, recordings, X, vib)
         with monkeypatch.context() as patched:
+            if not refit:  # the identification alone, not the modes refitted to the waveforms after it
+                patched.setattr(priors, "MODE_REFIT_MIN_TRIALS", 10**6)
+            found = VibrationPrior.identify(cell_estimate, recordings, X, vib)
             patched.setattr(priors, "_ringing_damped", lambda frame, *_: frame)
             bare = VibrationPrior.identify(cell_estimate, recordings, X, vib)
         return found, bare, X, simulator.true_features_many(X)[1]
 
+    # refitted to the waveforms with each mode's own drive (§9.11), the damping leaves the bound too
+    _, refitted, *_ = identified(7, refit=True)
+    assert refitted.frame.modes[refitted.frame.main_mode].damping == pytest.approx(0.025, rel=0.3)
     found, bare, X, truth = identified(7)
     main = bare.frame.main_mode
     at_bound = priors.DAMPING_BOUNDS[0] * (1 + priors.DAMPING_AT_BOUND)
@@ -709,13 +716,18 @@ def _rocking_options() -> dict:
 
 def test_a_rocking_modes_own_drive_is_kept_and_a_shared_drive_frame_keeps_one() -> None:
     """Eight trials: on the rocking cell the prior drives each mode by its own mix (docs/method.md
-    §9.11), which explains the cell's vibration over the trials better than the shared drive; on
-    the paper's cell the shared drive stays and φ is the one of ``z_gain``."""
+    §9.11), on modes refitted with it, which explains the cell's vibration over the trials better
+    than the shared drive; on the paper's cell the shared drive stays and φ is the one of
+    ``z_gain``."""
     cell_estimate = CellEstimate.from_config(Cell())
     rocking = SimulatedCell(_rocking_options(), seed=0)
     X, vib, recordings = _measured_trials(rocking, 8)
     prior = VibrationPrior.identify(cell_estimate, recordings, X, vib)
     assert prior.mode_drive is not None and len(prior.mode_drive) == 2
+    # its modes refitted with the drives: the rocking one where the cell has it, not where one drive
+    # for all reads it; the identification's own frame kept for the next fit to start from
+    np.testing.assert_allclose([m.freq_hz for m in prior.frame.modes], [7.6, 10.5], rtol=0.01)
+    assert prior.identified_frame is not None and prior.identified_frame != prior.frame
     lever = [b_w / b_y for b_y, _, b_w in prior.mode_drive]  # 1/z_c of each mode's axis, 1/m
     assert abs(lever[0]) < 0.1 and lever[1] == pytest.approx(-1 / 1.8, rel=0.2)
     truth = rocking.true_features_many(X)[1]

@@ -25,6 +25,7 @@ from objectives.frame import (
     FrameMode,
     ModalFrame,
     fit_mode_drive,
+    fit_modes_to_mode_drive,
     fit_z_gain_to_waveforms,
     identify_frame,
     steady_state_peaks,
@@ -534,6 +535,35 @@ def test_the_waveforms_recover_each_modes_drive_on_the_rocking_cell():
     assert fit.residual > 0.97 * fit.shared_residual
     kappa = fit.mode_drive[:, 1] / fit.mode_drive[:, 0]
     np.testing.assert_allclose(kappa, 0.1, atol=0.03)
+
+
+def test_the_waveforms_refit_a_rocking_modes_frequency_that_one_drive_misread():
+    """Four Sobol trials of the rocking cell, its 10.5 Hz mode started where one drive for all modes
+    reads it (≈ 10.1 Hz) and both dampings off by a third: the refit with each mode's own drive
+    puts both modes within 1 % of 7.6 and 10.5 Hz, their dampings within a fifth of 0.02 and 0.025;
+    on the refitted modes the per-mode misfit is below 0.6 of the misread modes' and below 0.9 of the
+    shared drive's (on the misread ones the per-mode drive barely helps); on the paper's cell,
+    started at its own modes, the frequencies stay within 0.5 %."""
+    problem = all_problems()["coupled_rocking"]
+    cell = problem.simulator(2)
+    X = _sobol(problem, 4, seed=1)
+    _, frame_acc = _recordings(cell, X)
+    ys, zs, ws = _three_drives(cell, X, [y.size for y in frame_acc])
+    misread = ModalFrame((FrameMode(7.6, 0.027, 0.008), FrameMode(10.1, 0.033, 0.006)))
+    refitted = fit_modes_to_mode_drive(misread, ys, zs, ws, frame_acc, FS_HZ, z_gain=0.1)
+    np.testing.assert_allclose(refitted.parameters()[:, 0], [7.6, 10.5], rtol=0.01)
+    np.testing.assert_allclose(refitted.parameters()[:, 1], [0.02, 0.025], rtol=0.2)
+    np.testing.assert_array_equal(refitted.parameters()[:, 2], misread.parameters()[:, 2])
+    before = fit_mode_drive(misread, ys, zs, ws, frame_acc, FS_HZ, z_gain=0.1)
+    after = fit_mode_drive(refitted, ys, zs, ws, frame_acc, FS_HZ, z_gain=0.1)
+    assert before.residual > 0.9 * before.shared_residual  # one drive's modes: the mix is not found
+    assert after.residual < 0.9 * after.shared_residual and after.residual < 0.6 * before.residual
+    paper = SimulatedCell(seed=2)
+    _, frame_acc = _recordings(paper, X)
+    ys, zs, ws = _three_drives(paper, X, [y.size for y in frame_acc])
+    own = ModalFrame.from_options(paper.options.frame.modes)
+    kept = fit_modes_to_mode_drive(own, ys, zs, ws, frame_acc, FS_HZ, 0.1)
+    np.testing.assert_allclose(kept.parameters()[:, 0], own.parameters()[:, 0], rtol=0.005)
 
 
 def test_steady_state_peaks_refuses_a_bad_mode_drive():
