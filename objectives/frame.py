@@ -31,7 +31,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
@@ -108,7 +108,7 @@ Z_GAIN_BOUNDS = (-0.5, 0.5)
 # polish, and its tolerance.
 Z_GAIN_STEP = 0.05
 Z_GAIN_XTOL = 0.005
-# Ours: fit_modes_to_mode_drive moves a mode's frequency by at most this factor either way, in at
+# Ours: _refit_modes moves a mode's frequency by at most this factor either way, in at
 # most this many L-BFGS-B iterations, stopping when one lowers the misfit by less than this fraction
 # of it (each iteration a few sums over the frequencies: ≈ 1 ms).
 MODE_REFIT_FREQ_RATIO = 1.15
@@ -987,12 +987,16 @@ class ModeDriveFit:
         (a gain per mode, at the same lags): what the per-mode drives are measured against.
     shared_gains : ndarray of shape (modes,)
         That fit's gain of each mode (dimensionless, as :class:`FrameMode`'s).
+    frame : ModalFrame
+        The modes both fits drive: the given frame, or with ``refit_modes`` the refitted one
+        (its gains the given frame's).
     """
 
     mode_drive: NDArray[np.float64]
     residual: float
     shared_residual: float
     shared_gains: NDArray[np.float64]
+    frame: ModalFrame
 
 
 @dataclass(frozen=True)
@@ -1051,27 +1055,40 @@ def _shared_basis(n_modes: int, z_gain: float) -> NDArray[np.float64]:
     return basis
 
 
-def _drive_normal_equations(
-    trials: Sequence[_DriveTrial], unit: Sequence[ModalFrame], lags: Sequence[int] | None = None,
-    shared: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], float, list[int]]:
-    """``(gram, moment, target_sq, lags)`` of the least squares of the readings in the signals of
-    the ``unit`` modes plus a constant, each reading at its ``lags`` entry (in the readings'
-    order), or, without them, at the lag where the shared model correlates best with it:
-    ``shared = (to_shared, gains)``, the signals' mix (3·modes, modes) into each mode's shared
-    drive and the modes' gains (modes,)."""
-    n_cols = 3 * len(unit) + 1
-    gram, moment, target_sq = np.zeros((n_cols, n_cols)), np.zeros(n_cols), 0.0
-    found: list[int] = []
-    frfs: dict[int, list[NDArray[np.complex128]]] = {}  # per FFT length: the trials mostly share one
+def _unit_signals(trials: Sequence[_DriveTrial], unit: Sequence[ModalFrame]
+                  ) -> Iterator[tuple[_DriveTrial, NDArray[np.float64]]]:
+    """Each trial with its :func:`_mode_signals` of the ``unit`` modes, each mode's FRF computed
+    once per FFT length (the trials mostly share one)."""
+    frfs: dict[int, list[NDArray[np.complex128]]] = {}
     for trial in trials:
         if trial.n_fft not in frfs:
             frfs[trial.n_fft] = [mode.frf(trial.freq_hz) for mode in unit]
-        signals = _mode_signals(trial, frfs[trial.n_fft])
-        model = None if shared is None else shared[1] @ (shared[0].T @ signals)
+        yield trial, _mode_signals(trial, frfs[trial.n_fft])
+
+
+def _shared_lags(trials: Sequence[_DriveTrial], unit: Sequence[ModalFrame], to_shared: NDArray[np.float64],
+                 gains: NDArray[np.float64]) -> list[int]:
+    """Each reading's lag (in the readings' order) where the shared model correlates best with it:
+    ``to_shared`` (3·modes, modes) mixes the signals into each mode's shared drive, ``gains``
+    (modes,) are the modes' gains."""
+    lags: list[int] = []
+    for trial, signals in _unit_signals(trials, unit):
+        model = gains @ (to_shared.T @ signals)
+        lags += [_lag(y, model, trial.n_fft) for y in trial.readings]
+    return lags
+
+
+def _drive_normal_equations(trials: Sequence[_DriveTrial], unit: Sequence[ModalFrame], lags: Sequence[int]
+                            ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """``(gram, moment, target_sq)`` of the least squares of the readings in the signals of the
+    ``unit`` modes plus a constant, each reading at its ``lags`` entry (in the readings' order)."""
+    n_cols = 3 * len(unit) + 1
+    gram, moment, target_sq = np.zeros((n_cols, n_cols)), np.zeros(n_cols), 0.0
+    index = 0
+    for trial, signals in _unit_signals(trials, unit):
         for y in trial.readings:
-            lag = lags[len(found)] if lags is not None else _lag(y, model, trial.n_fft)
-            found.append(lag)
+            lag = lags[index]
+            index += 1
             lo, hi = max(0, -lag), min(trial.size, trial.size - lag)
             columns, target = signals[:, lo:hi], y[lo + lag : hi + lag]  # the constant's column apart
             column_sums = columns.sum(axis=1)
@@ -1082,7 +1099,7 @@ def _drive_normal_equations(
             moment[:-1] += columns @ target
             moment[-1] += target.sum()
             target_sq += float(target @ target)
-    return gram, moment, target_sq, found
+    return gram, moment, target_sq
 
 
 def _drive_misfit(gram: NDArray[np.float64], moment: NDArray[np.float64], target_sq: float,
@@ -1107,6 +1124,8 @@ def fit_mode_drive(
     frame_acc: Sequence[ArrayLike],
     fs_hz: float,
     z_gain: float,
+    *,
+    refit_modes: bool = False,
 ) -> ModeDriveFit:
     """Each mode's own drive ``b_Y·a_Y + b_Z·a_Z + b_W·w``, fitted linearly to the frame IMU's
     waveforms (docs/method.md §9.11).
@@ -1134,20 +1153,28 @@ def fit_mode_drive(
         Sampling rate, Hz.
     z_gain : float
         The shared vertical drive ``κ`` that sets the lags (:func:`fit_z_gain_to_waveforms`).
+    refit_modes : bool
+        First refit the modes' frequencies and dampings to the same waveforms with each mode's
+        own drive (:func:`_refit_modes`; a mode that rocks is read at another frequency through
+        one drive for all), then fit the drives on the refitted modes. False: ``frame``'s.
 
     Returns
     -------
     ModeDriveFit
     """
-    trials = _drive_trials(*_drive_inputs(drive_y, drive_z, drive_w, frame_acc), check_fs(fs_hz))
+    fs = check_fs(fs_hz)
+    trials = _drive_trials(*_drive_inputs(drive_y, drive_z, drive_w, frame_acc), fs)
+    if refit_modes:
+        frame = _refit_modes(trials, frame, z_gain, fs)
     n_modes = len(frame.modes)
     shared_basis = _shared_basis(n_modes, z_gain)
     gains = np.array([m.gain for m in frame.modes])
-    gram, moment, target_sq, _ = _drive_normal_equations(trials, _unit_modes(frame),
-                                                         shared=(shared_basis[:-1, :-1], gains))
+    unit = _unit_modes(frame)
+    gram, moment, target_sq = _drive_normal_equations(
+        trials, unit, _shared_lags(trials, unit, shared_basis[:-1, :-1], gains))
     coef, residual = _drive_misfit(gram, moment, target_sq, np.eye(3 * n_modes + 1))
     shared_coef, shared_residual = _drive_misfit(gram, moment, target_sq, shared_basis)
-    return ModeDriveFit(coef[:-1].reshape(n_modes, 3), residual, shared_residual, shared_coef[:-1])
+    return ModeDriveFit(coef[:-1].reshape(n_modes, 3), residual, shared_residual, shared_coef[:-1], frame)
 
 
 def _drive_inputs(
@@ -1162,7 +1189,7 @@ def _drive_inputs(
 
 @dataclass(frozen=True)
 class _SpectralDriveTerms:
-    """:func:`fit_modes_to_mode_drive`'s least squares in the frequency domain: products of the
+    """:func:`_refit_modes`' least squares in the frequency domain: products of the
     inputs' and the readings' spectra on one FFT grid, so that each trial of the modes costs a sum
     over frequencies instead of a pass over every recording."""
 
@@ -1221,36 +1248,26 @@ def _spectral_drive_misfit(terms: _SpectralDriveTerms, freq_hz: NDArray[np.float
     return math.sqrt(left / terms.energy) if terms.energy > 0 else 0.0
 
 
-def fit_modes_to_mode_drive(
-    frame: ModalFrame,
-    drive_y: Sequence[ArrayLike],
-    drive_z: Sequence[ArrayLike],
-    drive_w: Sequence[ArrayLike],
-    frame_acc: Sequence[ArrayLike],
-    fs_hz: float,
-    z_gain: float,
-) -> ModalFrame:
-    """``frame`` with each mode's frequency and damping refitted to the frame IMU's waveforms
-    with each mode's own drive (docs/method.md §9.11): variable projection, the gains linear.
+def _refit_modes(trials: Sequence[_DriveTrial], frame: ModalFrame, z_gain: float, fs: float) -> ModalFrame:
+    """``frame`` with each mode's frequency and damping refitted to the frame IMU's waveforms with
+    each mode's own drive (:func:`fit_mode_drive`'s ``refit_modes``, docs/method.md §9.11):
+    variable projection, the gains linear.
 
     :func:`identify_frame` fits the modes with one drive for all; a mode that rocks, driven
     through another mix, is then read at another frequency and damping (on the benchmark's
     rocking cell its 10.5 Hz as ≈ 10.1 Hz), and a per-mode drive fitted on those modes explains
-    little more than the shared one. Here the modes' ``(log f, log ζ)`` minimise the misfit
-    of :func:`fit_mode_drive`'s per-mode least squares (L-BFGS-B, numerical gradients), from
-    ``frame``'s, within :data:`MODE_REFIT_FREQ_RATIO` of its frequencies and
-    :data:`DAMPING_BOUNDS`; each recording stays at the lag of ``frame``'s shared model. The
-    returned modes carry ``frame``'s gains (the caller fits the drive on them).
-
-    Parameters are those of :func:`fit_mode_drive`. Returns the refitted :class:`ModalFrame`,
+    little more than the shared one. Here the modes' ``(log f, log ζ)`` minimise the misfit of
+    the per-mode least squares (L-BFGS-B, numerical gradients; its normal equations in the
+    frequency domain, :func:`_spectral_drive_terms`), from ``frame``'s, within
+    :data:`MODE_REFIT_FREQ_RATIO` of its frequencies and :data:`DAMPING_BOUNDS`; each recording
+    stays at the lag of ``frame``'s shared model. The returned modes carry ``frame``'s gains;
     ``frame`` itself where no step lowers the misfit.
     """
-    trials = _drive_trials(*_drive_inputs(drive_y, drive_z, drive_w, frame_acc), check_fs(fs_hz))
     n_modes = len(frame.modes)
     shared_basis = _shared_basis(n_modes, z_gain)
     gains = np.array([m.gain for m in frame.modes])
-    lags = _drive_normal_equations(trials, _unit_modes(frame), shared=(shared_basis[:-1, :-1], gains))[3]
-    terms = _spectral_drive_terms(trials, lags, check_fs(fs_hz))
+    lags = _shared_lags(trials, _unit_modes(frame), shared_basis[:-1, :-1], gains)
+    terms = _spectral_drive_terms(trials, lags, fs)
 
     def with_modes(theta: NDArray[np.float64]) -> ModalFrame:
         f, zeta = np.exp(theta[0::2]), np.exp(theta[1::2])

@@ -64,7 +64,6 @@ from objectives.frame import (
     FrameMode,
     ModalFrame,
     fit_mode_drive,
-    fit_modes_to_mode_drive,
     fit_z_gain_to_waveforms,
     identify_frame,
     steady_state_peaks,
@@ -593,7 +592,7 @@ class VibrationPrior:
            (:func:`objectives.frame.fit_z_gain_to_waveforms`, docs/method.md §3); then the modes'
            frequencies and dampings refitted to the same waveforms with each mode's own drive of
            ``a_Y``, ``a_Z`` and the moment ``w`` (a mode that rocks is read at another frequency
-           through one drive for all: :func:`objectives.frame.fit_modes_to_mode_drive`,
+           through one drive for all: :func:`objectives.frame.fit_mode_drive`'s ``refit_modes``,
            docs/method.md §9.11), and on those modes each mode's own drive
            (:func:`objectives.frame.fit_mode_drive`), kept when its waveform misfit is below
            :data:`MODE_DRIVE_GATE` of the shared drive's on the same modes; otherwise those modes
@@ -649,11 +648,10 @@ class VibrationPrior:
         linear = identified
         if len(recordings) >= MODE_REFIT_MIN_TRIALS:
             drives = (executed, vertical, moment, frame_acc, fs, z_gain)
-            refitted = fit_modes_to_mode_drive(frame, *drives)
-            per_mode = fit_mode_drive(refitted, *drives)
+            per_mode = fit_mode_drive(frame, *drives, refit_modes=True)
             mode_drive = (tuple(tuple(float(b) for b in row) for row in per_mode.mode_drive)
                           if per_mode.residual < MODE_DRIVE_GATE * per_mode.shared_residual else None)
-            linear = replace(identified, frame=refitted.with_gains(per_mode.shared_gains),
+            linear = replace(identified, frame=per_mode.frame.with_gains(per_mode.shared_gains),
                              mode_drive=mode_drive)
         amplitudes = identified.mode_amplitudes(trials)
         modes = tuple(dict.fromkeys((int(np.argmax(amplitudes)), frame.main_mode)))

@@ -25,7 +25,6 @@ from objectives.frame import (
     FrameMode,
     ModalFrame,
     fit_mode_drive,
-    fit_modes_to_mode_drive,
     fit_z_gain_to_waveforms,
     identify_frame,
     steady_state_peaks,
@@ -550,19 +549,20 @@ def test_the_waveforms_refit_a_rocking_modes_frequency_that_one_drive_misread():
     _, frame_acc = _recordings(cell, X)
     ys, zs, ws = _three_drives(cell, X, [y.size for y in frame_acc])
     misread = ModalFrame((FrameMode(7.6, 0.027, 0.008), FrameMode(10.1, 0.033, 0.006)))
-    refitted = fit_modes_to_mode_drive(misread, ys, zs, ws, frame_acc, FS_HZ, z_gain=0.1)
+    after = fit_mode_drive(misread, ys, zs, ws, frame_acc, FS_HZ, z_gain=0.1, refit_modes=True)
+    refitted = after.frame
     np.testing.assert_allclose(refitted.parameters()[:, 0], [7.6, 10.5], rtol=0.01)
     np.testing.assert_allclose(refitted.parameters()[:, 1], [0.02, 0.025], rtol=0.2)
     np.testing.assert_array_equal(refitted.parameters()[:, 2], misread.parameters()[:, 2])
     before = fit_mode_drive(misread, ys, zs, ws, frame_acc, FS_HZ, z_gain=0.1)
-    after = fit_mode_drive(refitted, ys, zs, ws, frame_acc, FS_HZ, z_gain=0.1)
+    assert before.frame == misread
     assert before.residual > 0.9 * before.shared_residual  # one drive's modes: the mix is not found
     assert after.residual < 0.9 * after.shared_residual and after.residual < 0.6 * before.residual
     paper = SimulatedCell(seed=2)
     _, frame_acc = _recordings(paper, X)
     ys, zs, ws = _three_drives(paper, X, [y.size for y in frame_acc])
     own = ModalFrame.from_options(paper.options.frame.modes)
-    kept = fit_modes_to_mode_drive(own, ys, zs, ws, frame_acc, FS_HZ, 0.1)
+    kept = fit_mode_drive(own, ys, zs, ws, frame_acc, FS_HZ, 0.1, refit_modes=True).frame
     np.testing.assert_allclose(kept.parameters()[:, 0], own.parameters()[:, 0], rtol=0.005)
 
 
