@@ -217,7 +217,7 @@ def test_a_campaign_with_broken_records_warns_fits_fully_and_records_that_fit(tm
     gp = fit_surrogate(state, str(path), priors=priors)
     assert "cell.frame_multistart is not" in caplog.text and "the frame fit multi-starts" in caplog.text
     assert "model_fit.choice is not" in caplog.text and "the model choice is made afresh" in caplog.text
-    assert priors.frame_multistart == multistart_record(priors.vibration.frame, n)
+    assert priors.frame_multistart == multistart_record(priors.vibration.identified_frame, n)
     assert set(choice_record(gp, n)) == {"trials", "cycle_time", "vibration"}  # compared: recorded anew
 
 
