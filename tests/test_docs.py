@@ -148,7 +148,7 @@ def test_readme_table_of_the_cells_outside_the_prior_matches_its_results_files()
     rows = _markdown_table(README.read_text(encoding="utf-8"), "| problem (Td) |")
     # The default's column from its latest run, the plain surrogate's from the run of its current
     # code, on one CPU (README's caption).
-    default = _results_overview(RESULTS.parent / "trials_to_target_refit.md")[0]
+    default = _results_overview(RESULTS.parent / "trials_to_target_gate90.md")[0]
     plain = _results_overview(RESULTS.parent / "trials_to_target_ind_grad.md")[0]
     assert len(rows) > 2, "README has no '| problem (Td) |' table"
     for row in rows[1:]:

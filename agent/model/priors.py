@@ -96,9 +96,10 @@ DAMPING_AT_BOUND = 0.01
 # Ours: each mode gets its own drive (docs/method.md §9.11) when that explains the frame IMU's
 # waveforms with a misfit below this fraction of the shared drive's, both on the modes refitted
 # with it. At 8 and 20 trials of seed-0 default campaigns (seed 10 on the rocking cell): the
-# rocking cell 0.66 / 0.59, the MuJoCo cells 0.90–0.92, the benchmark's other cells 0.985–1.00
-# (three more gains per mode always fit a little better).
-MODE_DRIVE_GATE = 0.95
+# rocking cell 0.66 / 0.59, the MuJoCo cells 0.90–0.93, the benchmark's other cells 0.985–1.00
+# (three more gains per mode always fit a little better). 0.95 gave the MuJoCo frames the drive at
+# every proposal and their optimum a little off (benchmarks/results/method_changes.md).
+MODE_DRIVE_GATE = 0.9
 # Ours: the modes are refitted with each mode's own drive from this many trials on (three motions
 # at other (v, a, j) tell the drives' mixes apart; one trial's repeats fit any mix a little better).
 MODE_REFIT_MIN_TRIALS = 3
