@@ -1113,6 +1113,7 @@ def _drive_misfit(gram: NDArray[np.float64], moment: NDArray[np.float64], target
 
 
 def _unit_modes(frame: ModalFrame) -> list[ModalFrame]:
+    """Each mode of ``frame`` alone, at unit gain."""
     return [ModalFrame((mode,)).with_gains([1.0]) for mode in frame.modes]
 
 
@@ -1201,7 +1202,9 @@ class _SpectralDriveTerms:
 
 def _spectral_drive_terms(trials: Sequence[_DriveTrial], lags: Sequence[int], fs: float
                           ) -> _SpectralDriveTerms:
-    """The terms, every recording zero-padded to the longest one's FFT length ``n``.
+    """The terms of :func:`_spectral_drive_misfit` (docs/method.md §9.11): the drives (m/s², m²/s²)
+    and the readings (m/s²) of ``trials`` at their ``lags`` (samples, in the readings' order),
+    sampled at ``fs`` Hz, every recording zero-padded to the longest one's FFT length ``n``.
 
     By Parseval, ``Σ_t y(t + lag)·c(t) = (1/n) Σ_k w_k Re(Y_k·conj(C_k)·e^{2πi·k·lag/n})`` for
     zero-padded signals (``w_k`` the one-sided weights), and a model signal is ``C = U_s·H_m``: the
@@ -1220,7 +1223,7 @@ def _spectral_drive_terms(trials: Sequence[_DriveTrial], lags: Sequence[int], fs
     inputs, readings = np.zeros((3, 3, freq.size), dtype=complex), np.zeros((3, freq.size), dtype=complex)
     energy, index = 0.0, 0
     for trial in trials:
-        u = sp_fft.rfft(trial.drives, n, axis=1)
+        u = trial.spectra if trial.n_fft == n else sp_fft.rfft(trial.drives, n, axis=1)
         aligned = np.zeros(freq.size, dtype=complex)
         for y in trial.readings:
             aligned += sp_fft.rfft(y, n) * shift ** lags[index]
@@ -1233,8 +1236,9 @@ def _spectral_drive_terms(trials: Sequence[_DriveTrial], lags: Sequence[int], fs
 
 def _spectral_drive_misfit(terms: _SpectralDriveTerms, freq_hz: NDArray[np.float64],
                            damping: NDArray[np.float64]) -> float:
-    """The misfit (RMS over the readings') of the per-mode drives' least squares on unit-gain
-    modes of ``freq_hz``, ``damping`` (modes,), from :func:`_spectral_drive_terms`."""
+    """The misfit (RMS over the readings', dimensionless) of the per-mode drives' least squares
+    on unit-gain modes of frequencies ``freq_hz`` (modes,), Hz, and damping ratios ``damping``
+    (modes,), from :func:`_spectral_drive_terms` (docs/method.md §9.11)."""
     n_modes = freq_hz.size
     h = np.array([_modal_frf(terms.freq_hz, np.array([f]), np.array([z]), np.ones(1))
                   for f, z in zip(freq_hz, damping, strict=True)])  # (modes, K)
