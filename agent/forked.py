@@ -6,19 +6,34 @@ is in memory (nothing is pickled on the way in; a fork of a process with torch l
 exit cost 20–40 ms on the 2-core machine, against seconds of polish); only each job's result
 comes back, pickled through a pipe. Where the platform cannot fork (Windows), and inside a
 forked job itself, the jobs run one after the other in that process, with the same results.
+
+A fork copies only the thread that forks: a lock that another thread of the parent held at that
+moment (a test runner's I/O thread, a numeric library's pool) stays locked in the child, and a
+child that needs it hangs. That happened once in the suite (a polish's child never answered, in
+a pytest-xdist worker). So a child that has not answered long after this process's own job
+ended (:data:`PATIENCE_FACTOR` times that job's time, at least :data:`PATIENCE_MIN_S`) is
+stopped and its job run here instead: the same result (the jobs are pure), later, and a warning.
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
+# Ours: how long a child may take beyond this process's own job before its job is run here: the
+# jobs are of one size (a polish splits its searches evenly), so a child that is ten times slower
+# than the parent's own job is stuck, not slow; but never less than a minute (a loaded machine).
+PATIENCE_FACTOR = 10.0
+PATIENCE_MIN_S = 60.0
 _in_forked_job = False  # set in a child: a job's own run_forked runs its jobs there, one by one
 
 
@@ -32,8 +47,9 @@ def run_forked(jobs: Sequence[Callable[[], T]]) -> list[T]:
 
     A job sees the memory of this process as it was at the fork; what it changes there stays
     in its child. The first exception of a job (in job order) is raised here once every job
-    has ended; a child that dies without an answer raises :class:`ForkedJobError`. Ctrl-C (or
-    an exit) in this process stops the children.
+    has ended; a child that dies without an answer raises :class:`ForkedJobError`, one that has
+    not answered long after this process's own job ended is stopped and its job run here (the
+    module docstring). Ctrl-C (or an exit) in this process stops the children.
     """
     if len(jobs) < 2 or _in_forked_job or "fork" not in multiprocessing.get_all_start_methods():
         return [job() for job in jobs]
@@ -47,8 +63,11 @@ def run_forked(jobs: Sequence[Callable[[], T]]) -> list[T]:
                 child.start()
                 send.close()  # the child holds the sending end: its exit closes the pipe
                 children.append((child, receive))
+        started = time.monotonic()
         own: tuple[str, Any] = _outcome(jobs[-1])
-        outcomes = [_collected(child, receive) for child, receive in children] + [own]
+        deadline = time.monotonic() + max(PATIENCE_MIN_S, PATIENCE_FACTOR * (time.monotonic() - started))
+        outcomes = [_collected(child, receive, job, deadline)
+                    for (child, receive), job in zip(children, jobs[:-1], strict=True)] + [own]
     finally:
         for child, receive in children:
             if child.is_alive():
@@ -111,9 +130,16 @@ def _answer(job: Callable[[], Any], send: Connection) -> None:
         send.close()
 
 
-def _collected(child: multiprocessing.process.BaseProcess, receive: Connection) -> tuple[str, Any]:
-    """The outcome a child sent, or an error naming how it ended without one."""
+def _collected(child: multiprocessing.process.BaseProcess, receive: Connection, job: Callable[[], Any],
+               deadline: float) -> tuple[str, Any]:
+    """The outcome a child sent, or an error naming how it ended without one; where it has sent
+    nothing by ``deadline`` (``time.monotonic``), ``job``'s outcome computed here."""
     try:
+        if not receive.poll(max(0.0, deadline - time.monotonic())):
+            child.terminate()
+            log.warning("a forked job's process (pid %d) did not answer in time; its job runs here instead",
+                        child.pid)
+            return _outcome(job)
         return receive.recv()
     except EOFError:
         child.join()

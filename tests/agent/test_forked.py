@@ -112,3 +112,22 @@ def test_a_ctrl_c_inside_the_fork_is_raised_after_it_not_lost():
         signal.signal(signal.SIGINT, previous)
     assert ran == []  # raised before this process's own job
     assert multiprocessing.active_children() == []  # the child was stopped and reaped
+
+
+def test_a_child_that_never_answers_has_its_job_run_here(monkeypatch, caplog):
+    """A child stuck for good (as one whose fork copied a lock another thread held) is stopped once
+    the patience after this process's own job is spent, and its job runs here: the same results,
+    a warning, no child left."""
+    from agent import forked
+
+    monkeypatch.setattr(forked, "PATIENCE_MIN_S", 0.5)
+    monkeypatch.setattr(forked, "PATIENCE_FACTOR", 0.0)
+
+    def stuck_in_a_child() -> int:
+        if forked._in_forked_job:
+            time.sleep(3600)
+        return 7
+
+    assert run_forked([stuck_in_a_child, lambda: 8]) == [7, 8]
+    assert "did not answer in time; its job runs here instead" in caplog.text
+    assert multiprocessing.active_children() == []
